@@ -1,0 +1,1 @@
+"""SkyFed federation package: aggregation of agents' parameters."""

@@ -1,0 +1,1 @@
+"""SkyFed learning package: policies and baselines. Never imports mjsim."""
