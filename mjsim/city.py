@@ -1,0 +1,144 @@
+"""Box-obstacle cities: one square task area with axis-aligned buildings."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: The paper's start cell for every UAV, in area-local metres.
+START_XY = (250.0, 250.0)
+#: Half-width of the square around the start point kept free of buildings.
+START_CLEARANCE = 10.0
+
+
+@dataclass(frozen=True)
+class City:
+    """A square area of side ``size`` with box buildings.
+
+    ``boxes`` is ``(N, 4)``: centre x, centre y, width along x, depth along y
+    (area-local metres, origin at one corner). ``heights`` gives each
+    building's height in metres (default: 120 m, taller than the 75 m flight
+    altitude, so every box blocks flight).
+    """
+
+    size: float = 500.0
+    boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    heights: np.ndarray | None = None
+    start: tuple[float, float] = START_XY
+
+    def __post_init__(self) -> None:
+        size = float(self.size)
+        if not np.isfinite(size) or size <= 0:
+            raise ValueError(f"size must be a positive number of metres, got {self.size!r}")
+        boxes = np.asarray(self.boxes, dtype=float)
+        if boxes.size == 0:
+            boxes = np.zeros((0, 4))
+        if boxes.ndim != 2 or boxes.shape[1] != 4:
+            raise ValueError(f"boxes must have shape (N, 4) of cx, cy, w, h; got {boxes.shape}")
+        if not np.all(np.isfinite(boxes)):
+            raise ValueError("boxes must be finite")
+        if np.any(boxes[:, 2:] <= 0):
+            raise ValueError("box widths and depths (columns w, h) must be positive")
+        heights = np.full(len(boxes), 120.0) if self.heights is None else np.asarray(self.heights, float)
+        if heights.shape != (len(boxes),):
+            raise ValueError(f"heights must have shape ({len(boxes)},), got {heights.shape}")
+        if np.any(heights <= 0):
+            raise ValueError("building heights must be positive")
+        start = (float(self.start[0]), float(self.start[1]))
+        if not (0 <= start[0] <= size and 0 <= start[1] <= size):
+            raise ValueError(f"start {start} lies outside the {size} m area")
+        object.__setattr__(self, "size", size)
+        object.__setattr__(self, "boxes", boxes)
+        object.__setattr__(self, "heights", heights)
+        object.__setattr__(self, "start", start)
+        boxes.setflags(write=False)
+        heights.setflags(write=False)
+        if self.blocked(np.array(start), margin=START_CLEARANCE):
+            raise ValueError(
+                f"the start cell {start} (+-{START_CLEARANCE} m) is blocked by a building"
+            )
+
+    @classmethod
+    def random(
+        cls,
+        rng: np.random.Generator,
+        size: float = 500.0,
+        n_range: tuple[int, int] = (10, 20),
+        side_range: tuple[float, float] = (30.0, 50.0),
+        height_range: tuple[float, float] = (90.0, 150.0),
+    ) -> City:
+        """Draw a city as in the paper: 10-20 boxes with 30-50 m sides.
+
+        Boxes lie fully inside the area and never cover the start cell;
+        overlapping boxes are allowed (they merge into larger blocks).
+        """
+        n = int(rng.integers(n_range[0], n_range[1] + 1))
+        boxes = np.zeros((n, 4))
+        k = 0
+        while k < n:
+            w, h = rng.uniform(*side_range, size=2)
+            cx = rng.uniform(w / 2, size - w / 2)
+            cy = rng.uniform(h / 2, size - h / 2)
+            gap_x = abs(cx - START_XY[0]) - w / 2
+            gap_y = abs(cy - START_XY[1]) - h / 2
+            if gap_x < START_CLEARANCE and gap_y < START_CLEARANCE:
+                continue  # would cover the start cell: redraw
+            boxes[k] = (cx, cy, w, h)
+            k += 1
+        heights = rng.uniform(*height_range, size=n)
+        return cls(size=size, boxes=boxes, heights=heights)
+
+    @property
+    def n_boxes(self) -> int:
+        return len(self.boxes)
+
+    def blocked(self, points: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """True where a point ``(..., 2)`` lies in (or on) a building grown by ``margin``."""
+        p = np.asarray(points, dtype=float)
+        if p.shape[-1] != 2:
+            raise ValueError(f"points must have a last axis of 2, got shape {p.shape}")
+        if self.n_boxes == 0:
+            return np.zeros(p.shape[:-1], dtype=bool)
+        half = self.boxes[:, 2:] / 2 + margin
+        d = np.abs(p[..., None, :] - self.boxes[:, :2])
+        return np.any(np.all(d <= half, axis=-1), axis=-1)
+
+    def outside(self, points: np.ndarray) -> np.ndarray:
+        """True where a point ``(..., 2)`` is outside the ``[0, size]^2`` area."""
+        p = np.asarray(points, dtype=float)
+        return np.any((p < 0) | (p > self.size), axis=-1)
+
+
+def ray_box_distances(
+    origins: np.ndarray, directions: np.ndarray, boxes: np.ndarray, valid: np.ndarray | None = None
+) -> np.ndarray:
+    """Distance along 2-D rays to the nearest box surface (inf on a miss).
+
+    ``origins`` (U, 2), ``directions`` (K, 2) unit vectors, ``boxes`` (U, N, 4)
+    padded per area with ``valid`` (U, N) marking real boxes. A ray starting
+    inside a box reports the distance to that box's far wall, as MuJoCo's
+    rangefinder does. Slab method, vectorised over UAVs, rays and boxes.
+    """
+    o = np.asarray(origins, float)[:, None, None, :]  # U,1,1,2
+    d = np.asarray(directions, float)[None, :, None, :]  # 1,K,1,2
+    b = np.asarray(boxes, float)[:, None, :, :]  # U,1,N,4
+    lo = b[..., :2] - b[..., 2:] / 2
+    hi = b[..., :2] + b[..., 2:] / 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / d
+        t1 = (lo - o) * inv
+        t2 = (hi - o) * inv
+    # A zero direction component: inside the slab -> always, outside -> never.
+    zero = d == 0
+    inside_slab = (o >= lo) & (o <= hi)
+    t_near_ax = np.where(zero, np.where(inside_slab, -np.inf, np.inf), np.minimum(t1, t2))
+    t_far_ax = np.where(zero, np.where(inside_slab, np.inf, -np.inf), np.maximum(t1, t2))
+    t_near = t_near_ax.max(axis=-1)
+    t_far = t_far_ax.min(axis=-1)
+    hit = t_far >= np.maximum(t_near, 0.0)
+    t = np.where(t_near >= 0, t_near, t_far)
+    t = np.where(hit, t, np.inf)
+    if valid is not None:
+        t = np.where(np.asarray(valid, bool)[:, None, :], t, np.inf)
+    return t.min(axis=-1) if t.shape[-1] else np.full(t.shape[:2], np.inf)

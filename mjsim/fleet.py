@@ -1,0 +1,84 @@
+"""Heterogeneous UAV parameters (the paper's Table II)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+#: Flight altitude H of every UAV, metres.
+ALTITUDE = 75.0
+#: Airframe mass, kg: a 20 N rotorcraft, the weight the paper's power constants imply.
+DEFAULT_MASS = 2.04
+
+
+@dataclass(frozen=True)
+class UavSpec:
+    """One UAV's performance parameters."""
+
+    coverage_radius: float
+    """R*_j, m: UEs closer than this (2-D distance) can offload."""
+    observe_radius: float
+    """R_j, m: UEs and obstacles closer than this are observed; rangefinder cap."""
+    max_accel: float
+    """alpha_c, m/s^2: magnitude of a full-strength atomic action."""
+    max_speed: float = 20.0
+    """V_max, m/s: the horizontal speed limit of eq. (5)."""
+    disc_area: float = 0.53
+    """A_j, m^2: total rotor disc area of the four rotors."""
+    cpu_hz: float = 5e9
+    """f_max, cycles/s: the UAV's computing capacity shared by running tasks."""
+    parallel_tasks: int = 10
+    """W_j: tasks computed in parallel; the rest wait FIFO."""
+    mass: float = DEFAULT_MASS
+    """Airframe mass, kg (about 20 N weight)."""
+    comm_power: float = 3.0
+    """P_c, W: constant communication power."""
+    max_thrust_to_weight: float = 2.5
+    """Maximum total rotor thrust over weight (>= 2 for 10 m/s^2 manoeuvres)."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"{f.name} must be a number, got {value!r}")
+            if not math.isfinite(value) or value <= 0:
+                raise ValueError(f"{f.name} must be positive and finite, got {value!r}")
+        if int(self.parallel_tasks) != self.parallel_tasks:
+            raise ValueError(f"parallel_tasks must be an integer, got {self.parallel_tasks!r}")
+        if self.coverage_radius > self.observe_radius:
+            raise ValueError(
+                f"coverage_radius ({self.coverage_radius}) must not exceed "
+                f"observe_radius ({self.observe_radius})"
+            )
+        if self.max_thrust_to_weight < 2.0:
+            raise ValueError(
+                f"max_thrust_to_weight must be >= 2 to fly 10 m/s^2 manoeuvres, "
+                f"got {self.max_thrust_to_weight}"
+            )
+
+    @property
+    def weight(self) -> float:
+        """Weight in newtons."""
+        return self.mass * 9.81
+
+
+def paper_spec(j: int) -> UavSpec:
+    """Table II's parameters of UAV ``j`` (1-based)."""
+    if int(j) != j or j < 1:
+        raise ValueError(f"UAV index j must be an integer >= 1, got {j!r}")
+    return UavSpec(
+        coverage_radius=50.0 + 0.5 * j,
+        observe_radius=75.0 + 0.75 * j,
+        max_accel=5.0 + 0.25 * j,
+        max_speed=20.0,
+        disc_area=0.5 + 0.03 * j,
+        cpu_hz=5e9,
+        parallel_tasks=10,
+    )
+
+
+def paper_fleet(n: int = 20) -> list[UavSpec]:
+    """The paper's heterogeneous fleet, UAVs j = 1..n."""
+    if int(n) != n or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    return [paper_spec(j) for j in range(1, int(n) + 1)]
