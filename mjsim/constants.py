@@ -1,0 +1,39 @@
+"""Names shared by the MJCF assets, the model builder and the simulator."""
+
+from pathlib import Path
+
+ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
+QUADROTOR_XML = ASSETS_DIR / "quadrotor.xml"
+
+#: Number of rotors of the quadrotor template.
+N_ROTORS = 4
+#: Number of horizontal rangefinders, 45 degrees apart, counter-clockwise from +x.
+N_RANGEFINDERS = 8
+
+# Element names inside one quadrotor (PyMJCF prefixes them with the UAV's name).
+CORE_BODY = "core"
+FUSELAGE_GEOM = "fuselage"
+DRAG_GEOM = "drag"
+HULL_GEOM = "hull"
+ROTOR_GEOM = "rotor{k}"
+ARM_GEOM = "arm{k}"
+ROTOR_SITE = "rotor{k}"
+THRUST_ACTUATOR = "thrust{k}"
+
+
+def uav_name(j: int) -> str:
+    """Model name of UAV ``j`` (0-based in the fleet)."""
+    return f"uav{j}"
+
+
+def head_name(j: int) -> str:
+    """Mocap sensor head carrying UAV ``j``'s rangefinders."""
+    return f"head{j}"
+
+
+def ray_name(j: int, k: int) -> str:
+    return f"range{j}_{k}"
+
+
+def building_name(j: int, b: int) -> str:
+    return f"area{j}_building{b}"

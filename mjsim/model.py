@@ -1,0 +1,185 @@
+"""Compose one MuJoCo model holding every task area, its city and its UAV.
+
+The fleet is built with dm_control's PyMJCF: the quadrotor template in
+``assets/quadrotor.xml`` is parsed once per UAV, resized to that UAV's rotor
+disc area, and attached to the world at its area's tile. Areas are tiled on
+a grid with gaps wider than every observe radius, so a rangefinder ray can
+never report a building of a neighbouring area inside its cap.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import mujoco
+import numpy as np
+from dm_control import mjcf
+
+from mjsim import constants as C
+from mjsim import power
+from mjsim.city import City
+from mjsim.fleet import ALTITUDE, UavSpec
+
+#: Physics time step, s (100 Hz).
+TIMESTEP = 0.01
+#: The level sensor head sits this far above the UAV's centre of mass, above
+#: the rotor plane even at 60 degrees of tilt, so its rays never meet the UAV.
+HEAD_OFFSET = 0.6
+#: Centre-to-rotor distance as a multiple of the rotor radius (discs never overlap).
+ARM_RATIO = 1.6
+
+
+@dataclass(frozen=True)
+class Airframe:
+    """Geometry and actuator constants derived for one UAV."""
+
+    rotor_radius: float
+    arm: float
+    rotor_xy: np.ndarray  # (4, 2) body-frame rotor positions
+    spin: np.ndarray  # (4,) +1 / -1 direction of the reaction torque
+    torque_per_thrust: float
+    drag_radius: float
+    max_rotor_thrust: float
+
+    @classmethod
+    def for_spec(cls, spec: UavSpec) -> Airframe:
+        r = math.sqrt(spec.disc_area / (C.N_ROTORS * math.pi))
+        arm = ARM_RATIO * r
+        ang = np.deg2rad(45.0 + 90.0 * np.arange(C.N_ROTORS))
+        xy = arm * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        # Reaction torque Q = P / Omega with the hover power of the same rotor.
+        p = power.PowerParams.physical(spec.disc_area, spec.weight)
+        hover_power = float(p.induced_power + p.profile_power)
+        omega = power.TIP_SPEED / r
+        q_per_t = hover_power / spec.weight / omega
+        drag_r = math.sqrt(float(p.drag_area) / math.pi)
+        t_max = spec.max_thrust_to_weight * spec.weight / C.N_ROTORS
+        return cls(r, arm, xy, np.array([1.0, -1.0, 1.0, -1.0]), q_per_t, drag_r, t_max)
+
+
+def tile_layout(specs: Sequence[UavSpec], size: float) -> np.ndarray:
+    """World-frame origin (corner) of every area, ``(U, 2)``."""
+    u = len(specs)
+    gap = 10.0 * math.ceil((max(s.observe_radius for s in specs) + 10.0) / 10.0)
+    pitch = size + gap
+    cols = math.ceil(math.sqrt(u))
+    j = np.arange(u)
+    return np.stack([(j % cols) * pitch, (j // cols) * pitch], axis=1).astype(float)
+
+
+def _quadrotor(spec: UavSpec, name: str) -> tuple[mjcf.RootElement, Airframe]:
+    frame = Airframe.for_spec(spec)
+    quad = mjcf.from_path(str(C.QUADROTOR_XML))
+    quad.model = name
+    for k in range(C.N_ROTORS):
+        x, y = frame.rotor_xy[k]
+        quad.find("geom", C.ROTOR_GEOM.format(k=k)).size = [frame.rotor_radius, 0.008]
+        quad.find("geom", C.ROTOR_GEOM.format(k=k)).pos = [x, y, 0.03]
+        quad.find("site", C.ROTOR_SITE.format(k=k)).pos = [x, y, 0.03]
+        quad.find("geom", C.ARM_GEOM.format(k=k)).fromto = [0, 0, 0, x, y, 0]
+        act = quad.find("actuator", C.THRUST_ACTUATOR.format(k=k))
+        act.gear = [0, 0, 1, 0, 0, frame.spin[k] * frame.torque_per_thrust]
+        act.ctrlrange = [0.0, frame.max_rotor_thrust]
+    quad.find("geom", C.DRAG_GEOM).size = [frame.drag_radius]
+    quad.find("geom", C.HULL_GEOM).size = [frame.arm + frame.rotor_radius, 0.06]
+    return quad, frame
+
+
+def build_fleet_mjcf(specs: Sequence[UavSpec], cities: Sequence[City]) -> tuple[mjcf.RootElement, list[Airframe], np.ndarray]:
+    """The fleet's MJCF: areas, buildings, UAVs with free joints, sensor heads."""
+    if len(specs) != len(cities):
+        raise ValueError(f"got {len(specs)} UAV specs but {len(cities)} cities")
+    if not specs:
+        raise ValueError("the fleet needs at least one UAV")
+    sizes = {c.size for c in cities}
+    if len(sizes) != 1:
+        raise ValueError(f"all areas must have the same size, got {sorted(sizes)}")
+    size = sizes.pop()
+    origins = tile_layout(specs, size)
+
+    root = mjcf.RootElement(model="skyfed_fleet")
+    root.option.timestep = TIMESTEP
+    # Fluid drag here is weak (rate ~0.2/s), so explicit Euler is stable and cheapest.
+    root.option.integrator = "Euler"
+    # The attachment frame and the core body never move apart: fuse them so
+    # each UAV costs one body in the kinematics, not two.
+    root.compiler.fusestatic = True
+    root.option.density = power.AIR_DENSITY
+    root.option.viscosity = 0.0
+    root.visual.map.znear = 0.01
+    root.visual.map.zfar = 3000
+    root.statistic.extent = size
+    root.asset.add("texture", name="grid", type="2d", builtin="checker", rgb1=[0.32, 0.36, 0.3],
+                   rgb2=[0.28, 0.32, 0.27], width=512, height=512)
+    root.asset.add("material", name="ground", texture="grid", texrepeat=[40, 40], reflectance=0.0)
+    root.asset.add("material", name="building", rgba=[0.62, 0.62, 0.66, 1.0])
+    extent = origins.max(axis=0) + size
+    root.worldbody.add("geom", name="ground", type="plane", material="ground",
+                       size=[extent[0], extent[1], 1.0], pos=[extent[0] / 2 - 0.0, extent[1] / 2, 0],
+                       contype=0, conaffinity=0)
+    root.worldbody.add("light", name="sun", directional=True, pos=[0, 0, 500], dir=[0.3, 0.2, -1])
+    frames = []
+    for j, (spec, city) in enumerate(zip(specs, cities)):
+        ox, oy = origins[j]
+        too_low = city.heights <= ALTITUDE + HEAD_OFFSET + 1.0
+        if np.any(too_low):
+            raise ValueError(
+                f"area {j}: buildings must be taller than the flight altitude "
+                f"({ALTITUDE} m); heights {city.heights[too_low].tolist()} are not"
+            )
+        for b, ((cx, cy, w, h), z) in enumerate(zip(city.boxes, city.heights)):
+            root.worldbody.add("geom", name=C.building_name(j, b), type="box", material="building",
+                               pos=[ox + cx, oy + cy, z / 2], size=[w / 2, h / 2, z / 2],
+                               contype=0, conaffinity=1)
+        quad, frame = _quadrotor(spec, C.uav_name(j))
+        frames.append(frame)
+        sx, sy = city.start
+        att = root.worldbody.attach(quad)
+        att.pos = [ox + sx, oy + sy, ALTITUDE]
+        att.add("freejoint")
+        head = root.worldbody.add("body", name=C.head_name(j), mocap=True,
+                                  pos=[ox + sx, oy + sy, ALTITUDE + HEAD_OFFSET])
+        for k in range(C.N_RANGEFINDERS):
+            th = 2 * math.pi * k / C.N_RANGEFINDERS
+            site = head.add("site", name=C.ray_name(j, k), zaxis=[math.cos(th), math.sin(th), 0], group=5)
+            root.sensor.add("rangefinder", name=C.ray_name(j, k), site=site)
+    return root, frames, origins
+
+
+@dataclass(frozen=True)
+class FleetLayout:
+    """Index maps into the compiled model, so callers never use raw indices."""
+
+    origins: np.ndarray  # (U, 2) world xy of each area's corner
+    body: np.ndarray  # (U,) UAV core body ids
+    qpos: np.ndarray  # (U,) qpos address of each free joint
+    dof: np.ndarray  # (U,) dof address of each free joint
+    actuators: np.ndarray  # (U, 4) thrust actuator ids
+    mocap: np.ndarray  # (U,) mocap index of each sensor head
+    sensors: np.ndarray  # (U, 8) sensordata addresses of the rangefinders
+    geom_uav: np.ndarray  # (ngeom,) UAV index owning each geom, -1 for the world
+
+    @classmethod
+    def from_model(cls, model: mujoco.MjModel, origins: np.ndarray) -> FleetLayout:
+        u = len(origins)
+        body = np.array([model.body(f"{C.uav_name(j)}/{C.CORE_BODY}").id for j in range(u)])
+        # The free joint sits on the attachment frame, the core body's root.
+        jnt = model.body_jntadr[model.body_rootid[body]]
+        acts = np.array([[model.actuator(f"{C.uav_name(j)}/{C.THRUST_ACTUATOR.format(k=k)}").id
+                          for k in range(C.N_ROTORS)] for j in range(u)])
+        mocap = np.array([model.body_mocapid[model.body(C.head_name(j)).id] for j in range(u)])
+        sens = np.array([[model.sensor_adr[model.sensor(C.ray_name(j, k)).id]
+                          for k in range(C.N_RANGEFINDERS)] for j in range(u)])
+        geom_uav = np.full(model.ngeom, -1)
+        for j, b in enumerate(body):
+            geom_uav[model.geom_bodyid == b] = j
+        return cls(origins, body, model.jnt_qposadr[jnt], model.jnt_dofadr[jnt], acts, mocap, sens, geom_uav)
+
+
+def compile_fleet(specs: Sequence[UavSpec], cities: Sequence[City]):
+    """Build and compile the fleet: returns ``(model, layout, airframes, mjcf_root)``."""
+    root, frames, origins = build_fleet_mjcf(specs, cities)
+    model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
+    return model, FleetLayout.from_model(model, origins), frames, root
