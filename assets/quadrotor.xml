@@ -4,6 +4,16 @@
   arms in an X configuration, sizes the fluid-drag sphere so that its drag is
   0.5 rho (d s A_j) V^2 as in eq. (7), and sets the thrust limits. Values here
   are those of a 0.53 m^2 airframe and are overwritten per UAV.
+
+  Actuation: the four rotor thrusts f_k (along the body z axis, at the rotor
+  sites) and their reaction torques enter MuJoCo as their exact resultant on
+  the rigid body: the collective thrust sum f_k along body z at the centre
+  (the "thrust" actuator below) and the body-frame roll, pitch and yaw torques
+  sum r_k x f_k z + s_k c f_k z (three actuators on the free joint's rotational
+  dofs, added by the builder once the joint exists). Four site actuators per
+  UAV would apply the same wrench but their Jacobians cost 40 % of a fleet
+  mj_step; the per-rotor thrusts live in the mixer (mjsim/control.py), which
+  clips each rotor to its range, and in the energy model.
 -->
 <mujoco model="quadrotor">
   <default>
@@ -13,20 +23,20 @@
   </default>
   <worldbody>
     <body name="core">
-      <!-- Collision hull: a flat cylinder enclosing the rotors. It meets buildings
-           (conaffinity 1) but never another UAV (contype 1, conaffinity 0). -->
-      <geom name="hull" type="cylinder" size="0.53 0.06" pos="0 0 0.02" mass="0" contype="1" conaffinity="0"
+      <!-- Collision hull: a sphere enclosing the rotors (sphere-box contacts are
+           analytic, hence cheap). It meets buildings (conaffinity 1) but never
+           another UAV (contype 1, conaffinity 0). -->
+      <geom name="hull" type="sphere" size="0.53" mass="0" contype="1" conaffinity="0"
             group="3" rgba="1 1 1 0.1"/>
       <!-- Avionics and battery: 1.24 kg of the 2.04 kg airframe. -->
       <geom name="fuselage" type="box" size="0.12 0.09 0.05" mass="1.24" rgba="0.85 0.45 0.1 1"/>
       <!-- Fuselage drag body for MuJoCo's ellipsoid fluid model: blunt drag only. -->
       <geom name="drag" type="sphere" size="0.071" mass="0" contype="0" conaffinity="0" group="3"
             fluidshape="ellipsoid" fluidcoef="0.5 0 0 0 0" rgba="0.5 0.5 0.9 0.3"/>
-      <!-- Arms (0.04 kg each) and motor + propeller (0.16 kg each) at 45 + 90 k degrees. -->
-      <geom name="arm0" type="capsule" size="0.012" fromto="0 0 0 0.25 0.25 0" mass="0.04"/>
-      <geom name="arm1" type="capsule" size="0.012" fromto="0 0 0 -0.25 0.25 0" mass="0.04"/>
-      <geom name="arm2" type="capsule" size="0.012" fromto="0 0 0 -0.25 -0.25 0" mass="0.04"/>
-      <geom name="arm3" type="capsule" size="0.012" fromto="0 0 0 0.25 -0.25 0" mass="0.04"/>
+      <!-- Two crossed arms (0.08 kg each) carrying the motors + propellers
+           (0.16 kg each) at 45 + 90 k degrees. -->
+      <geom name="arm0" type="capsule" size="0.012" fromto="0.25 0.25 0 -0.25 -0.25 0" mass="0.08"/>
+      <geom name="arm1" type="capsule" size="0.012" fromto="-0.25 0.25 0 0.25 -0.25 0" mass="0.08"/>
       <geom name="rotor0" type="cylinder" size="0.205 0.008" pos="0.25 0.25 0.03" mass="0.16" rgba="0.1 0.6 0.9 0.6"/>
       <geom name="rotor1" type="cylinder" size="0.205 0.008" pos="-0.25 0.25 0.03" mass="0.16" rgba="0.9 0.2 0.2 0.6"/>
       <geom name="rotor2" type="cylinder" size="0.205 0.008" pos="-0.25 -0.25 0.03" mass="0.16" rgba="0.9 0.2 0.2 0.6"/>
@@ -35,14 +45,11 @@
       <site name="rotor1" pos="-0.25 0.25 0.03"/>
       <site name="rotor2" pos="-0.25 -0.25 0.03"/>
       <site name="rotor3" pos="0.25 -0.25 0.03"/>
+      <site name="thrust" pos="0 0 0"/>
     </body>
   </worldbody>
   <actuator>
-    <!-- Thrust along the rotor axis plus the rotor's reaction torque about it;
-         rotors 0 and 2 spin one way, 1 and 3 the other. -->
-    <general name="thrust0" site="rotor0" gear="0 0 1 0 0 0.02" ctrlrange="0 12.5"/>
-    <general name="thrust1" site="rotor1" gear="0 0 1 0 0 -0.02" ctrlrange="0 12.5"/>
-    <general name="thrust2" site="rotor2" gear="0 0 1 0 0 0.02" ctrlrange="0 12.5"/>
-    <general name="thrust3" site="rotor3" gear="0 0 1 0 0 -0.02" ctrlrange="0 12.5"/>
+    <!-- Collective thrust of the four rotors along the body z axis. -->
+    <general name="thrust" site="thrust" gear="0 0 1 0 0 0" ctrlrange="0 50"/>
   </actuator>
 </mujoco>

@@ -18,7 +18,9 @@ HULL_GEOM = "hull"
 ROTOR_GEOM = "rotor{k}"
 ARM_GEOM = "arm{k}"
 ROTOR_SITE = "rotor{k}"
-THRUST_ACTUATOR = "thrust{k}"
+THRUST_ACTUATOR = "thrust"
+#: Body-frame torque actuators on each UAV's free joint, in wrench order after thrust.
+TORQUE_ACTUATORS = ("roll", "pitch", "yaw")
 
 
 def uav_name(j: int) -> str:
@@ -33,6 +35,10 @@ def head_name(j: int) -> str:
 
 def ray_name(j: int, k: int) -> str:
     return f"range{j}_{k}"
+
+
+def torque_actuator_name(j: int, axis: str) -> str:
+    return f"{uav_name(j)}_{axis}"
 
 
 def building_name(j: int, b: int) -> str:

@@ -59,8 +59,9 @@ class ControlGains:
 class FleetController:
     """One controller for U quadrotors; parameters carry a leading UAV axis."""
 
-    def __init__(self, mass, inertia_diag, rotor_xy, spin, torque_per_thrust, max_rotor_thrust,
-                 drag_area, altitude: float, gains: ControlGains = ControlGains()):
+    def __init__(self, mass, inertia_diag, mixer, max_rotor_thrust, drag_area, altitude: float,
+                 gains: ControlGains = ControlGains()):
+        """``mixer`` (U, 4, 4) maps rotor thrusts to [collective, tau_x, tau_y, tau_z]."""
         u = len(mass)
         self.gains = gains
         self._gains = gains.as_array()
@@ -70,10 +71,8 @@ class FleetController:
         self.t_max = np.ascontiguousarray(max_rotor_thrust, dtype=float)
         # Drag feed-forward: the airframe's own 0.5 rho (d s A) coefficient.
         self.drag_k = 0.5 * power.AIR_DENSITY * np.asarray(drag_area, float)
-        # Mixer: [T, tau_x, tau_y, tau_z] = M f, inverted once per UAV.
-        rx, ry = rotor_xy[..., 0], rotor_xy[..., 1]
-        mix = np.stack([np.ones_like(rx), ry, -rx, spin * np.asarray(torque_per_thrust)[:, None]], axis=1)
-        self.unmix = np.ascontiguousarray(np.linalg.inv(mix))  # (U, 4, 4)
+        self.mix = np.ascontiguousarray(mixer, dtype=float)  # (U, 4, 4)
+        self.unmix = np.ascontiguousarray(np.linalg.inv(self.mix))
         self.integral = np.zeros((u, 2))
 
     def reset(self, mask: np.ndarray | None = None) -> None:
@@ -188,11 +187,25 @@ def _cascade(pos, vel, rot, omega, v_ref, a_ff, dt, integrate, altitude, mass, i
 
 
 @numba.njit(cache=True)
-def control_tick(qpos, qvel, xmat, qfrc_fluid, ctrl, qadr, dadr, body, act, v_ref, a_ff, dt, integrate, altitude,
-                 mass, inertia, unmix, t_max, drag_k, gains, integral,
-                 pos, vel, rot, omega, thrust, rec_thrust, rec_vel, rec_axis, rec_drag, tick):
-    """Gather the fleet's state from MuJoCo's arrays, run the cascade, write
-    ``ctrl`` and record what the energy model needs for this tick."""
+def control_tick(qpos, qvel, xmat, qfrc_fluid, ctrl, qadr, dadr, body, act, v_start, ramp_accel, t,
+                 ramp_time, lag, dt, altitude, mass, inertia, mix, unmix, t_max, drag_k, gains, integral,
+                 pos, vel, rot, omega, v_ref, a_ff, thrust, rec_thrust, rec_vel, rec_axis, rec_drag, tick):
+    """One control tick at slot time ``t`` for the whole fleet.
+
+    The slot's reference: the feed-forward acceleration ``ramp_accel`` acts
+    over ``ramp_time``; the velocity reference follows the same ramp from
+    ``v_start`` delayed by ``lag``, the attitude loop's lag, so that the
+    feedback does not fight a tilt-up delay it cannot remove. Gathers the
+    state from MuJoCo's arrays, runs the cascade, writes the rotors' resultant
+    wrench to ``ctrl`` (actuators ``act`` (U, 4): thrust, roll, pitch, yaw)
+    and records what the energy model needs.
+    """
+    tau = min(max(t + dt - lag, 0.0), ramp_time)
+    ff = 1.0 if t < ramp_time else 0.0
+    for j in range(mass.shape[0]):
+        for i in range(2):
+            a_ff[j, i] = ff * ramp_accel[j, i]
+            v_ref[j, i] = v_start[j, i] + ramp_accel[j, i] * tau
     for j in range(mass.shape[0]):
         q = qadr[j]
         dv = dadr[j]
@@ -207,11 +220,17 @@ def control_tick(qpos, qvel, xmat, qfrc_fluid, ctrl, qadr, dadr, body, act, v_re
         for i in range(9):
             rot[j, i] = xmat[b, i]
         rec_drag[tick, j] = drag
+    # The velocity integrator rests while the reference moves (see _cascade).
+    integrate = t >= ramp_time + lag
     _cascade(pos, vel, rot, omega, v_ref, a_ff, dt, integrate, altitude, mass, inertia, unmix, t_max, drag_k,
              gains, integral, thrust)
     for j in range(mass.shape[0]):
+        for i in range(4):
+            w = 0.0
+            for k in range(4):
+                w += mix[j, i, k] * thrust[j, k]
+            ctrl[act[j, i]] = w
         for k in range(4):
-            ctrl[act[j, k]] = thrust[j, k]
             rec_thrust[tick, j, k] = thrust[j, k]
         for i in range(3):
             rec_vel[tick, j, i] = vel[j, i]

@@ -25,7 +25,10 @@ def induced_velocity(c: float, edge2: float, axial: float) -> float:
     """Solve v sqrt(edge2 + (axial + v)^2) = c for v >= 0 (Newton, from hover)."""
     if c <= 0.0:
         return 0.0
-    v = np.sqrt(c)
+    # Start above the root (f is increasing there, so Newton descends
+    # monotonically): the smaller of the hover and the fast-flight solutions,
+    # each an upper bound when the inflow terms are non-negative.
+    v = min(np.sqrt(c), c / max(np.sqrt(edge2 + max(axial, 0.0) ** 2), 1e-12)) if axial >= 0.0 else np.sqrt(c)
     for _ in range(30):
         s = np.sqrt(edge2 + (axial + v) ** 2)
         f = v * s - c

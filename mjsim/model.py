@@ -43,6 +43,15 @@ class Airframe:
     drag_radius: float
     max_rotor_thrust: float
 
+    def mixer(self) -> np.ndarray:
+        """(4, 4) map from rotor thrusts to [collective, tau_x, tau_y, tau_z] (body frame)."""
+        x, y = self.rotor_xy[:, 0], self.rotor_xy[:, 1]
+        return np.stack([np.ones(C.N_ROTORS), y, -x, self.spin * self.torque_per_thrust])
+
+    def max_torques(self) -> np.ndarray:
+        """Largest |tau_x|, |tau_y|, |tau_z| the rotors can produce."""
+        return np.abs(self.mixer()[1:]).sum(axis=1) * self.max_rotor_thrust
+
     @classmethod
     def for_spec(cls, spec: UavSpec) -> Airframe:
         r = math.sqrt(spec.disc_area / (C.N_ROTORS * math.pi))
@@ -78,12 +87,12 @@ def _quadrotor(spec: UavSpec, name: str) -> tuple[mjcf.RootElement, Airframe]:
         quad.find("geom", C.ROTOR_GEOM.format(k=k)).size = [frame.rotor_radius, 0.008]
         quad.find("geom", C.ROTOR_GEOM.format(k=k)).pos = [x, y, 0.03]
         quad.find("site", C.ROTOR_SITE.format(k=k)).pos = [x, y, 0.03]
-        quad.find("geom", C.ARM_GEOM.format(k=k)).fromto = [0, 0, 0, x, y, 0]
-        act = quad.find("actuator", C.THRUST_ACTUATOR.format(k=k))
-        act.gear = [0, 0, 1, 0, 0, frame.spin[k] * frame.torque_per_thrust]
-        act.ctrlrange = [0.0, frame.max_rotor_thrust]
+    for k in range(2):  # arm k joins rotor k to rotor k + 2
+        (x0, y0), (x1, y1) = frame.rotor_xy[k], frame.rotor_xy[k + 2]
+        quad.find("geom", C.ARM_GEOM.format(k=k)).fromto = [x0, y0, 0, x1, y1, 0]
     quad.find("geom", C.DRAG_GEOM).size = [frame.drag_radius]
-    quad.find("geom", C.HULL_GEOM).size = [frame.arm + frame.rotor_radius, 0.06]
+    quad.find("geom", C.HULL_GEOM).size = [frame.arm + frame.rotor_radius]
+    quad.find("actuator", C.THRUST_ACTUATOR).ctrlrange = [0.0, C.N_ROTORS * frame.max_rotor_thrust]
     return quad, frame
 
 
@@ -103,9 +112,6 @@ def build_fleet_mjcf(specs: Sequence[UavSpec], cities: Sequence[City]) -> tuple[
     root.option.timestep = TIMESTEP
     # Fluid drag here is weak (rate ~0.2/s), so explicit Euler is stable and cheapest.
     root.option.integrator = "Euler"
-    # The attachment frame and the core body never move apart: fuse them so
-    # each UAV costs one body in the kinematics, not two.
-    root.compiler.fusestatic = True
     root.option.density = power.AIR_DENSITY
     root.option.viscosity = 0.0
     root.visual.map.znear = 0.01
@@ -138,7 +144,14 @@ def build_fleet_mjcf(specs: Sequence[UavSpec], cities: Sequence[City]) -> tuple[
         sx, sy = city.start
         att = root.worldbody.attach(quad)
         att.pos = [ox + sx, oy + sy, ALTITUDE]
-        att.add("freejoint")
+        free = att.add("freejoint")
+        # Body-frame torques: gear on the free joint's rotational dofs.
+        limits = frame.max_torques()
+        for axis, (name, lim) in enumerate(zip(C.TORQUE_ACTUATORS, limits)):
+            gear = [0.0] * 6
+            gear[3 + axis] = 1.0
+            root.actuator.add("general", name=C.torque_actuator_name(j, name), joint=free, gear=gear,
+                              ctrlrange=[-lim, lim])
         head = root.worldbody.add("body", name=C.head_name(j), mocap=True,
                                   pos=[ox + sx, oy + sy, ALTITUDE + HEAD_OFFSET])
         for k in range(C.N_RANGEFINDERS):
@@ -156,7 +169,7 @@ class FleetLayout:
     body: np.ndarray  # (U,) UAV core body ids
     qpos: np.ndarray  # (U,) qpos address of each free joint
     dof: np.ndarray  # (U,) dof address of each free joint
-    actuators: np.ndarray  # (U, 4) thrust actuator ids
+    actuators: np.ndarray  # (U, 4) ids of the thrust, roll, pitch and yaw actuators
     mocap: np.ndarray  # (U,) mocap index of each sensor head
     sensors: np.ndarray  # (U, 8) sensordata addresses of the rangefinders
     geom_uav: np.ndarray  # (ngeom,) UAV index owning each geom, -1 for the world
@@ -167,8 +180,9 @@ class FleetLayout:
         body = np.array([model.body(f"{C.uav_name(j)}/{C.CORE_BODY}").id for j in range(u)])
         # The free joint sits on the attachment frame, the core body's root.
         jnt = model.body_jntadr[model.body_rootid[body]]
-        acts = np.array([[model.actuator(f"{C.uav_name(j)}/{C.THRUST_ACTUATOR.format(k=k)}").id
-                          for k in range(C.N_ROTORS)] for j in range(u)])
+        acts = np.array([[model.actuator(f"{C.uav_name(j)}/{C.THRUST_ACTUATOR}").id]
+                         + [model.actuator(C.torque_actuator_name(j, name)).id for name in C.TORQUE_ACTUATORS]
+                         for j in range(u)])
         mocap = np.array([model.body_mocapid[model.body(C.head_name(j)).id] for j in range(u)])
         sens = np.array([[model.sensor_adr[model.sensor(C.ray_name(j, k)).id]
                           for k in range(C.N_RANGEFINDERS)] for j in range(u)])

@@ -207,9 +207,7 @@ class FleetSim:
         inertia = np.stack([_body_frame_inertia_diag(model, b) for b in layout.body])
         self.controller = FleetController(
             mass=mass, inertia_diag=inertia,
-            rotor_xy=np.stack([f.rotor_xy for f in frames]),
-            spin=np.stack([f.spin for f in frames]),
-            torque_per_thrust=np.array([f.torque_per_thrust for f in frames]),
+            mixer=np.stack([f.mixer() for f in frames]),
             max_rotor_thrust=np.array([f.max_rotor_thrust for f in frames]),
             drag_area=power.PowerParams.paper(self.disc_area).drag_area,
             altitude=ALTITUDE, gains=gains)
@@ -225,9 +223,9 @@ class FleetSim:
         self._rec_axis = np.zeros((t, u, 3))
         self._rec_drag = np.zeros((t, u))
         self._terms = np.zeros((len(POWER_TERMS), u))
-        # Kernel scratch: pos, vel, rot, omega, thrust.
+        # Kernel scratch: pos, vel, rot, omega, v_ref, a_ff, rotor thrusts.
         self._scratch = (np.zeros((u, 3)), np.zeros((u, 3)), np.zeros((u, 9)), np.zeros((u, 3)),
-                         np.zeros((u, N_ROTORS)))
+                         np.zeros((u, 2)), np.zeros((u, 2)), np.zeros((u, N_ROTORS)))
         self._world_origin = np.concatenate([layout.origins, np.zeros((u, 1))], axis=1)
         self._sensor_flag = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
         model.opt.disableflags |= self._sensor_flag
@@ -247,7 +245,8 @@ class FleetSim:
         d.qpos[self._ix_pos[mask]] = pos
         d.qpos[self._ix_quat[mask]] = (1.0, 0.0, 0.0, 0.0)
         d.qvel[self._ix_dof[mask]] = 0.0
-        hover = (self.mass[mask] * 9.81 / N_ROTORS)[:, None]
+        hover = np.zeros((int(mask.sum()), 4))
+        hover[:, 0] = self.mass[mask] * 9.81
         d.ctrl[self._ix_act[mask]] = hover
 
     def _mujoco_ranges(self) -> np.ndarray:
@@ -269,33 +268,25 @@ class FleetSim:
         c, lay = self.controller, self.layout
         v0 = d.qvel[self._ix_lin][:, :2].copy()
         start_xy = d.qpos[self._ix_pos][:, :2] - self._world_origin[:, :2]
+        target = target.copy()
         ramp_accel = (target - v0) / self.ramp_time
-        no_accel = np.zeros_like(ramp_accel)
         touched = np.zeros(self.n, bool)
         scratch = self._scratch
         for i in range(self.n_ticks):
-            mujoco.mj_step1(m, d)  # fresh kinematics and fluid forces for this tick
-            t = i * self.dt_ctrl
-            # The feed-forward acceleration ramps the velocity over ramp_time; the
-            # velocity reference trails it by the attitude loop's lag, so the
-            # feedback does not fight the tilt-up delay it cannot remove.
-            ramping = t < self.ramp_time + self.reference_lag
-            a_ff = ramp_accel if t < self.ramp_time else no_accel
-            tau = min(max(t + self.dt_ctrl - self.reference_lag, 0.0), self.ramp_time)
-            v_ref = v0 + ramp_accel * tau
+            mujoco.mj_step1(m, d)  # fresh kinematics, contacts and fluid forces
+            # A UAV that touched a building is restored at once (the slot's
+            # outcome is the rollback anyway) and hovers out the slot there,
+            # instead of tumbling through contact dynamics.
+            if d.ncon and self._mark_contacts(touched, start_xy, v0, target, ramp_accel):
+                mujoco.mj_step1(m, d)
             control_tick(d.qpos, d.qvel, d.xmat, d.qfrc_fluid, d.ctrl, lay.qpos, lay.dof, lay.body,
-                         lay.actuators, v_ref, a_ff, self.dt_ctrl, not ramping, ALTITUDE, c.mass, c.inertia, c.unmix,
-                         c.t_max, c.drag_k, c._gains, c.integral, *scratch,
-                         self._rec_thrust, self._rec_vel, self._rec_axis, self._rec_drag, i)
-            # mj_step1 just ran collision detection on this tick's state; a hard
-            # impact bounces the UAV off in one step, so look before moving on.
-            if d.ncon:
-                self._mark_contacts(touched)
+                         lay.actuators, v0, ramp_accel, i * self.dt_ctrl, self.ramp_time, self.reference_lag,
+                         self.dt_ctrl, ALTITUDE, c.mass, c.inertia, c.mix, c.unmix, c.t_max, c.drag_k,
+                         c._gains, c.integral, *scratch, self._rec_thrust, self._rec_vel, self._rec_axis,
+                         self._rec_drag, i)
             mujoco.mj_step2(m, d)
             if self.decimation > 1:
                 mujoco.mj_step(m, d, nstep=self.decimation - 1)
-                if d.ncon:
-                    self._mark_contacts(touched)
         self._slot += 1
         slot_power(self._rec_thrust, self._rec_vel, self._rec_axis, self._rec_drag, self._rotor_area,
                    self._rotor_profile, power.AIR_DENSITY, power.INDUCED_CORRECTION, power.TIP_SPEED,
@@ -320,10 +311,19 @@ class FleetSim:
         return FleetState(xy.copy(), vel.copy(), energy, ranges, bad,
                           d.qpos[self._ix_pos][:, 2].copy(), self._slot, terms)
 
-    def _mark_contacts(self, touched: np.ndarray) -> None:
-        """Flag every UAV that has a geom in one of the current contacts."""
+    def _mark_contacts(self, touched, start_xy, v0, target, ramp_accel) -> bool:
+        """Restore UAVs newly in contact to their slot-start cell, at rest; True if any."""
         owner = self.layout.geom_uav[self.data.contact.geom]
-        touched[owner.max(axis=1)[(owner >= 0).any(axis=1)]] = True
+        hit = np.zeros(self.n, bool)
+        hit[owner.max(axis=1)[(owner >= 0).any(axis=1)]] = True
+        hit &= ~touched
+        if not hit.any():
+            return False
+        touched |= hit
+        self._place(hit, start_xy)
+        self.controller.reset(hit)
+        v0[hit] = target[hit] = ramp_accel[hit] = 0.0
+        return True
 
     # --------------------------------------------------------------- accessors
     def uav_position(self) -> np.ndarray:

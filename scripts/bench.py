@@ -1,0 +1,135 @@
+"""Speed benchmarks. Each reports ratios against a baseline measured in the
+same run, since the machine is shared and noisy.
+
+    python scripts/bench.py physics [--quick] --json
+"""
+
+from __future__ import annotations
+
+import os
+
+# One core: the targets are per core, and small arrays gain nothing from threads.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+import tyro  # noqa: E402
+
+from mjsim.city import City  # noqa: E402
+from mjsim.fleet import paper_fleet  # noqa: E402
+from mjsim.sim import FleetSim  # noqa: E402
+
+
+def _paper_world(n: int, seed: int):
+    rng = np.random.default_rng(seed)
+    specs = paper_fleet(n)
+    return specs, [City.random(rng) for _ in specs]
+
+
+def _time_slots(sim: FleetSim, actions: np.ndarray) -> float:
+    t0 = time.perf_counter()
+    for a in actions:
+        sim.step(a)
+    return time.perf_counter() - t0
+
+
+def _record_states(sim: FleetSim, actions: np.ndarray, seed: int) -> list:
+    """Slot-start states of a run (qpos, qvel, ctrl), for the bare-step replay."""
+    sim.reset(seed)
+    states = []
+    for a in actions:
+        d = sim.data
+        states.append((d.qpos.copy(), d.qvel.copy(), d.ctrl.copy()))
+        sim.step(a)
+    return states
+
+
+def _time_bare(model, data, states: list, steps_per_slot: int) -> float:
+    """A bare mj_step loop over the same physics steps: every slot starts from
+    the state the full run had there, with its rotor commands held, so both
+    pay the same contact and collision cost (three array copies per slot)."""
+    step = mujoco.mj_step
+    t0 = time.perf_counter()
+    for q, v, c in states:
+        data.qpos[:] = q
+        data.qvel[:] = v
+        data.ctrl[:] = c
+        for _ in range(steps_per_slot):
+            step(model, data)
+    return time.perf_counter() - t0
+
+
+def physics(quick: bool = False, json_out: bool = False, n_uavs: int = 20, seed: int = 0) -> dict:
+    """Fleet physics: MuJoCo backend slot cost vs a bare mj_step loop, and the kinematic backend.
+
+    Args:
+        quick: fewer slots (a smoke run).
+        json_out: print only the JSON result.
+        n_uavs: fleet size (paper fleet, random paper cities).
+        seed: seed of the cities and the random actions.
+    """
+    slots = 30 if quick else 150
+    repeats = 2 if quick else 3
+    specs, cities = _paper_world(n_uavs, seed)
+    sim = FleetSim(specs, cities, backend="mujoco")
+    rng = np.random.default_rng(seed)
+    actions = rng.integers(0, 17, size=(slots, n_uavs))
+    sim.reset(seed)
+    _time_slots(sim, actions[:3])  # compile kernels, warm caches
+    steps_per_slot = sim.n_ticks * sim.decimation
+    states = _record_states(sim, actions, seed)
+    bare_data = mujoco.MjData(sim.model)
+    full, bare = [], []
+    for _ in range(repeats):  # interleave so that both see the same machine load
+        sim.reset(seed)
+        full.append(_time_slots(sim, actions))
+        bare.append(_time_bare(sim.model, bare_data, states, steps_per_slot))
+    t_full, t_bare = min(full), min(bare)
+    kin = FleetSim(specs, cities, backend="kinematic")
+    kin_slots = slots * 20
+    kin_actions = rng.integers(0, 17, size=(kin_slots, n_uavs))
+    kin.reset(seed)
+    t_kin = min(_time_slots(kin, kin_actions) for _ in range(repeats))
+    result = {
+        "benchmark": "physics",
+        "n_uavs": n_uavs,
+        "slots": slots,
+        "physics_steps_per_slot": steps_per_slot,
+        "uav_slots_per_s": n_uavs * slots / t_full,
+        "bare_mj_step_uav_slots_per_s": n_uavs * slots / t_bare,
+        "overhead_ratio": t_full / t_bare,
+        "kinematic_uav_slots_per_s": n_uavs * kin_slots / t_kin,
+        "mj_step_us": 1e6 * t_bare / (slots * steps_per_slot),
+    }
+    _report(result, json_out)
+    return result
+
+
+def _report(result: dict, json_out: bool) -> None:
+    if json_out:
+        print(json.dumps(result))
+    else:
+        for k, v in result.items():
+            print(f"{k:>32}: {v:.4g}" if isinstance(v, float) else f"{k:>32}: {v}")
+
+
+BENCHMARKS = {"physics": physics}
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # Accept the documented spelling "--json" for the json_out flag.
+    argv = ["--json-out" if a == "--json" else a for a in argv]
+    if not argv or argv[0] not in BENCHMARKS:
+        valid = ", ".join(BENCHMARKS)
+        raise SystemExit(f"usage: bench.py {{{valid}}} [--quick] [--json]; got {argv[:1] or 'nothing'}")
+    tyro.cli(BENCHMARKS[argv[0]], args=argv[1:])
+
+
+if __name__ == "__main__":
+    main()
