@@ -10,8 +10,8 @@ never report a building of a neighbouring area inside its cap.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import mujoco
 import numpy as np
@@ -24,9 +24,10 @@ from mjsim.fleet import ALTITUDE, UavSpec
 
 #: Physics time step, s (100 Hz).
 TIMESTEP = 0.01
-#: The level sensor head sits this far above the UAV's centre of mass, above
-#: the rotor plane even at 60 degrees of tilt, so its rays never meet the UAV.
-HEAD_OFFSET = 0.6
+#: The level sensor head sits this far above the UAV's centre of mass: outside
+#: the collision hull and above the rotor discs at any tilt, so its rays never
+#: meet the UAV itself.
+HEAD_OFFSET = 1.0
 #: Centre-to-rotor distance as a multiple of the rotor radius (discs never overlap).
 ARM_RATIO = 1.6
 
@@ -91,12 +92,18 @@ def _quadrotor(spec: UavSpec, name: str) -> tuple[mjcf.RootElement, Airframe]:
         (x0, y0), (x1, y1) = frame.rotor_xy[k], frame.rotor_xy[k + 2]
         quad.find("geom", C.ARM_GEOM.format(k=k)).fromto = [x0, y0, 0, x1, y1, 0]
     quad.find("geom", C.DRAG_GEOM).size = [frame.drag_radius]
-    quad.find("geom", C.HULL_GEOM).size = [frame.arm + frame.rotor_radius]
+    hull = frame.arm + frame.rotor_radius
+    if hull >= HEAD_OFFSET:
+        raise ValueError(f"disc_area {spec.disc_area} m^2 gives a {hull:.2f} m airframe radius; "
+                         f"the rangefinder head at {HEAD_OFFSET} m would sit inside it")
+    quad.find("geom", C.HULL_GEOM).size = [hull]
     quad.find("actuator", C.THRUST_ACTUATOR).ctrlrange = [0.0, C.N_ROTORS * frame.max_rotor_thrust]
     return quad, frame
 
 
-def build_fleet_mjcf(specs: Sequence[UavSpec], cities: Sequence[City]) -> tuple[mjcf.RootElement, list[Airframe], np.ndarray]:
+def build_fleet_mjcf(
+    specs: Sequence[UavSpec], cities: Sequence[City]
+) -> tuple[mjcf.RootElement, list[Airframe], np.ndarray]:
     """The fleet's MJCF: areas, buildings, UAVs with free joints, sensor heads."""
     if len(specs) != len(cities):
         raise ValueError(f"got {len(specs)} UAV specs but {len(cities)} cities")

@@ -1,0 +1,73 @@
+import numpy as np
+import pytest
+
+from mjsim import power
+from mjsim.energy import induced_velocity
+
+
+@pytest.mark.parametrize(
+    "area, expected",
+    [(0.53, [168.0, 143.3, 126.0, 181.5]), (1.10, [168.0, 144.6, 136.4, 265.3])],
+)
+def test_eq7_reference_values(area, expected):
+    p = power.propulsion_power(np.array([0.0, 5.0, 10.0, 20.0]), area)
+    np.testing.assert_allclose(p, expected, atol=0.06)
+
+
+def test_eq7_hand_computed_terms():
+    # V = 10, A = 0.53 by hand: blade 79 (1 + 300/14400) = 80.6458;
+    # induced: r = 100 / (2 * 4.05^2) = 3.04832, sqrt(1 + r^2) = 3.20815,
+    # 89 sqrt(3.20815 - 3.04832) = 89 * 0.399787 = 35.5810;
+    # parasite 0.5 * 0.6 * 1.225 * 0.05 * 0.53 * 1000 = 9.73875.
+    r = 100 / (2 * 4.05**2)
+    hand = 79 * (1 + 300 / 14400) + 89 * np.sqrt(np.sqrt(1 + r * r) - r) + 0.5 * 0.6 * 1.225 * 0.05 * 0.53 * 1000
+    assert power.propulsion_power(10.0, 0.53) == pytest.approx(hand, rel=1e-12)
+    assert hand == pytest.approx(80.6458 + 35.5810 + 9.73875, abs=2e-3)
+
+
+def test_eq7_broadcasts_over_speeds_and_areas():
+    v = np.linspace(0, 20, 5)[:, None]
+    a = np.array([0.53, 0.8, 1.1])[None, :]
+    p = power.propulsion_power(v, a)
+    assert p.shape == (5, 3)
+    for i in range(5):
+        for j in range(3):
+            assert p[i, j] == pytest.approx(power.propulsion_power(float(v[i, 0]), float(a[0, j])))
+
+
+def test_physical_constants_reproduce_the_paper_at_its_airframe():
+    p = power.PowerParams.physical(0.5, 20.0)
+    # (1 + 0.1) 20^1.5 / sqrt(2 * 1.225 * 0.5) = 98.387 / 1.10680 = 88.893
+    assert float(p.induced_power) == pytest.approx(88.893, abs=1e-3)
+    assert float(p.induced_velocity) == pytest.approx(np.sqrt(20 / 1.225), rel=1e-12)
+    # 0.012 / 8 * 1.225 * 0.05 * 0.5 * 120^3 = 79.38
+    assert float(p.profile_power) == pytest.approx(79.38, rel=1e-12)
+
+
+def test_physical_hover_power_grows_with_disc_area_profile_and_falls_with_induced():
+    small, large = power.PowerParams.physical(np.array([0.53, 1.1]), 20.0).profile_power
+    assert large / small == pytest.approx(1.1 / 0.53)
+    ind = power.PowerParams.physical(np.array([0.53, 1.1]), 20.0).induced_power
+    assert ind[0] / ind[1] == pytest.approx(np.sqrt(1.1 / 0.53))
+
+
+def test_power_rejects_bad_input():
+    with pytest.raises(ValueError, match="speed"):
+        power.propulsion_power(-1.0, 0.5)
+    with pytest.raises(ValueError, match="disc_area"):
+        power.propulsion_power(1.0, -0.5)
+    with pytest.raises(ValueError):
+        power.propulsion_power(1.0)
+
+
+def test_induced_velocity_solves_momentum_theory():
+    c = 20.0 / (2 * 1.225 * 0.5)
+    assert induced_velocity(c, 0.0, 0.0) == pytest.approx(np.sqrt(c), rel=1e-9)  # hover: v0
+    for edge2, axial in [(25.0, 0.0), (400.0, 2.0), (4.0, 0.5), (100.0, -1.0)]:
+        v = induced_velocity(c, edge2, axial)
+        assert v > 0
+        assert v * np.sqrt(edge2 + (axial + v) ** 2) == pytest.approx(c, rel=1e-8)
+    # Edgewise flight: v_i matches the closed form behind eq. (7).
+    v0, speed = np.sqrt(c), 10.0
+    closed = v0 * np.sqrt(np.sqrt(1 + speed**4 / (4 * v0**4)) - speed**2 / (2 * v0**2))
+    assert induced_velocity(c, speed**2, 0.0) == pytest.approx(closed, rel=1e-8)
