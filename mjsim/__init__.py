@@ -12,3 +12,7 @@ import os as _os
 if not _os.environ.get("DISPLAY") and not _os.environ.get("WAYLAND_DISPLAY"):
     _os.environ.setdefault("MUJOCO_GL", "egl")
     _os.environ.setdefault("PYOPENGL_PLATFORM", _os.environ["MUJOCO_GL"])
+
+import gymnasium as _gym  # noqa: E402
+
+_gym.register(id="skyfed/UavMec-v0", entry_point="mjsim.env:UavMecEnv")
