@@ -5,21 +5,28 @@ VENV := .venv
 BIN := $(VENV)/bin
 OUT ?= out
 
-.PHONY: demo test bench validate lint clean
+.PHONY: demo fly test bench validate lint clean
 
 $(BIN)/.installed: pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev]"
 	touch $@
 
+# The main job: random and manual policies on the 20-UAV paper fleet, both backends.
+EPISODES ?= 3
 demo: $(BIN)/.installed
-	$(BIN)/python scripts/demo.py --out $(OUT)/demo
+	$(BIN)/python scripts/evaluate.py --policy random manual --backend kinematic --episodes $(EPISODES) --out $(OUT)/eval/kinematic
+	$(BIN)/python scripts/evaluate.py --policy random manual --backend mujoco --episodes $(EPISODES) --out $(OUT)/eval/mujoco
+
+fly: $(BIN)/.installed
+	$(BIN)/python scripts/fly.py --out $(OUT)/fly
 
 test: $(BIN)/.installed
 	$(BIN)/python -m pytest
 
 bench: $(BIN)/.installed
 	$(BIN)/python scripts/bench.py physics --json
+	$(BIN)/python scripts/bench.py env --json
 
 validate: $(BIN)/.installed
 	$(BIN)/python scripts/validate_power.py --out $(OUT)/power

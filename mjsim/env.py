@@ -12,7 +12,8 @@ at every reset from the reset seed.
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -23,8 +24,7 @@ from mjsim import actions as act
 from mjsim.city import City
 from mjsim.fleet import UavSpec, paper_fleet
 from mjsim.mec import KB, MecModel, uplink_rate
-from mjsim.observation import (ENERGY_SCALE, PROCESSED_SCALE_KB, BlockTracker, ObservationLayout,
-                               nearest_ues)
+from mjsim.observation import ENERGY_SCALE, PROCESSED_SCALE_KB, BlockTracker, ObservationLayout, nearest_ues
 from mjsim.sim import BACKENDS, SLOT, FleetSim
 
 REWARD_TERMS = ("coverage", "efficiency", "waiting", "penalty")

@@ -8,8 +8,8 @@ fluid drag. ``backend="kinematic"`` is the paper's point mass, exactly eqs.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import mujoco
 import numpy as np

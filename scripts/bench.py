@@ -110,6 +110,46 @@ def physics(quick: bool = False, json_out: bool = False, n_uavs: int = 20, seed:
     return result
 
 
+def env(quick: bool = False, json_out: bool = False, n_uavs: int = 20, seed: int = 0) -> dict:
+    """Full FleetEnv step (physics + MEC + observation) vs the physics alone.
+
+    Args:
+        quick: fewer slots (a smoke run).
+        json_out: print only the JSON result.
+        n_uavs: fleet size (paper fleet, random paper cities).
+        seed: seed of the cities, the UEs and the random actions.
+    """
+    from mjsim.env import FleetEnv
+
+    slots = 30 if quick else 150
+    repeats = 2 if quick else 3
+    result = {"benchmark": "env", "n_uavs": n_uavs, "slots": slots}
+    for backend in ("mujoco", "kinematic"):
+        specs, cities = _paper_world(n_uavs, seed)
+        fleet_env = FleetEnv(specs, backend=backend, seed=seed, cities=cities, horizon=slots)
+        physics_only = FleetSim(specs, cities, backend=backend)
+        actions = np.random.default_rng(seed).integers(0, 17, size=(slots, n_uavs))
+        t_env, t_phys = [], []
+        for r in range(repeats + 1):  # the first round warms up
+            fleet_env.reset(seed=seed)
+            t0 = time.perf_counter()
+            for a in actions:
+                fleet_env.step(a)
+            te = time.perf_counter() - t0
+            physics_only.reset(seed)
+            tp = _time_slots(physics_only, actions)
+            if r:
+                t_env.append(te)
+                t_phys.append(tp)
+        te, tp = min(t_env), min(t_phys)
+        key = "" if backend == "mujoco" else "kinematic_"
+        result[f"{key}uav_slots_per_s"] = n_uavs * slots / te
+        result[f"{key}mec_overhead"] = (te - tp) / tp
+        result[f"{key}mec_ms_per_slot"] = 1e3 * (te - tp) / slots
+    _report(result, json_out)
+    return result
+
+
 def _report(result: dict, json_out: bool) -> None:
     if json_out:
         print(json.dumps(result))
@@ -118,7 +158,7 @@ def _report(result: dict, json_out: bool) -> None:
             print(f"{k:>32}: {v:.4g}" if isinstance(v, float) else f"{k:>32}: {v}")
 
 
-BENCHMARKS = {"physics": physics}
+BENCHMARKS = {"physics": physics, "env": env}
 
 
 def main(argv: list[str] | None = None) -> None:
