@@ -27,6 +27,7 @@ test: $(BIN)/.installed
 bench: $(BIN)/.installed
 	$(BIN)/python scripts/bench.py physics --json
 	$(BIN)/python scripts/bench.py env --json
+	$(BIN)/python scripts/bench.py render --json
 
 validate: $(BIN)/.installed
 	$(BIN)/python scripts/validate_power.py --out $(OUT)/power

@@ -11,6 +11,9 @@ import os
 # One core: the targets are per core, and small arrays gain nothing from threads.
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
+# mujoco is imported below before mjsim, and picks its GL backend at import.
+if not os.environ.get("DISPLAY"):
+    os.environ.setdefault("MUJOCO_GL", "egl")
 
 import json  # noqa: E402
 import sys  # noqa: E402
@@ -150,6 +153,51 @@ def env(quick: bool = False, json_out: bool = False, n_uavs: int = 20, seed: int
     return result
 
 
+def render(quick: bool = False, json_out: bool = False, seed: int = 0) -> dict:
+    """Off-screen frames of one area at 640 x 480: chase camera, 100 UEs, rays, circles, HUD.
+
+    Args:
+        quick: fewer frames (a smoke run).
+        json_out: print only the JSON result.
+        seed: seed of the city and the UEs.
+    """
+    from mjsim.env import FleetEnv
+    from mjsim.render import FleetRenderer, RenderFrame
+
+    frames = 15 if quick else 60
+    specs, cities = _paper_world(1, seed)
+    env = FleetEnv(specs, backend="kinematic", seed=seed, cities=cities)
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    states = []
+    for _ in range(frames):
+        env.step(rng.integers(0, 17, size=1))
+        states.append(RenderFrame.from_sim(env.state, env.mec, hud={"slot": len(states), "eta": 1.0}))
+    renderer = FleetRenderer(specs, cities, 640, 480)
+    for f in states[:3]:
+        renderer.render(0, f)  # warm-up: context, shaders
+    # Baseline in the same run: the same camera and poses, nothing drawn on top.
+    bare = [RenderFrame(uav_xy=f.uav_xy, altitude=f.altitude, uav_vel=f.uav_vel) for f in states]
+    best, best_bare = np.inf, np.inf
+    for _ in range(2 if quick else 3):
+        for batch, store in ((states, "full"), (bare, "bare")):
+            t0 = time.perf_counter()
+            for f in batch:
+                renderer.render(0, f)
+            dt = time.perf_counter() - t0
+            if store == "full":
+                best = min(best, dt)
+            else:
+                best_bare = min(best_bare, dt)
+    renderer.close()
+    result = {"benchmark": "render", "width": 640, "height": 480, "frames": frames,
+              "frames_per_s": frames / best, "ms_per_frame": 1e3 * best / frames,
+              "bare_frames_per_s": frames / best_bare, "decoration_cost_ratio": best / best_bare,
+              "mujoco_gl": os.environ.get("MUJOCO_GL", "")}
+    _report(result, json_out)
+    return result
+
+
 def _report(result: dict, json_out: bool) -> None:
     if json_out:
         print(json.dumps(result))
@@ -158,7 +206,7 @@ def _report(result: dict, json_out: bool) -> None:
             print(f"{k:>32}: {v:.4g}" if isinstance(v, float) else f"{k:>32}: {v}")
 
 
-BENCHMARKS = {"physics": physics, "env": env}
+BENCHMARKS = {"physics": physics, "env": env, "render": render}
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -19,38 +19,19 @@ import numpy as np
 import tyro
 from tqdm import tqdm
 
-from learning.baselines import ManualPolicy, RandomPolicy
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
-from mjsim.sim import RAY_DIRECTIONS
+from policies import check_policy, make_policy
 
 METRICS = ("eta", "waiting_time", "coverage")
 UNITS = {"eta": "KB/J", "waiting_time": "s", "coverage": ""}
 PAPER_TABLE_III = {"random": (1.92, 59.5, 0.50), "manual": (2.51, 40.4, 0.89)}
 
 
-def make_random(env: FleetEnv, seed: int):
-    return RandomPolicy(env.num_envs, seed=seed)
-
-
-def make_manual(env: FleetEnv, seed: int):
-    return ManualPolicy(env.layout.slices, env.action_table, RAY_DIRECTIONS, env.size,
-                        env.sim.max_speed, env.sim.max_accel, env.sim.observe)
-
-
-POLICIES = {"random": make_random, "manual": make_manual}
-
-
-def make_policy(name: str, env: FleetEnv, seed: int):
-    if name not in POLICIES:
-        raise SystemExit(f"unknown policy {name!r}; valid: {', '.join(POLICIES)}")
-    return POLICIES[name](env, seed)
-
-
 @dataclass
 class Args:
     policy: list[str] = field(default_factory=lambda: ["random", "manual"])
-    """Policies to evaluate (random, manual)."""
+    """Policies to evaluate (see scripts/policies.py: random, manual)."""
     backend: str = "kinematic"
     """Physics backend: mujoco or kinematic."""
     episodes: int = 5
@@ -110,8 +91,7 @@ def plot(path: Path, summary: dict, backend: str) -> None:
 
 def main(args: Args) -> dict:
     for name in args.policy:
-        if name not in POLICIES:
-            raise SystemExit(f"unknown policy {name!r}; valid: {', '.join(POLICIES)}")
+        check_policy(name)
     if args.episodes < 1:
         raise SystemExit("--episodes must be >= 1")
     args.out.mkdir(parents=True, exist_ok=True)

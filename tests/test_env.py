@@ -135,3 +135,20 @@ def test_manual_policy_flies_its_route_past_a_wall():
     assert violations == 0
     assert len(blocks) >= 8  # it went around the wall and on along the route
     assert pol.index[0] >= 5
+
+
+@pytest.mark.slow
+def test_manual_beats_random_on_the_paper_fleet():
+    """Table III's ordering on the kinematic backend (one episode, 20 UAVs)."""
+    import policies
+
+    res = {}
+    for name in ("random", "manual"):
+        env = FleetEnv(backend="kinematic", seed=0)
+        pol = policies.make_policy(name, env, 0)
+        obs, _ = env.reset(seed=0)
+        for _ in range(env.horizon):
+            obs, *_ = env.step(pol.act(obs))
+        res[name] = env.metrics()
+    assert res["manual"]["eta"] > res["random"]["eta"]
+    assert res["manual"]["coverage"] > res["random"]["coverage"]
