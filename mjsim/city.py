@@ -110,6 +110,17 @@ class City:
         return np.any((p < 0) | (p > self.size), axis=-1)
 
 
+def pad_boxes(cities) -> tuple[np.ndarray, np.ndarray]:
+    """Stack the boxes of several cities: ``(U, Nmax, 4)`` and a validity mask ``(U, Nmax)``."""
+    nmax = max(1, max(c.n_boxes for c in cities))
+    boxes = np.zeros((len(cities), nmax, 4))
+    valid = np.zeros((len(cities), nmax), dtype=bool)
+    for j, c in enumerate(cities):
+        boxes[j, : c.n_boxes] = c.boxes
+        valid[j, : c.n_boxes] = True
+    return boxes, valid
+
+
 def ray_box_distances(
     origins: np.ndarray, directions: np.ndarray, boxes: np.ndarray, valid: np.ndarray | None = None
 ) -> np.ndarray:

@@ -2,6 +2,8 @@
 
 from pathlib import Path
 
+import numpy as np
+
 ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
 QUADROTOR_XML = ASSETS_DIR / "quadrotor.xml"
 
@@ -9,6 +11,10 @@ QUADROTOR_XML = ASSETS_DIR / "quadrotor.xml"
 N_ROTORS = 4
 #: Number of horizontal rangefinders, 45 degrees apart, counter-clockwise from +x.
 N_RANGEFINDERS = 8
+#: (8, 2) unit vectors: rangefinder k looks along k * 45 degrees counter-clockwise from +x.
+RAY_DIRECTIONS = np.stack([np.cos(2 * np.pi * np.arange(N_RANGEFINDERS) / N_RANGEFINDERS),
+                           np.sin(2 * np.pi * np.arange(N_RANGEFINDERS) / N_RANGEFINDERS)], axis=1)
+RAY_DIRECTIONS.setflags(write=False)
 
 # Element names inside one quadrotor (PyMJCF prefixes them with the UAV's name).
 CORE_BODY = "core"

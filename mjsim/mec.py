@@ -42,7 +42,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .city import City
+from .city import City, pad_boxes
 from .fleet import ALTITUDE, UavSpec
 
 KB = 1000.0
@@ -212,12 +212,7 @@ class MecModel:
         self._cpu_hz = np.array([s.cpu_hz for s in specs], dtype=float)
         self._parallel = np.array([int(s.parallel_tasks) for s in specs])
         self._size = np.array([c.size for c in cities])
-        nmax = max(c.n_boxes for c in cities)
-        self.boxes = np.zeros((self.n_uavs, nmax, 4))
-        self.box_valid = np.zeros((self.n_uavs, nmax), dtype=bool)
-        for u, c in enumerate(cities):
-            self.boxes[u, : c.n_boxes] = c.boxes
-            self.box_valid[u, : c.n_boxes] = True
+        self.boxes, self.box_valid = pad_boxes(cities)
         # Padding gets a negative half-size, so it never contains a point.
         self._box_c = self.boxes[..., :2]
         self._box_half = np.where(self.box_valid[..., None], self.boxes[..., 2:] / 2, -1.0)

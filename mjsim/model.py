@@ -162,8 +162,8 @@ def build_fleet_mjcf(
         head = root.worldbody.add("body", name=C.head_name(j), mocap=True,
                                   pos=[ox + sx, oy + sy, ALTITUDE + HEAD_OFFSET])
         for k in range(C.N_RANGEFINDERS):
-            th = 2 * math.pi * k / C.N_RANGEFINDERS
-            site = head.add("site", name=C.ray_name(j, k), zaxis=[math.cos(th), math.sin(th), 0], group=5)
+            dx, dy = C.RAY_DIRECTIONS[k]
+            site = head.add("site", name=C.ray_name(j, k), zaxis=[dx, dy, 0], group=5)
             root.sensor.add("rangefinder", name=C.ray_name(j, k), site=site)
     return root, frames, origins
 

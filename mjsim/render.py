@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from mjsim.city import City
-from mjsim.constants import N_RANGEFINDERS
+from mjsim.constants import N_RANGEFINDERS, RAY_DIRECTIONS
 from mjsim.fleet import ALTITUDE, UavSpec
 from mjsim.model import HEAD_OFFSET, compile_fleet
 
@@ -34,8 +34,6 @@ MAX_GEOM = 2000
 #: Line segments per drawn circle.
 CIRCLE_SEGMENTS = 64
 
-_RAY_ANGLES = 2 * np.pi * np.arange(N_RANGEFINDERS) / N_RANGEFINDERS
-_RAY_DIRS = np.stack([np.cos(_RAY_ANGLES), np.sin(_RAY_ANGLES)], axis=1)
 _CIRCLE = np.stack([np.cos(np.linspace(0, 2 * np.pi, CIRCLE_SEGMENTS + 1)),
                     np.sin(np.linspace(0, 2 * np.pi, CIRCLE_SEGMENTS + 1))], axis=1)
 _EYE = np.eye(3).ravel()
@@ -325,7 +323,7 @@ class FleetRenderer:
                 self._line(np.array([a[0], a[1], z]), np.array([b[0], b[1], z]), width, rgba)
         if ranges is not None:
             for k in range(N_RANGEFINDERS):
-                end = uav_pos[:2] + ranges[j, k] * _RAY_DIRS[k]
+                end = uav_pos[:2] + ranges[j, k] * RAY_DIRECTIONS[k]
                 hit = ranges[j, k] < self.observe[j] - 1e-6
                 self._line(uav_pos, np.array([end[0], end[1], z]), width, _RGBA_RAY_HIT if hit else _RGBA_RAY_FREE)
         if spec.uav_marker > 0:

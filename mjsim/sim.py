@@ -16,8 +16,8 @@ import numpy as np
 
 from mjsim import actions as act
 from mjsim import power
-from mjsim.city import City, ray_box_distances
-from mjsim.constants import N_RANGEFINDERS, N_ROTORS
+from mjsim.city import City, pad_boxes, ray_box_distances
+from mjsim.constants import N_ROTORS, RAY_DIRECTIONS
 from mjsim.control import ControlGains, FleetController, control_tick
 from mjsim.energy import slot_power
 from mjsim.fleet import ALTITUDE, UavSpec
@@ -32,9 +32,6 @@ LOST_ALTITUDE = 10.0
 POWER_TERMS = ("induced", "profile", "parasite", "inertial")
 """Measured flight power terms of the MuJoCo backend (see :mod:`mjsim.energy`)."""
 
-_RAY_ANGLES = 2 * np.pi * np.arange(N_RANGEFINDERS) / N_RANGEFINDERS
-RAY_DIRECTIONS = np.stack([np.cos(_RAY_ANGLES), np.sin(_RAY_ANGLES)], axis=1)
-"""(8, 2): rangefinder k looks along k * 45 degrees counter-clockwise from +x."""
 
 
 @dataclass
@@ -97,12 +94,7 @@ class FleetSim:
         self.disc_area = np.array([s.disc_area for s in specs])
         self.weight = np.array([s.weight for s in specs])
         self.start = np.array([c.start for c in cities])
-        nmax = max(1, max(c.n_boxes for c in cities))
-        self.boxes = np.zeros((self.n, nmax, 4))
-        self.box_valid = np.zeros((self.n, nmax), bool)
-        for j, c in enumerate(cities):
-            self.boxes[j, : c.n_boxes] = c.boxes
-            self.box_valid[j, : c.n_boxes] = True
+        self.boxes, self.box_valid = pad_boxes(cities)
         if power_model == "paper":
             self.power_params = power.PowerParams.paper(self.disc_area)
         else:

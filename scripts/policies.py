@@ -7,8 +7,8 @@ environment's spaces, layout and fleet parameters tell them.
 from __future__ import annotations
 
 from learning.baselines import ManualPolicy, RandomPolicy
+from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
-from mjsim.sim import RAY_DIRECTIONS
 
 
 def make_random(env: FleetEnv, seed: int):

@@ -21,10 +21,10 @@ import numpy as np
 import tyro
 from tqdm import tqdm
 
+from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
 from mjsim.fleet import ALTITUDE, paper_fleet
 from mjsim.render import CAMERAS, FleetRenderer, RenderFrame, backlog_rgba, render_video
-from mjsim.sim import RAY_DIRECTIONS
 from policies import check_policy, make_policy
 
 

@@ -6,10 +6,10 @@ from gymnasium.utils.env_checker import check_env
 import mjsim  # noqa: F401  (registers skyfed/UavMec-v0)
 from learning.baselines import ManualPolicy, RandomPolicy, lawnmower_route
 from mjsim.city import City
+from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import REWARD_TERMS, FleetEnv
 from mjsim.fleet import paper_fleet
 from mjsim.observation import ObservationLayout
-from mjsim.sim import RAY_DIRECTIONS
 
 
 @pytest.mark.parametrize("backend", ["kinematic", "mujoco"])
