@@ -264,6 +264,7 @@ class FleetSim:
         ramp_accel = (target - v0) / self.ramp_time
         touched = np.zeros(self.n, bool)
         scratch = self._scratch
+        bad_qacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
         for i in range(self.n_ticks):
             mujoco.mj_step1(m, d)  # fresh kinematics, contacts and fluid forces
             # A UAV that touched a building is restored at once (the slot's
@@ -279,6 +280,11 @@ class FleetSim:
             mujoco.mj_step2(m, d)
             if self.decimation > 1:
                 mujoco.mj_step(m, d, nstep=self.decimation - 1)
+        if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number != bad_qacc:
+            # MuJoCo resets the whole simulation when it diverges; carrying on
+            # would silently teleport every UAV.
+            raise RuntimeError(f"the MuJoCo simulation diverged during slot {self._slot + 1}; "
+                               "the fleet state is lost (call reset())")
         self._slot += 1
         slot_power(self._rec_thrust, self._rec_vel, self._rec_axis, self._rec_drag, self._rotor_area,
                    self._rotor_profile, power.AIR_DENSITY, power.INDUCED_CORRECTION, power.TIP_SPEED,

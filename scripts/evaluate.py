@@ -96,9 +96,12 @@ def main(args: Args) -> dict:
         raise SystemExit("--episodes must be >= 1")
     args.out.mkdir(parents=True, exist_ok=True)
     total = len(args.policy) * args.episodes * 150
+    summary = {}
     with tqdm(total=total, desc=f"evaluate ({args.backend})", unit="slot") as bar:
-        summary = {name: run_policy(name, args, bar) for name in args.policy}
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+        for name in args.policy:
+            summary[name] = run_policy(name, args, bar)
+            # Written after every policy, so a crash keeps what was measured.
+            (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     with open(args.out / "table.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["policy"] + [f"{m}_{s}" for m in METRICS for s in ("mean", "std")])
