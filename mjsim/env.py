@@ -49,7 +49,7 @@ class FleetEnv(VectorEnv):
         efficiency_weight: float = 3.7,
         waiting_weight: float = 0.001,
         penalty_weight: float = 1.2,
-        power_model: str = "paper",
+        power_model: str | None = None,
     ):
         """
         Args:
@@ -62,9 +62,10 @@ class FleetEnv(VectorEnv):
             n_near: nearest observed UEs in the observation.
             coverage_weight: phi_1, on the change of observed coverage.
             efficiency_weight: phi_2, on the slot's energy efficiency (KB/J).
-            waiting_weight: phi_3, on the slot's increase of the UEs' total waiting time (s).
+            waiting_weight: phi_3, on the waiting added this slot by UEs full and unserved (s).
             penalty_weight: phi_4, on a constraint violation.
-            power_model: the kinematic backend's eq. (7) constants, "paper" or "physical".
+            power_model: the kinematic backend's eq. (7) constants, "paper" (default) or
+                "physical"; the MuJoCo backend measures its power (physical airframes).
         """
         if backend not in BACKENDS:
             raise ValueError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
@@ -130,8 +131,8 @@ class FleetEnv(VectorEnv):
         terms = {
             "coverage": self.weights["coverage"] * mec["delta_observed_coverage"],
             "efficiency": self.weights["efficiency"] * mec["delta_eta"],
-            # Sum over the area's UEs of the increase of their waiting time.
-            "waiting": -self.weights["waiting"] * self.mec.n_ues * mec["delta_waiting"],
+            # Waiting added this slot by UEs sitting full and unserved (urgent ones).
+            "waiting": -self.weights["waiting"] * mec["full_waiting"],
             "penalty": -self.weights["penalty"] * state.violated.astype(float),
         }
         reward = sum(terms.values())
@@ -149,7 +150,7 @@ class FleetEnv(VectorEnv):
         return self._observe(), reward.astype(np.float64), terminated, truncated, info
 
     # -------------------------------------------------------------- internals
-    def _observe(self) -> np.ndarray:
+    def _raw_observation(self) -> np.ndarray:
         s, mec, lay = self._state, self.mec, self.layout
         L = self.size
         feats, count = nearest_ues(mec.ue_xy, mec.backlog_bytes, mec.rate, mec.observed, s.position,
@@ -165,8 +166,13 @@ class FleetEnv(VectorEnv):
         obs[:, lay["dwell"]] = self.blocks.dwell / self.horizon
         obs[:, lay["covered"]] = self.blocks.covered
         obs[:, lay["processed"]] = self.blocks.processed_kb / PROCESSED_SCALE_KB
-        lo, hi = self.single_observation_space.low, self.single_observation_space.high
-        return np.clip(obs, lo, hi)
+        return obs
+
+    def _observe(self) -> np.ndarray:
+        # The bounds leave room for the controller's small overshoot of V_max;
+        # clipping only guards the Box contract.
+        space = self.single_observation_space
+        return np.clip(self._raw_observation(), space.low, space.high)
 
     def metrics(self) -> dict:
         """Eqs. (13)-(16) of the episode so far (see :meth:`MecModel.metrics`)."""
@@ -198,9 +204,10 @@ class UavMecEnv(gym.Env):
                 or not 0 <= uav_index < len(fleet):
             raise ValueError(f"uav_index must be an integer in [0, {len(fleet)}), got {uav_index!r}")
         self.uav_index = int(uav_index)
-        city_rng = np.random.default_rng([seed, self.uav_index])
-        self.fleet_env = FleetEnv([fleet[self.uav_index]], backend=backend, seed=seed,
-                                  cities=[City.random(city_rng)], **kwargs)
+        # The same city UAV j flies in FleetEnv(fleet, seed=seed).
+        city_rng = np.random.default_rng(seed)
+        city = [City.random(city_rng) for _ in range(self.uav_index + 1)][-1]
+        self.fleet_env = FleetEnv([fleet[self.uav_index]], backend=backend, seed=seed, cities=[city], **kwargs)
         self.layout = self.fleet_env.layout
         self.observation_space = self.fleet_env.single_observation_space
         self.action_space = self.fleet_env.single_action_space
@@ -211,7 +218,6 @@ class UavMecEnv(gym.Env):
         return obs[0], {}
 
     def step(self, action):
-        if not self.action_space.contains(action) and not (np.ndim(action) == 0 and 0 <= int(action) < 17):
-            raise ValueError(f"action must be an integer in [0, {act.N_ACTIONS}), got {action!r}")
-        obs, r, term, trunc, info = self.fleet_env.step(np.array([int(action)]))
+        a = act.check_actions(np.reshape(action, (1,)), 1)
+        obs, r, term, trunc, info = self.fleet_env.step(a)
         return obs[0], float(r[0]), bool(term[0]), bool(trunc[0]), {k: v[0] for k, v in info.items()}

@@ -303,10 +303,11 @@ class MecModel:
         self._task_time = np.zeros(u)  # sum of T_task over completed tasks
         self._task_parts = np.zeros((u, 4))  # sums of T_w, T_r, T_q, T_c
         self._n_tasks = np.zeros(u, dtype=np.int64)
-        self._prev_obs_cov = np.zeros(u)
         if uav_xy is None:
             uav_xy = np.array([c.start for c in self.cities], dtype=float)
         self._link(self._check_xy(uav_xy))
+        # The first slot's change of observed coverage is against the start.
+        self._prev_obs_cov = self._observed_coverage()
 
     def set_ue_state(
         self,
@@ -341,6 +342,12 @@ class MecModel:
                 raise ValueError(f"t_full must have shape {shape}, got {tf.shape}")
             self._t_full = np.where(self._backlog >= self.backlog_cap, tf, np.nan)
         self._link(self._uav_xy)
+        self._prev_obs_cov = self._observed_coverage()
+
+    def _observed_coverage(self) -> np.ndarray:
+        """Covered / observed UEs per UAV (0 when none is observed): the paper's c_t^j."""
+        n_obs = self._observed.sum(axis=1)
+        return np.where(n_obs > 0, self._in_cov.sum(axis=1) / np.maximum(n_obs, 1), 0.0)
 
     def _require_reset(self) -> None:
         if self._rng is None:
@@ -356,6 +363,8 @@ class MecModel:
         reward c_t^j) and its delta_observed_coverage, delta_eta (eq. 19, KB/J,
         0 where no energy was spent), task_time (sum of T_task completed this
         slot), waiting_time and delta_waiting (the UAV's running W_T, eq. 14),
+        full_waiting (s of waiting added this slot by UEs sitting at the cap
+        unserved: the growth of their T_w),
         completed (per-task arrays), events (event-loop iterations), t.
         """
         self._require_reset()
@@ -428,7 +437,9 @@ class MecModel:
         self._covered_ever |= cov
         n_cov = cov.sum(axis=1)
         n_obs = self._observed.sum(axis=1)
-        obs_cov = np.where(n_obs > 0, n_cov / np.maximum(n_obs, 1), 0.0)
+        obs_cov = self._observed_coverage()
+        # UEs still at the cap after this slot's uploads: each waited the whole slot.
+        full_waiting = self.dt * np.count_nonzero(~np.isnan(self._t_full), axis=1)
         w_now = self._waiting_per_uav()
         info = {
             "t": self.t,
@@ -446,6 +457,7 @@ class MecModel:
             "task_time": task_time,
             "waiting_time": w_now,
             "delta_waiting": w_now - w_prev,
+            "full_waiting": full_waiting,
             "completed": done,
             "events": events,
         }

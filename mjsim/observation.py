@@ -29,6 +29,8 @@ ENERGY_SCALE = 150 * 300.0
 PROCESSED_SCALE_KB = 10_000.0
 """KB: scale of the per-block processed-task counter."""
 UE_FEATURES = ("x", "y", "backlog", "rate")
+VELOCITY_BOUND = 1.25
+"""|V| / V_max bound of the observation Box."""
 
 
 @dataclass(frozen=True)
@@ -38,6 +40,12 @@ class ObservationLayout:
     n_near: int = 10
     """How many nearest observed UEs enter ``ue_info``."""
     blocks: int = BLOCKS
+
+    def __post_init__(self) -> None:
+        for name in ("n_near", "blocks"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
 
     @property
     def parts(self) -> tuple[tuple[str, int], ...]:
@@ -71,7 +79,8 @@ class ObservationLayout:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-element (low, high) of the normalised observation."""
         low, high = np.zeros(self.size, np.float32), np.ones(self.size, np.float32)
-        low[self["velocity"]] = -1.0
+        # V_max bounds the speed; the MuJoCo controller may overshoot it a little.
+        low[self["velocity"]], high[self["velocity"]] = -VELOCITY_BOUND, VELOCITY_BOUND
         high[self["energy"]] = 10.0  # an episode can outspend the scale
         high[self["processed"]] = 10.0
         return low, high

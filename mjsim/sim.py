@@ -57,7 +57,7 @@ class FleetSim:
         specs: Sequence[UavSpec],
         cities: Sequence[City],
         backend: str = "mujoco",
-        power_model: str = "paper",
+        power_model: str | None = None,
         control_decimation: int = 2,
         ramp_time: float = 0.6,
         reference_lag: float = 0.15,
@@ -65,6 +65,10 @@ class FleetSim:
     ):
         if backend not in BACKENDS:
             raise ValueError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+        if backend == "mujoco" and power_model not in (None, "physical"):
+            raise ValueError("the MuJoCo backend measures its power from the simulated airframes "
+                             f"(the 'physical' model); power_model={power_model!r} applies to the kinematic backend")
+        power_model = power_model or ("physical" if backend == "mujoco" else "paper")
         if power_model not in POWER_MODELS:
             raise ValueError(f"unknown power_model {power_model!r}; valid: {', '.join(POWER_MODELS)}")
         specs = list(specs)
@@ -83,6 +87,9 @@ class FleetSim:
             raise ValueError(f"control_decimation must divide the {int(steps)} physics steps of a slot")
         if not 0 < ramp_time <= SLOT:
             raise ValueError(f"ramp_time must lie in (0, {SLOT}], got {ramp_time!r}")
+        sizes = sorted({c.size for c in cities})
+        if len(sizes) != 1:
+            raise ValueError(f"all areas must have the same size, got {sizes}")
         self.specs, self.cities, self.backend = specs, cities, backend
         self.n = len(specs)
         self.size = cities[0].size

@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
+from mjsim.sim import BACKENDS
 from policies import check_policy, make_policy
 
 METRICS = ("eta", "waiting_time", "coverage")
@@ -42,10 +43,15 @@ class Args:
     """Output folder."""
     n_uavs: int = 20
     """UAVs j = 1..n of the paper fleet."""
+    power_model: str | None = None
+    """Kinematic backend's eq. (7) constants: paper (default) or physical (as MuJoCo measures)."""
+    horizon: int = 150
+    """Slots per episode (T)."""
 
 
 def run_policy(name: str, args: Args, bar) -> dict:
-    env = FleetEnv(paper_fleet(args.n_uavs), backend=args.backend, seed=args.seed)
+    env = FleetEnv(paper_fleet(args.n_uavs), backend=args.backend, seed=args.seed, power_model=args.power_model,
+                   horizon=args.horizon)
     policy = make_policy(name, env, args.seed)
     fleet = {m: [] for m in METRICS}
     per_uav = {m: [] for m in METRICS}
@@ -92,10 +98,14 @@ def plot(path: Path, summary: dict, backend: str) -> None:
 def main(args: Args) -> dict:
     for name in args.policy:
         check_policy(name)
-    if args.episodes < 1:
-        raise SystemExit("--episodes must be >= 1")
+    if args.episodes < 1 or args.horizon < 1:
+        raise SystemExit("--episodes and --horizon must be >= 1")
+    if args.backend not in BACKENDS:
+        raise SystemExit(f"unknown backend {args.backend!r}; valid: {', '.join(BACKENDS)}")
+    if args.backend == "mujoco" and args.power_model not in (None, "physical"):
+        raise SystemExit("--power-model applies to the kinematic backend (MuJoCo measures its power)")
     args.out.mkdir(parents=True, exist_ok=True)
-    total = len(args.policy) * args.episodes * 150
+    total = len(args.policy) * args.episodes * args.horizon
     summary = {}
     with tqdm(total=total, desc=f"evaluate ({args.backend})", unit="slot") as bar:
         for name in args.policy:
@@ -114,7 +124,9 @@ def main(args: Args) -> dict:
             for j in range(args.n_uavs):
                 w.writerow([name, j + 1] + [f"{r['per_uav'][m][j]:.6g}" for m in METRICS])
     plot(args.out / "per_uav.png", summary, args.backend)
-    print(f"\n{args.backend} backend, {args.n_uavs} UAVs, {args.episodes} episodes (paper's Table III in brackets)")
+    constants = f", {args.power_model} power constants" if args.power_model else ""
+    print(f"\n{args.backend} backend{constants}, {args.n_uavs} UAVs, {args.episodes} episodes "
+          "(paper's Table III in brackets)")
     print(f"{'policy':>8} | {'eta (KB/J)':>18} | {'W_T (s)':>18} | {'c_T':>16}")
     for name, r in summary.items():
         paper = PAPER_TABLE_III.get(name)

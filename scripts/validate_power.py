@@ -128,8 +128,20 @@ def plot(path: Path, sweep: dict, specs) -> None:
     plt.close(fig)
 
 
+def check(args: Args) -> None:
+    """Reject arguments that would crash late or write NaN."""
+    if not 0 < args.speed_step <= args.max_speed:
+        raise SystemExit(f"--speed-step must lie in (0, --max-speed], got {args.speed_step}")
+    if not 0 < args.max_speed <= 20.0:
+        raise SystemExit(f"--max-speed must lie in (0, 20] m/s (the fleet's V_max), got {args.max_speed}")
+    for name in ("settle_slots", "measure_slots", "transient_slots"):
+        if getattr(args, name) < 1:
+            raise SystemExit(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+
+
 def main(args: Args) -> dict:
     warnings.filterwarnings("ignore", module="glfw")
+    check(args)
     specs = paper_fleet(args.n_uavs)
     args.out.mkdir(parents=True, exist_ok=True)
     sweep = steady_sweep(args, specs)

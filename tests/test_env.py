@@ -35,6 +35,60 @@ def small_env():
     return FleetEnv(paper_fleet(3), backend="kinematic", seed=1, n_ues=40, horizon=20)
 
 
+def test_reward_terms_hand_computed():
+    """One UAV hovering (kinematic, paper constants: 168 W + 3 W), one UE right
+    under it with 100 KB and one far outside its observe radius at the cap."""
+    env = FleetEnv(paper_fleet(1), backend="kinematic", seed=0, cities=[City()], n_ues=2, horizon=5)
+    env.reset(seed=0)
+    env.mec.set_ue_state(xy=np.array([[[250.0, 250.0], [10.0, 10.0]]]),
+                         backlog_bytes=np.array([[100e3, 1e6]]))
+    _, r, _, _, info = env.step(np.array([0]))
+    # Slot start: +10 KB -> 110 KB, uploaded at ~1.56 MB/s (0.07 s) and computed
+    # at 5 GHz (1.1e8 cycles, 0.022 s) within the slot: 110 KB for 171 J.
+    assert info["processed_kb"][0] == pytest.approx(110.0)
+    assert info["energy"][0] == pytest.approx(171.0)
+    assert info["reward_efficiency"][0] == pytest.approx(3.7 * 110.0 / 171.0)
+    # The only observed UE was covered before and after: no change of coverage.
+    assert info["reward_coverage"][0] == pytest.approx(0.0, abs=1e-12)
+    # The far UE sat full and unserved for the whole 1 s slot.
+    assert info["reward_waiting"][0] == pytest.approx(-0.001 * 1.0)
+    assert info["reward_penalty"][0] == 0.0
+    assert r[0] == pytest.approx(3.7 * 110.0 / 171.0 - 0.001)
+
+
+def test_raw_observations_lie_in_the_box_on_the_mujoco_backend():
+    env = FleetEnv(paper_fleet(20)[18:], backend="mujoco", seed=2, n_ues=30, horizon=40)
+    env.reset(seed=1)
+    low, high = env.single_observation_space.low, env.single_observation_space.high
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        env.step(rng.integers(0, 17, 2))
+        raw = env._raw_observation()
+        assert np.all(raw >= low) and np.all(raw <= high), (raw.min(), raw.max())
+
+
+def test_single_uav_env_flies_the_fleet_city():
+    fleet_env = FleetEnv(paper_fleet(4), backend="kinematic", seed=11, n_ues=5)
+    single = gym.make("skyfed/UavMec-v0", backend="kinematic", uav_index=3, seed=11, n_ues=5).unwrapped
+    np.testing.assert_array_equal(single.fleet_env.cities[0].boxes, fleet_env.cities[3].boxes)
+    single.reset(seed=0)
+    with pytest.raises(ValueError, match="integers"):
+        single.step(3.7)
+
+
+def test_mujoco_fleet_env_is_deterministic():
+    def run():
+        env = FleetEnv(paper_fleet(2), backend="mujoco", seed=4, n_ues=20, horizon=8)
+        obs, _ = env.reset(seed=6)
+        out = [obs.ravel()]
+        for a in np.random.default_rng(3).integers(0, 17, size=(8, 2)):
+            obs, r, *_ = env.step(a)
+            out += [obs.ravel(), r.astype(np.float32)]
+        return np.concatenate(out)
+
+    np.testing.assert_array_equal(run(), run())
+
+
 def test_vector_env_spaces_rewards_and_terms(small_env):
     env = small_env
     assert isinstance(env, gym.vector.VectorEnv) and env.num_envs == 3
@@ -96,6 +150,10 @@ def test_env_rejects_bad_arguments():
         gym.make("skyfed/UavMec-v0", uav_index=20)
     with pytest.raises(ValueError, match="weight"):
         FleetEnv(paper_fleet(1), backend="kinematic", penalty_weight=float("nan"))
+    with pytest.raises(ValueError, match="n_near"):
+        FleetEnv(paper_fleet(1), backend="kinematic", n_near=0)
+    with pytest.raises(ValueError, match="n_near"):
+        FleetEnv(paper_fleet(1), backend="kinematic", n_near=2.5)
     env = FleetEnv(paper_fleet(2), backend="kinematic", n_ues=10, horizon=5)
     env.reset(seed=0)
     with pytest.raises(ValueError, match="shape"):

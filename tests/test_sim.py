@@ -189,6 +189,18 @@ def test_kinematic_backend_is_exactly_eqs_4_to_6(hand_sims):
         x, v = x_new, v_new
 
 
+def test_kinematic_building_rollback_hand_case():
+    # A 20 m box spanning x 280..300 east of the start; full +x acceleration
+    # (alpha_1 = 5.25): X = 250, 250, 255.25, 265.75, then 281.5 is inside.
+    sim = FleetSim(paper_fleet(1), [City(boxes=np.array([[290.0, 250.0, 20.0, 20.0]]))], backend="kinematic")
+    sim.reset(0)
+    xs = []
+    for _ in range(4):
+        s = sim.step(np.array([9]))
+        xs.append((s.position[0, 0], s.velocity[0, 0], bool(s.violated[0])))
+    assert xs == [(250.0, 5.25, False), (255.25, 10.5, False), (265.75, 15.75, False), (265.75, 0.0, True)]
+
+
 def test_same_seed_same_trajectory():
     specs = paper_fleet(3)
     cities = [City.random(np.random.default_rng(k)) for k in range(3)]
@@ -218,5 +230,9 @@ def test_bad_arguments_raise_clear_errors(hand_sims):
         FleetSim(paper_fleet(1), [City()], backend="bullet")
     with pytest.raises(ValueError, match="cities"):
         FleetSim(paper_fleet(2), [City()])
+    with pytest.raises(ValueError, match="same size"):
+        FleetSim(paper_fleet(2), [City(), City(size=1000.0)], backend="kinematic")
+    with pytest.raises(ValueError, match="physical"):
+        FleetSim(paper_fleet(1), [City()], backend="mujoco", power_model="paper")
     with pytest.raises(ValueError, match="taller"):
         FleetSim(paper_fleet(1), [City(boxes=HAND_BOXES, heights=np.array([60.0, 100.0]))])
