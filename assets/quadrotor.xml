@@ -5,15 +5,15 @@
   0.5 rho (d s A_j) V^2 as in eq. (7), and sets the thrust limits. Values here
   are those of a 0.53 m^2 airframe and are overwritten per UAV.
 
-  Actuation: the four rotor thrusts f_k (along the body z axis, at the rotor
-  sites) and their reaction torques enter MuJoCo as their exact resultant on
-  the rigid body: the collective thrust sum f_k along body z at the centre
-  (the "thrust" actuator below) and the body-frame roll, pitch and yaw torques
-  sum r_k x f_k z + s_k c f_k z (three actuators on the free joint's rotational
-  dofs, added by the builder once the joint exists). Four site actuators per
-  UAV would apply the same wrench but their Jacobians cost 40 % of a fleet
-  mj_step; the per-rotor thrusts live in the mixer (mjsim/control.py), which
-  clips each rotor to its range, and in the energy model.
+  Actuation: four rotor thrust actuators, each pushing along the body z axis
+  at its rotor site with the rotor's reaction torque (gear[5] = s_k c; rotors 0
+  and 2 spin one way, 1 and 3 the other). With actuation="wrench" (the
+  default, see mjsim/model.py) the builder replaces them by their exact
+  resultant on the rigid body, a collective thrust along body z at the centre
+  ("thrust" site) and body-frame roll, pitch and yaw torques on the free
+  joint, because four site transmissions per UAV add about 40 us to a 20-UAV
+  mj_step (123 us vs 83 us); the per-rotor thrusts then live in the mixer and
+  the energy model.
 -->
 <mujoco model="quadrotor">
   <default>
@@ -49,7 +49,9 @@
     </body>
   </worldbody>
   <actuator>
-    <!-- Collective thrust of the four rotors along the body z axis. -->
-    <general name="thrust" site="thrust" gear="0 0 1 0 0 0" ctrlrange="0 50"/>
+    <general name="thrust0" site="rotor0" gear="0 0 1 0 0 0.0144" ctrlrange="0 12.5"/>
+    <general name="thrust1" site="rotor1" gear="0 0 1 0 0 -0.0144" ctrlrange="0 12.5"/>
+    <general name="thrust2" site="rotor2" gear="0 0 1 0 0 0.0144" ctrlrange="0 12.5"/>
+    <general name="thrust3" site="rotor3" gear="0 0 1 0 0 -0.0144" ctrlrange="0 12.5"/>
   </actuator>
 </mujoco>

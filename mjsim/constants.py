@@ -24,9 +24,13 @@ HULL_GEOM = "hull"
 ROTOR_GEOM = "rotor{k}"
 ARM_GEOM = "arm{k}"
 ROTOR_SITE = "rotor{k}"
-THRUST_ACTUATOR = "thrust"
-#: Body-frame torque actuators on each UAV's free joint, in wrench order after thrust.
-TORQUE_ACTUATORS = ("roll", "pitch", "yaw")
+ROTOR_ACTUATOR = "thrust{k}"
+#: Site of the collective thrust (actuation="wrench").
+THRUST_SITE = "thrust"
+#: Wrench actuators (actuation="wrench"), in the mixer's order.
+WRENCH_ACTUATORS = ("thrust", "roll", "pitch", "yaw")
+#: How rotor thrusts enter MuJoCo: their exact resultant, or one site actuator per rotor.
+ACTUATIONS = ("wrench", "rotors")
 
 
 def uav_name(j: int) -> str:
@@ -43,7 +47,7 @@ def ray_name(j: int, k: int) -> str:
     return f"range{j}_{k}"
 
 
-def torque_actuator_name(j: int, axis: str) -> str:
+def wrench_actuator_name(j: int, axis: str) -> str:
     return f"{uav_name(j)}_{axis}"
 
 

@@ -187,8 +187,8 @@ def _cascade(pos, vel, rot, omega, v_ref, a_ff, dt, integrate, altitude, mass, i
 
 
 @numba.njit(cache=True)
-def control_tick(qpos, qvel, xmat, qfrc_fluid, ctrl, qadr, dadr, body, act, v_start, ramp_accel, t,
-                 ramp_time, lag, dt, altitude, mass, inertia, mix, unmix, t_max, drag_k, gains, integral,
+def control_tick(qpos, qvel, xmat, qfrc_fluid, ctrl, qadr, dadr, body, act, ctrl_map, v_start, ramp_accel, t,
+                 ramp_time, lag, dt, altitude, mass, inertia, unmix, t_max, drag_k, gains, integral,
                  pos, vel, rot, omega, v_ref, a_ff, thrust, rec_thrust, rec_vel, rec_axis, rec_drag, tick):
     """One control tick at slot time ``t`` for the whole fleet.
 
@@ -196,9 +196,10 @@ def control_tick(qpos, qvel, xmat, qfrc_fluid, ctrl, qadr, dadr, body, act, v_st
     over ``ramp_time``; the velocity reference follows the same ramp from
     ``v_start`` delayed by ``lag``, the attitude loop's lag, so that the
     feedback does not fight a tilt-up delay it cannot remove. Gathers the
-    state from MuJoCo's arrays, runs the cascade, writes the rotors' resultant
-    wrench to ``ctrl`` (actuators ``act`` (U, 4): thrust, roll, pitch, yaw)
-    and records what the energy model needs.
+    state from MuJoCo's arrays, runs the cascade, writes ``ctrl_map @ f`` of
+    the rotor thrusts f to actuators ``act`` (U, 4) (the mixer for wrench
+    actuators, the identity for rotor actuators) and records what the energy
+    model needs.
     """
     tau = min(max(t + dt - lag, 0.0), ramp_time)
     ff = 1.0 if t < ramp_time else 0.0
@@ -228,7 +229,7 @@ def control_tick(qpos, qvel, xmat, qfrc_fluid, ctrl, qadr, dadr, body, act, v_st
         for i in range(4):
             w = 0.0
             for k in range(4):
-                w += mix[j, i, k] * thrust[j, k]
+                w += ctrl_map[j, i, k] * thrust[j, k]
             ctrl[act[j, i]] = w
         for k in range(4):
             rec_thrust[tick, j, k] = thrust[j, k]

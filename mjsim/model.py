@@ -79,7 +79,7 @@ def tile_layout(specs: Sequence[UavSpec], size: float) -> np.ndarray:
     return np.stack([(j % cols) * pitch, (j // cols) * pitch], axis=1).astype(float)
 
 
-def _quadrotor(spec: UavSpec, name: str) -> tuple[mjcf.RootElement, Airframe]:
+def _quadrotor(spec: UavSpec, name: str, actuation: str) -> tuple[mjcf.RootElement, Airframe]:
     frame = Airframe.for_spec(spec)
     quad = mjcf.from_path(str(C.QUADROTOR_XML))
     quad.model = name
@@ -97,14 +97,28 @@ def _quadrotor(spec: UavSpec, name: str) -> tuple[mjcf.RootElement, Airframe]:
         raise ValueError(f"disc_area {spec.disc_area} m^2 gives a {hull:.2f} m airframe radius; "
                          f"the rangefinder head at {HEAD_OFFSET} m would sit inside it")
     quad.find("geom", C.HULL_GEOM).size = [hull]
-    quad.find("actuator", C.THRUST_ACTUATOR).ctrlrange = [0.0, C.N_ROTORS * frame.max_rotor_thrust]
+    for k in range(C.N_ROTORS):
+        act = quad.find("actuator", C.ROTOR_ACTUATOR.format(k=k))
+        if actuation == "rotors":
+            act.gear = [0, 0, 1, 0, 0, frame.spin[k] * frame.torque_per_thrust]
+            act.ctrlrange = [0.0, frame.max_rotor_thrust]
+        else:
+            act.remove()  # replaced by the wrench actuators (build_fleet_mjcf)
     return quad, frame
 
 
 def build_fleet_mjcf(
-    specs: Sequence[UavSpec], cities: Sequence[City]
+    specs: Sequence[UavSpec], cities: Sequence[City], actuation: str = "wrench"
 ) -> tuple[mjcf.RootElement, list[Airframe], np.ndarray]:
-    """The fleet's MJCF: areas, buildings, UAVs with free joints, sensor heads."""
+    """The fleet's MJCF: areas, buildings, UAVs with free joints, sensor heads.
+
+    ``actuation="rotors"`` keeps the template's four rotor actuators per UAV;
+    ``"wrench"`` (default) applies the same forces as their resultant: a
+    collective thrust along body z and body-frame roll, pitch, yaw torques
+    (four site transmissions per UAV add about 40 us to a 20-UAV ``mj_step``).
+    """
+    if actuation not in C.ACTUATIONS:
+        raise ValueError(f"unknown actuation {actuation!r}; valid: {', '.join(C.ACTUATIONS)}")
     if len(specs) != len(cities):
         raise ValueError(f"got {len(specs)} UAV specs but {len(cities)} cities")
     if not specs:
@@ -146,19 +160,22 @@ def build_fleet_mjcf(
             root.worldbody.add("geom", name=C.building_name(j, b), type="box", material="building",
                                pos=[ox + cx, oy + cy, z / 2], size=[w / 2, h / 2, z / 2],
                                contype=0, conaffinity=1)
-        quad, frame = _quadrotor(spec, C.uav_name(j))
+        quad, frame = _quadrotor(spec, C.uav_name(j), actuation)
         frames.append(frame)
         sx, sy = city.start
         att = root.worldbody.attach(quad)
         att.pos = [ox + sx, oy + sy, ALTITUDE]
         free = att.add("freejoint")
-        # Body-frame torques: gear on the free joint's rotational dofs.
-        limits = frame.max_torques()
-        for axis, (name, lim) in enumerate(zip(C.TORQUE_ACTUATORS, limits)):
-            gear = [0.0] * 6
-            gear[3 + axis] = 1.0
-            root.actuator.add("general", name=C.torque_actuator_name(j, name), joint=free, gear=gear,
-                              ctrlrange=[-lim, lim])
+        if actuation == "wrench":
+            thrust, roll, pitch, yaw = C.WRENCH_ACTUATORS
+            root.actuator.add("general", name=C.wrench_actuator_name(j, thrust), site=quad.find("site", C.THRUST_SITE),
+                              gear=[0, 0, 1, 0, 0, 0], ctrlrange=[0.0, C.N_ROTORS * frame.max_rotor_thrust])
+            # Body-frame torques: gear on the free joint's rotational dofs.
+            for axis, (name, lim) in enumerate(zip((roll, pitch, yaw), frame.max_torques())):
+                gear = [0.0] * 6
+                gear[3 + axis] = 1.0
+                root.actuator.add("general", name=C.wrench_actuator_name(j, name), joint=free, gear=gear,
+                                  ctrlrange=[-lim, lim])
         head = root.worldbody.add("body", name=C.head_name(j), mocap=True,
                                   pos=[ox + sx, oy + sy, ALTITUDE + HEAD_OFFSET])
         for k in range(C.N_RANGEFINDERS):
@@ -176,20 +193,23 @@ class FleetLayout:
     body: np.ndarray  # (U,) UAV core body ids
     qpos: np.ndarray  # (U,) qpos address of each free joint
     dof: np.ndarray  # (U,) dof address of each free joint
-    actuators: np.ndarray  # (U, 4) ids of the thrust, roll, pitch and yaw actuators
+    actuators: np.ndarray  # (U, 4) ids: thrust, roll, pitch, yaw ("wrench") or rotors 0-3 ("rotors")
     mocap: np.ndarray  # (U,) mocap index of each sensor head
     sensors: np.ndarray  # (U, 8) sensordata addresses of the rangefinders
     geom_uav: np.ndarray  # (ngeom,) UAV index owning each geom, -1 for the world
 
     @classmethod
-    def from_model(cls, model: mujoco.MjModel, origins: np.ndarray) -> FleetLayout:
+    def from_model(cls, model: mujoco.MjModel, origins: np.ndarray, actuation: str = "wrench") -> FleetLayout:
         u = len(origins)
         body = np.array([model.body(f"{C.uav_name(j)}/{C.CORE_BODY}").id for j in range(u)])
         # The free joint sits on the attachment frame, the core body's root.
         jnt = model.body_jntadr[model.body_rootid[body]]
-        acts = np.array([[model.actuator(f"{C.uav_name(j)}/{C.THRUST_ACTUATOR}").id]
-                         + [model.actuator(C.torque_actuator_name(j, name)).id for name in C.TORQUE_ACTUATORS]
-                         for j in range(u)])
+        if actuation == "wrench":
+            names = [[C.wrench_actuator_name(j, a) for a in C.WRENCH_ACTUATORS] for j in range(u)]
+        else:
+            names = [[f"{C.uav_name(j)}/{C.ROTOR_ACTUATOR.format(k=k)}" for k in range(C.N_ROTORS)]
+                     for j in range(u)]
+        acts = np.array([[model.actuator(n).id for n in row] for row in names])
         mocap = np.array([model.body_mocapid[model.body(C.head_name(j)).id] for j in range(u)])
         sens = np.array([[model.sensor_adr[model.sensor(C.ray_name(j, k)).id]
                           for k in range(C.N_RANGEFINDERS)] for j in range(u)])
@@ -199,8 +219,8 @@ class FleetLayout:
         return cls(origins, body, model.jnt_qposadr[jnt], model.jnt_dofadr[jnt], acts, mocap, sens, geom_uav)
 
 
-def compile_fleet(specs: Sequence[UavSpec], cities: Sequence[City]):
+def compile_fleet(specs: Sequence[UavSpec], cities: Sequence[City], actuation: str = "wrench"):
     """Build and compile the fleet: returns ``(model, layout, airframes, mjcf_root)``."""
-    root, frames, origins = build_fleet_mjcf(specs, cities)
+    root, frames, origins = build_fleet_mjcf(specs, cities, actuation)
     model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
-    return model, FleetLayout.from_model(model, origins), frames, root
+    return model, FleetLayout.from_model(model, origins, actuation), frames, root

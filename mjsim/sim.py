@@ -17,7 +17,7 @@ import numpy as np
 from mjsim import actions as act
 from mjsim import power
 from mjsim.city import City, pad_boxes, ray_box_distances
-from mjsim.constants import N_ROTORS, RAY_DIRECTIONS
+from mjsim.constants import ACTUATIONS, N_ROTORS, RAY_DIRECTIONS
 from mjsim.control import ControlGains, FleetController, control_tick
 from mjsim.energy import slot_power
 from mjsim.fleet import ALTITUDE, UavSpec
@@ -62,9 +62,12 @@ class FleetSim:
         ramp_time: float = 0.6,
         reference_lag: float = 0.15,
         gains: ControlGains = ControlGains(),
+        actuation: str = "wrench",
     ):
         if backend not in BACKENDS:
             raise ValueError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+        if actuation not in ACTUATIONS:
+            raise ValueError(f"unknown actuation {actuation!r}; valid: {', '.join(ACTUATIONS)}")
         if backend == "mujoco" and power_model not in (None, "physical"):
             raise ValueError("the MuJoCo backend measures its power from the simulated airframes "
                              f"(the 'physical' model); power_model={power_model!r} applies to the kinematic backend")
@@ -110,7 +113,7 @@ class FleetSim:
         self._pos = self.start.copy()
         self._vel = np.zeros((self.n, 2))
         if backend == "mujoco":
-            self._init_mujoco(control_decimation, ramp_time, gains)
+            self._init_mujoco(control_decimation, ramp_time, gains, actuation)
             self.reference_lag = float(reference_lag)
 
     # ------------------------------------------------------------------ common
@@ -184,8 +187,9 @@ class FleetSim:
                           np.full(self.n, ALTITUDE), self._slot, terms)
 
     # ------------------------------------------------------------------ mujoco
-    def _init_mujoco(self, decimation: int, ramp_time: float, gains: ControlGains) -> None:
-        model, layout, frames, root = compile_fleet(self.specs, self.cities)
+    def _init_mujoco(self, decimation: int, ramp_time: float, gains: ControlGains, actuation: str) -> None:
+        model, layout, frames, root = compile_fleet(self.specs, self.cities, actuation)
+        self.actuation = actuation
         self.model, self.layout, self.airframes, self.mjcf_root = model, layout, frames, root
         self.data = mujoco.MjData(model)
         self.decimation = int(decimation)
@@ -211,6 +215,9 @@ class FleetSim:
             drag_area=power.PowerParams.paper(self.disc_area).drag_area,
             altitude=ALTITUDE, gains=gains)
         self.mass = mass
+        # Rotor thrusts -> actuator controls: their resultant, or each rotor's own.
+        self._ctrl_map = np.ascontiguousarray(
+            self.controller.mix if actuation == "wrench" else np.tile(np.eye(N_ROTORS), (self.n, 1, 1)))
         # Rotor power constants of the simulated airframe (momentum + blade element theory).
         phys = power.PowerParams.physical(self.disc_area, self.weight)
         self._rotor_area = self.disc_area / N_ROTORS
@@ -244,9 +251,8 @@ class FleetSim:
         d.qpos[self._ix_pos[mask]] = pos
         d.qpos[self._ix_quat[mask]] = (1.0, 0.0, 0.0, 0.0)
         d.qvel[self._ix_dof[mask]] = 0.0
-        hover = np.zeros((int(mask.sum()), 4))
-        hover[:, 0] = self.mass[mask] * 9.81
-        d.ctrl[self._ix_act[mask]] = hover
+        hover = np.repeat((self.mass[mask] * 9.81 / N_ROTORS)[:, None], N_ROTORS, axis=1)
+        d.ctrl[self._ix_act[mask]] = np.einsum("uik,uk->ui", self._ctrl_map[mask], hover)
 
     def _mujoco_ranges(self) -> np.ndarray:
         """Read the rangefinders once: level heads above each UAV, one kinematics pass."""
@@ -280,8 +286,8 @@ class FleetSim:
             if d.ncon and self._mark_contacts(touched, start_xy, v0, target, ramp_accel):
                 mujoco.mj_step1(m, d)
             control_tick(d.qpos, d.qvel, d.xmat, d.qfrc_fluid, d.ctrl, lay.qpos, lay.dof, lay.body,
-                         lay.actuators, v0, ramp_accel, i * self.dt_ctrl, self.ramp_time, self.reference_lag,
-                         self.dt_ctrl, ALTITUDE, c.mass, c.inertia, c.mix, c.unmix, c.t_max, c.drag_k,
+                         lay.actuators, self._ctrl_map, v0, ramp_accel, i * self.dt_ctrl, self.ramp_time,
+                         self.reference_lag, self.dt_ctrl, ALTITUDE, c.mass, c.inertia, c.unmix, c.t_max, c.drag_k,
                          c._gains, c.integral, *scratch, self._rec_thrust, self._rec_vel, self._rec_axis,
                          self._rec_drag, i)
             mujoco.mj_step2(m, d)

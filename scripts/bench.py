@@ -67,21 +67,9 @@ def _time_bare(model, data, states: list, steps_per_slot: int) -> float:
     return time.perf_counter() - t0
 
 
-def physics(quick: bool = False, json_out: bool = False, n_uavs: int = 20, seed: int = 0) -> dict:
-    """Fleet physics: MuJoCo backend slot cost vs a bare mj_step loop, and the kinematic backend.
-
-    Args:
-        quick: fewer slots (a smoke run).
-        json_out: print only the JSON result.
-        n_uavs: fleet size (paper fleet, random paper cities).
-        seed: seed of the cities and the random actions.
-    """
-    slots = 30 if quick else 150
-    repeats = 2 if quick else 3
-    specs, cities = _paper_world(n_uavs, seed)
-    sim = FleetSim(specs, cities, backend="mujoco")
-    rng = np.random.default_rng(seed)
-    actions = rng.integers(0, 17, size=(slots, n_uavs))
+def _mujoco_timing(specs, cities, actions, seed: int, repeats: int, actuation: str) -> tuple[float, float, int]:
+    """Best (full slot loop, bare mj_step replay) times of one actuation, and steps per slot."""
+    sim = FleetSim(specs, cities, backend="mujoco", actuation=actuation)
     sim.reset(seed)
     _time_slots(sim, actions[:3])  # compile kernels, warm caches
     steps_per_slot = sim.n_ticks * sim.decimation
@@ -92,22 +80,47 @@ def physics(quick: bool = False, json_out: bool = False, n_uavs: int = 20, seed:
         sim.reset(seed)
         full.append(_time_slots(sim, actions))
         bare.append(_time_bare(sim.model, bare_data, states, steps_per_slot))
-    t_full, t_bare = min(full), min(bare)
+    return min(full), min(bare), steps_per_slot
+
+
+def physics(quick: bool = False, json_out: bool = False, n_uavs: int = 20, seed: int = 0) -> dict:
+    """Fleet physics: MuJoCo backend slot cost vs a bare mj_step loop, and the kinematic backend.
+
+    The headline keys use the default wrench actuation; ``rotors_*`` keys time
+    the same slots with one site actuator per rotor.
+
+    Args:
+        quick: fewer slots (a smoke run).
+        json_out: print only the JSON result.
+        n_uavs: fleet size (paper fleet, random paper cities).
+        seed: seed of the cities and the random actions.
+    """
+    slots = 30 if quick else 150
+    repeats = 2 if quick else 3
+    specs, cities = _paper_world(n_uavs, seed)
+    rng = np.random.default_rng(seed)
+    actions = rng.integers(0, 17, size=(slots, n_uavs))
+    t_full, t_bare, steps_per_slot = _mujoco_timing(specs, cities, actions, seed, repeats, "wrench")
+    r_full, r_bare, _ = _mujoco_timing(specs, cities, actions, seed, repeats, "rotors")
     kin = FleetSim(specs, cities, backend="kinematic")
     kin_slots = slots * 20
     kin_actions = rng.integers(0, 17, size=(kin_slots, n_uavs))
     kin.reset(seed)
     t_kin = min(_time_slots(kin, kin_actions) for _ in range(repeats))
+    per_s = n_uavs * slots
     result = {
         "benchmark": "physics",
         "n_uavs": n_uavs,
         "slots": slots,
         "physics_steps_per_slot": steps_per_slot,
-        "uav_slots_per_s": n_uavs * slots / t_full,
-        "bare_mj_step_uav_slots_per_s": n_uavs * slots / t_bare,
+        "uav_slots_per_s": per_s / t_full,
+        "bare_mj_step_uav_slots_per_s": per_s / t_bare,
         "overhead_ratio": t_full / t_bare,
         "kinematic_uav_slots_per_s": n_uavs * kin_slots / t_kin,
         "mj_step_us": 1e6 * t_bare / (slots * steps_per_slot),
+        "rotors_uav_slots_per_s": per_s / r_full,
+        "rotors_overhead_ratio": r_full / r_bare,
+        "rotors_mj_step_us": 1e6 * r_bare / (slots * steps_per_slot),
     }
     _report(result, json_out)
     return result

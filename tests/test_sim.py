@@ -110,15 +110,22 @@ def test_hover_and_cruise_power_match_the_physical_model(open_sim):
                                0.5 * 1.225 * 0.6 * 0.05 * sim.disc_area * speed**3, rtol=0.03)
 
 
-def test_wrench_actuators_equal_four_rotor_forces(open_sim):
-    """The thrust/roll/pitch/yaw actuators apply exactly the four rotors' resultant."""
-    sim = open_sim
+@pytest.fixture(scope="module")
+def rotor_sim():
+    return FleetSim(SMALL_AND_LARGE, [City(), City()], backend="mujoco", actuation="rotors")
+
+
+@pytest.mark.parametrize("which", ["wrench", "rotors"])
+def test_actuators_apply_exactly_the_four_rotor_forces(open_sim, rotor_sim, which):
+    """Both actuations: the generalised actuator force equals the four rotor
+    thrusts and reaction torques applied one by one at the rotor sites."""
+    sim = open_sim if which == "wrench" else rotor_sim
+    assert sim.actuation == which
     sim.reset(0)
     sim.set_attitude(np.tile([np.cos(0.2), 0.3 * np.sin(0.2), np.sin(0.2), 0.1], (2, 1)))
     m, d = sim.model, sim.data
     rotors = np.array([[3.0, 6.0, 4.5, 5.5], [7.0, 2.0, 6.0, 4.0]])
-    ctrl = np.einsum("uik,uk->ui", sim.controller.mix, rotors)
-    d.ctrl[sim.layout.actuators] = ctrl
+    d.ctrl[sim.layout.actuators] = np.einsum("uik,uk->ui", sim._ctrl_map, rotors)
     mujoco.mj_forward(m, d)
     expected = np.zeros(m.nv)
     for j, frame in enumerate(sim.airframes):
@@ -130,6 +137,16 @@ def test_wrench_actuators_equal_four_rotor_forces(open_sim):
             tq = frame.spin[k] * frame.torque_per_thrust * rotors[j, k] * rot[:, 2]
             mujoco.mj_applyFT(m, d, f, tq, d.site_xpos[site], body, expected)
     np.testing.assert_allclose(d.qfrc_actuator, expected, atol=1e-9)
+
+
+def test_wrench_and_rotor_actuation_fly_the_same_trajectory(open_sim, rotor_sim):
+    plan = [9, 10, 0, 13, 15, 0]
+    out = []
+    for sim in (open_sim, rotor_sim):
+        sim.reset(0)
+        out.append(np.array([np.concatenate([s.position.ravel(), s.velocity.ravel(), s.energy])
+                             for s in (sim.step(np.full(2, a)) for a in plan)]))
+    np.testing.assert_allclose(out[0], out[1], rtol=1e-7, atol=1e-6)
 
 
 def test_collision_rolls_back_with_violation(hand_sims):
@@ -228,6 +245,8 @@ def test_bad_arguments_raise_clear_errors(hand_sims):
         sim.step(np.array([0.5, 1.0]))
     with pytest.raises(ValueError, match="kinematic"):
         FleetSim(paper_fleet(1), [City()], backend="bullet")
+    with pytest.raises(ValueError, match="rotors"):
+        FleetSim(paper_fleet(1), [City()], actuation="propellers")
     with pytest.raises(ValueError, match="cities"):
         FleetSim(paper_fleet(2), [City()])
     with pytest.raises(ValueError, match="same size"):
