@@ -2,8 +2,8 @@
   Quadrotor template. The builder (mjsim/model.py) sizes the rotor discs so
   that the four discs total the UAV's rotor disc area A_j, places them on the
   arms in an X configuration, sizes the fluid-drag sphere so that its drag is
-  0.5 rho (d s A_j) V^2 as in eq. (7), and sets the thrust limits. Values here
-  are those of a 0.53 m^2 airframe and are overwritten per UAV.
+  0.5 rho (d s A_j) V^2 as in eq. (7), and sets the thrust limits and reaction
+  torques. The sizes here are placeholders, overwritten per UAV.
 
   Actuation: four rotor thrust actuators, each pushing along the body z axis
   at its rotor site with the rotor's reaction torque (gear[5] = s_k c; rotors 0

@@ -44,7 +44,7 @@ class ManualPolicy:
 
     Each slot it picks, among the 17 actions, the one whose next velocity is
     closest to a desired velocity (towards the current waypoint at a cruise
-    speed, slowing on arrival), discarding actions whose heading lacks the
+    speed, through the waypoints; slower on detours), discarding actions whose heading lacks the
     clearance, read off the rangefinders, to fly this slot and the next and
     then brake. When the way to the waypoint is blocked it heads along the
     open ray direction closest to it; a waypoint it cannot reach (inside a

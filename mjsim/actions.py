@@ -10,14 +10,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from mjsim.constants import RAY_DIRECTIONS
+
 N_ACTIONS = 17
 N_DIRECTIONS = 8
 
 
 def _table() -> np.ndarray:
-    ang = np.deg2rad(45.0 * np.arange(N_DIRECTIONS))
-    unit = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-    unit[np.abs(unit) < 1e-12] = 0.0
+    # The 8 directions are the rangefinders' (k * 45 degrees), with exact zeros.
+    unit = np.where(np.abs(RAY_DIRECTIONS) < 1e-12, 0.0, RAY_DIRECTIONS)
     return np.concatenate([np.zeros((1, 2)), 0.5 * unit, unit])
 
 

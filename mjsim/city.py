@@ -100,14 +100,29 @@ class City:
             raise ValueError(f"points must have a last axis of 2, got shape {p.shape}")
         if self.n_boxes == 0:
             return np.zeros(p.shape[:-1], dtype=bool)
-        half = self.boxes[:, 2:] / 2 + margin
-        d = np.abs(p[..., None, :] - self.boxes[:, :2])
-        return np.any(np.all(d <= half, axis=-1), axis=-1)
+        return in_boxes(p, self.boxes, margin=margin)
 
     def outside(self, points: np.ndarray) -> np.ndarray:
         """True where a point ``(..., 2)`` is outside the ``[0, size]^2`` area."""
         p = np.asarray(points, dtype=float)
         return np.any((p < 0) | (p > self.size), axis=-1)
+
+
+def in_boxes(points: np.ndarray, boxes: np.ndarray, valid: np.ndarray | None = None,
+             margin: float = 0.0) -> np.ndarray:
+    """True where points ``(..., 2)`` lie in (or on) one of ``boxes`` ``(..., N, 4)``
+    grown by ``margin``; ``valid`` ``(..., N)`` masks padding."""
+    inside = np.all(np.abs(points[..., None, :] - boxes[..., :2]) <= boxes[..., 2:] / 2 + margin, axis=-1)
+    if valid is not None:
+        inside &= valid
+    return np.any(inside, axis=-1)
+
+
+def random_cities(seed, n: int, **kwargs) -> list[City]:
+    """``n`` cities drawn one after another from ``numpy.random.default_rng(seed)``
+    (the cities of a fleet: area j gets the j-th)."""
+    rng = np.random.default_rng(seed)
+    return [City.random(rng, **kwargs) for _ in range(n)]
 
 
 def pad_boxes(cities) -> tuple[np.ndarray, np.ndarray]:

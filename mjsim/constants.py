@@ -7,6 +7,8 @@ import numpy as np
 ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
 QUADROTOR_XML = ASSETS_DIR / "quadrotor.xml"
 
+#: m/s^2, as in MuJoCo's default gravity.
+GRAVITY = 9.81
 #: Number of rotors of the quadrotor template.
 N_ROTORS = 4
 #: Number of horizontal rangefinders, 45 degrees apart, counter-clockwise from +x.
@@ -18,7 +20,6 @@ RAY_DIRECTIONS.setflags(write=False)
 
 # Element names inside one quadrotor (PyMJCF prefixes them with the UAV's name).
 CORE_BODY = "core"
-FUSELAGE_GEOM = "fuselage"
 DRAG_GEOM = "drag"
 HULL_GEOM = "hull"
 ROTOR_GEOM = "rotor{k}"

@@ -19,8 +19,7 @@ import numba
 import numpy as np
 
 from mjsim import power
-
-GRAVITY = 9.81
+from mjsim.constants import GRAVITY
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from mjsim import actions as act
-from mjsim.city import City
+from mjsim.city import City, random_cities
 from mjsim.fleet import UavSpec, paper_fleet
 from mjsim.mec import KB, MecModel, uplink_rate
 from mjsim.observation import ENERGY_SCALE, PROCESSED_SCALE_KB, BlockTracker, ObservationLayout, nearest_ues
@@ -56,7 +56,7 @@ class FleetEnv(VectorEnv):
             specs: the UAVs (default: the paper's 20-UAV fleet).
             backend: "mujoco" (rigid-body quadrotors) or "kinematic" (eqs. 4-6).
             seed: draws the cities (when ``cities`` is None) and the first episode.
-            cities: one City per UAV (default: ``City.random`` per UAV).
+            cities: one City per UAV (default: ``random_cities(seed, U)``).
             n_ues: UEs per area.
             horizon: slots per episode (T).
             n_near: nearest observed UEs in the observation.
@@ -71,8 +71,7 @@ class FleetEnv(VectorEnv):
             raise ValueError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
         specs = list(paper_fleet(20) if specs is None else specs)
         if cities is None:
-            rng = np.random.default_rng(seed)
-            cities = [City.random(rng) for _ in specs]
+            cities = random_cities(seed, len(specs))
         for name, w in (("coverage_weight", coverage_weight), ("efficiency_weight", efficiency_weight),
                         ("waiting_weight", waiting_weight), ("penalty_weight", penalty_weight)):
             if not np.isfinite(w):
@@ -85,7 +84,7 @@ class FleetEnv(VectorEnv):
         self.horizon = int(horizon)
         self.layout = ObservationLayout(n_near=n_near)
         self.size = self.sim.size
-        self.blocks = BlockTracker(self.size, np.array([s.coverage_radius for s in specs]), self.horizon)
+        self.blocks = BlockTracker(self.size, np.array([s.coverage_radius for s in specs]))
         self.num_envs = len(specs)
         low, high = self.layout.bounds()
         self.single_observation_space = spaces.Box(low, high, dtype=np.float32)
@@ -94,13 +93,13 @@ class FleetEnv(VectorEnv):
                                             dtype=np.float32)
         self.action_space = spaces.MultiDiscrete(np.full(self.num_envs, act.N_ACTIONS))
         self.action_table = act.ACTION_TABLE
-        self._rate0 = float(uplink_rate(0.0))  # the best link: right under the UAV
+        # UE features x, y, backlog, rate scaled by L, L, the cap and the best link
+        # (right under the UAV).
+        self._ue_scale = np.array([1 / self.size, 1 / self.size, 1 / self.mec.backlog_cap, 1 / uplink_rate(0.0)])
         # Episode seeds come from this stream unless reset() is given one.
         self._episodes = np.random.default_rng(seed)
         self._needs_reset = True
-        self._energy = np.zeros(self.num_envs)
         self._state = None
-        self._info: dict = {}
 
     # ---------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -109,10 +108,8 @@ class FleetEnv(VectorEnv):
         rng = np.random.default_rng(self._episodes.integers(2**63))
         self._state = self.sim.reset(int(rng.integers(2**31)))
         self.mec.reset(rng, self._state.position)
-        self._energy = np.zeros(self.num_envs)
         self.blocks.reset()
         self._needs_reset = False
-        self._t = 0
         return self._observe(), {}
 
     def step(self, actions):
@@ -120,14 +117,11 @@ class FleetEnv(VectorEnv):
             obs, info = self.reset()
             zeros = np.zeros(self.num_envs)
             return obs, zeros, np.zeros(self.num_envs, bool), np.zeros(self.num_envs, bool), info
-        a = act.check_actions(actions, self.num_envs)
-        state = self.sim.step(a)
+        state = self.sim.step(actions)  # validates the actions before any state changes
         mec = self.mec.step(state.position, state.energy)
         self._state = state
-        self._energy += state.energy
         processed_kb = mec["processed_bytes"] / KB
         self.blocks.update(state.position, processed_kb, SLOT)
-        self._t += 1
         terms = {
             "coverage": self.weights["coverage"] * mec["delta_observed_coverage"],
             "efficiency": self.weights["efficiency"] * mec["delta_eta"],
@@ -136,7 +130,7 @@ class FleetEnv(VectorEnv):
             "penalty": -self.weights["penalty"] * state.violated.astype(float),
         }
         reward = sum(terms.values())
-        truncated = np.full(self.num_envs, self._t >= self.horizon)
+        truncated = np.full(self.num_envs, self.mec.t >= self.horizon)
         terminated = np.zeros(self.num_envs, bool)
         info: dict[str, Any] = {f"reward_{k}": v for k, v in terms.items()}
         info.update(violated=state.violated.copy(), energy=state.energy.copy(),
@@ -146,7 +140,6 @@ class FleetEnv(VectorEnv):
             m = self.mec.metrics()
             info.update({f"episode_{k}": np.asarray(v) for k, v in m["per_uav"].items()
                          if k in ("eta", "waiting_time", "coverage")})
-        self._info = info
         return self._observe(), reward.astype(np.float64), terminated, truncated, info
 
     # -------------------------------------------------------------- internals
@@ -155,11 +148,11 @@ class FleetEnv(VectorEnv):
         L = self.size
         feats, count = nearest_ues(mec.ue_xy, mec.backlog_bytes, mec.rate, mec.observed, s.position,
                                    lay.n_near)
-        feats = feats * np.array([1 / L, 1 / L, 1 / mec.backlog_cap, 1 / self._rate0])
+        feats = feats * self._ue_scale
         obs = np.empty((self.num_envs, lay.size), np.float32)
         obs[:, lay["position"]] = s.position / L
         obs[:, lay["velocity"]] = s.velocity / self.sim.max_speed[:, None]
-        obs[:, lay["energy"]] = (self._energy / ENERGY_SCALE)[:, None]
+        obs[:, lay["energy"]] = (mec.energy_j / ENERGY_SCALE)[:, None]
         obs[:, lay["ue_info"]] = feats.reshape(self.num_envs, -1)
         obs[:, lay["ue_count"]] = (count / mec.n_ues)[:, None]
         obs[:, lay["obstacles"]] = s.obstacle_ranges / self.sim.observe[:, None]
@@ -205,8 +198,7 @@ class UavMecEnv(gym.Env):
             raise ValueError(f"uav_index must be an integer in [0, {len(fleet)}), got {uav_index!r}")
         self.uav_index = int(uav_index)
         # The same city UAV j flies in FleetEnv(fleet, seed=seed).
-        city_rng = np.random.default_rng(seed)
-        city = [City.random(city_rng) for _ in range(self.uav_index + 1)][-1]
+        city = random_cities(seed, len(fleet))[self.uav_index]
         self.fleet_env = FleetEnv([fleet[self.uav_index]], backend=backend, seed=seed, cities=[city], **kwargs)
         self.layout = self.fleet_env.layout
         self.observation_space = self.fleet_env.single_observation_space

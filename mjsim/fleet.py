@@ -6,6 +6,8 @@ import math
 import numbers
 from dataclasses import dataclass, fields
 
+from mjsim.constants import GRAVITY
+
 #: Flight altitude H of every UAV, metres.
 ALTITUDE = 75.0
 #: Airframe mass, kg: a 20 N rotorcraft, the weight the paper's power constants imply.
@@ -60,7 +62,7 @@ class UavSpec:
     @property
     def weight(self) -> float:
         """Weight in newtons."""
-        return self.mass * 9.81
+        return self.mass * GRAVITY
 
 
 def paper_spec(j: int) -> UavSpec:

@@ -47,6 +47,8 @@ from .fleet import ALTITUDE, UavSpec
 
 KB = 1000.0
 """Bytes per KB (decimal)."""
+BACKLOG_CAP = 1000 * KB
+"""Lambda_max, bytes: a UE pauses task generation at this backlog."""
 
 BANDWIDTH = 1e6
 TX_POWER = 0.1
@@ -167,7 +169,7 @@ class MecModel:
         initial_backlog: tuple[float, float] = (300 * KB, 500 * KB),
         task_bytes: float = 10 * KB,
         cycles_per_byte: float = 1e7 / (10 * KB),
-        backlog_cap: float = 1000 * KB,
+        backlog_cap: float = BACKLOG_CAP,
         bandwidth: float = BANDWIDTH,
         tx_power: float = TX_POWER,
         channel_gain: float = CHANNEL_GAIN,
@@ -199,9 +201,8 @@ class MecModel:
         if not (0 <= lo <= hi <= self.backlog_cap):
             raise ValueError(f"initial_backlog must satisfy 0 <= lo <= hi <= backlog_cap, got {initial_backlog!r}")
         self.initial_backlog = (lo, hi)
-        self._rate_kw = dict(bandwidth=bandwidth, tx_power=tx_power, channel_gain=channel_gain,
-                             antenna_gain=antenna_gain, noise_power=noise_power, altitude=altitude)
-        uplink_rate(0.0, **self._rate_kw)  # validates the channel parameters
+        uplink_rate(0.0, bandwidth=bandwidth, tx_power=tx_power, channel_gain=channel_gain,
+                    antenna_gain=antenna_gain, noise_power=noise_power, altitude=altitude)  # validates them
         self._bw_over_ln2 = bandwidth / math.log(2.0)
         self._snr0 = channel_gain * antenna_gain / noise_power * tx_power
         self._h2 = float(altitude) ** 2
@@ -649,10 +650,11 @@ class MecModel:
         return _readonly(self._uploaded)
 
     @property
+    def energy_j(self) -> np.ndarray:
+        """Energy spent so far this episode, J, ``(U,)``."""
+        return _readonly(self._energy)
+
+    @property
     def in_flight_bytes(self) -> np.ndarray:
         """Uploaded, not yet completed (arriving, queued or running), ``(U,)``."""
         return self._pool.in_flight_bytes()
-
-    @property
-    def task_cycles(self) -> float:
-        return self.task_bytes * self.cycles_per_byte

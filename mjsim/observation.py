@@ -20,6 +20,7 @@ x in [(b % 5) L / 5, ...), y in [(b // 5) L / 5, ...).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -47,14 +48,14 @@ class ObservationLayout:
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
 
-    @property
+    @cached_property
     def parts(self) -> tuple[tuple[str, int], ...]:
         nb = self.blocks * self.blocks
         return (("position", 2), ("velocity", 2), ("energy", 1),
                 ("ue_info", len(UE_FEATURES) * self.n_near), ("ue_count", 1), ("obstacles", 8),
                 ("dwell", nb), ("covered", nb), ("processed", nb))
 
-    @property
+    @cached_property
     def slices(self) -> dict[str, slice]:
         out, start = {}, 0
         for name, n in self.parts:
@@ -62,7 +63,7 @@ class ObservationLayout:
             start += n
         return out
 
-    @property
+    @cached_property
     def size(self) -> int:
         return sum(n for _, n in self.parts)
 
@@ -89,8 +90,8 @@ class ObservationLayout:
 class BlockTracker:
     """The 5 x 5 block statistics T, C, M of every UAV."""
 
-    def __init__(self, size: float, coverage_radius: np.ndarray, horizon: int, blocks: int = BLOCKS):
-        self.size, self.blocks, self.horizon = float(size), blocks, horizon
+    def __init__(self, size: float, coverage_radius: np.ndarray, blocks: int = BLOCKS):
+        self.size, self.blocks = float(size), blocks
         self.cover = np.asarray(coverage_radius, float)
         side = self.size / blocks
         c = (np.arange(blocks) + 0.5) * side

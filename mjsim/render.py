@@ -23,12 +23,11 @@ import numpy as np
 from mjsim.city import City
 from mjsim.constants import N_RANGEFINDERS, RAY_DIRECTIONS
 from mjsim.fleet import ALTITUDE, UavSpec
+from mjsim.mec import BACKLOG_CAP  # UE colours saturate to red at the cap
 from mjsim.model import HEAD_OFFSET, compile_fleet
 
 #: Largest image side accepted; the off-screen buffer is raised up to this.
 MAX_SIDE = 4096
-#: MecModel's default backlog cap, bytes: UE colours saturate to red here.
-BACKLOG_CAP = 1e6
 #: Scene-geom budget per frame: model geoms plus 100 UEs, two circles and rays, with room to spare.
 MAX_GEOM = 2000
 #: Line segments per drawn circle.

@@ -16,8 +16,8 @@ import numpy as np
 
 from mjsim import actions as act
 from mjsim import power
-from mjsim.city import City, pad_boxes, ray_box_distances
-from mjsim.constants import ACTUATIONS, N_ROTORS, RAY_DIRECTIONS
+from mjsim.city import City, in_boxes, pad_boxes, ray_box_distances
+from mjsim.constants import ACTUATIONS, GRAVITY, N_ROTORS, RAY_DIRECTIONS
 from mjsim.control import ControlGains, FleetController, control_tick
 from mjsim.energy import slot_power
 from mjsim.fleet import ALTITUDE, UavSpec
@@ -42,11 +42,12 @@ class FleetState:
     velocity: np.ndarray  # (U, 2)
     energy: np.ndarray  # (U,) J spent during the slot (flight + P_c)
     obstacle_ranges: np.ndarray  # (U, 8) capped at each observe radius
-    violated: np.ndarray  # (U,) bool: left the area or touched a building
+    violated: np.ndarray  # (U,) bool: left the area, touched a building or lost control (MuJoCo)
     altitude: np.ndarray  # (U,)
     slot: int = 0
     power_terms: dict[str, np.ndarray] = field(default_factory=dict)
-    """Mean power per term over the slot, W: induced, profile, parasite, inertial, comm."""
+    """Mean power per term over the slot, W. MuJoCo: induced, profile, parasite,
+    inertial, comm (measured); kinematic: flight (eq. 7), comm."""
 
 
 class FleetSim:
@@ -118,9 +119,7 @@ class FleetSim:
 
     # ------------------------------------------------------------------ common
     def _blocked(self, xy: np.ndarray) -> np.ndarray:
-        half = self.boxes[..., 2:] / 2
-        inside = np.all(np.abs(xy[:, None, :] - self.boxes[..., :2]) <= half, axis=-1)
-        return np.any(inside & self.box_valid, axis=1)
+        return in_boxes(xy, self.boxes, self.box_valid)
 
     def _outside(self, xy: np.ndarray) -> np.ndarray:
         return np.any((xy < 0) | (xy > self.size), axis=1)
@@ -133,10 +132,9 @@ class FleetSim:
     def reset(self, seed: int | None = None) -> FleetState:
         """Every UAV hovers at its area's start cell with zero velocity.
 
-        The simulation has no random element of its own; ``seed`` seeds
-        ``self.rng`` for callers that add noise, so episodes replay exactly.
+        The physics has no random element, so every reset replays exactly;
+        ``seed`` is accepted for the usual reset signature.
         """
-        self.rng = np.random.default_rng(seed)
         self._slot = 0
         self._pos = self.start.copy()
         self._vel = np.zeros((self.n, 2))
@@ -201,7 +199,6 @@ class FleetSim:
         self._ix_quat = q + 3 + np.arange(4)
         dof = layout.dof[:, None]
         self._ix_lin = dof + np.arange(3)
-        self._ix_ang = dof + 3 + np.arange(3)
         self._ix_dof = dof + np.arange(6)
         self._ix_act = layout.actuators
         self._ix_sens = layout.sensors
@@ -212,16 +209,16 @@ class FleetSim:
             mass=mass, inertia_diag=inertia,
             mixer=np.stack([f.mixer() for f in frames]),
             max_rotor_thrust=np.array([f.max_rotor_thrust for f in frames]),
-            drag_area=power.PowerParams.paper(self.disc_area).drag_area,
+            drag_area=self.power_params.drag_area,
             altitude=ALTITUDE, gains=gains)
         self.mass = mass
         # Rotor thrusts -> actuator controls: their resultant, or each rotor's own.
         self._ctrl_map = np.ascontiguousarray(
             self.controller.mix if actuation == "wrench" else np.tile(np.eye(N_ROTORS), (self.n, 1, 1)))
-        # Rotor power constants of the simulated airframe (momentum + blade element theory).
-        phys = power.PowerParams.physical(self.disc_area, self.weight)
+        # Rotor power constants of the simulated airframe (self.power_params is
+        # "physical" on this backend).
         self._rotor_area = self.disc_area / N_ROTORS
-        self._rotor_profile = np.asarray(phys.profile_power) / N_ROTORS
+        self._rotor_profile = np.asarray(self.power_params.profile_power) / N_ROTORS
         # Per-tick records, turned into energy once per slot in one batched pass.
         t, u = self.n_ticks, self.n
         self._rec_thrust = np.zeros((t, u, N_ROTORS))
@@ -251,7 +248,7 @@ class FleetSim:
         d.qpos[self._ix_pos[mask]] = pos
         d.qpos[self._ix_quat[mask]] = (1.0, 0.0, 0.0, 0.0)
         d.qvel[self._ix_dof[mask]] = 0.0
-        hover = np.repeat((self.mass[mask] * 9.81 / N_ROTORS)[:, None], N_ROTORS, axis=1)
+        hover = np.repeat((self.mass[mask] * GRAVITY / N_ROTORS)[:, None], N_ROTORS, axis=1)
         d.ctrl[self._ix_act[mask]] = np.einsum("uik,uk->ui", self._ctrl_map[mask], hover)
 
     def _mujoco_ranges(self) -> np.ndarray:

@@ -23,15 +23,13 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import tyro  # noqa: E402
 
-from mjsim.city import City  # noqa: E402
+from mjsim.city import random_cities  # noqa: E402
 from mjsim.fleet import paper_fleet  # noqa: E402
 from mjsim.sim import FleetSim  # noqa: E402
 
 
 def _paper_world(n: int, seed: int):
-    rng = np.random.default_rng(seed)
-    specs = paper_fleet(n)
-    return specs, [City.random(rng) for _ in specs]
+    return paper_fleet(n), random_cities(seed, n)
 
 
 def _time_slots(sim: FleetSim, actions: np.ndarray) -> float:

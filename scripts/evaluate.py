@@ -49,9 +49,8 @@ class Args:
     """Slots per episode (T)."""
 
 
-def run_policy(name: str, args: Args, bar) -> dict:
-    env = FleetEnv(paper_fleet(args.n_uavs), backend=args.backend, seed=args.seed, power_model=args.power_model,
-                   horizon=args.horizon)
+def run_policy(name: str, env: FleetEnv, args: Args, bar) -> dict:
+    """Episodes seed, seed + 1, ... of one policy (each reset replays its seed exactly)."""
     policy = make_policy(name, env, args.seed)
     fleet = {m: [] for m in METRICS}
     per_uav = {m: [] for m in METRICS}
@@ -106,10 +105,12 @@ def main(args: Args) -> dict:
         raise SystemExit("--power-model applies to the kinematic backend (MuJoCo measures its power)")
     args.out.mkdir(parents=True, exist_ok=True)
     total = len(args.policy) * args.episodes * args.horizon
+    env = FleetEnv(paper_fleet(args.n_uavs), backend=args.backend, seed=args.seed, power_model=args.power_model,
+                   horizon=args.horizon)
     summary = {}
     with tqdm(total=total, desc=f"evaluate ({args.backend})", unit="slot") as bar:
         for name in args.policy:
-            summary[name] = run_policy(name, args, bar)
+            summary[name] = run_policy(name, env, args, bar)
             # Written after every policy, so a crash keeps what was measured.
             (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     with open(args.out / "table.csv", "w", newline="") as f:

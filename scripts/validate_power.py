@@ -55,7 +55,7 @@ def steady_sweep(args: Args, specs) -> dict:
     size = 3000.0
     cities = [City(size=size, start=(200.0, size / 2)) for _ in specs]
     sim = FleetSim(specs, cities, backend="mujoco")
-    phys = power.PowerParams.physical(sim.disc_area, sim.weight)
+    phys = sim.power_params  # the MuJoCo backend's airframe constants
     speeds = np.arange(0.0, args.max_speed + 1e-9, args.speed_step)
     measured = np.zeros((len(speeds), sim.n))
     flown = np.zeros_like(measured)
@@ -83,7 +83,7 @@ def steady_sweep(args: Args, specs) -> dict:
 def transient_gap(args: Args, specs) -> dict:
     cities = [City() for _ in specs]
     sim = FleetSim(specs, cities, backend="mujoco")
-    phys = power.PowerParams.physical(sim.disc_area, sim.weight)
+    phys = sim.power_params  # the MuJoCo backend's airframe constants
     rng = np.random.default_rng(args.seed)
     sim.reset(args.seed)
     errors, ok = [], []

@@ -115,7 +115,7 @@ def test_uplink_rate_paper_constants_by_hand():
     r = uplink_rate(np.array([0.0, 50.0]))
     assert r[0] == pytest.approx(12.49394e6, rel=1e-6)
     assert r[1] == pytest.approx(11.96354e6, rel=1e-6)
-    assert 1.4e6 <= r[1] / 8 < r[0] / 8 <= 1.6e6  # DESIGN.md: about 1.4-1.6 MB/s
+    assert 1.4e6 <= r[1] / 8 < r[0] / 8 <= 1.6e6  # the design notes (shared/DESIGN.md): about 1.4-1.6 MB/s
 
 
 def test_uplink_rate_round_channel():
