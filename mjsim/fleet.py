@@ -6,6 +6,7 @@ import math
 import numbers
 from dataclasses import dataclass, fields
 
+from mjsim.city import City
 from mjsim.constants import GRAVITY
 
 #: Flight altitude H of every UAV, metres.
@@ -63,6 +64,26 @@ class UavSpec:
     def weight(self) -> float:
         """Weight in newtons."""
         return self.mass * GRAVITY
+
+
+def check_fleet(specs, cities, same_size: bool = True) -> tuple[list[UavSpec], list[City]]:
+    """Validate a fleet: at least one UavSpec, one City per UAV, and (by
+    default) areas of one size. Returns both as lists."""
+    specs, cities = list(specs), list(cities)
+    if not specs:
+        raise ValueError("the fleet needs at least one UavSpec")
+    if len(specs) != len(cities):
+        raise ValueError(f"got {len(specs)} UAV specs but {len(cities)} cities; need one city per UAV")
+    for s in specs:
+        if not isinstance(s, UavSpec):
+            raise ValueError(f"specs must be UavSpec instances, got {type(s).__name__}")
+    for c in cities:
+        if not isinstance(c, City):
+            raise ValueError(f"cities must be City instances, got {type(c).__name__}")
+    sizes = sorted({c.size for c in cities})
+    if same_size and len(sizes) != 1:
+        raise ValueError(f"all areas must have the same size, got {sizes}")
+    return specs, cities
 
 
 def paper_spec(j: int) -> UavSpec:

@@ -43,7 +43,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .city import City, pad_boxes
-from .fleet import ALTITUDE, UavSpec
+from .fleet import ALTITUDE, UavSpec, check_fleet
 
 KB = 1000.0
 """Bytes per KB (decimal)."""
@@ -177,15 +177,8 @@ class MecModel:
         noise_power: float = NOISE_POWER,
         altitude: float = ALTITUDE,
     ) -> None:
-        specs, cities = list(specs), list(cities)
-        if not specs:
-            raise ValueError("need at least one UAV spec")
-        if len(specs) != len(cities):
-            raise ValueError(f"got {len(specs)} UAV specs but {len(cities)} cities; need one city per UAV")
-        if not all(isinstance(s, UavSpec) for s in specs):
-            raise ValueError("specs must be UavSpec instances")
-        if not all(isinstance(c, City) for c in cities):
-            raise ValueError("cities must be City instances")
+        # Areas may differ in size here; the physics asks for one size.
+        specs, cities = check_fleet(specs, cities, same_size=False)
         for name, v in (("n_ues", n_ues), ("horizon", horizon)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")

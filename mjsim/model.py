@@ -20,7 +20,7 @@ from dm_control import mjcf
 from mjsim import constants as C
 from mjsim import power
 from mjsim.city import City
-from mjsim.fleet import ALTITUDE, UavSpec
+from mjsim.fleet import ALTITUDE, UavSpec, check_fleet
 
 #: Physics time step, s (100 Hz).
 TIMESTEP = 0.01
@@ -119,14 +119,8 @@ def build_fleet_mjcf(
     """
     if actuation not in C.ACTUATIONS:
         raise ValueError(f"unknown actuation {actuation!r}; valid: {', '.join(C.ACTUATIONS)}")
-    if len(specs) != len(cities):
-        raise ValueError(f"got {len(specs)} UAV specs but {len(cities)} cities")
-    if not specs:
-        raise ValueError("the fleet needs at least one UAV")
-    sizes = {c.size for c in cities}
-    if len(sizes) != 1:
-        raise ValueError(f"all areas must have the same size, got {sorted(sizes)}")
-    size = sizes.pop()
+    specs, cities = check_fleet(specs, cities)
+    size = cities[0].size
     origins = tile_layout(specs, size)
 
     root = mjcf.RootElement(model="skyfed_fleet")

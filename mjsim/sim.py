@@ -20,7 +20,7 @@ from mjsim.city import City, in_boxes, pad_boxes, ray_box_distances
 from mjsim.constants import ACTUATIONS, GRAVITY, N_ROTORS, RAY_DIRECTIONS
 from mjsim.control import ControlGains, FleetController, control_tick
 from mjsim.energy import slot_power
-from mjsim.fleet import ALTITUDE, UavSpec
+from mjsim.fleet import ALTITUDE, UavSpec, check_fleet
 from mjsim.model import HEAD_OFFSET, TIMESTEP, compile_fleet
 
 BACKENDS = ("mujoco", "kinematic")
@@ -75,15 +75,7 @@ class FleetSim:
         power_model = power_model or ("physical" if backend == "mujoco" else "paper")
         if power_model not in POWER_MODELS:
             raise ValueError(f"unknown power_model {power_model!r}; valid: {', '.join(POWER_MODELS)}")
-        specs = list(specs)
-        cities = list(cities)
-        if not specs:
-            raise ValueError("specs must hold at least one UavSpec")
-        if len(specs) != len(cities):
-            raise ValueError(f"got {len(specs)} specs but {len(cities)} cities")
-        for s in specs:
-            if not isinstance(s, UavSpec):
-                raise ValueError(f"specs must be UavSpec instances, got {type(s).__name__}")
+        specs, cities = check_fleet(specs, cities)
         if int(control_decimation) != control_decimation or control_decimation < 1:
             raise ValueError(f"control_decimation must be a positive integer, got {control_decimation!r}")
         steps = SLOT / TIMESTEP
@@ -91,9 +83,6 @@ class FleetSim:
             raise ValueError(f"control_decimation must divide the {int(steps)} physics steps of a slot")
         if not 0 < ramp_time <= SLOT:
             raise ValueError(f"ramp_time must lie in (0, {SLOT}], got {ramp_time!r}")
-        sizes = sorted({c.size for c in cities})
-        if len(sizes) != 1:
-            raise ValueError(f"all areas must have the same size, got {sizes}")
         self.specs, self.cities, self.backend = specs, cities, backend
         self.n = len(specs)
         self.size = cities[0].size
