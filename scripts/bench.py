@@ -1,7 +1,14 @@
 """Speed benchmarks. Each reports ratios against a baseline measured in the
 same run, since the machine is shared and noisy.
 
-    python scripts/bench.py physics [--quick] --json
+    python scripts/bench.py {physics,env,render,scaling} [--quick] [--json]
+
+Method: after a warm-up (numba kernels compiled, caches and GL context warm),
+candidate and baseline run in alternating short rounds over the same slots or
+frames (candidate first in even rounds, baseline first in odd ones), so that
+both see the same content and the same machine load. Each ratio is the median
+of the per-round ratios, with its spread (``<key>_iqr``, ``<key>_min``,
+``<key>_max``); each rate is the median of the per-round rates.
 """
 
 from __future__ import annotations
@@ -15,21 +22,85 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
 if not os.environ.get("DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
+import gc  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from typing import Annotated  # noqa: E402
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import tyro  # noqa: E402
 
+from mjsim import checks  # noqa: E402
 from mjsim.city import random_cities  # noqa: E402
-from mjsim.fleet import paper_fleet  # noqa: E402
-from mjsim.sim import FleetSim  # noqa: E402
+from mjsim.fleet import paper_fleet, paper_spec  # noqa: E402
+from mjsim.sim import BACKENDS, FleetSim  # noqa: E402
+
+N_ACTIONS = 17
+WARMUP_SLOTS = 3
+"""Slots (or frames) run before the timed rounds: kernels compiled, caches warm."""
+KINEMATIC_SLOT_FACTOR = 20
+"""The kinematic backend is about 15x faster: its rounds run this many times more slots."""
+JsonFlag = Annotated[bool, tyro.conf.arg(name="json")]
 
 
+# ------------------------------------------------------------------ statistics
+def median_spread(values) -> dict[str, float]:
+    """Median, quartiles (numpy's linear interpolation), IQR, min and max of per-round values."""
+    v = np.asarray(values, float)
+    if v.ndim != 1 or v.size == 0 or not np.all(np.isfinite(v)):
+        raise ValueError(f"values must be a non-empty 1-D array of finite numbers, got {values!r}")
+    q25, med, q75 = np.percentile(v, [25.0, 50.0, 75.0])
+    return {"median": float(med), "q25": float(q25), "q75": float(q75), "iqr": float(q75 - q25),
+            "min": float(v.min()), "max": float(v.max())}
+
+
+def _put_ratio(result: dict, key: str, per_round) -> None:
+    """``result[key]`` = the median of the per-round ratios; its spread beside it."""
+    s = median_spread(per_round)
+    result[key] = s["median"]
+    for k in ("iqr", "min", "max"):
+        result[f"{key}_{k}"] = s[k]
+
+
+def _median(values) -> float:
+    return median_spread(values)["median"]
+
+
+def interleave(n_items: int, candidate: Callable[[int], float], baseline: Callable[[int], float]):
+    """Seconds of ``candidate(i)`` and ``baseline(i)`` for items (slots or frames)
+    i = 0..n_items-1, run alternately, the candidate first for even i: a pair
+    spans a few milliseconds, so a change in machine load hits both alike."""
+    gc.collect()
+    cand, base = np.zeros(n_items), np.zeros(n_items)
+    for i in range(n_items):
+        if i % 2:
+            base[i] = baseline(i)
+            cand[i] = candidate(i)
+        else:
+            cand[i] = candidate(i)
+            base[i] = baseline(i)
+    return cand, base
+
+
+def per_round(item_seconds: np.ndarray, rounds: int) -> np.ndarray:
+    """Seconds per round: consecutive items summed in ``rounds`` equal groups."""
+    t = np.asarray(item_seconds, float)
+    if rounds < 1 or t.size % rounds:
+        raise ValueError(f"{t.size} items do not split into {rounds} equal rounds")
+    return t.reshape(rounds, -1).sum(axis=1)
+
+
+# --------------------------------------------------------------------- helpers
 def _paper_world(n: int, seed: int):
     return paper_fleet(n), random_cities(seed, n)
+
+
+def _chunk(r: int, per_round: int, offset: int = 0) -> slice:
+    return slice(offset + r * per_round, offset + (r + 1) * per_round)
 
 
 def _time_slots(sim: FleetSim, actions: np.ndarray) -> float:
@@ -65,147 +136,305 @@ def _time_bare(model, data, states: list, steps_per_slot: int) -> float:
     return time.perf_counter() - t0
 
 
-def _mujoco_timing(specs, cities, actions, seed: int, repeats: int, actuation: str) -> tuple[float, float, int]:
-    """Best (full slot loop, bare mj_step replay) times of one actuation, and steps per slot."""
+def _mujoco_rounds(specs, cities, actions, seed: int, rounds: int, actuation: str):
+    """Per-round seconds of the full slot loop and of its bare mj_step replay, and steps per slot.
+
+    One run through ``actions``; every slot is followed (or, every other slot,
+    preceded) by the bare replay of that same slot; the rounds split the
+    slots into equal consecutive groups.
+    """
     sim = FleetSim(specs, cities, backend="mujoco", actuation=actuation)
-    sim.reset(seed)
-    _time_slots(sim, actions[:3])  # compile kernels, warm caches
     steps_per_slot = sim.n_ticks * sim.decimation
+    # The recording pass is also the warm-up: kernels compiled, caches warm.
     states = _record_states(sim, actions, seed)
     bare_data = mujoco.MjData(sim.model)
-    full, bare = [], []
-    for _ in range(repeats):  # interleave so that both see the same machine load
-        sim.reset(seed)
-        full.append(_time_slots(sim, actions))
-        bare.append(_time_bare(sim.model, bare_data, states, steps_per_slot))
-    return min(full), min(bare), steps_per_slot
+    _time_bare(sim.model, bare_data, states[:WARMUP_SLOTS], steps_per_slot)
+    sim.reset(seed)
+    full, bare = interleave(
+        len(actions),
+        lambda i: _time_slots(sim, actions[i:i + 1]),
+        lambda i: _time_bare(sim.model, bare_data, states[i:i + 1], steps_per_slot))
+    return per_round(full, rounds), per_round(bare, rounds), steps_per_slot
 
 
-def physics(quick: bool = False, json_out: bool = False, n_uavs: int = 20, seed: int = 0) -> dict:
-    """Fleet physics: MuJoCo backend slot cost vs a bare mj_step loop, and the kinematic backend.
+def _fail(command: str, message: str):
+    """One-line usage error, exit status 2 (argparse's convention)."""
+    print(f"bench.py {command}: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def _check_common(n_uavs: int | None, seed: int, rounds: int | None, per_round: int | None, per_name: str) -> None:
+    checks.integer("--seed", seed, 0)
+    if rounds is not None:
+        checks.integer("--rounds", rounds, 1)
+    if per_round is not None:
+        checks.integer(per_name, per_round, 1)
+    if n_uavs is not None:
+        checks.integer("--n-uavs", n_uavs, 1)
+        try:
+            paper_fleet(n_uavs)
+        except ValueError as e:
+            raise ValueError(f"--n-uavs {n_uavs}: {e}") from None
+
+
+# ------------------------------------------------------------------ benchmarks
+@dataclass(frozen=True)
+class Physics:
+    """Fleet physics: MuJoCo backend slot cost vs a bare mj_step replay of the
+    same slots, and the kinematic backend.
 
     The headline keys use the default wrench actuation; ``rotors_*`` keys time
     the same slots with one site actuator per rotor.
-
-    Args:
-        quick: fewer slots (a smoke run).
-        json_out: print only the JSON result.
-        n_uavs: fleet size (paper fleet, random paper cities).
-        seed: seed of the cities and the random actions.
     """
-    slots = 30 if quick else 150
-    repeats = 2 if quick else 3
-    specs, cities = _paper_world(n_uavs, seed)
-    rng = np.random.default_rng(seed)
-    actions = rng.integers(0, 17, size=(slots, n_uavs))
-    t_full, t_bare, steps_per_slot = _mujoco_timing(specs, cities, actions, seed, repeats, "wrench")
-    r_full, r_bare, _ = _mujoco_timing(specs, cities, actions, seed, repeats, "rotors")
+
+    quick: bool = False
+    """Fewer, shorter rounds (a smoke run)."""
+    json_out: JsonFlag = False
+    """Print only the JSON result."""
+    n_uavs: int = 20
+    """Fleet size (paper fleet, random paper cities)."""
+    seed: int = 0
+    """Seed of the cities and the random actions (>= 0)."""
+    rounds: int | None = None
+    """Alternating rounds of full run and bare replay (default 9, 5 with --quick)."""
+    slots: int | None = None
+    """Slots per round (default 16, 6 with --quick)."""
+
+    def check(self) -> None:
+        _check_common(self.n_uavs, self.seed, self.rounds, self.slots, "--slots")
+
+
+def physics(args: Physics) -> dict:
+    """Run the physics benchmark; returns (and prints) its result."""
+    args.check()
+    rounds = args.rounds or (5 if args.quick else 9)
+    m = args.slots or (6 if args.quick else 16)
+    n = args.n_uavs
+    specs, cities = _paper_world(n, args.seed)
+    rng = np.random.default_rng(args.seed)
+    actions = rng.integers(0, N_ACTIONS, size=(rounds * m, n))
+    full, bare, steps_per_slot = _mujoco_rounds(specs, cities, actions, args.seed, rounds, "wrench")
+    r_full, r_bare, _ = _mujoco_rounds(specs, cities, actions, args.seed, rounds, "rotors")
     kin = FleetSim(specs, cities, backend="kinematic")
-    kin_slots = slots * 20
-    kin_actions = rng.integers(0, 17, size=(kin_slots, n_uavs))
-    kin.reset(seed)
-    t_kin = min(_time_slots(kin, kin_actions) for _ in range(repeats))
-    per_s = n_uavs * slots
+    km = m * KINEMATIC_SLOT_FACTOR
+    kin_actions = rng.integers(0, N_ACTIONS, size=(WARMUP_SLOTS + rounds * km, n))
+    kin.reset(args.seed)
+    _time_slots(kin, kin_actions[:WARMUP_SLOTS])
+    t_kin = np.array([_time_slots(kin, kin_actions[_chunk(r, km, WARMUP_SLOTS)]) for r in range(rounds)])
+    per_round = n * m
     result = {
         "benchmark": "physics",
-        "n_uavs": n_uavs,
-        "slots": slots,
+        "n_uavs": n,
+        "slots": rounds * m,
+        "rounds": rounds,
+        "slots_per_round": m,
         "physics_steps_per_slot": steps_per_slot,
-        "uav_slots_per_s": per_s / t_full,
-        "bare_mj_step_uav_slots_per_s": per_s / t_bare,
-        "overhead_ratio": t_full / t_bare,
-        "kinematic_uav_slots_per_s": n_uavs * kin_slots / t_kin,
-        "mj_step_us": 1e6 * t_bare / (slots * steps_per_slot),
-        "rotors_uav_slots_per_s": per_s / r_full,
-        "rotors_overhead_ratio": r_full / r_bare,
-        "rotors_mj_step_us": 1e6 * r_bare / (slots * steps_per_slot),
+        "uav_slots_per_s": _median(per_round / full),
+        "bare_mj_step_uav_slots_per_s": _median(per_round / bare),
     }
-    _report(result, json_out)
+    _put_ratio(result, "overhead_ratio", full / bare)
+    result.update({
+        "kinematic_uav_slots_per_s": _median(n * km / t_kin),
+        "mj_step_us": _median(1e6 * bare / (m * steps_per_slot)),
+        "rotors_uav_slots_per_s": _median(per_round / r_full),
+    })
+    _put_ratio(result, "rotors_overhead_ratio", r_full / r_bare)
+    result["rotors_mj_step_us"] = _median(1e6 * r_bare / (m * steps_per_slot))
+    _report(result, args.json_out)
     return result
 
 
-def env(quick: bool = False, json_out: bool = False, n_uavs: int = 20, seed: int = 0) -> dict:
-    """Full FleetEnv step (physics + MEC + observation) vs the physics alone.
+@dataclass(frozen=True)
+class Env:
+    """Full FleetEnv step (physics + MEC + observation) vs the physics alone,
+    in alternating rounds over the same slots of one episode."""
 
-    Args:
-        quick: fewer slots (a smoke run).
-        json_out: print only the JSON result.
-        n_uavs: fleet size (paper fleet, random paper cities).
-        seed: seed of the cities, the UEs and the random actions.
-    """
+    quick: bool = False
+    """Fewer, shorter rounds (a smoke run)."""
+    json_out: JsonFlag = False
+    """Print only the JSON result."""
+    n_uavs: int = 20
+    """Fleet size (paper fleet, random paper cities)."""
+    seed: int = 0
+    """Seed of the cities, the UEs and the random actions (>= 0)."""
+    rounds: int | None = None
+    """Alternating rounds of env and physics (default 9, 5 with --quick)."""
+    slots: int | None = None
+    """Slots per round (default 16, 6 with --quick)."""
+
+    def check(self) -> None:
+        _check_common(self.n_uavs, self.seed, self.rounds, self.slots, "--slots")
+
+
+def env(args: Env) -> dict:
+    """Run the environment benchmark; returns (and prints) its result."""
     from mjsim.env import FleetEnv
 
-    slots = 30 if quick else 150
-    repeats = 2 if quick else 3
-    result = {"benchmark": "env", "n_uavs": n_uavs, "slots": slots}
-    for backend in ("mujoco", "kinematic"):
-        specs, cities = _paper_world(n_uavs, seed)
-        fleet_env = FleetEnv(specs, backend=backend, seed=seed, cities=cities, horizon=slots)
+    args.check()
+    rounds = args.rounds or (5 if args.quick else 9)
+    m = args.slots or (6 if args.quick else 16)
+    n, seed = args.n_uavs, args.seed
+    total = WARMUP_SLOTS + rounds * m
+    result = {"benchmark": "env", "n_uavs": n, "slots": rounds * m, "rounds": rounds, "slots_per_round": m}
+    for backend in BACKENDS:
+        specs, cities = _paper_world(n, seed)
+        fleet_env = FleetEnv(specs, backend=backend, seed=seed, cities=cities, horizon=total)
         physics_only = FleetSim(specs, cities, backend=backend)
-        actions = np.random.default_rng(seed).integers(0, 17, size=(slots, n_uavs))
-        t_env, t_phys = [], []
-        for r in range(repeats + 1):  # the first round warms up
-            fleet_env.reset(seed=seed)
+        actions = np.random.default_rng(seed).integers(0, N_ACTIONS, size=(total, n))
+        fleet_env.reset(seed=seed)
+        physics_only.reset(seed)
+
+        def run_env(i, actions=actions, fleet_env=fleet_env):
             t0 = time.perf_counter()
-            for a in actions:
-                fleet_env.step(a)
-            te = time.perf_counter() - t0
-            physics_only.reset(seed)
-            tp = _time_slots(physics_only, actions)
-            if r:
-                t_env.append(te)
-                t_phys.append(tp)
-        te, tp = min(t_env), min(t_phys)
+            fleet_env.step(actions[WARMUP_SLOTS + i])
+            return time.perf_counter() - t0
+
+        # Warm-up on the episode's first slots; both then go on with the same slots.
+        for i in range(-WARMUP_SLOTS, 0):
+            run_env(i)
+        _time_slots(physics_only, actions[:WARMUP_SLOTS])
+        t_env, t_phys = interleave(
+            rounds * m, run_env,
+            lambda i, sim=physics_only, a=actions: _time_slots(sim, a[WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1]))
+        t_env, t_phys = per_round(t_env, rounds), per_round(t_phys, rounds)
         key = "" if backend == "mujoco" else "kinematic_"
-        result[f"{key}uav_slots_per_s"] = n_uavs * slots / te
-        result[f"{key}mec_overhead"] = (te - tp) / tp
-        result[f"{key}mec_ms_per_slot"] = 1e3 * (te - tp) / slots
-    _report(result, json_out)
+        result[f"{key}uav_slots_per_s"] = _median(n * m / t_env)
+        _put_ratio(result, f"{key}mec_overhead", (t_env - t_phys) / t_phys)
+        result[f"{key}mec_ms_per_slot"] = _median(1e3 * (t_env - t_phys) / m)
+    _report(result, args.json_out)
     return result
 
 
-def render(quick: bool = False, json_out: bool = False, seed: int = 0) -> dict:
-    """Off-screen frames of one area at 640 x 480: chase camera, 100 UEs, rays, circles, HUD.
+@dataclass(frozen=True)
+class Render:
+    """Off-screen frames of one area at 640 x 480 (chase camera, 100 UEs, rays,
+    circles, HUD) vs the same camera and poses with nothing drawn on top."""
 
-    Args:
-        quick: fewer frames (a smoke run).
-        json_out: print only the JSON result.
-        seed: seed of the city and the UEs.
-    """
+    quick: bool = False
+    """Fewer, shorter rounds (a smoke run)."""
+    json_out: JsonFlag = False
+    """Print only the JSON result."""
+    seed: int = 0
+    """Seed of the city and the UEs (>= 0)."""
+    rounds: int | None = None
+    """Alternating rounds of decorated and bare frames (default 9, 5 with --quick)."""
+    frames: int | None = None
+    """Frames per round (default 8, 3 with --quick)."""
+
+    def check(self) -> None:
+        _check_common(None, self.seed, self.rounds, self.frames, "--frames")
+
+
+def render(args: Render) -> dict:
+    """Run the render benchmark; returns (and prints) its result."""
     from mjsim.env import FleetEnv
     from mjsim.render import FleetRenderer, RenderFrame
 
-    frames = 15 if quick else 60
-    specs, cities = _paper_world(1, seed)
-    env = FleetEnv(specs, backend="kinematic", seed=seed, cities=cities)
-    env.reset(seed=seed)
-    rng = np.random.default_rng(seed)
+    args.check()
+    rounds = args.rounds or (5 if args.quick else 9)
+    m = args.frames or (3 if args.quick else 8)
+    specs, cities = _paper_world(1, args.seed)
+    fleet_env = FleetEnv(specs, backend="kinematic", seed=args.seed, cities=cities,
+                         horizon=max(150, WARMUP_SLOTS + rounds * m))
+    fleet_env.reset(seed=args.seed)
+    rng = np.random.default_rng(args.seed)
     states = []
-    for _ in range(frames):
-        env.step(rng.integers(0, 17, size=1))
-        states.append(RenderFrame.from_sim(env.state, env.mec, hud={"slot": len(states), "eta": 1.0}))
-    renderer = FleetRenderer(specs, cities, 640, 480)
-    for f in states[:3]:
-        renderer.render(0, f)  # warm-up: context, shaders
-    # Baseline in the same run: the same camera and poses, nothing drawn on top.
+    for _ in range(WARMUP_SLOTS + rounds * m):
+        fleet_env.step(rng.integers(0, N_ACTIONS, size=1))
+        states.append(RenderFrame.from_sim(fleet_env.state, fleet_env.mec, hud={"slot": len(states), "eta": 1.0}))
+    # Baseline: the same camera and poses, nothing drawn on top.
     bare = [RenderFrame(uav_xy=f.uav_xy, altitude=f.altitude, uav_vel=f.uav_vel) for f in states]
-    best, best_bare = np.inf, np.inf
-    for _ in range(2 if quick else 3):
-        for batch, store in ((states, "full"), (bare, "bare")):
-            t0 = time.perf_counter()
-            for f in batch:
-                renderer.render(0, f)
-            dt = time.perf_counter() - t0
-            if store == "full":
-                best = min(best, dt)
-            else:
-                best_bare = min(best_bare, dt)
-    renderer.close()
-    result = {"benchmark": "render", "width": 640, "height": 480, "frames": frames,
-              "frames_per_s": frames / best, "ms_per_frame": 1e3 * best / frames,
-              "bare_frames_per_s": frames / best_bare, "decoration_cost_ratio": best / best_bare,
-              "mujoco_gl": os.environ.get("MUJOCO_GL", "")}
-    _report(result, json_out)
+    renderer = FleetRenderer(specs, cities, 640, 480)
+
+    def draw(frames):
+        t0 = time.perf_counter()
+        for f in frames:
+            renderer.render(0, f)
+        return time.perf_counter() - t0
+
+    try:
+        draw(states[:WARMUP_SLOTS])  # context, shaders
+        draw(bare[:WARMUP_SLOTS])
+        full, base = interleave(rounds * m, lambda i: draw(states[WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1]),
+                                lambda i: draw(bare[WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1]))
+        full, base = per_round(full, rounds), per_round(base, rounds)
+    finally:
+        renderer.close()
+    result = {"benchmark": "render", "width": 640, "height": 480, "frames": rounds * m, "rounds": rounds,
+              "frames_per_round": m, "frames_per_s": _median(m / full), "ms_per_frame": _median(1e3 * full / m),
+              "bare_frames_per_s": _median(m / base)}
+    _put_ratio(result, "decoration_cost_ratio", full / base)
+    result["mujoco_gl"] = os.environ.get("MUJOCO_GL", "")
+    _report(result, args.json_out)
+    return result
+
+
+@dataclass(frozen=True)
+class Scaling:
+    """Cost per UAV-slot against the fleet size: a fleet of each size (the
+    paper fleet of 20 repeated, random paper cities) flies the same slots per
+    round, in rotating order; each ratio is a size's per-UAV-slot rate over
+    the first size's, per round."""
+
+    quick: bool = False
+    """Fewer, shorter rounds (a smoke run)."""
+    json_out: JsonFlag = False
+    """Print only the JSON result."""
+    sizes: tuple[int, ...] = (20, 40, 80)
+    """Fleet sizes; the first is the reference."""
+    backend: str = "mujoco"
+    """Physics backend: mujoco or kinematic."""
+    seed: int = 0
+    """Seed of the cities and the random actions (>= 0)."""
+    rounds: int | None = None
+    """Rounds, each flying every fleet (default 9, 5 with --quick)."""
+    slots: int | None = None
+    """Slots per round and fleet (default 4, 2 with --quick; x20 on the kinematic backend)."""
+
+    def check(self) -> None:
+        _check_common(None, self.seed, self.rounds, self.slots, "--slots")
+        checks.choice("--backend", self.backend, BACKENDS)
+        if not self.sizes:
+            raise ValueError("--sizes must name at least one fleet size")
+        if len(set(self.sizes)) != len(self.sizes):
+            raise ValueError(f"--sizes must not repeat a size, got {' '.join(map(str, self.sizes))}")
+        for s in self.sizes:
+            checks.integer("--sizes", s, 1)
+
+
+def repeated_paper_fleet(n: int) -> list:
+    """``n`` UAVs: the 20-UAV paper fleet repeated (UAV i has Table II's spec j = i mod 20 + 1),
+    so that per-UAV costs compare across sizes."""
+    return [paper_spec(i % 20 + 1) for i in range(n)]
+
+
+def scaling(args: Scaling) -> dict:
+    """Run the fleet-size scaling benchmark; returns (and prints) its result."""
+    args.check()
+    rounds = args.rounds or (5 if args.quick else 9)
+    m = (args.slots or (2 if args.quick else 4)) * (KINEMATIC_SLOT_FACTOR if args.backend == "kinematic" else 1)
+    sims, actions = [], []
+    for n in args.sizes:
+        sim = FleetSim(repeated_paper_fleet(n), random_cities(args.seed, n), backend=args.backend)
+        a = np.random.default_rng(args.seed).integers(0, N_ACTIONS, size=(WARMUP_SLOTS + rounds * m, n))
+        sim.reset(args.seed)
+        _time_slots(sim, a[:WARMUP_SLOTS])
+        sims.append(sim)
+        actions.append(a)
+    k = len(sims)
+    seconds = np.zeros((k, rounds * m))
+    gc.collect()
+    for i in range(rounds * m):
+        for j in np.roll(np.arange(k), -i):  # rotate which size goes first
+            seconds[j, i] = _time_slots(sims[j], actions[j][WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1])
+    rates = np.stack([np.asarray(args.sizes[j]) * m / per_round(seconds[j], rounds) for j in range(k)])
+    result = {"benchmark": "scaling", "backend": args.backend, "sizes": list(args.sizes), "rounds": rounds,
+              "slots_per_round": m}
+    for j, n in enumerate(args.sizes):
+        result[f"uav_slots_per_s_{n}"] = _median(rates[j])
+    for j, n in enumerate(args.sizes[1:], start=1):
+        _put_ratio(result, f"per_uav_slot_ratio_{n}", rates[j] / rates[0])
+    _report(result, args.json_out)
     return result
 
 
@@ -217,17 +446,22 @@ def _report(result: dict, json_out: bool) -> None:
             print(f"{k:>32}: {v:.4g}" if isinstance(v, float) else f"{k:>32}: {v}")
 
 
-BENCHMARKS = {"physics": physics, "env": env, "render": render}
+BENCHMARKS = {"physics": (Physics, physics), "env": (Env, env), "render": (Render, render),
+              "scaling": (Scaling, scaling)}
 
 
-def main(argv: list[str] | None = None) -> None:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    # Accept the documented spelling "--json" for the json_out flag.
-    argv = ["--json-out" if a == "--json" else a for a in argv]
-    if not argv or argv[0] not in BENCHMARKS:
-        valid = ", ".join(BENCHMARKS)
-        raise SystemExit(f"usage: bench.py {{{valid}}} [--quick] [--json]; got {argv[:1] or 'nothing'}")
-    tyro.cli(BENCHMARKS[argv[0]], args=argv[1:])
+def main(argv: Sequence[str] | None = None) -> dict:
+    """Parse the command line, check every argument before any work, run the benchmark."""
+    args = tyro.extras.subcommand_cli_from_dict(
+        {name: cls for name, (cls, _) in BENCHMARKS.items()}, prog="bench.py",
+        description="Speed benchmarks against a baseline measured in the same run.",
+        args=None if argv is None else list(argv))
+    name = next(k for k, (cls, _) in BENCHMARKS.items() if isinstance(args, cls))
+    try:
+        args.check()
+    except ValueError as e:
+        _fail(name, str(e))
+    return BENCHMARKS[name][1](args)
 
 
 if __name__ == "__main__":
