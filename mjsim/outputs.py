@@ -1,0 +1,315 @@
+"""Output files that survive crashes: atomic writes, strict JSON, one run per folder.
+
+Every file a script writes goes through this module:
+
+* :func:`atomic_path` yields a temporary path in the target's folder (same
+  suffix, so matplotlib, OpenCV or rerun pick the right format); on success
+  the file is fsynced and ``os.replace``\\ d onto the target, on failure it is
+  removed. A reader sees the old complete file or the new complete file,
+  never a prefix. :func:`write_bytes`, :func:`write_text`, :func:`write_json`
+  and :func:`write_csv` are built on it.
+* Strict JSON (RFC 8259): :func:`to_json` writes a float that is NaN or
+  infinite (an undefined metric, such as an efficiency with no energy spent)
+  as ``null``, and ``json.dumps(allow_nan=False)`` refuses anything left, so a
+  file never holds the non-standard ``NaN`` / ``Infinity`` tokens. With
+  ``undefined="error"`` such a value is an error naming its key instead.
+* :func:`prepare_out` starts a run in an output folder (the CLIs' ``--out``):
+  it creates the folder and writes and removes a probe file, so a file path,
+  a read-only folder or a full disk fail before any work; it refuses a folder
+  holding an earlier run's files unless ``overwrite`` is set. The run writes
+  into a hidden staging folder inside ``--out`` (:meth:`OutputDir.path`,
+  :meth:`OutputDir.write_json`, ...); :meth:`OutputDir.finish` then removes the
+  earlier run's manifest, then its files, moves the new files in and writes the
+  new manifest (``manifest.json``, listing them) last. A run killed before
+  ``finish`` leaves the earlier run's files complete and untouched (its partial
+  files stay in ``.partial-<pid>/`` for inspection); a folder without
+  ``manifest.json`` holds no complete run.
+
+Adopting it in a CLI::
+
+    run = prepare_out(args.out, args.overwrite, ["summary.json", "plot.png"])
+    ...                                    # the work
+    run.write_json("summary.json", summary)
+    fig.savefig(run.path("plot.png"))
+    run.finish()
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import secrets
+import shutil
+import time
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager, suppress
+from pathlib import Path
+
+import numpy as np
+
+#: Lists the files of the run that completed in a folder; written last.
+MANIFEST = "manifest.json"
+#: A run in progress writes into ``--out/.partial-<pid>/``.
+PARTIAL_PREFIX = ".partial-"
+#: Bytes written (and fsynced) by the probe: enough to hit ENOSPC on a full disk.
+PROBE_BYTES = 4096
+
+
+class OutputError(ValueError):
+    """An output folder that cannot take this run; the message is one line naming the flag."""
+
+
+# ----------------------------------------------------------------- atomic files
+def _fsync_path(path: str | os.PathLike, directory: bool = False) -> None:
+    fd = os.open(path, os.O_RDONLY | (os.O_DIRECTORY if directory else 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _temp_name(path: Path) -> Path:
+    # Hidden, unique, and ending in the target's suffix (libraries choose the format by it).
+    return path.with_name(f".{path.stem}.{secrets.token_hex(4)}.tmp{path.suffix}")
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success fsync it and rename it onto ``path``.
+
+    For files written by other libraries (``fig.savefig(tmp)``,
+    ``cv2.VideoWriter(str(tmp), ...)``, a rerun recording). The temporary file
+    is removed when the block raises, or when it was never created the rename
+    raises ``FileNotFoundError``: a writer that silently wrote nothing is an error.
+    """
+    path = Path(path)
+    tmp = _temp_name(path)
+    try:
+        yield tmp
+        _fsync_path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    _fsync_path(path.parent, directory=True)
+
+
+def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically; returns ``path``."""
+    path = Path(path)
+    with atomic_path(path) as tmp, open(tmp, "xb") as f:
+        f.write(data)
+    return path
+
+
+def write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically; returns ``path``."""
+    return write_bytes(path, text.encode("utf-8"))
+
+
+def to_json(obj, undefined: str = "null", _where: str = "$"):
+    """``obj`` with numpy values as Python ones and undefined (NaN, +-inf) floats as None.
+
+    ``undefined="error"`` raises ValueError naming the key path of the first
+    such value instead. Tuples become lists and paths strings.
+    """
+    if undefined not in ("null", "error"):
+        raise ValueError(f"undefined must be 'null' or 'error', got {undefined!r}")
+    if isinstance(obj, dict):
+        return {str(k): to_json(v, undefined, f"{_where}.{k}") for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, np.ndarray)):
+        return [to_json(v, undefined, f"{_where}[{i}]") for i, v in enumerate(obj)]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        if undefined == "error":
+            raise ValueError(f"{_where} is {obj}, which strict JSON cannot hold")
+        return None
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    return obj
+
+
+def dumps_json(obj, indent: int | None = 2, undefined: str = "null") -> str:
+    """Strict JSON text of ``obj`` (see :func:`to_json`); never contains NaN or Infinity."""
+    return json.dumps(to_json(obj, undefined), indent=indent, allow_nan=False)
+
+
+def write_json(path: str | os.PathLike, obj, indent: int | None = 2, undefined: str = "null") -> Path:
+    """Write ``obj`` as strict JSON (undefined metrics as null) to ``path`` atomically."""
+    return write_text(path, dumps_json(obj, indent, undefined) + "\n")
+
+
+def write_csv(path: str | os.PathLike, header: Sequence, rows: Iterable[Sequence]) -> Path:
+    """Write a CSV (``header`` then ``rows``) to ``path`` atomically."""
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf)
+    w.writerow(header)
+    w.writerows(rows)
+    return write_text(path, buf.getvalue())
+
+
+# ------------------------------------------------------------------ run folders
+def _plain_name(name: str) -> str:
+    if not isinstance(name, str) or not name or name != os.path.basename(name) or name in (".", "..") \
+            or name == MANIFEST or name.startswith(PARTIAL_PREFIX):
+        raise ValueError(f"output name must be a plain file name other than {MANIFEST}, got {name!r}")
+    return name
+
+
+def _manifest_files(out: Path) -> list[str]:
+    """Files listed by ``out``'s manifest (plain names only; an unreadable manifest lists none)."""
+    try:
+        files = json.loads((out / MANIFEST).read_text())["files"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+    return [f for f in files if isinstance(f, str) and f and f == os.path.basename(f) and f not in (".", "..")]
+
+
+def _probe(out: Path, flag: str) -> None:
+    probe = out / f".probe-{os.getpid()}-{secrets.token_hex(4)}"
+    try:
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        try:
+            os.write(fd, b"\0" * PROBE_BYTES)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError as e:
+        raise OutputError(f"{flag} {out} is not writable: {e.strerror or e}") from None
+    finally:
+        with suppress(OSError):
+            os.unlink(probe)
+
+
+def prepare_out(out: str | os.PathLike, overwrite: bool = False, names: Sequence[str] = (),
+                script: str = "", flag: str = "--out") -> OutputDir:
+    """Start a run in folder ``out``: check it can be written and holds no earlier run.
+
+    Call before any work. ``names`` are every file the script may write there
+    (an earlier run without a manifest is recognised by them). Raises
+    :class:`OutputError`, one line naming ``flag``, when ``out`` is a file or
+    cannot be created or written, or when it holds an earlier run (a manifest,
+    a partial run or one of ``names``) and ``overwrite`` is False. With
+    ``overwrite`` an earlier partial run is removed now, and the earlier
+    complete run's files when :meth:`OutputDir.finish` succeeds.
+    """
+    out = Path(out)
+    names = [_plain_name(n) for n in names]
+    if len(set(names)) != len(names):
+        raise ValueError(f"output names must be distinct, got {names}")
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{flag} {out} exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"{flag} {out}: cannot create the folder: {e.strerror or e}") from None
+    _probe(out, flag)
+    partials = []
+    for p in sorted(out.glob(PARTIAL_PREFIX + "*")):
+        if p.is_dir():
+            with suppress(OSError):
+                p.rmdir()  # an empty one is a run that stopped before writing anything
+            if p.exists():
+                partials.append(p)
+    found = [n for n in [MANIFEST, *names] if (out / n).exists()] + [p.name for p in partials]
+    if found and not overwrite:
+        shown = ", ".join(found[:4]) + (", ..." if len(found) > 4 else "")
+        raise OutputError(f"{flag} {out} holds an earlier run's files ({shown}); "
+                          f"pass --overwrite to replace them or choose another folder")
+    for p in partials:
+        shutil.rmtree(p)
+    earlier = set(_manifest_files(out)) | {n for n in names if (out / n).exists()}
+    return OutputDir(out, names, sorted(earlier), script)
+
+
+class OutputDir:
+    """One run's files in an output folder; made by :func:`prepare_out`."""
+
+    def __init__(self, out: Path, names: Sequence[str], earlier: Sequence[str], script: str = ""):
+        self.out = Path(out)
+        self.names = list(names)
+        self.earlier = list(earlier)
+        self.script = script
+        self.staging = self.out / f"{PARTIAL_PREFIX}{os.getpid()}"
+        self.written: list[str] = []
+        self.finished = False
+
+    def _register(self, name: str) -> str:
+        if self.finished:
+            raise RuntimeError(f"run in {self.out} is finished; cannot write {name!r}")
+        if self.names and name not in self.names:
+            raise ValueError(f"{name!r} is not one of this run's outputs: {', '.join(self.names)}")
+        _plain_name(name)
+        if name not in self.written:
+            self.written.append(name)
+        self.staging.mkdir(exist_ok=True)  # on first use, so a run that writes nothing leaves nothing
+        return name
+
+    def path(self, name: str) -> Path:
+        """Where to write output ``name`` (in the staging folder); for other libraries' writers."""
+        return self.staging / self._register(name)
+
+    def target(self, name: str) -> Path:
+        """Where output ``name`` will be once the run finishes (for reports and logs)."""
+        return self.out / name
+
+    def write_json(self, name: str, obj, indent: int | None = 2, undefined: str = "null") -> Path:
+        """Write output ``name`` as strict JSON; rewriting it (a partial summary) is fine."""
+        return write_json(self.path(name), obj, indent, undefined)
+
+    def write_text(self, name: str, text: str) -> Path:
+        return write_text(self.path(name), text)
+
+    def write_csv(self, name: str, header: Sequence, rows: Iterable[Sequence]) -> Path:
+        return write_csv(self.path(name), header, rows)
+
+    def finish(self) -> list[Path]:
+        """Replace the earlier run with this one; returns the final paths (manifest last).
+
+        Order, so that a kill at any point leaves no manifest beside a mix: the
+        earlier manifest goes first, then the earlier files this run does not
+        rewrite, then this run's files are moved in, then its manifest is written.
+        """
+        if self.finished:
+            raise RuntimeError(f"run in {self.out} is already finished")
+        missing = [n for n in self.written if not (self.staging / n).is_file()]
+        if missing:
+            raise RuntimeError(f"outputs {missing} were never written to {self.staging}")
+        for n in self.written:
+            _fsync_path(self.staging / n)
+        # From here on the folder claims no complete run until the new manifest exists.
+        with suppress(FileNotFoundError):
+            os.unlink(self.out / MANIFEST)
+        for n in set(self.earlier) - set(self.written):
+            with suppress(FileNotFoundError):
+                os.unlink(self.out / n)
+        _fsync_path(self.out, directory=True)
+        for n in self.written:
+            os.replace(self.staging / n, self.out / n)
+        _fsync_path(self.out, directory=True)
+        manifest = {"script": self.script, "files": sorted(self.written),
+                    "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        write_json(self.out / MANIFEST, manifest)
+        shutil.rmtree(self.staging, ignore_errors=True)
+        self.finished = True
+        return [self.out / n for n in self.written] + [self.out / MANIFEST]
+
+    def abandon(self) -> None:
+        """Drop a run that wrote nothing (its staging folder); a partial run's files are kept."""
+        with suppress(OSError):
+            self.staging.rmdir()
+
+    def __enter__(self) -> OutputDir:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            if not self.finished:
+                self.finish()
+        else:
+            self.abandon()
