@@ -1,0 +1,178 @@
+"""The benchmark CLI: help, argument checks before any work, and the statistics
+that turn per-round timings into the reported medians and spreads."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import bench
+import numpy as np
+import pytest
+
+SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "bench.py"
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=60)
+
+
+# ---------------------------------------------------------------- statistics
+def test_median_spread_odd_count_hand_values():
+    s = bench.median_spread([3.0, 1.0, 2.0, 5.0, 4.0])
+    assert s == {"median": 3.0, "q25": 2.0, "q75": 4.0, "iqr": 2.0, "min": 1.0, "max": 5.0}
+
+
+def test_median_spread_even_count_interpolates():
+    # Linear interpolation between order statistics: positions 0.75, 1.5, 2.25.
+    s = bench.median_spread([4.0, 1.0, 3.0, 2.0])
+    assert s["median"] == pytest.approx(2.5)
+    assert s["q25"] == pytest.approx(1.75)
+    assert s["q75"] == pytest.approx(3.25)
+    assert s["iqr"] == pytest.approx(1.5)
+    assert (s["min"], s["max"]) == (1.0, 4.0)
+
+
+def test_median_spread_ignores_one_outlier_round():
+    # One round hit by a load spike moves the median by at most one order statistic.
+    s = bench.median_spread([1.40, 1.42, 1.41, 3.90, 1.43, 1.39, 1.44])
+    assert s["median"] == pytest.approx(1.42)
+    assert s["max"] == 3.90
+
+
+def test_median_spread_single_round_has_zero_spread():
+    assert bench.median_spread([7.0]) == {"median": 7.0, "q25": 7.0, "q75": 7.0, "iqr": 0.0, "min": 7.0, "max": 7.0}
+
+
+@pytest.mark.parametrize("bad", [[], [1.0, math.nan], [[1.0, 2.0]], [1.0, math.inf]])
+def test_median_spread_refuses_empty_or_non_finite(bad):
+    with pytest.raises(ValueError, match="values"):
+        bench.median_spread(bad)
+
+
+def test_put_ratio_writes_median_and_spread_keys():
+    result = {}
+    bench._put_ratio(result, "overhead_ratio", np.array([1.5, 1.2, 1.3]))
+    assert result == pytest.approx({"overhead_ratio": 1.3, "overhead_ratio_iqr": 0.15,
+                                    "overhead_ratio_min": 1.2, "overhead_ratio_max": 1.5})
+
+
+def test_per_round_sums_consecutive_items():
+    np.testing.assert_array_equal(bench.per_round([1, 2, 3, 4, 5, 6], 3), [3, 7, 11])
+    np.testing.assert_array_equal(bench.per_round([1, 2, 3, 4, 5, 6], 1), [21])
+    with pytest.raises(ValueError, match="equal rounds"):
+        bench.per_round([1, 2, 3, 4, 5, 6], 4)
+
+
+def test_interleave_alternates_which_runs_first_and_keeps_items_paired():
+    calls = []
+
+    def candidate(i):
+        calls.append(f"c{i}")
+        return 10.0 + i
+
+    def baseline(i):
+        calls.append(f"b{i}")
+        return 20.0 + i
+
+    cand, base = bench.interleave(4, candidate, baseline)
+    assert calls == ["c0", "b0", "b1", "c1", "c2", "b2", "b3", "c3"]
+    np.testing.assert_array_equal(cand, [10, 11, 12, 13])
+    np.testing.assert_array_equal(base, [20, 21, 22, 23])
+
+
+def test_repeated_paper_fleet_repeats_the_twenty_specs():
+    fleet = bench.repeated_paper_fleet(45)
+    assert len(fleet) == 45
+    assert fleet[0] == fleet[20] == fleet[40] == bench.paper_spec(1)
+    assert fleet[19] == fleet[39] == bench.paper_spec(20)
+
+
+# ----------------------------------------------------------------------- CLI
+@pytest.mark.parametrize("args", [[], ["physics"], ["env"], ["render"], ["scaling"]])
+def test_help_exits_zero(args):
+    out = _run(*args, "--help")
+    assert out.returncode == 0, out.stderr
+    assert "usage: bench.py" in out.stdout
+    if args:
+        assert "--json" in out.stdout and "--seed" in out.stdout
+
+
+def test_bad_argument_exits_2_with_one_line_naming_the_flag():
+    out = _run("physics", "--n-uavs", "0", "--json")
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--n-uavs" in lines[0], out.stderr
+    assert out.stdout == ""
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Fail the test if a benchmark got as far as building a simulator."""
+    def refuse(*args, **kwargs):
+        raise AssertionError("a benchmark started work despite a bad argument")
+    monkeypatch.setattr(bench, "FleetSim", refuse)
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["physics", "--n-uavs", "0"], "--n-uavs"),
+    (["physics", "--seed", "-1"], "--seed"),
+    (["physics", "--rounds", "0"], "--rounds"),
+    (["physics", "--slots", "0"], "--slots"),
+    (["env", "--quick", "--json", "--n-uavs", "-3"], "--n-uavs"),
+    (["env", "--rounds", "0"], "--rounds"),
+    (["render", "--frames", "0"], "--frames"),
+    (["render", "--seed", "-2"], "--seed"),
+    (["scaling", "--sizes", "20", "20"], "--sizes"),
+    (["scaling", "--sizes", "20", "0"], "--sizes"),
+    (["scaling", "--backend", "warp"], "--backend"),
+])
+def test_bad_arguments_rejected_before_any_work(argv, flag, no_work, capsys):
+    with pytest.raises(SystemExit) as exc:
+        bench.main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and flag in err and err.startswith(f"bench.py {argv[0]}: error:")
+
+
+def test_fleet_size_the_paper_fleet_refuses_is_reported_as_n_uavs(monkeypatch, no_work, capsys):
+    def refuse(n):
+        raise ValueError(f"n = {n}: coverage radius beyond the area")
+    monkeypatch.setattr(bench, "paper_fleet", refuse)
+    with pytest.raises(SystemExit) as exc:
+        bench.main(["physics", "--n-uavs", "500"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--n-uavs 500" in err and "coverage radius" in err
+
+
+@pytest.mark.parametrize("n", [1, 7, 40, 80])
+def test_any_fleet_size_passes_the_checks(n):
+    bench.Physics(n_uavs=n).check()
+    bench.Env(n_uavs=n).check()
+
+
+def test_json_flag_and_subcommand_dispatch(monkeypatch):
+    seen = {}
+    for name, (cls, _) in bench.BENCHMARKS.items():
+        monkeypatch.setitem(bench.BENCHMARKS, name, (cls, lambda args: seen.setdefault("args", args)))
+    bench.main(["env", "--quick", "--json"])
+    assert seen["args"] == bench.Env(quick=True, json_out=True)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command, keys", [
+    ("physics", ["uav_slots_per_s", "overhead_ratio", "overhead_ratio_iqr", "bare_mj_step_uav_slots_per_s",
+                 "kinematic_uav_slots_per_s", "mj_step_us", "rotors_uav_slots_per_s", "rotors_overhead_ratio",
+                 "rotors_mj_step_us"]),
+    ("env", ["uav_slots_per_s", "mec_overhead", "mec_overhead_iqr", "mec_ms_per_slot",
+             "kinematic_mec_overhead", "kinematic_uav_slots_per_s"]),
+    ("scaling", ["uav_slots_per_s_1", "uav_slots_per_s_3", "per_uav_slot_ratio_3", "per_uav_slot_ratio_3_max"]),
+])
+def test_tiny_run_reports_every_key(command, keys):
+    extra = ["--sizes", "1", "3"] if command == "scaling" else ["--n-uavs", "3"]
+    out = _run(command, "--json", "--rounds", "2", "--slots", "2", *extra)
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert all(math.isfinite(result[k]) and result[k] > 0 for k in keys), result
