@@ -24,12 +24,12 @@ if not os.environ.get("DISPLAY"):
 
 import gc  # noqa: E402
 import json  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable, Sequence  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from typing import Annotated  # noqa: E402
 
+import cli  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import tyro  # noqa: E402
@@ -155,12 +155,6 @@ def _mujoco_rounds(specs, cities, actions, seed: int, rounds: int, actuation: st
         lambda i: _time_slots(sim, actions[i:i + 1]),
         lambda i: _time_bare(sim.model, bare_data, states[i:i + 1], steps_per_slot))
     return per_round(full, rounds), per_round(bare, rounds), steps_per_slot
-
-
-def _fail(command: str, message: str):
-    """One-line usage error, exit status 2 (argparse's convention)."""
-    print(f"bench.py {command}: error: {message}", file=sys.stderr)
-    raise SystemExit(2)
 
 
 def _check_common(n_uavs: int | None, seed: int, rounds: int | None, per_round: int | None, per_name: str) -> None:
@@ -457,10 +451,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
         description="Speed benchmarks against a baseline measured in the same run.",
         args=None if argv is None else list(argv))
     name = next(k for k, (cls, _) in BENCHMARKS.items() if isinstance(args, cls))
-    try:
+    with cli.arguments():  # one line naming the flag, exit status 2
         args.check()
-    except ValueError as e:
-        _fail(name, str(e))
     return BENCHMARKS[name][1](args)
 
 

@@ -133,7 +133,7 @@ def test_bad_arguments_rejected_before_any_work(argv, flag, no_work, capsys):
         bench.main(argv)
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and flag in err and err.startswith(f"bench.py {argv[0]}: error:")
+    assert err.count("\n") == 0 and flag in err and err.startswith("error:")
 
 
 def test_fleet_size_the_paper_fleet_refuses_is_reported_as_n_uavs(monkeypatch, no_work, capsys):
