@@ -25,9 +25,12 @@ from mjsim.constants import N_RANGEFINDERS, RAY_DIRECTIONS
 from mjsim.fleet import ALTITUDE, UavSpec
 from mjsim.mec import BACKLOG_CAP  # UE colours saturate to red at the cap
 from mjsim.model import HEAD_OFFSET, compile_fleet
+from mjsim.outputs import atomic_path
 
 #: Largest image side accepted; the off-screen buffer is raised up to this.
 MAX_SIDE = 4096
+#: Highest video frame rate accepted (frames per second of playback).
+MAX_FPS = 240.0
 #: Scene-geom budget per frame: model geoms plus 100 UEs, two circles and rays, with room to spare.
 MAX_GEOM = 2000
 #: Line segments per drawn circle.
@@ -405,30 +408,57 @@ def draw_hud(img: np.ndarray, hud: Mapping[str, str | float], origin: tuple[int,
     return img
 
 
+def check_video_side(name: str, v) -> int:
+    """An image side the MP4 codec encodes exactly: an even integer in [2, MAX_SIDE].
+
+    ``mp4v`` stores 4:2:0 chroma (one sample per 2 x 2 pixels), so OpenCV
+    silently crops an odd side by one pixel; such sizes are refused instead.
+    """
+    side = _check_side(name, v)
+    if side % 2:
+        raise ValueError(f"{name} must be an even number of pixels in [2, {MAX_SIDE}] for the mp4v codec "
+                         f"(4:2:0 chroma), got {v!r}")
+    return side
+
+
 def render_video(path: str | os.PathLike, frames: Sequence[np.ndarray], fps: float) -> str:
-    """Write RGB ``frames`` (all the same (H, W, 3) uint8 shape) as an MP4 (``mp4v``); returns ``path``."""
+    """Write RGB ``frames`` (all the same (H, W, 3) uint8 shape) as an MP4 (``mp4v``); returns ``path``.
+
+    H and W must be even (:func:`check_video_side`); ``fps`` in (0, MAX_FPS].
+    The file is written atomically (:func:`mjsim.outputs.atomic_path`) and its
+    first frame decoded back, so a video of another size than asked is an error.
+    """
     fps = float(fps)
-    if not math.isfinite(fps) or fps <= 0:
-        raise ValueError(f"fps must be a positive number, got {fps!r}")
+    if not math.isfinite(fps) or not 0 < fps <= MAX_FPS:
+        raise ValueError(f"fps must be a positive number <= {MAX_FPS:g}, got {fps!r}")
     if len(frames) == 0:
         raise ValueError("frames must hold at least one image")
     shape = np.asarray(frames[0]).shape
     if len(shape) != 3 or shape[2] != 3:
         raise ValueError(f"frames must be (H, W, 3) RGB images, got shape {shape}")
     h, w = shape[:2]
+    check_video_side("frame width", w)
+    check_video_side("frame height", h)
     path = os.fspath(path)
     parent = os.path.dirname(path)
     if parent:
         os.makedirs(parent, exist_ok=True)
-    writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
-    if not writer.isOpened():
-        raise RuntimeError(f"OpenCV could not open {path!r} for writing an mp4v video")
-    try:
-        for i, f in enumerate(frames):
-            f = np.asarray(f)
-            if f.shape != shape:
-                raise ValueError(f"frame {i} has shape {f.shape}, frame 0 has {shape}")
-            writer.write(cv2.cvtColor(f.astype(np.uint8, copy=False), cv2.COLOR_RGB2BGR))
-    finally:
-        writer.release()
+    with atomic_path(path) as tmp:
+        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+        if not writer.isOpened():
+            raise RuntimeError(f"OpenCV could not open {path!r} for writing an mp4v video")
+        try:
+            for i, f in enumerate(frames):
+                f = np.asarray(f)
+                if f.shape != shape:
+                    raise ValueError(f"frame {i} has shape {f.shape}, frame 0 has {shape}")
+                writer.write(cv2.cvtColor(f.astype(np.uint8, copy=False), cv2.COLOR_RGB2BGR))
+        finally:
+            writer.release()
+        cap = cv2.VideoCapture(str(tmp))
+        ok, first = cap.read()
+        cap.release()
+        if not ok or first.shape != shape:
+            got = "nothing" if not ok else f"{first.shape[1]} x {first.shape[0]}"
+            raise RuntimeError(f"{path!r}: asked for {w} x {h} frames, the video decodes to {got}")
     return path

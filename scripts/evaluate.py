@@ -5,28 +5,38 @@
 Writes DIR/summary.json ({policy: {"eta": [mean, std], "waiting_time": [...],
 "coverage": [...], "per_uav": {...}}}), DIR/table.csv, DIR/per_uav.csv and
 DIR/per_uav.png, and prints the table. Means and standard deviations are over
-episodes of the whole fleet.
+episodes of the whole fleet. summary.json is strict JSON: a metric that is
+undefined (NaN) is null, and an empty cell in the CSVs.
+
+All arguments and DIR are checked before any work (a bad one exits 2 with
+one line naming the flag). A DIR holding an earlier run is refused unless
+``--overwrite``; the files appear together with DIR/manifest.json when the run
+finishes, and a killed run leaves the earlier ones untouched (its partial
+summary.json, rewritten after every policy, is in DIR/.partial-PID/).
 """
 
 from __future__ import annotations
 
-import csv
-import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cli
 import numpy as np
 import tyro
 from tqdm import tqdm
 
+from mjsim.checks import choice, integer
 from mjsim.env import FleetEnv
-from mjsim.fleet import paper_fleet
-from mjsim.sim import BACKENDS
-from policies import check_policy, make_policy
+from mjsim.fleet import UavSpec, paper_fleet
+from mjsim.sim import BACKENDS, POWER_MODELS
+from policies import POLICIES, make_policy
 
 METRICS = ("eta", "waiting_time", "coverage")
 UNITS = {"eta": "KB/J", "waiting_time": "s", "coverage": ""}
 PAPER_TABLE_III = {"random": (1.92, 59.5, 0.50), "manual": (2.51, 40.4, 0.89)}
+#: Every file a run writes in --out (besides manifest.json).
+OUTPUTS = ("summary.json", "table.csv", "per_uav.csv", "per_uav.png")
 
 
 @dataclass
@@ -47,6 +57,8 @@ class Args:
     """Kinematic backend's eq. (7) constants: paper (default) or physical (as MuJoCo measures)."""
     horizon: int = 150
     """Slots per episode (T)."""
+    overwrite: bool = False
+    """Replace the files of an earlier run in --out (refused otherwise)."""
 
 
 def run_policy(name: str, env: FleetEnv, args: Args, bar) -> dict:
@@ -94,37 +106,47 @@ def plot(path: Path, summary: dict, backend: str) -> None:
     plt.close(fig)
 
 
+def cell(x) -> str:
+    """A CSV cell: 6 significant digits, empty when undefined (None or NaN)."""
+    return "" if x is None or not math.isfinite(x) else f"{x:.6g}"
+
+
+def check_args(args: Args) -> list[UavSpec]:
+    """Every argument, before any work: a bad one exits 2 naming its flag. Returns the fleet."""
+    with cli.arguments():
+        cli.distinct("--policy", args.policy, POLICIES)
+        choice("--backend", args.backend, BACKENDS)
+        integer("--episodes", args.episodes, minimum=1)
+        integer("--seed", args.seed, minimum=0)
+        integer("--horizon", args.horizon, minimum=1)
+        integer("--n-uavs", args.n_uavs, minimum=1)
+        if args.power_model is not None:
+            choice("--power-model", args.power_model, POWER_MODELS)
+        if args.backend == "mujoco" and args.power_model not in (None, "physical"):
+            raise ValueError(f"--power-model {args.power_model} applies to the kinematic backend; "
+                             "with --backend mujoco (which measures its power) only physical is valid")
+    return cli.checked("--n-uavs", paper_fleet, args.n_uavs)
+
+
 def main(args: Args) -> dict:
-    for name in args.policy:
-        check_policy(name)
-    if args.episodes < 1 or args.horizon < 1:
-        raise SystemExit("--episodes and --horizon must be >= 1")
-    if args.backend not in BACKENDS:
-        raise SystemExit(f"unknown backend {args.backend!r}; valid: {', '.join(BACKENDS)}")
-    if args.backend == "mujoco" and args.power_model not in (None, "physical"):
-        raise SystemExit("--power-model applies to the kinematic backend (MuJoCo measures its power)")
-    args.out.mkdir(parents=True, exist_ok=True)
+    fleet = check_args(args)
+    run = cli.prepare_out(args, OUTPUTS, "evaluate.py")
     total = len(args.policy) * args.episodes * args.horizon
-    env = FleetEnv(paper_fleet(args.n_uavs), backend=args.backend, seed=args.seed, power_model=args.power_model,
+    env = FleetEnv(fleet, backend=args.backend, seed=args.seed, power_model=args.power_model,
                    horizon=args.horizon)
     summary = {}
     with tqdm(total=total, desc=f"evaluate ({args.backend})", unit="slot") as bar:
         for name in args.policy:
             summary[name] = run_policy(name, env, args, bar)
-            # Written after every policy, so a crash keeps what was measured.
-            (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
-    with open(args.out / "table.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["policy"] + [f"{m}_{s}" for m in METRICS for s in ("mean", "std")])
-        for name, r in summary.items():
-            w.writerow([name] + [f"{x:.6g}" for m in METRICS for x in r[m]])
-    with open(args.out / "per_uav.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["policy", "uav"] + list(METRICS))
-        for name, r in summary.items():
-            for j in range(args.n_uavs):
-                w.writerow([name, j + 1] + [f"{r['per_uav'][m][j]:.6g}" for m in METRICS])
-    plot(args.out / "per_uav.png", summary, args.backend)
+            # Rewritten after every policy, so a crash keeps what was measured (in the staging folder).
+            run.write_json("summary.json", summary)
+    run.write_csv("table.csv", ["policy"] + [f"{m}_{s}" for m in METRICS for s in ("mean", "std")],
+                  [[name] + [cell(x) for m in METRICS for x in r[m]] for name, r in summary.items()])
+    run.write_csv("per_uav.csv", ["policy", "uav"] + list(METRICS),
+                  [[name, j + 1] + [cell(r["per_uav"][m][j]) for m in METRICS]
+                   for name, r in summary.items() for j in range(args.n_uavs)])
+    plot(run.path("per_uav.png"), summary, args.backend)
+    run.finish()
     constants = f", {args.power_model} power constants" if args.power_model else ""
     print(f"\n{args.backend} backend{constants}, {args.n_uavs} UAVs, {args.episodes} episodes "
           "(paper's Table III in brackets)")
@@ -136,7 +158,7 @@ def main(args: Args) -> dict:
             ref = f" [{paper[i]:g}]" if paper else ""
             cells.append(f"{r[m][0]:.3g} +- {r[m][1]:.2g}{ref}")
         print(f"{name:>8} | {cells[0]:>18} | {cells[1]:>18} | {cells[2]:>16}")
-    print(f"written: {args.out}/summary.json, table.csv, per_uav.csv, per_uav.png")
+    print(f"written: {args.out}/{', '.join(OUTPUTS)}, manifest.json")
     return summary
 
 

@@ -3,22 +3,30 @@
 Random atomic actions (seeded) over random paper cities, 150 slots of 1 s.
 
     python scripts/fly.py --out out/fly
+
+Arguments and --out are checked before any flight (exit status 2, one line
+naming the flag); summary.json is strict JSON, written with manifest.json when
+the run finishes. An --out holding an earlier run needs --overwrite.
 """
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import cli
 import numpy as np
 import tyro
 from tqdm import tqdm
 
+from mjsim.checks import integer
 from mjsim.city import City
-from mjsim.fleet import paper_fleet
+from mjsim.fleet import UavSpec, paper_fleet
 from mjsim.sim import BACKENDS, FleetSim
+
+#: Every file a run writes in --out (besides manifest.json).
+OUTPUTS = ("summary.json",)
 
 
 @dataclass
@@ -26,22 +34,35 @@ class Args:
     out: Path = Path("out/fly")
     """Folder for summary.json."""
     n_uavs: int = 20
+    """UAVs j = 1..n of the paper fleet."""
     slots: int = 150
+    """Slots of 1 s to fly (>= 1)."""
     seed: int = 0
+    """Seeds the cities and the random actions (>= 0)."""
+    overwrite: bool = False
+    """Replace the files of an earlier run in --out (refused otherwise)."""
 
 
-def fly(backend: str, args: Args) -> dict:
+def check_args(args: Args) -> list[UavSpec]:
+    """Every argument, before any work: a bad one exits 2 naming its flag. Returns the fleet."""
+    with cli.arguments():
+        integer("--slots", args.slots, minimum=1)
+        integer("--seed", args.seed, minimum=0)
+        integer("--n-uavs", args.n_uavs, minimum=1)
+    return cli.checked("--n-uavs", paper_fleet, args.n_uavs)
+
+
+def fly(backend: str, args: Args, specs: list[UavSpec]) -> dict:
     rng = np.random.default_rng(args.seed)
-    specs = paper_fleet(args.n_uavs)
     cities = [City.random(rng) for _ in specs]
     sim = FleetSim(specs, cities, backend=backend)
-    sim.reset(args.seed)
+    state = sim.reset(args.seed)
     actions = rng.integers(0, 17, size=(args.slots, sim.n))
     energy = np.zeros(sim.n)
     distance = np.zeros(sim.n)
     violations = np.zeros(sim.n, int)
     speed = []
-    prev = sim._pos.copy()
+    prev = state.position.copy()
     t0 = time.perf_counter()
     for a in tqdm(actions, desc=f"{backend:>9}", unit="slot"):
         state = sim.step(a)
@@ -66,9 +87,11 @@ def fly(backend: str, args: Args) -> dict:
 
 
 def main(args: Args) -> dict:
-    args.out.mkdir(parents=True, exist_ok=True)
-    summary = {b: fly(b, args) for b in BACKENDS}
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    specs = check_args(args)
+    run = cli.prepare_out(args, OUTPUTS, "fly.py")
+    summary = {b: fly(b, args, specs) for b in BACKENDS}
+    run.write_json("summary.json", summary)
+    run.finish()
     keys = ["wall_s", "uav_slots_per_s", "energy_kj_mean", "mean_power_w", "distance_m_mean",
             "mean_speed_mps", "violations_total"]
     print(f"{'':>18}" + "".join(f"{b:>12}" for b in BACKENDS))

@@ -7,6 +7,7 @@ environment's spaces, layout and fleet parameters tell them.
 from __future__ import annotations
 
 from learning.baselines import ManualPolicy, RandomPolicy
+from mjsim.checks import choice
 from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
 
@@ -24,9 +25,8 @@ POLICIES = {"random": make_random, "manual": make_manual}
 
 
 def check_policy(name: str) -> str:
-    if name not in POLICIES:
-        raise SystemExit(f"unknown policy {name!r}; valid: {', '.join(POLICIES)}")
-    return name
+    """``name`` if it is registered; ValueError naming ``--policy`` and the valid names otherwise."""
+    return choice("--policy", name, POLICIES)
 
 
 def make_policy(name: str, env: FleetEnv, seed: int):

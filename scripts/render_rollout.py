@@ -9,23 +9,38 @@ ten times faster than real time. ``--rerun`` also writes ``rollout.rrd``:
 buildings as 3-D boxes, the UAV's trajectory, UEs coloured by backlog, the
 rangefinder rays and the metrics as time series (open it with ``rerun
 out/render/rollout.rrd``).
+
+Every argument and --out are checked before the rollout (exit status 2, one
+line naming the flag): --width and --height must be even (the codec's 4:2:0
+chroma; the video has exactly that size, as render.json says), --fps in
+(0, 240], --still in [1, --slots]. The files appear, with manifest.json, when
+the run finishes; an --out holding an earlier run needs --overwrite, which
+also removes that run's rollout.rrd or still.png when this run writes none.
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
+import cli
 import numpy as np
 import tyro
 from tqdm import tqdm
 
+from mjsim.checks import choice, in_range, integer
 from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
-from mjsim.fleet import ALTITUDE, paper_fleet
-from mjsim.render import CAMERAS, FleetRenderer, RenderFrame, backlog_rgba, render_video
+from mjsim.fleet import ALTITUDE, UavSpec, paper_fleet
+from mjsim.outputs import dumps_json
+from mjsim.render import CAMERAS, MAX_FPS, FleetRenderer, RenderFrame, backlog_rgba, check_video_side, render_video
+from mjsim.sim import BACKENDS
 from policies import check_policy, make_policy
+
+#: Slots per episode: the episode evaluate.py flies by default.
+HORIZON = 150
+#: Every file a run may write in --out (besides manifest.json).
+OUTPUTS = ("rollout.mp4", "rollout.rrd", "still.png", "render.json")
 
 
 @dataclass
@@ -39,9 +54,11 @@ class Args:
     seed: int = 0
     """Seeds the cities, the UEs and the random policy (as in evaluate.py)."""
     width: int = 640
+    """Video width in pixels (even, the codec's 4:2:0 chroma needs it)."""
     height: int = 480
+    """Video height in pixels (even)."""
     fps: float = 10.0
-    """Playback frame rate of the MP4 (one frame per slot)."""
+    """Playback frame rate of the MP4 (one frame per slot), in (0, 240]."""
     camera: str = "chase"
     """Camera: chase or top."""
     slots: int = 150
@@ -49,9 +66,13 @@ class Args:
     rerun: bool = False
     """Also write a rerun recording (rollout.rrd)."""
     still: int | None = None
-    """Also save the frame of this slot as still.png."""
+    """Also save the frame of this slot (1 .. --slots) as still.png."""
     out: Path = Path("out/render")
+    """Output folder."""
     n_uavs: int = 20
+    """UAVs j = 1..n of the paper fleet."""
+    overwrite: bool = False
+    """Replace the files of an earlier run in --out (refused otherwise)."""
 
 
 def action_label(a: int) -> str:
@@ -104,26 +125,37 @@ class RerunLog:
 
     def close(self) -> None:
         self.rec.flush()
+        self.rec.disconnect()  # closes the file sink before the file is moved into --out
         del self.rec
 
 
+def check_args(args: Args) -> list[UavSpec]:
+    """Every argument, before any work: a bad one exits 2 naming its flag. Returns the fleet."""
+    with cli.arguments():
+        check_policy(args.policy)
+        choice("--backend", args.backend, BACKENDS)
+        choice("--camera", args.camera, CAMERAS)
+        integer("--seed", args.seed, minimum=0)
+        n = integer("--n-uavs", args.n_uavs, minimum=1)
+        integer("--uav", args.uav, minimum=0, maximum=n - 1)
+        integer("--slots", args.slots, minimum=1, maximum=HORIZON)
+        check_video_side("--width", args.width)
+        check_video_side("--height", args.height)
+        in_range("--fps", args.fps, 0.0, MAX_FPS, low_open=True)
+        if args.still is not None:
+            integer("--still", args.still, minimum=1, maximum=args.slots)
+    return cli.checked("--n-uavs", paper_fleet, args.n_uavs)
+
+
 def main(args: Args) -> dict:
-    check_policy(args.policy)
-    if args.camera not in CAMERAS:
-        raise SystemExit(f"unknown camera {args.camera!r}; valid: {', '.join(CAMERAS)}")
-    if not 0 <= args.uav < args.n_uavs:
-        raise SystemExit(f"--uav must lie in [0, {args.n_uavs}), got {args.uav}")
-    if args.fps <= 0:
-        raise SystemExit(f"--fps must be positive, got {args.fps}")
-    env = FleetEnv(paper_fleet(args.n_uavs), backend=args.backend, seed=args.seed)
-    if not 1 <= args.slots <= env.horizon:
-        raise SystemExit(f"--slots must lie in [1, {env.horizon}], got {args.slots}")
-    renderer = FleetRenderer(env.specs, env.cities, args.width, args.height)  # validates the size
-    args.out.mkdir(parents=True, exist_ok=True)
+    fleet = check_args(args)
+    run = cli.prepare_out(args, OUTPUTS, "render_rollout.py")
+    env = FleetEnv(fleet, backend=args.backend, seed=args.seed, horizon=HORIZON)
+    renderer = FleetRenderer(env.specs, env.cities, args.width, args.height)
     policy = make_policy(args.policy, env, args.seed)
     obs, _ = env.reset(seed=args.seed)
     policy.reset()
-    log = RerunLog(args.out / "rollout.rrd", env, args.uav) if args.rerun else None
+    log = RerunLog(run.path("rollout.rrd"), env, args.uav) if args.rerun else None
     frames = []
     j = args.uav
     energy = 0.0
@@ -143,19 +175,23 @@ def main(args: Args) -> dict:
         if args.still == t:
             import cv2
 
-            cv2.imwrite(str(args.out / "still.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+            if not cv2.imwrite(str(run.path("still.png")), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+                raise RuntimeError(f"OpenCV could not write {run.path('still.png')}")
         if log is not None:
             log.log(t, env, state, m, float(reward[j]))
-    video = render_video(args.out / "rollout.mp4", frames, args.fps)
+    render_video(run.path("rollout.mp4"), frames, args.fps)  # decodes its first frame back: the real size
     if log is not None:
         log.close()
     renderer.close()
     m = env.metrics()["per_uav"]
-    summary = {"video": str(video), "frames": len(frames), "width": args.width, "height": args.height,
-               "rerun": str(args.out / "rollout.rrd") if args.rerun else None, "uav": j,
+    height, width = frames[0].shape[:2]
+    summary = {"video": str(run.target("rollout.mp4")), "frames": len(frames), "width": width, "height": height,
+               "fps": float(args.fps), "rerun": str(run.target("rollout.rrd")) if args.rerun else None,
+               "still": str(run.target("still.png")) if args.still is not None else None, "uav": j,
                "altitude": ALTITUDE, "eta": float(m["eta"][j]), "coverage": float(m["coverage"][j])}
-    (args.out / "render.json").write_text(json.dumps(summary, indent=2))
-    print(json.dumps(summary, indent=2))
+    run.write_json("render.json", summary)
+    run.finish()
+    print(dumps_json(summary))
     return summary
 
 

@@ -136,10 +136,28 @@ def test_video_decodes(renderer, tmp_path):
     assert np.abs(decoded[0][..., ::-1].astype(int) - frames[0]).mean() < 12
 
 
-@pytest.mark.parametrize("fps", [0, -5, float("nan")])
+@pytest.mark.parametrize("fps", [0, -5, float("nan"), float("inf"), 241, 1e9])
 def test_video_rejects_bad_fps(tmp_path, fps):
-    with pytest.raises(ValueError, match="fps"):
+    with pytest.raises(ValueError, match=r"fps must be a positive number <= 240"):
         render_video(tmp_path / "x.mp4", [np.zeros((H, W, 3), np.uint8)], fps)
+    assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("h, w, name", [(47, 64, "height"), (48, 63, "width")])
+def test_video_refuses_sizes_the_codec_would_crop(tmp_path, h, w, name):
+    # mp4v would silently encode 63 x 47 as 62 x 46.
+    with pytest.raises(ValueError, match=f"frame {name} must be an even number of pixels"):
+        render_video(tmp_path / "x.mp4", [np.zeros((h, w, 3), np.uint8)], 10)
+    assert os.listdir(tmp_path) == []
+
+
+def test_video_of_the_smallest_even_size_decodes_at_that_size(tmp_path):
+    path = render_video(tmp_path / "x.mp4", [np.full((2, 4, 3), 200, np.uint8)] * 2, 240)
+    cap = cv2.VideoCapture(path)
+    ok, frame = cap.read()
+    cap.release()
+    assert ok and frame.shape == (2, 4, 3)
+    assert os.listdir(tmp_path) == ["x.mp4"]  # no temporary left beside it
 
 
 @pytest.mark.parametrize("width, height", [(0, 120), (160, -1), (MAX_SIDE + 1, 120), (160, 10**6), (160.5, 120)])

@@ -40,18 +40,32 @@ def test_rollout_writes_a_decodable_video_and_a_readable_recording(tmp_path):
         assert rows.get(entity) == 4, entity
 
 
+def test_rollout_states_the_real_size_and_an_overwrite_drops_old_extras(tmp_path):
+    """A rerun into the folder without --rerun / --still removes the earlier rollout.rrd and still.png."""
+    base = dict(policy="random", backend="kinematic", slots=2, width=34, height=26, fps=240.0, out=tmp_path,
+                n_uavs=1)
+    render_rollout.main(render_rollout.Args(rerun=True, still=2, **base))
+    assert {"rollout.rrd", "still.png"} <= set(os.listdir(tmp_path))
+    summary = render_rollout.main(render_rollout.Args(overwrite=True, **base))
+    assert sorted(os.listdir(tmp_path)) == ["manifest.json", "render.json", "rollout.mp4"]
+    assert summary["rerun"] is None and summary["still"] is None
+    cap = cv2.VideoCapture(str(tmp_path / "rollout.mp4"))
+    ok, frame = cap.read()
+    cap.release()
+    assert ok and frame.shape == (summary["height"], summary["width"], 3) == (26, 34, 3)
+
+
 @pytest.mark.parametrize("change, message", [
-    (dict(uav=5), "--uav"), (dict(fps=0.0), "--fps"), (dict(policy="sac"), "valid: random, manual"),
-    (dict(camera="side"), "valid: chase, top"),
+    (dict(uav=5), "--uav must be an integer in [0, 1]"), (dict(fps=0.0), "--fps"),
+    (dict(policy="sac"), "valid: random, manual"), (dict(camera="side"), "valid: chase, top"),
+    (dict(width=0), "--width"), (dict(width=63, height=47), "--width must be an even number"),
+    (dict(still=3), "--still must be an integer in [1, 2]"),
 ])
-def test_rollout_rejects_bad_arguments(tmp_path, change, message):
-    kwargs = dict(slots=2, width=64, height=48, out=tmp_path, n_uavs=2, backend="kinematic")
+def test_rollout_rejects_bad_arguments(tmp_path, capsys, change, message):
+    kwargs = dict(slots=2, width=64, height=48, out=tmp_path / "out", n_uavs=2, backend="kinematic")
     kwargs.update(change)
-    with pytest.raises(SystemExit, match=message):
+    with pytest.raises(SystemExit) as e:
         render_rollout.main(render_rollout.Args(**kwargs))
-
-
-def test_rollout_rejects_a_bad_resolution(tmp_path):
-    with pytest.raises(ValueError, match="width"):
-        render_rollout.main(render_rollout.Args(slots=2, width=0, height=48, out=tmp_path, n_uavs=2,
-                                                backend="kinematic"))
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
