@@ -36,7 +36,7 @@ import tyro  # noqa: E402
 
 from mjsim import checks  # noqa: E402
 from mjsim.city import random_cities  # noqa: E402
-from mjsim.fleet import paper_fleet, paper_spec  # noqa: E402
+from mjsim.fleet import paper_spec  # noqa: E402
 from mjsim.sim import BACKENDS, FleetSim  # noqa: E402
 
 N_ACTIONS = 17
@@ -95,8 +95,16 @@ def per_round(item_seconds: np.ndarray, rounds: int) -> np.ndarray:
 
 
 # --------------------------------------------------------------------- helpers
+def repeated_paper_fleet(n: int) -> list:
+    """``n`` UAVs: Table II's fleet of 20, repeated beyond 20 (UAV i has spec
+    j = i mod 20 + 1). The same as ``paper_fleet(n)`` up to 20 UAVs; larger
+    fleets stay flyable (paper specs beyond j = 20 do not fit the airframe
+    template) and their per-UAV costs compare with the 20-UAV figure."""
+    return [paper_spec(i % 20 + 1) for i in range(n)]
+
+
 def _paper_world(n: int, seed: int):
-    return paper_fleet(n), random_cities(seed, n)
+    return repeated_paper_fleet(n), random_cities(seed, n)
 
 
 def _chunk(r: int, per_round: int, offset: int = 0) -> slice:
@@ -165,10 +173,6 @@ def _check_common(n_uavs: int | None, seed: int, rounds: int | None, per_round: 
         checks.integer(per_name, per_round, 1)
     if n_uavs is not None:
         checks.integer("--n-uavs", n_uavs, 1)
-        try:
-            paper_fleet(n_uavs)
-        except ValueError as e:
-            raise ValueError(f"--n-uavs {n_uavs}: {e}") from None
 
 
 # ------------------------------------------------------------------ benchmarks
@@ -186,7 +190,7 @@ class Physics:
     json_out: JsonFlag = False
     """Print only the JSON result."""
     n_uavs: int = 20
-    """Fleet size (paper fleet, random paper cities)."""
+    """Fleet size (the paper fleet, repeated beyond 20 UAVs; random paper cities)."""
     seed: int = 0
     """Seed of the cities and the random actions (>= 0)."""
     rounds: int | None = None
@@ -248,7 +252,7 @@ class Env:
     json_out: JsonFlag = False
     """Print only the JSON result."""
     n_uavs: int = 20
-    """Fleet size (paper fleet, random paper cities)."""
+    """Fleet size (the paper fleet, repeated beyond 20 UAVs; random paper cities)."""
     seed: int = 0
     """Seed of the cities, the UEs and the random actions (>= 0)."""
     rounds: int | None = None
@@ -383,7 +387,7 @@ class Scaling:
     rounds: int | None = None
     """Rounds, each flying every fleet (default 9, 5 with --quick)."""
     slots: int | None = None
-    """Slots per round and fleet (default 4, 2 with --quick; x20 on the kinematic backend)."""
+    """Slots per round and fleet (default 6, 2 with --quick; x20 on the kinematic backend)."""
 
     def check(self) -> None:
         _check_common(None, self.seed, self.rounds, self.slots, "--slots")
@@ -396,20 +400,14 @@ class Scaling:
             checks.integer("--sizes", s, 1)
 
 
-def repeated_paper_fleet(n: int) -> list:
-    """``n`` UAVs: the 20-UAV paper fleet repeated (UAV i has Table II's spec j = i mod 20 + 1),
-    so that per-UAV costs compare across sizes."""
-    return [paper_spec(i % 20 + 1) for i in range(n)]
-
-
 def scaling(args: Scaling) -> dict:
     """Run the fleet-size scaling benchmark; returns (and prints) its result."""
     args.check()
     rounds = args.rounds or (5 if args.quick else 9)
-    m = (args.slots or (2 if args.quick else 4)) * (KINEMATIC_SLOT_FACTOR if args.backend == "kinematic" else 1)
+    m = (args.slots or (2 if args.quick else 6)) * (KINEMATIC_SLOT_FACTOR if args.backend == "kinematic" else 1)
     sims, actions = [], []
     for n in args.sizes:
-        sim = FleetSim(repeated_paper_fleet(n), random_cities(args.seed, n), backend=args.backend)
+        sim = FleetSim(*_paper_world(n, args.seed), backend=args.backend)
         a = np.random.default_rng(args.seed).integers(0, N_ACTIONS, size=(WARMUP_SLOTS + rounds * m, n))
         sim.reset(args.seed)
         _time_slots(sim, a[:WARMUP_SLOTS])

@@ -11,6 +11,8 @@ import bench
 import numpy as np
 import pytest
 
+from mjsim.fleet import paper_fleet
+
 SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "bench.py"
 
 
@@ -82,7 +84,9 @@ def test_interleave_alternates_which_runs_first_and_keeps_items_paired():
     np.testing.assert_array_equal(base, [20, 21, 22, 23])
 
 
-def test_repeated_paper_fleet_repeats_the_twenty_specs():
+def test_repeated_paper_fleet_is_the_paper_fleet_up_to_20_then_repeats():
+    assert bench.repeated_paper_fleet(7) == paper_fleet(7)
+    assert bench.repeated_paper_fleet(20) == paper_fleet(20)
     fleet = bench.repeated_paper_fleet(45)
     assert len(fleet) == 45
     assert fleet[0] == fleet[20] == fleet[40] == bench.paper_spec(1)
@@ -134,17 +138,6 @@ def test_bad_arguments_rejected_before_any_work(argv, flag, no_work, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and flag in err and err.startswith("error:")
-
-
-def test_fleet_size_the_paper_fleet_refuses_is_reported_as_n_uavs(monkeypatch, no_work, capsys):
-    def refuse(n):
-        raise ValueError(f"n = {n}: coverage radius beyond the area")
-    monkeypatch.setattr(bench, "paper_fleet", refuse)
-    with pytest.raises(SystemExit) as exc:
-        bench.main(["physics", "--n-uavs", "500"])
-    assert exc.value.code == 2
-    err = capsys.readouterr().err
-    assert "--n-uavs 500" in err and "coverage radius" in err
 
 
 @pytest.mark.parametrize("n", [1, 7, 40, 80])
