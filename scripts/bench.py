@@ -86,7 +86,7 @@ def interleave(n_items: int, candidate: Callable[[int], float], baseline: Callab
     return cand, base
 
 
-def per_round(item_seconds: np.ndarray, rounds: int) -> np.ndarray:
+def round_sums(item_seconds: np.ndarray, rounds: int) -> np.ndarray:
     """Seconds per round: consecutive items summed in ``rounds`` equal groups."""
     t = np.asarray(item_seconds, float)
     if rounds < 1 or t.size % rounds:
@@ -162,7 +162,7 @@ def _mujoco_rounds(specs, cities, actions, seed: int, rounds: int, actuation: st
         len(actions),
         lambda i: _time_slots(sim, actions[i:i + 1]),
         lambda i: _time_bare(sim.model, bare_data, states[i:i + 1], steps_per_slot))
-    return per_round(full, rounds), per_round(bare, rounds), steps_per_slot
+    return round_sums(full, rounds), round_sums(bare, rounds), steps_per_slot
 
 
 def _check_common(n_uavs: int | None, seed: int, rounds: int | None, per_round: int | None, per_name: str) -> None:
@@ -219,7 +219,7 @@ def physics(args: Physics) -> dict:
     kin.reset(args.seed)
     _time_slots(kin, kin_actions[:WARMUP_SLOTS])
     t_kin = np.array([_time_slots(kin, kin_actions[_chunk(r, km, WARMUP_SLOTS)]) for r in range(rounds)])
-    per_round = n * m
+    uav_slots = n * m  # per round
     result = {
         "benchmark": "physics",
         "n_uavs": n,
@@ -227,14 +227,14 @@ def physics(args: Physics) -> dict:
         "rounds": rounds,
         "slots_per_round": m,
         "physics_steps_per_slot": steps_per_slot,
-        "uav_slots_per_s": _median(per_round / full),
-        "bare_mj_step_uav_slots_per_s": _median(per_round / bare),
+        "uav_slots_per_s": _median(uav_slots / full),
+        "bare_mj_step_uav_slots_per_s": _median(uav_slots / bare),
     }
     _put_ratio(result, "overhead_ratio", full / bare)
     result.update({
         "kinematic_uav_slots_per_s": _median(n * km / t_kin),
         "mj_step_us": _median(1e6 * bare / (m * steps_per_slot)),
-        "rotors_uav_slots_per_s": _median(per_round / r_full),
+        "rotors_uav_slots_per_s": _median(uav_slots / r_full),
     })
     _put_ratio(result, "rotors_overhead_ratio", r_full / r_bare)
     result["rotors_mj_step_us"] = _median(1e6 * r_bare / (m * steps_per_slot))
@@ -294,7 +294,7 @@ def env(args: Env) -> dict:
         t_env, t_phys = interleave(
             rounds * m, run_env,
             lambda i, sim=physics_only, a=actions: _time_slots(sim, a[WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1]))
-        t_env, t_phys = per_round(t_env, rounds), per_round(t_phys, rounds)
+        t_env, t_phys = round_sums(t_env, rounds), round_sums(t_phys, rounds)
         key = "" if backend == "mujoco" else "kinematic_"
         result[f"{key}uav_slots_per_s"] = _median(n * m / t_env)
         _put_ratio(result, f"{key}mec_overhead", (t_env - t_phys) / t_phys)
@@ -355,7 +355,7 @@ def render(args: Render) -> dict:
         draw(bare[:WARMUP_SLOTS])
         full, base = interleave(rounds * m, lambda i: draw(states[WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1]),
                                 lambda i: draw(bare[WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1]))
-        full, base = per_round(full, rounds), per_round(base, rounds)
+        full, base = round_sums(full, rounds), round_sums(base, rounds)
     finally:
         renderer.close()
     result = {"benchmark": "render", "width": 640, "height": 480, "frames": rounds * m, "rounds": rounds,
@@ -419,7 +419,7 @@ def scaling(args: Scaling) -> dict:
     for i in range(rounds * m):
         for j in np.roll(np.arange(k), -i):  # rotate which size goes first
             seconds[j, i] = _time_slots(sims[j], actions[j][WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1])
-    rates = np.stack([np.asarray(args.sizes[j]) * m / per_round(seconds[j], rounds) for j in range(k)])
+    rates = np.stack([args.sizes[j] * m / round_sums(seconds[j], rounds) for j in range(k)])
     result = {"benchmark": "scaling", "backend": args.backend, "sizes": list(args.sizes), "rounds": rounds,
               "slots_per_round": m}
     for j, n in enumerate(args.sizes):

@@ -60,11 +60,11 @@ def test_put_ratio_writes_median_and_spread_keys():
                                     "overhead_ratio_min": 1.2, "overhead_ratio_max": 1.5})
 
 
-def test_per_round_sums_consecutive_items():
-    np.testing.assert_array_equal(bench.per_round([1, 2, 3, 4, 5, 6], 3), [3, 7, 11])
-    np.testing.assert_array_equal(bench.per_round([1, 2, 3, 4, 5, 6], 1), [21])
+def test_round_sums_adds_consecutive_items():
+    np.testing.assert_array_equal(bench.round_sums([1, 2, 3, 4, 5, 6], 3), [3, 7, 11])
+    np.testing.assert_array_equal(bench.round_sums([1, 2, 3, 4, 5, 6], 1), [21])
     with pytest.raises(ValueError, match="equal rounds"):
-        bench.per_round([1, 2, 3, 4, 5, 6], 4)
+        bench.round_sums([1, 2, 3, 4, 5, 6], 4)
 
 
 def test_interleave_alternates_which_runs_first_and_keeps_items_paired():
