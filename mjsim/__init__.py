@@ -2,6 +2,11 @@
 
 This package never imports torch; learning code sees it only through
 Gymnasium spaces and named observation layouts.
+
+Importing it registers ``skyfed/UavMec-v0`` with Gymnasium. Without importing
+it first, ``gymnasium.make("mjsim:skyfed/UavMec-v0")`` imports it (Gymnasium
+1.x's "module:id" form); :func:`register_envs` is also the distribution's
+``gymnasium.envs`` entry point, for clients that load registration plugins.
 """
 
 import os as _os
@@ -13,6 +18,18 @@ if not _os.environ.get("DISPLAY") and not _os.environ.get("WAYLAND_DISPLAY"):
     _os.environ.setdefault("MUJOCO_GL", "egl")
     _os.environ.setdefault("PYOPENGL_PLATFORM", _os.environ["MUJOCO_GL"])
 
-import gymnasium as _gym  # noqa: E402
+ENV_IDS = {"skyfed/UavMec-v0": "mjsim.env:UavMecEnv"}
+"""Gymnasium id -> entry point of every environment this package registers."""
 
-_gym.register(id="skyfed/UavMec-v0", entry_point="mjsim.env:UavMecEnv")
+
+def register_envs() -> tuple[str, ...]:
+    """Register :data:`ENV_IDS` with Gymnasium (idempotent); returns the ids."""
+    import gymnasium
+
+    for env_id, entry_point in ENV_IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point=entry_point)
+    return tuple(ENV_IDS)
+
+
+register_envs()

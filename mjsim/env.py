@@ -2,17 +2,24 @@
 
 ``FleetEnv`` steps all U heterogeneous UAVs in one physics call (one MuJoCo
 model, or the kinematic backend), then the MEC model of all areas at once,
-and returns per-UAV observations (eq. 18) and rewards (eq. 20).
-``skyfed/UavMec-v0`` is one UAV of the fleet in its own area.
+and returns per-UAV observations (eq. 18, :mod:`mjsim.observation`) and
+rewards (eq. 20, :mod:`mjsim.reward`). ``skyfed/UavMec-v0`` is one UAV of the
+fleet in its own area.
 
 Cities are drawn once per environment from its construction seed (the
 obstacles of a task area stay put); UEs, their tasks and motion are redrawn
 at every reset from the reset seed.
+
+``info`` (see :data:`INFO_KEYS`) holds per-UAV arrays ``(U,)`` (``(U, 25)``
+for the dwell times): ``reward_<term>`` and ``raw_<term>`` of eq. (20),
+``slot_*`` quantities of the slot just flown, and ``episode_*`` running
+totals of the episode so far, given at every step (on the last slot they are
+the episode's).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -21,14 +28,54 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from mjsim import actions as act
+from mjsim import checks
+from mjsim import sim as _sim
 from mjsim.city import City, random_cities
 from mjsim.fleet import UavSpec, paper_fleet
 from mjsim.mec import KB, MecModel, uplink_rate
-from mjsim.observation import ENERGY_SCALE, PROCESSED_SCALE_KB, BlockTracker, ObservationLayout, nearest_ues
+from mjsim.observation import BlockTracker, ObservationLayout, ObservationScale, nearest_ues
+from mjsim.reward import REWARD_TERMS, RewardWeights, eq20_reward
 from mjsim.sim import BACKENDS, SLOT, FleetSim
 
-REWARD_TERMS = ("coverage", "efficiency", "waiting", "penalty")
-"""Names of the eq. (20) terms reported in ``info`` as ``reward_<name>``."""
+__all__ = ["FleetEnv", "UavMecEnv", "INFO_KEYS", "REWARD_TERMS", "VIOLATIONS", "RewardWeights"]
+
+VIOLATIONS: tuple[str, ...] = getattr(_sim, "VIOLATIONS", ("none", "violated"))
+"""Names of the ``slot_violation`` codes (0 = none), as the physics reports them."""
+
+INFO_KEYS: dict[str, str] = {
+    **{f"reward_{k}": f"weighted, signed eq. (20) term {k!r} of the slot" for k in REWARD_TERMS},
+    "raw_coverage": "change over the slot of covered / observed UEs (1)",
+    "raw_efficiency": "KB processed / J spent in the slot, eq. (19) (KB/J)",
+    "raw_waiting": "waiting added in the slot by UEs full and unserved (s)",
+    "raw_penalty": "1 on a constraint violation in the slot, else 0",
+    "slot_energy_j": "energy spent in the slot, flight and communication (J)",
+    "slot_processed_kb": "tasks completed in the slot (KB)",
+    "slot_violated": "the UAV violated a constraint in the slot and was rolled back (bool)",
+    "slot_violation": "cause of the violation, a code into VIOLATIONS (0 = none) (int8)",
+    "slot_ues_covered": "UEs strictly within R*_j at the slot end (count)",
+    "slot_ues_observed": "UEs strictly within R_j at the slot end (count)",
+    "slot_covered_over_observed": "slot_ues_covered / slot_ues_observed, 0 when none observed (1)",
+    "slot_backlog_covered_bytes": "backlog of the covered UEs at the slot end, after its uploads (bytes)",
+    "slot_backlog_observed_bytes": "backlog of the observed UEs at the slot end, after its uploads (bytes)",
+    "episode_slots": "slots flown this episode (count)",
+    "episode_energy_j": "energy spent this episode (J)",
+    "episode_processed_kb": "tasks completed this episode (KB)",
+    "episode_eta_kb_per_j": "eq. (13) energy efficiency so far, 0 before any energy is spent (KB/J)",
+    "episode_waiting_time_s": "eq. (14) W_T so far; UEs not yet covered count the whole horizon (s)",
+    "episode_coverage_fraction": "eq. (15)-(16) c_T so far: UEs ever covered / K (1)",
+    "episode_blocks_covered": "5 x 5 blocks whose centre has been within R*_j (count)",
+    "episode_block_dwell_s": "time spent in each of the 25 blocks, row-major (s), shape (U, 25)",
+}
+"""Every key of the ``info`` returned by :meth:`FleetEnv.step`, with its meaning and unit."""
+
+
+def _violation_codes(state) -> np.ndarray:
+    # The cause where the physics reports it; a state that only flags a
+    # violation reads as code 1.
+    codes = getattr(state, "violation", None)
+    if codes is None:
+        return state.violated.astype(np.int8)
+    return np.asarray(codes, np.int8).copy()
 
 
 class FleetEnv(VectorEnv):
@@ -45,45 +92,41 @@ class FleetEnv(VectorEnv):
         n_ues: int = 100,
         horizon: int = 150,
         n_near: int = 10,
-        coverage_weight: float = 0.003,
-        efficiency_weight: float = 3.7,
-        waiting_weight: float = 0.001,
-        penalty_weight: float = 1.2,
+        weights: RewardWeights | Mapping[str, float] | None = None,
         power_model: str | None = None,
     ):
         """
         Args:
             specs: the UAVs (default: the paper's 20-UAV fleet).
             backend: "mujoco" (rigid-body quadrotors) or "kinematic" (eqs. 4-6).
-            seed: draws the cities (when ``cities`` is None) and the first episode.
+            seed: draws the cities (when ``cities`` is None) and the first episode; >= 0.
             cities: one City per UAV (default: ``random_cities(seed, U)``).
-            n_ues: UEs per area.
-            horizon: slots per episode (T).
-            n_near: nearest observed UEs in the observation.
-            coverage_weight: phi_1, on the change of observed coverage.
-            efficiency_weight: phi_2, on the slot's energy efficiency (KB/J).
-            waiting_weight: phi_3, on the waiting added this slot by UEs full and unserved (s).
-            penalty_weight: phi_4, on a constraint violation.
+            n_ues: UEs per area (K >= 1).
+            horizon: slots per episode (T >= 1).
+            n_near: nearest observed UEs in the observation (>= 1).
+            weights: phi_1..phi_4 of eq. (20), a :class:`RewardWeights` or a mapping
+                naming some of coverage, efficiency, waiting, penalty (default: Table II's).
             power_model: the kinematic backend's eq. (7) constants, "paper" (default) or
                 "physical"; the MuJoCo backend measures its power (physical airframes).
         """
-        if backend not in BACKENDS:
-            raise ValueError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+        checks.choice("backend", backend, BACKENDS)
+        seed = checks.integer("seed", seed, minimum=0)
+        n_ues = checks.integer("n_ues", n_ues, minimum=1)
+        horizon = checks.integer("horizon", horizon, minimum=1)
+        n_near = checks.integer("n_near", n_near, minimum=1)
+        self.weights = RewardWeights.of(weights)
         specs = list(paper_fleet(20) if specs is None else specs)
         if cities is None:
             cities = random_cities(seed, len(specs))
-        for name, w in (("coverage_weight", coverage_weight), ("efficiency_weight", efficiency_weight),
-                        ("waiting_weight", waiting_weight), ("penalty_weight", penalty_weight)):
-            if not np.isfinite(w):
-                raise ValueError(f"{name} must be finite, got {w!r}")
         self.specs, self.cities, self.backend = specs, list(cities), backend
-        self.weights = {"coverage": float(coverage_weight), "efficiency": float(efficiency_weight),
-                        "waiting": float(waiting_weight), "penalty": float(penalty_weight)}
         self.sim = FleetSim(specs, self.cities, backend=backend, power_model=power_model)
         self.mec = MecModel(specs, self.cities, n_ues=n_ues, horizon=horizon, dt=SLOT)
-        self.horizon = int(horizon)
+        self.horizon = horizon
         self.layout = ObservationLayout(n_near=n_near)
         self.size = self.sim.size
+        self.scale = ObservationScale(area_size=self.size, max_speed=self.sim.max_speed,
+                                      observe_radius=self.sim.observe, n_ues=n_ues, horizon=horizon,
+                                      backlog_cap=self.mec.backlog_cap, best_rate=float(uplink_rate(0.0)))
         self.blocks = BlockTracker(self.size, np.array([s.coverage_radius for s in specs]))
         self.num_envs = len(specs)
         low, high = self.layout.bounds()
@@ -93,9 +136,6 @@ class FleetEnv(VectorEnv):
                                             dtype=np.float32)
         self.action_space = spaces.MultiDiscrete(np.full(self.num_envs, act.N_ACTIONS))
         self.action_table = act.ACTION_TABLE
-        # UE features x, y, backlog, rate scaled by L, L, the cap and the best link
-        # (right under the UAV).
-        self._ue_scale = np.array([1 / self.size, 1 / self.size, 1 / self.mec.backlog_cap, 1 / uplink_rate(0.0)])
         # Episode seeds come from this stream unless reset() is given one.
         self._episodes = np.random.default_rng(seed)
         self._needs_reset = True
@@ -113,7 +153,7 @@ class FleetEnv(VectorEnv):
         return self._observe(), {}
 
     def step(self, actions):
-        if self._needs_reset:
+        if self._needs_reset:  # Gymnasium's next-step autoreset
             obs, info = self.reset()
             zeros = np.zeros(self.num_envs)
             return obs, zeros, np.zeros(self.num_envs, bool), np.zeros(self.num_envs, bool), info
@@ -122,50 +162,60 @@ class FleetEnv(VectorEnv):
         self._state = state
         processed_kb = mec["processed_bytes"] / KB
         self.blocks.update(state.position, processed_kb, SLOT)
-        terms = {
-            "coverage": self.weights["coverage"] * mec["delta_observed_coverage"],
-            "efficiency": self.weights["efficiency"] * mec["delta_eta"],
-            # Waiting added this slot by UEs sitting full and unserved (urgent ones).
-            "waiting": -self.weights["waiting"] * mec["full_waiting"],
-            "penalty": -self.weights["penalty"] * state.violated.astype(float),
-        }
-        reward = sum(terms.values())
+        reward = eq20_reward(self.weights, coverage_ratio_change=mec["delta_observed_coverage"],
+                             processed_kb=processed_kb, energy_j=state.energy,
+                             waiting_added_s=mec["full_waiting"], violated=state.violated)
         truncated = np.full(self.num_envs, self.mec.t >= self.horizon)
         terminated = np.zeros(self.num_envs, bool)
-        info: dict[str, Any] = {f"reward_{k}": v for k, v in terms.items()}
-        info.update(violated=state.violated.copy(), energy=state.energy.copy(),
-                    processed_kb=processed_kb, observed_coverage=mec["observed_coverage"])
+        info = self._info(state, mec, processed_kb, reward)
         if truncated[0]:
             self._needs_reset = True
-            m = self.mec.metrics()
-            info.update({f"episode_{k}": np.asarray(v) for k, v in m["per_uav"].items()
-                         if k in ("eta", "waiting_time", "coverage")})
-        return self._observe(), reward.astype(np.float64), terminated, truncated, info
+        return self._observe(), reward.total.astype(np.float64), terminated, truncated, info
 
     # -------------------------------------------------------------- internals
+    def _info(self, state, mec: dict, processed_kb: np.ndarray, reward) -> dict[str, Any]:
+        m = self.mec
+        covered_backlog = np.where(m.in_coverage, m.backlog_bytes, 0.0).sum(axis=1)
+        observed_backlog = np.where(m.observed, m.backlog_bytes, 0.0).sum(axis=1)
+        per_uav = m.metrics()["per_uav"]
+        info: dict[str, Any] = {f"reward_{k}": reward.weighted[k] for k in REWARD_TERMS}
+        info.update({f"raw_{k}": reward.raw[k] for k in REWARD_TERMS})
+        info.update(
+            slot_energy_j=state.energy.copy(),
+            slot_processed_kb=processed_kb,
+            slot_violated=state.violated.copy(),
+            slot_violation=_violation_codes(state),
+            slot_ues_covered=mec["n_in_coverage"],
+            slot_ues_observed=mec["n_observed"],
+            slot_covered_over_observed=mec["observed_coverage"],
+            slot_backlog_covered_bytes=covered_backlog,
+            slot_backlog_observed_bytes=observed_backlog,
+            episode_slots=np.full(self.num_envs, m.t),
+            episode_energy_j=per_uav["energy_j"],
+            episode_processed_kb=per_uav["processed_kb"],
+            episode_eta_kb_per_j=per_uav["eta"],
+            episode_waiting_time_s=per_uav["waiting_time"],
+            episode_coverage_fraction=per_uav["coverage"],
+            episode_blocks_covered=self.blocks.covered.sum(axis=1).astype(np.int64),
+            episode_block_dwell_s=self.blocks.dwell.copy(),
+        )
+        return info
+
+    def _raw_parts(self) -> dict[str, np.ndarray]:
+        """The observation's parts in SI units (see :meth:`ObservationLayout.normalise`)."""
+        s, mec = self._state, self.mec
+        ue, count = nearest_ues(mec.ue_xy, mec.backlog_bytes, mec.rate, mec.observed, s.position,
+                                self.layout.n_near)
+        return {"position": s.position, "velocity": s.velocity, "energy": mec.energy_j, "ue_info": ue,
+                "ue_count": count, "obstacles": s.obstacle_ranges, "dwell": self.blocks.dwell,
+                "covered": self.blocks.covered, "processed": self.blocks.processed_kb}
+
     def _raw_observation(self) -> np.ndarray:
-        s, mec, lay = self._state, self.mec, self.layout
-        L = self.size
-        feats, count = nearest_ues(mec.ue_xy, mec.backlog_bytes, mec.rate, mec.observed, s.position,
-                                   lay.n_near)
-        feats = feats * self._ue_scale
-        obs = np.empty((self.num_envs, lay.size), np.float32)
-        obs[:, lay["position"]] = s.position / L
-        obs[:, lay["velocity"]] = s.velocity / self.sim.max_speed[:, None]
-        obs[:, lay["energy"]] = (mec.energy_j / ENERGY_SCALE)[:, None]
-        obs[:, lay["ue_info"]] = feats.reshape(self.num_envs, -1)
-        obs[:, lay["ue_count"]] = (count / mec.n_ues)[:, None]
-        obs[:, lay["obstacles"]] = s.obstacle_ranges / self.sim.observe[:, None]
-        obs[:, lay["dwell"]] = self.blocks.dwell / self.horizon
-        obs[:, lay["covered"]] = self.blocks.covered
-        obs[:, lay["processed"]] = self.blocks.processed_kb / PROCESSED_SCALE_KB
-        return obs
+        """The normalised observation before clipping to the Box."""
+        return self.layout.normalise(self._raw_parts(), self.scale)
 
     def _observe(self) -> np.ndarray:
-        # The bounds leave room for the controller's small overshoot of V_max;
-        # clipping only guards the Box contract.
-        space = self.single_observation_space
-        return np.clip(self._raw_observation(), space.low, space.high)
+        return self.layout.observe(self._raw_parts(), self.scale)
 
     def metrics(self) -> dict:
         """Eqs. (13)-(16) of the episode so far (see :meth:`MecModel.metrics`)."""
@@ -178,7 +228,12 @@ class FleetEnv(VectorEnv):
 
 
 class UavMecEnv(gym.Env):
-    """One UAV of the fleet, alone in its own area (``skyfed/UavMec-v0``)."""
+    """One UAV of the fleet, alone in its own area (``skyfed/UavMec-v0``).
+
+    Stepping after the episode ended (truncation at the horizon) raises
+    ``gymnasium.error.ResetNeeded`` until :meth:`reset`; ``info`` holds the
+    UAV's entry of every :data:`INFO_KEYS` key.
+    """
 
     metadata = {"render_modes": []}
 
@@ -190,12 +245,13 @@ class UavMecEnv(gym.Env):
             uav_index: which UAV of ``fleet`` (0-based).
             fleet: the fleet the UAV belongs to (default: the paper's 20 UAVs).
             seed: draws the area's city; the default seed of the first reset.
-            kwargs: passed to :class:`FleetEnv` (reward weights, n_ues, horizon, ...).
+            kwargs: passed to :class:`FleetEnv` (weights, n_ues, horizon, ...).
         """
         fleet = list(paper_fleet(20) if fleet is None else fleet)
         if isinstance(uav_index, bool) or not isinstance(uav_index, (int, np.integer)) \
                 or not 0 <= uav_index < len(fleet):
             raise ValueError(f"uav_index must be an integer in [0, {len(fleet)}), got {uav_index!r}")
+        seed = checks.integer("seed", seed, minimum=0)
         self.uav_index = int(uav_index)
         # The same city UAV j flies in FleetEnv(fleet, seed=seed).
         city = random_cities(seed, len(fleet))[self.uav_index]
@@ -203,13 +259,20 @@ class UavMecEnv(gym.Env):
         self.layout = self.fleet_env.layout
         self.observation_space = self.fleet_env.single_observation_space
         self.action_space = self.fleet_env.single_action_space
+        self._ended: str | None = "reset() has not been called"
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         obs, _ = self.fleet_env.reset(seed=seed)
+        self._ended = None
         return obs[0], {}
 
     def step(self, action):
+        if self._ended is not None:
+            raise gym.error.ResetNeeded(f"step() called but {self._ended}; call reset() first")
         a = act.check_actions(np.reshape(action, (1,)), 1)
         obs, r, term, trunc, info = self.fleet_env.step(a)
+        if term[0] or trunc[0]:
+            self._ended = f"the episode ended ({'terminated' if term[0] else 'truncated'} after " \
+                          f"{self.fleet_env.mec.t} slots)"
         return obs[0], float(r[0]), bool(term[0]), bool(trunc[0]), {k: v[0] for k, v in info.items()}

@@ -1,42 +1,94 @@
 """The state s_t of eq. (18) with a named layout, built for all UAVs at once.
 
-Layout (in order; every part normalised):
+Layout (in order; every part normalised by :meth:`ObservationLayout.normalise`):
 
-    position   2   p_j(t) / L
-    velocity   2   V_j(t) / V_max
-    energy     1   e_j(t), the energy spent so far this episode / ENERGY_SCALE
-    ue_info    4 N nearest observed UEs: x / L, y / L, backlog / cap, rate / rate(0);
-                   nearest first, zero-padded
-    ue_count   1   observed UEs / K
-    obstacles  8   O(t) / R_j (1 = nothing within the observe radius)
-    dwell     25   T(t): time spent in each of the 5 x 5 blocks / horizon
-    covered   25   C(t): 1 where the block's centre has been within R*_j
-    processed 25   M(t): KB processed while in each block / PROCESSED_SCALE_KB
+    part       shape       raw (SI)                          normalised by
+    position   (2,)        p_j(t), m                         L
+    velocity   (2,)        V_j(t), m/s                       V_max (bound +-1.25: overshoot)
+    energy     (1,)        e_j(t), J spent this episode      ENERGY_SCALE (bound 10)
+    ue_info    (N, 4)      N nearest observed UEs, nearest first, zero-padded:
+                           dx, dy (UE - UAV), m              R_j (so in [-1, 1])
+                           backlog, bytes                    the backlog cap
+                           rate, bit/s                       rate(0), the best link
+    ue_count   (1,)        observed UEs                      K
+    obstacles  (8,)        O(t), m                           R_j (1 = nothing within R_j)
+    dwell      (5, 5)      T(t): s spent in each block       horizon (s)
+    covered    (5, 5)      C(t): 1 where the block's centre has been within R*_j
+    processed  (5, 5)      M(t): KB processed in each block  PROCESSED_SCALE_KB (bound 10)
+
+UE coordinates in ``ue_info`` are relative to the UAV, *instead of* absolute:
+a sub-policy that sees only ``ue_info`` and ``obstacles`` (skills 1-2 of the
+design) must know where the users are relative to itself, and a policy that
+also sees ``position`` recovers absolute coordinates as position + dx R_j / L.
+Every observed UE lies strictly within R_j, so dx, dy lie in (-1, 1); a
+padding row is all zeros, and is told from a UE right under the UAV by its
+rate (a real UE's rate feature is > 0) and by ``ue_count``.
 
 Blocks are numbered row-major from the area's (0, 0) corner: block b covers
-x in [(b % 5) L / 5, ...), y in [(b // 5) L / 5, ...).
+x in [(b % 5) L / 5, ...), y in [(b // 5) L / 5, ...); the (5, 5) parts are
+[row = y block, column = x block] when reshaped.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+
+from mjsim import checks
 
 BLOCKS = 5
 ENERGY_SCALE = 150 * 300.0
 """J: a 150-slot episode at 300 W."""
 PROCESSED_SCALE_KB = 10_000.0
 """KB: scale of the per-block processed-task counter."""
-UE_FEATURES = ("x", "y", "backlog", "rate")
+UE_FEATURES = ("dx", "dy", "backlog", "rate")
+"""Columns of ``ue_info``: offset from the UAV (x, y), backlog, uplink rate."""
+N_RAYS = 8
 VELOCITY_BOUND = 1.25
 """|V| / V_max bound of the observation Box."""
+ENERGY_BOUND = 10.0
+"""e / ENERGY_SCALE bound: an episode can outspend the scale."""
+PROCESSED_BOUND = 10.0
+
+
+@dataclass(frozen=True, eq=False)
+class ObservationScale:
+    """The normalisers of the parts, per UAV where the fleet differs."""
+
+    area_size: float
+    """L, m."""
+    max_speed: np.ndarray
+    """(U,) V_max, m/s."""
+    observe_radius: np.ndarray
+    """(U,) R_j, m."""
+    n_ues: int
+    """K, UEs per area."""
+    horizon: int
+    """T, slots per episode (of 1 s)."""
+    backlog_cap: float
+    """Lambda_max, bytes."""
+    best_rate: float
+    """Uplink rate right under the UAV, bit/s."""
+
+    def __post_init__(self) -> None:
+        checks.positive("area_size", self.area_size)
+        for name in ("max_speed", "observe_radius"):
+            v = np.asarray(getattr(self, name), float)
+            if v.ndim != 1 or not np.all(np.isfinite(v)) or np.any(v <= 0):
+                raise ValueError(f"{name} must be a (U,) array of positive finite numbers, got {v!r}")
+            object.__setattr__(self, name, v)
+        checks.integer("n_ues", self.n_ues, minimum=1)
+        checks.integer("horizon", self.horizon, minimum=1)
+        checks.positive("backlog_cap", self.backlog_cap)
+        checks.positive("best_rate", self.best_rate)
 
 
 @dataclass(frozen=True)
 class ObservationLayout:
-    """Name -> slice of the flat observation vector."""
+    """Name -> slice and shape of the flat observation vector; builds it from raw parts."""
 
     n_near: int = 10
     """How many nearest observed UEs enter ``ue_info``."""
@@ -49,11 +101,16 @@ class ObservationLayout:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
 
     @cached_property
+    def shapes(self) -> dict[str, tuple[int, ...]]:
+        """Part name -> shape of one UAV's part, in layout order."""
+        b = (self.blocks, self.blocks)
+        return {"position": (2,), "velocity": (2,), "energy": (1,), "ue_info": (self.n_near, len(UE_FEATURES)),
+                "ue_count": (1,), "obstacles": (N_RAYS,), "dwell": b, "covered": b, "processed": b}
+
+    @cached_property
     def parts(self) -> tuple[tuple[str, int], ...]:
-        nb = self.blocks * self.blocks
-        return (("position", 2), ("velocity", 2), ("energy", 1),
-                ("ue_info", len(UE_FEATURES) * self.n_near), ("ue_count", 1), ("obstacles", 8),
-                ("dwell", nb), ("covered", nb), ("processed", nb))
+        """(name, flat length) of each part, in layout order."""
+        return tuple((name, int(np.prod(shape))) for name, shape in self.shapes.items())
 
     @cached_property
     def slices(self) -> dict[str, slice]:
@@ -73,18 +130,81 @@ class ObservationLayout:
             raise KeyError(f"unknown observation part {name!r}; valid: {', '.join(s)}")
         return s[name]
 
+    def indices(self, names: str | Sequence[str]) -> np.ndarray:
+        """Flat indices of a sub-state: the parts ``names`` concatenated in the order given.
+
+        ``obs[..., layout.indices(["ue_info", "obstacles"])]`` is the local state
+        of a skill that sees only those parts.
+        """
+        names = [names] if isinstance(names, str) else list(names)
+        if not names:
+            raise ValueError("names must name at least one observation part")
+        if len(set(names)) != len(names):
+            raise ValueError(f"names must not repeat a part, got {names}")
+        return np.concatenate([np.arange(self[n].start, self[n].stop) for n in names])
+
     def split(self, obs: np.ndarray) -> dict[str, np.ndarray]:
-        """View the parts of observations ``(..., size)`` by name."""
+        """View the parts of observations ``(..., size)`` by name, each flat ``(..., n)``."""
         return {name: obs[..., sl] for name, sl in self.slices.items()}
+
+    def unflatten(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        """The parts of observations ``(..., size)`` by name, each in its shape ``(..., *shape)``."""
+        obs = np.asarray(obs)
+        lead = obs.shape[:-1]
+        return {name: obs[..., self.slices[name]].reshape(lead + shape) for name, shape in self.shapes.items()}
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-element (low, high) of the normalised observation."""
+        low, high = self._bounds
+        return low.copy(), high.copy()
+
+    @cached_property
+    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
         low, high = np.zeros(self.size, np.float32), np.ones(self.size, np.float32)
         # V_max bounds the speed; the MuJoCo controller may overshoot it a little.
         low[self["velocity"]], high[self["velocity"]] = -VELOCITY_BOUND, VELOCITY_BOUND
-        high[self["energy"]] = 10.0  # an episode can outspend the scale
-        high[self["processed"]] = 10.0
+        high[self["energy"]] = ENERGY_BOUND
+        high[self["processed"]] = PROCESSED_BOUND
+        ue_low = low[self["ue_info"]].reshape(self.shapes["ue_info"])  # a view
+        ue_low[:, :2] = -1.0  # dx, dy over R_j
         return low, high
+
+    def normalise(self, raw: Mapping[str, np.ndarray], scale: ObservationScale) -> np.ndarray:
+        """The normalised observations ``(U, size)`` (float32) from raw SI parts.
+
+        ``raw`` holds every part, per UAV: position (U, 2) m, velocity (U, 2)
+        m/s, energy (U,) J, ue_info (U, n_near, 4) as from :func:`nearest_ues`,
+        ue_count (U,), obstacles (U, 8) m, dwell (U, 25) s, covered (U, 25),
+        processed (U, 25) KB. Values are not clipped (see :meth:`observe`).
+        """
+        missing = [n for n in self.shapes if n not in raw]
+        if missing:
+            raise ValueError(f"raw parts missing: {', '.join(missing)}")
+        u = len(raw["position"])
+        ue = np.asarray(raw["ue_info"], float)
+        if ue.shape != (u,) + self.shapes["ue_info"]:
+            raise ValueError(f"ue_info must have shape {(u,) + self.shapes['ue_info']}, got {ue.shape}")
+        ue_n = np.empty_like(ue)
+        ue_n[..., :2] = ue[..., :2] / scale.observe_radius[:, None, None]
+        ue_n[..., 2] = ue[..., 2] * (1 / scale.backlog_cap)
+        ue_n[..., 3] = ue[..., 3] * (1 / scale.best_rate)
+        obs = np.empty((u, self.size), np.float32)
+        obs[:, self["position"]] = raw["position"] / scale.area_size
+        obs[:, self["velocity"]] = raw["velocity"] / scale.max_speed[:, None]
+        obs[:, self["energy"]] = (raw["energy"] / ENERGY_SCALE)[:, None]
+        obs[:, self["ue_info"]] = ue_n.reshape(u, -1)
+        obs[:, self["ue_count"]] = (raw["ue_count"] / scale.n_ues)[:, None]
+        obs[:, self["obstacles"]] = raw["obstacles"] / scale.observe_radius[:, None]
+        obs[:, self["dwell"]] = raw["dwell"] / scale.horizon
+        obs[:, self["covered"]] = raw["covered"]
+        obs[:, self["processed"]] = raw["processed"] / PROCESSED_SCALE_KB
+        return obs
+
+    def observe(self, raw: Mapping[str, np.ndarray], scale: ObservationScale) -> np.ndarray:
+        """:meth:`normalise`, clipped to :meth:`bounds` (the bounds leave room for
+        the controller's small overshoot of V_max; clipping only guards the Box)."""
+        low, high = self._bounds
+        return np.clip(self.normalise(raw, scale), low, high)
 
 
 class BlockTracker:
@@ -121,8 +241,8 @@ class BlockTracker:
 def nearest_ues(ue_xy, backlog, rate, observed, uav_xy, n_near):
     """Features of the ``n_near`` nearest observed UEs, nearest first, zero-padded.
 
-    Returns (U, n_near, 4) raw features (x, y, backlog bytes, rate bits/s) and
-    the number of observed UEs (U,).
+    Returns (U, n_near, 4) raw features (dx, dy = UE - UAV in m, backlog
+    bytes, rate bits/s) and the number of observed UEs (U,).
     """
     u, k = observed.shape
     d2 = ((ue_xy - uav_xy[:, None, :]) ** 2).sum(-1)
@@ -133,7 +253,7 @@ def nearest_ues(ue_xy, backlog, rate, observed, uav_xy, n_near):
     idx = np.take_along_axis(idx, order, axis=1)
     valid = np.isfinite(np.take_along_axis(d2, idx, axis=1))
     feats = np.concatenate([
-        np.take_along_axis(ue_xy, idx[..., None], axis=1),
+        np.take_along_axis(ue_xy, idx[..., None], axis=1) - uav_xy[:, None, :],
         np.take_along_axis(backlog, idx, axis=1)[..., None],
         np.take_along_axis(rate, idx, axis=1)[..., None],
     ], axis=-1)
