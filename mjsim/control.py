@@ -21,6 +21,15 @@ import numpy as np
 from mjsim import power
 from mjsim.constants import GRAVITY
 
+ATTITUDE_RESERVE = 0.15
+"""Share of the rotors' total thrust the outer loop leaves for attitude torques."""
+MIN_LIFT = 0.2
+"""Lowest vertical force the outer loop asks for, in weights (a floor on descent commands)."""
+MAX_LIFT_SHARE = 0.95
+"""Most of the usable thrust the vertical force may take, so some is always left to tilt."""
+MIN_TILT_COS = 0.3
+"""cos(tilt) floor in the altitude-holding collective (caps 1 / cos near 73 degrees)."""
+
 
 @dataclass(frozen=True)
 class ControlGains:
@@ -34,9 +43,9 @@ class ControlGains:
     """1/s^2: altitude error -> vertical acceleration."""
     altitude_d: float = 4.0
     """1/s: vertical speed -> vertical acceleration."""
-    attitude_p: float = 140.0
+    attitude_p: float = 300.0
     """1/s^2: roll/pitch attitude error -> angular acceleration."""
-    attitude_d: float = 20.0
+    attitude_d: float = 30.0
     """1/s: roll/pitch rate -> angular acceleration."""
     yaw_p: float = 16.0
     """1/s^2: yaw error -> angular acceleration."""
@@ -59,8 +68,10 @@ class FleetController:
     """One controller for U quadrotors; parameters carry a leading UAV axis."""
 
     def __init__(self, mass, inertia_diag, mixer, max_rotor_thrust, drag_area, altitude: float,
-                 gains: ControlGains = ControlGains()):
-        """``mixer`` (U, 4, 4) maps rotor thrusts to [collective, tau_x, tau_y, tau_z]."""
+                 gains: ControlGains = ControlGains(), accel_limit=None):
+        """``mixer`` (U, 4, 4) maps rotor thrusts to [collective, tau_x, tau_y, tau_z];
+        ``accel_limit`` (U,) bounds the commanded horizontal acceleration (m/s^2,
+        default unbounded)."""
         u = len(mass)
         self.gains = gains
         self._gains = gains.as_array()
@@ -73,6 +84,7 @@ class FleetController:
         self.mix = np.ascontiguousarray(mixer, dtype=float)  # (U, 4, 4)
         self.unmix = np.ascontiguousarray(np.linalg.inv(self.mix))
         self.integral = np.zeros((u, 2))
+        self.accel_limit = np.full(u, np.inf) if accel_limit is None else np.array(accel_limit, float)
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Clear the velocity integrators (all UAVs, or the masked ones)."""
@@ -91,13 +103,13 @@ class FleetController:
                  np.ascontiguousarray(np.broadcast_to(v_ref, (len(self.mass), 2)), dtype=float),
                  np.ascontiguousarray(np.broadcast_to(a_ff, (len(self.mass), 2)), dtype=float),
                  float(dt), True, self.altitude, self.mass, self.inertia, self.unmix, self.t_max, self.drag_k,
-                 self._gains, self.integral, out)
+                 self.accel_limit, self._gains, self.integral, out)
         return out
 
 
 @numba.njit(cache=True)
 def _cascade(pos, vel, rot, omega, v_ref, a_ff, dt, integrate, altitude, mass, inertia, unmix, t_max,
-             drag_k, gains, integral, out):
+             drag_k, accel_limit, gains, integral, out):
     """The whole cascade for every UAV; writes rotor thrusts into ``out`` (U, 4).
 
     The velocity integrator only runs while ``integrate`` is set (holding a
@@ -115,15 +127,23 @@ def _cascade(pos, vel, rot, omega, v_ref, a_ff, dt, integrate, altitude, mass, i
         integral[j, 0] = ix
         integral[j, 1] = iy
         speed = np.sqrt(vel[j, 0] ** 2 + vel[j, 1] ** 2)
-        fx = m * (a_ff[j, 0] + kv * ex + ix) + drag_k[j] * speed * vel[j, 0]
-        fy = m * (a_ff[j, 1] + kv * ey + iy) + drag_k[j] * speed * vel[j, 1]
+        # The commanded acceleration (feed-forward + feedback) never exceeds
+        # the UAV's limit; the drag feed-forward comes on top of it.
+        ax = a_ff[j, 0] + kv * ex + ix
+        ay = a_ff[j, 1] + kv * ey + iy
+        a = np.sqrt(ax * ax + ay * ay)
+        if a > accel_limit[j]:
+            ax *= accel_limit[j] / a
+            ay *= accel_limit[j] / a
+        fx = m * ax + drag_k[j] * speed * vel[j, 0]
+        fy = m * ay + drag_k[j] * speed * vel[j, 1]
         fz = m * (GRAVITY + kpz * (altitude - pos[j, 2]) - kdz * vel[j, 2])
-        fz = max(fz, 0.2 * m * GRAVITY)
-        # Bound the tilt, and keep 15 % of the rotors' thrust for attitude
-        # control, by shrinking the horizontal part of the thrust vector.
+        fz = max(fz, MIN_LIFT * m * GRAVITY)
+        # Bound the tilt, and keep ATTITUDE_RESERVE of the rotors' thrust for
+        # attitude control, by shrinking the horizontal part of the thrust vector.
         h = np.sqrt(fx * fx + fy * fy)
-        fmax = 0.85 * 4.0 * t_max[j]
-        fz = min(fz, 0.95 * fmax)
+        fmax = (1.0 - ATTITUDE_RESERVE) * 4.0 * t_max[j]
+        fz = min(fz, MAX_LIFT_SHARE * fmax)
         cap = min(tan_tilt * fz, np.sqrt(fmax * fmax - fz * fz))
         if h > cap:
             fx *= cap / h
@@ -150,7 +170,7 @@ def _cascade(pos, vel, rot, omega, v_ref, a_ff, dt, integrate, altitude, mass, i
         # than what holds altitude at the current tilt, so a large attitude
         # change does not cost height.
         thrust = fx * r[2] + fy * r[5] + fz * r[8]
-        thrust = max(thrust, min(fz / max(r[8], 0.3), fmax))
+        thrust = max(thrust, min(fz / max(r[8], MIN_TILT_COS), fmax))
         w0 = thrust
         w1 = inertia[j, 0] * (-kr * erx - kw * omega[j, 0])
         w2 = inertia[j, 1] * (-kr * ery - kw * omega[j, 1])
@@ -185,53 +205,83 @@ def _cascade(pos, vel, rot, omega, v_ref, a_ff, dt, integrate, altitude, mass, i
             out[j, k] = min(max(out[j, k] + unmix[j, k, 3] * w3, 0.0), t_max[j])
 
 
-@numba.njit(cache=True)
-def control_tick(qpos, qvel, xmat, qfrc_fluid, ctrl, qadr, dadr, body, act, ctrl_map, v_start, ramp_accel, t,
-                 ramp_time, lag, dt, altitude, mass, inertia, unmix, t_max, drag_k, gains, integral,
-                 pos, vel, rot, omega, v_ref, a_ff, thrust, rec_thrust, rec_vel, rec_axis, rec_drag, tick):
-    """One control tick at slot time ``t`` for the whole fleet.
 
-    The slot's reference: the feed-forward acceleration ``ramp_accel`` acts
-    over ``ramp_time``; the velocity reference follows the same ramp from
-    ``v_start`` delayed by ``lag``, the attitude loop's lag, so that the
-    feedback does not fight a tilt-up delay it cannot remove. Gathers the
-    state from MuJoCo's arrays, runs the cascade, writes ``ctrl_map @ f`` of
-    the rotor thrusts f to actuators ``act`` (U, 4) (the mixer for wrench
-    actuators, the identity for rotor actuators) and records what the energy
-    model needs.
+
+@dataclass(frozen=True)
+class SlotProfile:
+    """How one slot's velocity change Delta v is flown.
+
+    The feed-forward acceleration is a trapezoid in time: it ramps up over
+    ``rise``, holds, and ramps down over ``rise`` so that it has ended at
+    ``end``; its area is Delta v, so its peak is Delta v / (end - rise). It
+    ends before the slot does because the UAV's acceleration trails the
+    feed-forward by the attitude loop's lag: ending at ``end`` < 1 s, the
+    flown acceleration has died out by the slot's end and the speed is there.
+    The velocity reference is the feed-forward's integral delayed by ``lag``,
+    so that the feedback does not fight a tilt-up delay it cannot remove.
+    With the defaults a full action (Delta v = alpha_c x 1 s) peaks at
+    1 / 0.85 = 1.18 alpha_c in the feed-forward; the feedback may add up to
+    ``accel_cap``.
     """
-    tau = min(max(t + dt - lag, 0.0), ramp_time)
-    ff = 1.0 if t < ramp_time else 0.0
-    for j in range(mass.shape[0]):
+
+    rise: float = 0.1
+    """s: ramp time of the feed-forward acceleration, up and down."""
+    end: float = 0.95
+    """s: time into the slot at which the feed-forward has ended."""
+    lag: float = 0.1
+    """s: delay of the velocity reference behind the feed-forward's integral."""
+    accel_cap: float = 1.25
+    """Bound on the commanded horizontal acceleration (feed-forward plus
+    feedback), in units of the UAV's alpha_c."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.accel_cap, (int, float)) or not np.isfinite(self.accel_cap) or self.accel_cap < 1:
+            raise ValueError(f"SlotProfile.accel_cap must be a finite number >= 1, got {self.accel_cap!r}")
+        for name in ("rise", "end", "lag"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
+                raise ValueError(f"SlotProfile.{name} must be a finite number >= 0, got {v!r}")
+        if not 0 < 2 * self.rise <= self.end <= 1.0:
+            raise ValueError(f"SlotProfile needs 0 < 2 rise <= end <= 1 s, got rise={self.rise}, end={self.end}")
+
+    @property
+    def peak_ratio(self) -> float:
+        """Peak feed-forward acceleration over the mean Delta v / 1 s."""
+        return 1.0 / (self.end - self.rise)
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.rise, self.end, self.lag])
+
+
+@numba.njit(cache=True)
+def _trapezoid(t, rise, end):
+    """Shape s(t) in [0, 1] of the feed-forward and its integral S(t) from 0."""
+    if t <= 0.0:
+        return 0.0, 0.0
+    if t < rise:
+        return t / rise, 0.5 * t * t / rise
+    total = end - rise
+    if t < end - rise:
+        return 1.0, 0.5 * rise + (t - rise)
+    if t < end:
+        return (end - t) / rise, total - 0.5 * (end - t) ** 2 / rise
+    return 0.0, total
+
+
+@numba.njit(cache=True)
+def slot_reference(t, dt, profile, v_start, peak, a_ff, v_ref):
+    """Feed-forward acceleration (at the middle of the hold [t, t + dt]) and
+    velocity reference (at its end, delayed by the lag) of every UAV.
+
+    ``peak`` (U, 2) is the feed-forward's peak acceleration vector, Delta v /
+    (end - rise). Returns whether the velocity integrator may run: only once
+    the reference has settled, so the lag behind a ramp does not wind it up.
+    """
+    rise, end, lag = profile[0], profile[1], profile[2]
+    shape, _ = _trapezoid(t + 0.5 * dt, rise, end)
+    _, area = _trapezoid(t + dt - lag, rise, end)
+    for j in range(v_start.shape[0]):
         for i in range(2):
-            a_ff[j, i] = ff * ramp_accel[j, i]
-            v_ref[j, i] = v_start[j, i] + ramp_accel[j, i] * tau
-    for j in range(mass.shape[0]):
-        q = qadr[j]
-        dv = dadr[j]
-        b = body[j]
-        drag = 0.0
-        for i in range(3):
-            pos[j, i] = qpos[q + i]
-            vel[j, i] = qvel[dv + i]
-            omega[j, i] = qvel[dv + 3 + i]
-        for i in range(6):
-            drag -= qfrc_fluid[dv + i] * qvel[dv + i]
-        for i in range(9):
-            rot[j, i] = xmat[b, i]
-        rec_drag[tick, j] = drag
-    # The velocity integrator rests while the reference moves (see _cascade).
-    integrate = t >= ramp_time + lag
-    _cascade(pos, vel, rot, omega, v_ref, a_ff, dt, integrate, altitude, mass, inertia, unmix, t_max, drag_k,
-             gains, integral, thrust)
-    for j in range(mass.shape[0]):
-        for i in range(4):
-            w = 0.0
-            for k in range(4):
-                w += ctrl_map[j, i, k] * thrust[j, k]
-            ctrl[act[j, i]] = w
-        for k in range(4):
-            rec_thrust[tick, j, k] = thrust[j, k]
-        for i in range(3):
-            rec_vel[tick, j, i] = vel[j, i]
-            rec_axis[tick, j, i] = rot[j, 3 * i + 2]
+            a_ff[j, i] = shape * peak[j, i]
+            v_ref[j, i] = v_start[j, i] + area * peak[j, i]
+    return t >= end + lag

@@ -20,7 +20,7 @@ from dm_control import mjcf
 from mjsim import constants as C
 from mjsim import power
 from mjsim.city import City
-from mjsim.fleet import ALTITUDE, UavSpec, check_fleet
+from mjsim.fleet import ALTITUDE, DEFAULT_MASS, UavSpec, check_fleet
 
 #: Physics time step, s (100 Hz).
 TIMESTEP = 0.01
@@ -92,6 +92,10 @@ def _quadrotor(spec: UavSpec, name: str, actuation: str) -> tuple[mjcf.RootEleme
         (x0, y0), (x1, y1) = frame.rotor_xy[k], frame.rotor_xy[k + 2]
         quad.find("geom", C.ARM_GEOM.format(k=k)).fromto = [x0, y0, 0, x1, y1, 0]
     quad.find("geom", C.DRAG_GEOM).size = [frame.drag_radius]
+    # The template's parts are sized for DEFAULT_MASS; scale each to the spec's mass.
+    for geom in quad.find_all("geom"):
+        if geom.mass is not None and geom.mass > 0:
+            geom.mass = geom.mass * spec.mass / DEFAULT_MASS
     hull = frame.arm + frame.rotor_radius
     if hull >= HEAD_OFFSET:
         raise ValueError(f"disc_area {spec.disc_area} m^2 gives a {hull:.2f} m airframe radius; "

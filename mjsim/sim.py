@@ -15,23 +15,22 @@ import mujoco
 import numpy as np
 
 from mjsim import actions as act
-from mjsim import power
+from mjsim import checks, power
 from mjsim.city import City, in_boxes, pad_boxes, ray_box_distances
 from mjsim.constants import ACTUATIONS, GRAVITY, N_ROTORS, RAY_DIRECTIONS
-from mjsim.control import ControlGains, FleetController, control_tick
-from mjsim.energy import slot_power
+from mjsim.control import ControlGains, FleetController, SlotProfile
+from mjsim.energy import POWER_TERMS, accumulate_work, mechanical_energy, slot_power
+from mjsim.envelope import AREA, BUILDING, ENVELOPE, NONE, VIOLATIONS, FlightEnvelope, check_envelope
 from mjsim.fleet import ALTITUDE, UavSpec, check_fleet
 from mjsim.model import HEAD_OFFSET, TIMESTEP, compile_fleet
+from mjsim.physics_step import fleet_step
+
+__all__ = ["BACKENDS", "POWER_MODELS", "POWER_TERMS", "SLOT", "VIOLATIONS", "FleetSim", "FleetState"]
 
 BACKENDS = ("mujoco", "kinematic")
 POWER_MODELS = ("paper", "physical")
 SLOT = 1.0
 """Delta t, s."""
-LOST_ALTITUDE = 10.0
-"""m: a UAV this far off the flight altitude at a slot's end has lost control."""
-POWER_TERMS = ("induced", "profile", "parasite", "inertial")
-"""Measured flight power terms of the MuJoCo backend (see :mod:`mjsim.energy`)."""
-
 
 
 @dataclass
@@ -42,12 +41,25 @@ class FleetState:
     velocity: np.ndarray  # (U, 2)
     energy: np.ndarray  # (U,) J spent during the slot (flight + P_c)
     obstacle_ranges: np.ndarray  # (U, 8) capped at each observe radius
-    violated: np.ndarray  # (U,) bool: left the area, touched a building or lost control (MuJoCo)
+    violated: np.ndarray  # (U,) bool: any violation this slot (rolled back)
     altitude: np.ndarray  # (U,)
     slot: int = 0
     power_terms: dict[str, np.ndarray] = field(default_factory=dict)
-    """Mean power per term over the slot, W. MuJoCo: induced, profile, parasite,
-    inertial, comm (measured); kinematic: flight (eq. 7), comm."""
+    """Mean power per term over the slot, W; they sum to ``energy`` / 1 s. MuJoCo:
+    induced, profile, parasite, mechanical, unrecovered (see :mod:`mjsim.energy`),
+    comm; kinematic: flight (eq. 7), comm."""
+    violation: np.ndarray | None = None
+    """(U,) int8 cause of the violation, an index into :data:`VIOLATIONS` (0 = none)."""
+    mean_velocity: np.ndarray | None = None
+    """(U, 2) the slot's displacement over Delta t (zero for a UAV rolled back)."""
+    energy_account: dict[str, np.ndarray] = field(default_factory=dict)
+    """MuJoCo, J per UAV over the slot: ``thrust_work`` (rotor forces and torques),
+    ``drag_work`` (fluid force, <= 0), ``mechanical_change`` (kinetic + potential
+    energy from the states, NaN for a UAV rolled back)."""
+    peak_accel: np.ndarray | None = None
+    """(U,) MuJoCo: largest horizontal acceleration in the slot, m/s^2 (up to a rollback)."""
+    vortex_ring: np.ndarray | None = None
+    """(U,) MuJoCo: share of rotor-ticks in the vortex-ring band (see :mod:`mjsim.energy`)."""
 
 
 class FleetSim:
@@ -60,29 +72,39 @@ class FleetSim:
         backend: str = "mujoco",
         power_model: str | None = None,
         control_decimation: int = 2,
-        ramp_time: float = 0.6,
-        reference_lag: float = 0.15,
+        profile: SlotProfile = SlotProfile(),
         gains: ControlGains = ControlGains(),
         actuation: str = "wrench",
+        envelope: FlightEnvelope = FlightEnvelope(),
     ):
-        if backend not in BACKENDS:
-            raise ValueError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
-        if actuation not in ACTUATIONS:
-            raise ValueError(f"unknown actuation {actuation!r}; valid: {', '.join(ACTUATIONS)}")
+        """
+        Args:
+            specs, cities: one UavSpec and one City per UAV.
+            backend: "mujoco" (rigid-body quadrotors) or "kinematic" (eqs. 4-6).
+            power_model: the kinematic backend's eq. (7) constants, "paper" (default) or
+                "physical"; the MuJoCo backend measures its power ("physical" airframes).
+            control_decimation: physics steps per control tick (MuJoCo).
+            profile: how a slot's velocity change is flown (MuJoCo).
+            gains: the cascade controller's gains (MuJoCo).
+            actuation: "wrench" (the rotors' exact resultant) or "rotors" (MuJoCo).
+            envelope: limits checked at every physics step (MuJoCo).
+        """
+        checks.choice("backend", backend, BACKENDS)
+        checks.choice("actuation", actuation, ACTUATIONS)
         if backend == "mujoco" and power_model not in (None, "physical"):
             raise ValueError("the MuJoCo backend measures its power from the simulated airframes "
                              f"(the 'physical' model); power_model={power_model!r} applies to the kinematic backend")
         power_model = power_model or ("physical" if backend == "mujoco" else "paper")
-        if power_model not in POWER_MODELS:
-            raise ValueError(f"unknown power_model {power_model!r}; valid: {', '.join(POWER_MODELS)}")
+        checks.choice("power_model", power_model, POWER_MODELS)
         specs, cities = check_fleet(specs, cities)
-        if int(control_decimation) != control_decimation or control_decimation < 1:
-            raise ValueError(f"control_decimation must be a positive integer, got {control_decimation!r}")
-        steps = SLOT / TIMESTEP
+        steps = int(round(SLOT / TIMESTEP))
+        control_decimation = checks.integer("control_decimation", control_decimation, 1, steps)
         if steps % control_decimation:
-            raise ValueError(f"control_decimation must divide the {int(steps)} physics steps of a slot")
-        if not 0 < ramp_time <= SLOT:
-            raise ValueError(f"ramp_time must lie in (0, {SLOT}], got {ramp_time!r}")
+            raise ValueError(f"control_decimation must divide the {steps} physics steps of a slot")
+        for name, value, kind in (("profile", profile, SlotProfile), ("gains", gains, ControlGains),
+                                  ("envelope", envelope, FlightEnvelope)):
+            if not isinstance(value, kind):
+                raise ValueError(f"{name} must be a {kind.__name__}, got {type(value).__name__}")
         self.specs, self.cities, self.backend = specs, cities, backend
         self.n = len(specs)
         self.size = cities[0].size
@@ -103,8 +125,7 @@ class FleetSim:
         self._pos = self.start.copy()
         self._vel = np.zeros((self.n, 2))
         if backend == "mujoco":
-            self._init_mujoco(control_decimation, ramp_time, gains, actuation)
-            self.reference_lag = float(reference_lag)
+            self._init_mujoco(control_decimation, profile, gains, actuation, envelope)
 
     # ------------------------------------------------------------------ common
     def _blocked(self, xy: np.ndarray) -> np.ndarray:
@@ -134,7 +155,8 @@ class FleetSim:
         else:
             ranges = self.analytic_ranges(self._pos)
         return FleetState(self._pos.copy(), self._vel.copy(), zeros.copy(), ranges,
-                          np.zeros(self.n, bool), np.full(self.n, ALTITUDE), 0)
+                          np.zeros(self.n, bool), np.full(self.n, ALTITUDE), 0,
+                          violation=np.zeros(self.n, np.int8), mean_velocity=np.zeros((self.n, 2)))
 
     def step(self, actions) -> FleetState:
         """Advance one slot with one atomic action per UAV (see :mod:`mjsim.actions`)."""
@@ -161,7 +183,8 @@ class FleetSim:
         v_old = self._vel
         v_new = act.clip_speed(v_old + accel * SLOT, self.max_speed)  # eqs. (4)-(5)
         x_new = self._pos + v_old * SLOT  # eq. (6): moves with V(t)
-        bad = self._outside(x_new) | self._blocked(x_new)
+        code = np.where(self._outside(x_new), AREA, np.where(self._blocked(x_new), BUILDING, NONE)).astype(np.int8)
+        bad = code != NONE
         x_new[bad] = self._pos[bad]
         v_new[bad] = 0.0
         speed = np.linalg.norm(v_old, axis=1)
@@ -171,18 +194,19 @@ class FleetSim:
         energy = (flight + self.comm_power) * SLOT
         terms = {"flight": flight, "comm": self.comm_power.copy()}
         return FleetState(x_new.copy(), v_new.copy(), energy, self.analytic_ranges(x_new), bad,
-                          np.full(self.n, ALTITUDE), self._slot, terms)
+                          np.full(self.n, ALTITUDE), self._slot, terms, code, np.where(bad[:, None], 0.0, v_old))
 
     # ------------------------------------------------------------------ mujoco
-    def _init_mujoco(self, decimation: int, ramp_time: float, gains: ControlGains, actuation: str) -> None:
+    def _init_mujoco(self, decimation: int, profile: SlotProfile, gains: ControlGains, actuation: str,
+                     envelope: FlightEnvelope) -> None:
         model, layout, frames, root = compile_fleet(self.specs, self.cities, actuation)
-        self.actuation = actuation
+        self.actuation, self.profile, self.envelope = actuation, profile, envelope
         self.model, self.layout, self.airframes, self.mjcf_root = model, layout, frames, root
-        self.data = mujoco.MjData(model)
+        self.data = d = mujoco.MjData(model)
         self.decimation = int(decimation)
-        self.n_ticks = int(round(SLOT / TIMESTEP)) // self.decimation
+        self.n_steps = int(round(SLOT / TIMESTEP))
+        self.n_ticks = self.n_steps // self.decimation
         self.dt_ctrl = TIMESTEP * self.decimation
-        self.ramp_time = float(ramp_time)
         q = layout.qpos[:, None]
         self._ix_pos = q + np.arange(3)
         self._ix_quat = q + 3 + np.arange(4)
@@ -191,33 +215,43 @@ class FleetSim:
         self._ix_dof = dof + np.arange(6)
         self._ix_act = layout.actuators
         self._ix_sens = layout.sensors
-        root_body = model.body_rootid[layout.body]
-        mass = model.body_subtreemass[root_body]
-        inertia = np.stack([_body_frame_inertia_diag(model, b) for b in layout.body])
+        self.mass, com, inertia = _rigid_body(model, layout)
         self.controller = FleetController(
-            mass=mass, inertia_diag=inertia,
+            mass=self.mass, inertia_diag=np.ascontiguousarray(np.diagonal(inertia, axis1=1, axis2=2)),
             mixer=np.stack([f.mixer() for f in frames]),
             max_rotor_thrust=np.array([f.max_rotor_thrust for f in frames]),
             drag_area=self.power_params.drag_area,
-            altitude=ALTITUDE, gains=gains)
-        self.mass = mass
+            altitude=ALTITUDE, gains=gains, accel_limit=self.max_accel * profile.accel_cap)
+        c = self.controller
         # Rotor thrusts -> actuator controls: their resultant, or each rotor's own.
         self._ctrl_map = np.ascontiguousarray(
-            self.controller.mix if actuation == "wrench" else np.tile(np.eye(N_ROTORS), (self.n, 1, 1)))
+            c.mix if actuation == "wrench" else np.tile(np.eye(N_ROTORS), (self.n, 1, 1)))
         # Rotor power constants of the simulated airframe (self.power_params is
         # "physical" on this backend).
         self._rotor_area = self.disc_area / N_ROTORS
         self._rotor_profile = np.asarray(self.power_params.profile_power) / N_ROTORS
-        # Per-tick records, turned into energy once per slot in one batched pass.
-        t, u = self.n_ticks, self.n
-        self._rec_thrust = np.zeros((t, u, N_ROTORS))
-        self._rec_vel = np.zeros((t, u, 3))
-        self._rec_axis = np.zeros((t, u, 3))
-        self._rec_drag = np.zeros((t, u))
-        self._terms = np.zeros((len(POWER_TERMS), u))
-        # Kernel scratch: pos, vel, rot, omega, v_ref, a_ff, rotor thrusts.
+        self._com, self._inertia = com, inertia
+        u = self.n
+        self._lay = np.ascontiguousarray(np.stack([layout.qpos, layout.dof, layout.body], axis=1))
+        # The arrays the compiled step reads and writes, gathered once (views of MjData).
+        self._mj = (d.qpos, d.qvel, d.xmat, d.qfrc_fluid, d.qfrc_actuator, d.ctrl)
+        self._ctl = (c.mass, c.inertia, c.unmix, c.t_max, c.drag_k, c.accel_limit,
+                     self.max_speed + envelope.speed_tolerance)
+        self._limits = envelope.as_array()
+        self._profile = profile.as_array()
+        # Slot state: violation code, start velocity, feed-forward peak, velocity
+        # integrator, last step's velocity and fluid force, thrust and drag work,
+        # peak horizontal acceleration.
+        self._slot_state = (np.zeros(u, np.int8), np.zeros((u, 2)), np.zeros((u, 2)), c.integral,
+                            np.zeros((u, 12)), np.zeros((u, 2)), np.zeros(u))
         self._scratch = (np.zeros((u, 3)), np.zeros((u, 3)), np.zeros((u, 9)), np.zeros((u, 3)),
                          np.zeros((u, 2)), np.zeros((u, 2)), np.zeros((u, N_ROTORS)))
+        # Per control tick, for the rotor-loss model.
+        self._rec = (np.zeros((self.n_ticks, u, N_ROTORS)), np.zeros((self.n_ticks, u, 3)),
+                     np.zeros((self.n_ticks, u, 3)))
+        self._terms = np.zeros((len(POWER_TERMS), u))
+        self._vortex_ring = np.zeros(u)
+        self._energy_now = np.zeros(u)
         self._world_origin = np.concatenate([layout.origins, np.zeros((u, 1))], axis=1)
         self._sensor_flag = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
         model.opt.disableflags |= self._sensor_flag
@@ -240,6 +274,14 @@ class FleetSim:
         hover = np.repeat((self.mass[mask] * GRAVITY / N_ROTORS)[:, None], N_ROTORS, axis=1)
         d.ctrl[self._ix_act[mask]] = np.einsum("uik,uk->ui", self._ctrl_map[mask], hover)
 
+    def _restore(self, mask: np.ndarray, start_xy: np.ndarray) -> None:
+        """Roll the masked UAVs back to the slot's start, at rest, hovering out the slot there
+        (instead of tumbling through contact dynamics or a lost attitude)."""
+        self._place(mask, start_xy)
+        self.controller.reset(mask)
+        _, v_start, peak = self._slot_state[:3]
+        v_start[mask] = peak[mask] = 0.0
+
     def _mujoco_ranges(self) -> np.ndarray:
         """Read the rangefinders once: level heads above each UAV, one kinematics pass."""
         m, d = self.model, self.data
@@ -254,75 +296,110 @@ class FleetSim:
         cap = self.observe[:, None]
         return np.where((r < 0) | (r > cap), cap, r)
 
+    def _mechanical_energy(self) -> np.ndarray:
+        d = self.data
+        mechanical_energy(d.qpos, d.qvel, self.layout.qpos, self.layout.dof, self.mass, self._com,
+                          self._inertia, GRAVITY, self._energy_now)
+        return self._energy_now.copy()
+
     def _fly(self, target: np.ndarray) -> FleetState:
         m, d = self.model, self.data
-        c, lay = self.controller, self.layout
         v0 = d.qvel[self._ix_lin][:, :2].copy()
         start_xy = d.qpos[self._ix_pos][:, :2] - self._world_origin[:, :2]
-        target = target.copy()
-        ramp_accel = (target - v0) / self.ramp_time
-        touched = np.zeros(self.n, bool)
-        scratch = self._scratch
+        code, v_start, peak, _, prev, work, peak_accel = slot = self._slot_state
+        code[:] = NONE
+        v_start[:] = v0
+        peak[:] = (target - v0) * self.profile.peak_ratio
+        work[:] = 0.0
+        peak_accel[:] = 0.0
+        e_start = self._mechanical_energy()
         bad_qacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
-        for i in range(self.n_ticks):
-            mujoco.mj_step1(m, d)  # fresh kinematics, contacts and fluid forces
-            # A UAV that touched a building is restored at once (the slot's
-            # outcome is the rollback anyway) and hovers out the slot there,
-            # instead of tumbling through contact dynamics.
-            if d.ncon and self._mark_contacts(touched, start_xy, v0, target, ramp_accel):
-                mujoco.mj_step1(m, d)
-            control_tick(d.qpos, d.qvel, d.xmat, d.qfrc_fluid, d.ctrl, lay.qpos, lay.dof, lay.body,
-                         lay.actuators, self._ctrl_map, v0, ramp_accel, i * self.dt_ctrl, self.ramp_time,
-                         self.reference_lag, self.dt_ctrl, ALTITUDE, c.mass, c.inertia, c.unmix, c.t_max, c.drag_k,
-                         c._gains, c.integral, *scratch, self._rec_thrust, self._rec_vel, self._rec_axis,
-                         self._rec_drag, i)
-            mujoco.mj_step2(m, d)
-            if self.decimation > 1:
-                mujoco.mj_step(m, d, nstep=self.decimation - 1)
+        step1, step2 = mujoco.mj_step1, mujoco.mj_step2
+        mj, lay, act, cmap, ctl = self._mj, self._lay, self._ix_act, self._ctrl_map, self._ctl
+        gains, prof, lim, scratch, rec = self.controller._gains, self._profile, self._limits, self._scratch, self._rec
+        dec, dt, dt_ctrl = self.decimation, TIMESTEP, self.dt_ctrl
+        for k in range(self.n_steps):
+            step1(m, d)  # kinematics, contacts and fluid forces of the new state
+            if d.ncon and self._mark_contacts(start_xy):
+                step1(m, d)
+            tick = k // dec if k % dec == 0 else -1
+            if fleet_step(mj, lay, act, cmap, ctl, gains, prof, lim, ALTITUDE, k * dt, dt, dt_ctrl, tick, k == 0,
+                          slot, scratch, rec):
+                self._restore(code == ENVELOPE, start_xy)
+                step1(m, d)
+            step2(m, d)
         if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number != bad_qacc:
             # MuJoCo resets the whole simulation when it diverges; carrying on
             # would silently teleport every UAV.
             raise RuntimeError(f"the MuJoCo simulation diverged during slot {self._slot + 1}; "
                                "the fleet state is lost (call reset())")
         self._slot += 1
-        slot_power(self._rec_thrust, self._rec_vel, self._rec_axis, self._rec_drag, self._rotor_area,
-                   self._rotor_profile, power.AIR_DENSITY, power.INDUCED_CORRECTION, power.TIP_SPEED,
-                   self._terms)
-        terms = {name: self._terms[k].copy() for k, name in enumerate(POWER_TERMS)}
-        terms["comm"] = self.comm_power.copy()
-        xyz = d.qpos[self._ix_pos]
-        xy = xyz[:, :2] - self._world_origin[:, :2]
-        # Far off the flight altitude means the UAV lost control (a knock it
-        # could not ride out): treated like a crash.
-        lost = np.abs(xyz[:, 2] - ALTITUDE) > LOST_ALTITUDE
-        bad = touched | lost | self._outside(xy) | self._blocked(xy)
+        # The last step's work, and the checks of the state the slot ends in.
+        accumulate_work(d.qvel, d.qfrc_actuator, d.qfrc_fluid, self.layout.dof, code == NONE, False, dt, prev,
+                        work, peak_accel)
+        check_envelope(d.qpos, d.qvel, self.layout.qpos, self.layout.dof, ctl[6], lim, ALTITUDE, code)
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        if d.ncon:
+            self._mark_contacts(start_xy, restore=False)
+        xy = d.qpos[self._ix_pos][:, :2] - self._world_origin[:, :2]
+        code[(code == NONE) & self._outside(xy)] = AREA
+        code[(code == NONE) & self._blocked(xy)] = BUILDING
+        e_end = self._mechanical_energy()
+        terms = self._slot_terms(e_start, e_end)
+        bad = code != NONE
+        account = {"thrust_work": work[:, 0].copy(), "drag_work": work[:, 1].copy(),
+                   "mechanical_change": np.where(bad, np.nan, e_end - e_start)}
         if np.any(bad):
-            self._place(bad, start_xy)
-            c.reset(bad)
-            mujoco.mj_forward(m, d)
-            xy = d.qpos[self._ix_pos][:, :2] - self._world_origin[:, :2]
+            self._restore(bad, start_xy)
         ranges = self._mujoco_ranges()
+        xy = d.qpos[self._ix_pos][:, :2] - self._world_origin[:, :2]
         vel = d.qvel[self._ix_lin][:, :2].copy()
+        mean_vel = (xy - start_xy) / SLOT
         self._pos, self._vel = xy.copy(), vel
         energy = sum(terms.values()) * SLOT
-        return FleetState(xy.copy(), vel.copy(), energy, ranges, bad,
-                          d.qpos[self._ix_pos][:, 2].copy(), self._slot, terms)
+        return FleetState(xy.copy(), vel.copy(), energy, ranges, bad, d.qpos[self._ix_pos][:, 2].copy(),
+                          self._slot, terms, code.copy(), mean_vel, account, peak_accel.copy(),
+                          self._vortex_ring.copy())
 
-    def _mark_contacts(self, touched, start_xy, v0, target, ramp_accel) -> bool:
-        """Restore UAVs newly in contact to their slot-start cell, at rest; True if any."""
+    def _slot_terms(self, e_start: np.ndarray, e_end: np.ndarray) -> dict[str, np.ndarray]:
+        """The slot's mean power terms (see :mod:`mjsim.energy`)."""
+        code, work = self._slot_state[0], self._slot_state[5]
+        t = self._terms
+        slot_power(*self._rec, self.n_ticks, self._rotor_area, self._rotor_profile, power.AIR_DENSITY,
+                   power.INDUCED_CORRECTION, power.TIP_SPEED, t, self._vortex_ring)
+        t[2] = -work[:, 1] / SLOT
+        # A UAV rolled back has no slot-end state to measure: its mechanical
+        # term is the work its thrust did against inertia before the rollback.
+        t[3] = np.where(code == NONE, e_end - e_start, work[:, 0] + work[:, 1]) / SLOT
+        terms = {name: t[k].copy() for k, name in enumerate(POWER_TERMS)}
+        terms["comm"] = self.comm_power.copy()
+        return terms
+
+    def _mark_contacts(self, start_xy, restore: bool = True) -> bool:
+        """Mark UAVs newly in contact with a building (and restore them); True if any."""
         owner = self.layout.geom_uav[self.data.contact.geom]
         hit = np.zeros(self.n, bool)
         hit[owner.max(axis=1)[(owner >= 0).any(axis=1)]] = True
-        hit &= ~touched
+        code = self._slot_state[0]
+        hit &= code == NONE
         if not hit.any():
             return False
-        touched |= hit
-        self._place(hit, start_xy)
-        self.controller.reset(hit)
-        v0[hit] = target[hit] = ramp_accel[hit] = 0.0
+        code[hit] = BUILDING
+        if restore:
+            self._restore(hit, start_xy)
         return True
 
     # --------------------------------------------------------------- accessors
+    @property
+    def control_map(self) -> np.ndarray:
+        """(U, 4, 4) rotor thrusts -> actuator controls (the mixer for "wrench", the identity for "rotors")."""
+        return self._ctrl_map
+
+    def tick_velocity(self) -> np.ndarray:
+        """(ticks, U, 3) world velocity of every UAV at each control tick of the last slot (MuJoCo)."""
+        return self._rec[1].copy()
+
     def uav_position(self) -> np.ndarray:
         """(U, 3) world-frame position of every UAV (MuJoCo backend)."""
         return self.data.qpos[self._ix_pos].copy()
@@ -344,9 +421,21 @@ class FleetSim:
         return self.analytic_ranges(self._pos)
 
 
-def _body_frame_inertia_diag(model: mujoco.MjModel, body: int) -> np.ndarray:
-    """Diagonal of a body's inertia tensor expressed in the body frame."""
-    rot = np.zeros(9)
-    mujoco.mju_quat2Mat(rot, model.body_iquat[body])
-    r = rot.reshape(3, 3)
-    return np.diag(r @ np.diag(model.body_inertia[body]) @ r.T).copy()
+def _rigid_body(model: mujoco.MjModel, layout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mass (U,), centre of mass (U, 3) and inertia about it (U, 3, 3) of every
+    UAV, in its free joint's frame (the body carrying the joint is massless;
+    the core body holds every massive part)."""
+    d = mujoco.MjData(model)
+    mujoco.mj_forward(model, d)
+    root = model.body_rootid[layout.body]
+    mass = model.body_subtreemass[root].copy()
+    if not np.allclose(model.body_mass[layout.body], mass):
+        raise ValueError("the quadrotor's mass must sit in its core body")
+    com, inertia = np.zeros((len(root), 3)), np.zeros((len(root), 3, 3))
+    for j, (r, b) in enumerate(zip(root, layout.body)):
+        frame = d.xmat[r].reshape(3, 3)
+        principal = d.ximat[b].reshape(3, 3)
+        com[j] = frame.T @ (d.xipos[b] - d.xpos[r])
+        axes = frame.T @ principal
+        inertia[j] = axes @ np.diag(model.body_inertia[b]) @ axes.T
+    return mass, com, inertia

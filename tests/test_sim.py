@@ -81,15 +81,16 @@ def test_controller_reaches_slot_targets_and_respects_vmax(open_sim):
     sim.reset(0)
     # Full acceleration along +x for 5 slots (into the speed limit), hold, then reverse.
     plan = [9] * 5 + [0, 0] + [13] * 4 + [11, 0]
+    v_before = np.zeros((2, 2))
     for a in plan:
-        v_before = sim._vel.copy()
         expected = act.clip_speed(v_before + act.accelerations(np.full(2, a), sim.max_accel), sim.max_speed)
         state = sim.step(np.full(2, a))
         assert not state.violated.any()
         np.testing.assert_array_less(np.linalg.norm(state.velocity - expected, axis=1), SPEED_TOL)
-        speeds = np.linalg.norm(sim._rec_vel[..., :2], axis=-1)
+        speeds = np.linalg.norm(sim.tick_velocity()[..., :2], axis=-1)
         assert speeds.max() < sim.max_speed.max() + SPEED_TOL
         np.testing.assert_allclose(state.altitude, 75.0, atol=0.5)
+        v_before = state.velocity
 
 
 def test_hover_and_cruise_power_match_the_physical_model(open_sim):
@@ -102,7 +103,7 @@ def test_hover_and_cruise_power_match_the_physical_model(open_sim):
     np.testing.assert_allclose(state.energy, flight + 3.0, rtol=1e-12)
     for v in (4.0, 8.0, 10.0, 10.0, 10.0, 10.0):
         state = sim.step_velocity(np.tile([v, 0.0], (2, 1)))
-    speed = np.linalg.norm(sim._rec_vel[..., :2], axis=-1).mean(axis=0)
+    speed = np.linalg.norm(sim.tick_velocity()[..., :2], axis=-1).mean(axis=0)
     flight = sum(state.power_terms[k] for k in POWER_TERMS)
     np.testing.assert_allclose(flight, power.propulsion_power(speed, params=phys), rtol=0.02)
     # The drag term is MuJoCo's fluid force: 0.5 rho d s A V^3.
@@ -125,7 +126,7 @@ def test_actuators_apply_exactly_the_four_rotor_forces(open_sim, rotor_sim, whic
     sim.set_attitude(np.tile([np.cos(0.2), 0.3 * np.sin(0.2), np.sin(0.2), 0.1], (2, 1)))
     m, d = sim.model, sim.data
     rotors = np.array([[3.0, 6.0, 4.5, 5.5], [7.0, 2.0, 6.0, 4.0]])
-    d.ctrl[sim.layout.actuators] = np.einsum("uik,uk->ui", sim._ctrl_map, rotors)
+    d.ctrl[sim.layout.actuators] = np.einsum("uik,uk->ui", sim.control_map, rotors)
     mujoco.mj_forward(m, d)
     expected = np.zeros(m.nv)
     for j, frame in enumerate(sim.airframes):
@@ -152,9 +153,9 @@ def test_wrench_and_rotor_actuation_fly_the_same_trajectory(open_sim, rotor_sim)
 def test_collision_rolls_back_with_violation(hand_sims):
     sim = hand_sims["mujoco"]
     sim.reset(0)
-    state = None
+    state = sim.reset(0)
     for _ in range(8):  # full acceleration east, into the block 50 m away
-        start = sim._pos.copy()
+        start = state.position
         state = sim.step(np.array([9, 0]))
         if state.violated[0]:
             break
@@ -168,10 +169,10 @@ def test_collision_rolls_back_with_violation(hand_sims):
 def test_leaving_the_area_rolls_back(backend):
     specs = paper_fleet(1)
     sim = FleetSim(specs, [City(start=(15.0, 250.0))], backend=backend)
-    sim.reset(0)
+    state = sim.reset(0)
     hit = False
     for _ in range(4):
-        start = sim._pos.copy()
+        start = state.position
         state = sim.step(np.array([13]))  # full acceleration west
         if state.violated[0]:
             hit = True
@@ -196,7 +197,7 @@ def test_kinematic_backend_is_exactly_eqs_4_to_6(hand_sims):
         n = np.linalg.norm(v_new, axis=1)
         v_new = np.where((n > 20)[:, None], v_new / n[:, None] * 20, v_new)  # eq. (5)
         x_new = x + v  # eq. (6)
-        bad = ((x_new < 0) | (x_new > 500)).any(axis=1) | sim._blocked(x_new)
+        bad = ((x_new < 0) | (x_new > 500)).any(axis=1) | np.array([c.blocked(p) for c, p in zip(sim.cities, x_new)])
         x_new[bad], v_new[bad] = x[bad], 0.0
         e = power.propulsion_power(np.linalg.norm(v, axis=1), np.array([0.53, 1.10])) + 3.0
         np.testing.assert_array_equal(state.violated, bad)
