@@ -34,7 +34,7 @@ from mjsim.city import City, random_cities
 from mjsim.fleet import UavSpec, paper_fleet
 from mjsim.mec import KB, MecModel, uplink_rate
 from mjsim.observation import BlockTracker, ObservationLayout, ObservationScale, nearest_ues
-from mjsim.reward import REWARD_TERMS, RewardWeights, eq20_reward
+from mjsim.reward import REWARD_TERMS, RewardWeights, eq20_reward, slot_efficiency
 from mjsim.sim import BACKENDS, SLOT, FleetSim
 
 __all__ = ["FleetEnv", "UavMecEnv", "INFO_KEYS", "REWARD_TERMS", "VIOLATIONS", "RewardWeights"]
@@ -175,9 +175,12 @@ class FleetEnv(VectorEnv):
     # -------------------------------------------------------------- internals
     def _info(self, state, mec: dict, processed_kb: np.ndarray, reward) -> dict[str, Any]:
         m = self.mec
-        covered_backlog = np.where(m.in_coverage, m.backlog_bytes, 0.0).sum(axis=1)
-        observed_backlog = np.where(m.observed, m.backlog_bytes, 0.0).sum(axis=1)
-        per_uav = m.metrics()["per_uav"]
+        backlog = m.backlog_bytes
+        covered_backlog = (backlog * m.in_coverage).sum(axis=1)
+        observed_backlog = (backlog * m.observed).sum(axis=1)
+        # The per-UAV metrics of MecModel.metrics(), from what the slot already computed.
+        episode_kb = m.processed_bytes / KB
+        episode_j = m.energy_j.copy()
         info: dict[str, Any] = {f"reward_{k}": reward.weighted[k] for k in REWARD_TERMS}
         info.update({f"raw_{k}": reward.raw[k] for k in REWARD_TERMS})
         info.update(
@@ -191,11 +194,11 @@ class FleetEnv(VectorEnv):
             slot_backlog_covered_bytes=covered_backlog,
             slot_backlog_observed_bytes=observed_backlog,
             episode_slots=np.full(self.num_envs, m.t),
-            episode_energy_j=per_uav["energy_j"],
-            episode_processed_kb=per_uav["processed_kb"],
-            episode_eta_kb_per_j=per_uav["eta"],
-            episode_waiting_time_s=per_uav["waiting_time"],
-            episode_coverage_fraction=per_uav["coverage"],
+            episode_energy_j=episode_j,
+            episode_processed_kb=episode_kb,
+            episode_eta_kb_per_j=slot_efficiency(episode_kb, episode_j),
+            episode_waiting_time_s=mec["waiting_time"],
+            episode_coverage_fraction=m.covered_ever.sum(axis=1) / m.n_ues,
             episode_blocks_covered=self.blocks.covered.sum(axis=1).astype(np.int64),
             episode_block_dwell_s=self.blocks.dwell.copy(),
         )

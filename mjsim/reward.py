@@ -19,7 +19,7 @@ weighted terms carry the weight and the sign, and the reward is their sum.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -60,7 +60,7 @@ class RewardWeights:
         return cls(**weights)
 
     def as_dict(self) -> dict[str, float]:
-        return asdict(self)
+        return {k: getattr(self, k) for k in REWARD_TERMS}
 
 
 @dataclass(frozen=True)
@@ -104,6 +104,5 @@ def eq20_reward(
         "waiting": np.asarray(waiting_added_s, float),
         "penalty": np.asarray(violated).astype(float),
     }
-    w = weights.as_dict()
-    weighted = {k: SIGNS[k] * w[k] * raw[k] for k in REWARD_TERMS}
+    weighted = {k: SIGNS[k] * getattr(weights, k) * raw[k] for k in REWARD_TERMS}
     return RewardTerms(raw, weighted, sum(weighted[k] for k in REWARD_TERMS))

@@ -152,9 +152,10 @@ def test_vector_env_spaces_info_and_autoreset(small_env):
         # The running episode metrics are there at every step, not only the last.
         per_uav = env.metrics()["per_uav"]
         np.testing.assert_allclose(info["episode_energy_j"], energy)
-        np.testing.assert_array_equal(info["episode_eta_kb_per_j"], per_uav["eta"])
-        np.testing.assert_array_equal(info["episode_coverage_fraction"], per_uav["coverage"])
-        np.testing.assert_array_equal(info["episode_waiting_time_s"], per_uav["waiting_time"])
+        np.testing.assert_allclose(info["episode_processed_kb"], per_uav["processed_kb"], rtol=1e-12)
+        np.testing.assert_allclose(info["episode_eta_kb_per_j"], per_uav["eta"], rtol=1e-12)
+        np.testing.assert_allclose(info["episode_coverage_fraction"], per_uav["coverage"], rtol=1e-12)
+        np.testing.assert_allclose(info["episode_waiting_time_s"], per_uav["waiting_time"], rtol=1e-12)
         np.testing.assert_array_equal(info["episode_slots"], t + 1)
         assert info["episode_block_dwell_s"].shape == (3, 25) and info["episode_block_dwell_s"].sum() == 3 * (t + 1)
         assert np.all(info["slot_ues_covered"] <= info["slot_ues_observed"])
