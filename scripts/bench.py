@@ -45,6 +45,9 @@ WARMUP_SLOTS = 3
 KINEMATIC_SLOT_FACTOR = 20
 """The kinematic backend is about 15x faster: its rounds run this many times more slots."""
 JsonFlag = Annotated[bool, tyro.conf.arg(name="json")]
+CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
+"""``cpu``: this process's CPU time, all its threads (immune to time lost to
+other processes on a shared machine); ``wall``: elapsed time."""
 
 
 # ------------------------------------------------------------------ statistics
@@ -111,11 +114,11 @@ def _chunk(r: int, per_round: int, offset: int = 0) -> slice:
     return slice(offset + r * per_round, offset + (r + 1) * per_round)
 
 
-def _time_slots(sim: FleetSim, actions: np.ndarray) -> float:
-    t0 = time.perf_counter()
+def _time_slots(sim: FleetSim, actions: np.ndarray, clock: Callable[[], float]) -> float:
+    t0 = clock()
     for a in actions:
         sim.step(a)
-    return time.perf_counter() - t0
+    return clock() - t0
 
 
 def _record_states(sim: FleetSim, actions: np.ndarray, seed: int) -> list:
@@ -129,22 +132,22 @@ def _record_states(sim: FleetSim, actions: np.ndarray, seed: int) -> list:
     return states
 
 
-def _time_bare(model, data, states: list, steps_per_slot: int) -> float:
+def _time_bare(model, data, states: list, steps_per_slot: int, clock: Callable[[], float]) -> float:
     """A bare mj_step loop over the same physics steps: every slot starts from
     the state the full run had there, with its rotor commands held, so both
     pay the same contact and collision cost (three array copies per slot)."""
     step = mujoco.mj_step
-    t0 = time.perf_counter()
+    t0 = clock()
     for q, v, c in states:
         data.qpos[:] = q
         data.qvel[:] = v
         data.ctrl[:] = c
         for _ in range(steps_per_slot):
             step(model, data)
-    return time.perf_counter() - t0
+    return clock() - t0
 
 
-def _mujoco_rounds(specs, cities, actions, seed: int, rounds: int, actuation: str):
+def _mujoco_rounds(specs, cities, actions, seed: int, rounds: int, actuation: str, clock: Callable[[], float]):
     """Per-round seconds of the full slot loop and of its bare mj_step replay, and steps per slot.
 
     One run through ``actions``; every slot is followed (or, every other slot,
@@ -156,17 +159,19 @@ def _mujoco_rounds(specs, cities, actions, seed: int, rounds: int, actuation: st
     # The recording pass is also the warm-up: kernels compiled, caches warm.
     states = _record_states(sim, actions, seed)
     bare_data = mujoco.MjData(sim.model)
-    _time_bare(sim.model, bare_data, states[:WARMUP_SLOTS], steps_per_slot)
+    _time_bare(sim.model, bare_data, states[:WARMUP_SLOTS], steps_per_slot, clock)
     sim.reset(seed)
     full, bare = interleave(
         len(actions),
-        lambda i: _time_slots(sim, actions[i:i + 1]),
-        lambda i: _time_bare(sim.model, bare_data, states[i:i + 1], steps_per_slot))
+        lambda i: _time_slots(sim, actions[i:i + 1], clock),
+        lambda i: _time_bare(sim.model, bare_data, states[i:i + 1], steps_per_slot, clock))
     return round_sums(full, rounds), round_sums(bare, rounds), steps_per_slot
 
 
-def _check_common(n_uavs: int | None, seed: int, rounds: int | None, per_round: int | None, per_name: str) -> None:
+def _check_common(n_uavs: int | None, seed: int, rounds: int | None, per_round: int | None, per_name: str,
+                  clock: str) -> None:
     checks.integer("--seed", seed, 0)
+    checks.choice("--clock", clock, CLOCKS)
     if rounds is not None:
         checks.integer("--rounds", rounds, 1)
     if per_round is not None:
@@ -189,6 +194,8 @@ class Physics:
     """Fewer, shorter rounds (a smoke run)."""
     json_out: JsonFlag = False
     """Print only the JSON result."""
+    clock: str = "cpu"
+    """cpu (this process's CPU time: robust to other load) or wall (elapsed time)."""
     n_uavs: int = 20
     """Fleet size (the paper fleet, repeated beyond 20 UAVs; random paper cities)."""
     seed: int = 0
@@ -199,29 +206,31 @@ class Physics:
     """Slots per round (default 16, 6 with --quick)."""
 
     def check(self) -> None:
-        _check_common(self.n_uavs, self.seed, self.rounds, self.slots, "--slots")
+        _check_common(self.n_uavs, self.seed, self.rounds, self.slots, "--slots", self.clock)
 
 
 def physics(args: Physics) -> dict:
     """Run the physics benchmark; returns (and prints) its result."""
     args.check()
+    clock = CLOCKS[args.clock]
     rounds = args.rounds or (5 if args.quick else 9)
     m = args.slots or (6 if args.quick else 16)
     n = args.n_uavs
     specs, cities = _paper_world(n, args.seed)
     rng = np.random.default_rng(args.seed)
     actions = rng.integers(0, N_ACTIONS, size=(rounds * m, n))
-    full, bare, steps_per_slot = _mujoco_rounds(specs, cities, actions, args.seed, rounds, "wrench")
-    r_full, r_bare, _ = _mujoco_rounds(specs, cities, actions, args.seed, rounds, "rotors")
+    full, bare, steps_per_slot = _mujoco_rounds(specs, cities, actions, args.seed, rounds, "wrench", clock)
+    r_full, r_bare, _ = _mujoco_rounds(specs, cities, actions, args.seed, rounds, "rotors", clock)
     kin = FleetSim(specs, cities, backend="kinematic")
     km = m * KINEMATIC_SLOT_FACTOR
     kin_actions = rng.integers(0, N_ACTIONS, size=(WARMUP_SLOTS + rounds * km, n))
     kin.reset(args.seed)
-    _time_slots(kin, kin_actions[:WARMUP_SLOTS])
-    t_kin = np.array([_time_slots(kin, kin_actions[_chunk(r, km, WARMUP_SLOTS)]) for r in range(rounds)])
+    _time_slots(kin, kin_actions[:WARMUP_SLOTS], clock)
+    t_kin = np.array([_time_slots(kin, kin_actions[_chunk(r, km, WARMUP_SLOTS)], clock) for r in range(rounds)])
     uav_slots = n * m  # per round
     result = {
         "benchmark": "physics",
+        "clock": args.clock,
         "n_uavs": n,
         "slots": rounds * m,
         "rounds": rounds,
@@ -251,6 +260,8 @@ class Env:
     """Fewer, shorter rounds (a smoke run)."""
     json_out: JsonFlag = False
     """Print only the JSON result."""
+    clock: str = "cpu"
+    """cpu (this process's CPU time: robust to other load) or wall (elapsed time)."""
     n_uavs: int = 20
     """Fleet size (the paper fleet, repeated beyond 20 UAVs; random paper cities)."""
     seed: int = 0
@@ -261,7 +272,7 @@ class Env:
     """Slots per round (default 16, 6 with --quick)."""
 
     def check(self) -> None:
-        _check_common(self.n_uavs, self.seed, self.rounds, self.slots, "--slots")
+        _check_common(self.n_uavs, self.seed, self.rounds, self.slots, "--slots", self.clock)
 
 
 def env(args: Env) -> dict:
@@ -269,11 +280,13 @@ def env(args: Env) -> dict:
     from mjsim.env import FleetEnv
 
     args.check()
+    clock = CLOCKS[args.clock]
     rounds = args.rounds or (5 if args.quick else 9)
     m = args.slots or (6 if args.quick else 16)
     n, seed = args.n_uavs, args.seed
     total = WARMUP_SLOTS + rounds * m
-    result = {"benchmark": "env", "n_uavs": n, "slots": rounds * m, "rounds": rounds, "slots_per_round": m}
+    result = {"benchmark": "env", "clock": args.clock, "n_uavs": n, "slots": rounds * m, "rounds": rounds,
+              "slots_per_round": m}
     for backend in BACKENDS:
         specs, cities = _paper_world(n, seed)
         fleet_env = FleetEnv(specs, backend=backend, seed=seed, cities=cities, horizon=total)
@@ -283,17 +296,17 @@ def env(args: Env) -> dict:
         physics_only.reset(seed)
 
         def run_env(i, actions=actions, fleet_env=fleet_env):
-            t0 = time.perf_counter()
+            t0 = clock()
             fleet_env.step(actions[WARMUP_SLOTS + i])
-            return time.perf_counter() - t0
+            return clock() - t0
 
         # Warm-up on the episode's first slots; both then go on with the same slots.
         for i in range(-WARMUP_SLOTS, 0):
             run_env(i)
-        _time_slots(physics_only, actions[:WARMUP_SLOTS])
+        _time_slots(physics_only, actions[:WARMUP_SLOTS], clock)
         t_env, t_phys = interleave(
             rounds * m, run_env,
-            lambda i, sim=physics_only, a=actions: _time_slots(sim, a[WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1]))
+            lambda i, sim=physics_only, a=actions: _time_slots(sim, a[WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1], clock))
         t_env, t_phys = round_sums(t_env, rounds), round_sums(t_phys, rounds)
         key = "" if backend == "mujoco" else "kinematic_"
         result[f"{key}uav_slots_per_s"] = _median(n * m / t_env)
@@ -312,6 +325,8 @@ class Render:
     """Fewer, shorter rounds (a smoke run)."""
     json_out: JsonFlag = False
     """Print only the JSON result."""
+    clock: str = "cpu"
+    """cpu (this process's CPU time: robust to other load) or wall (elapsed time)."""
     seed: int = 0
     """Seed of the city and the UEs (>= 0)."""
     rounds: int | None = None
@@ -320,7 +335,7 @@ class Render:
     """Frames per round (default 8, 3 with --quick)."""
 
     def check(self) -> None:
-        _check_common(None, self.seed, self.rounds, self.frames, "--frames")
+        _check_common(None, self.seed, self.rounds, self.frames, "--frames", self.clock)
 
 
 def render(args: Render) -> dict:
@@ -329,6 +344,7 @@ def render(args: Render) -> dict:
     from mjsim.render import FleetRenderer, RenderFrame
 
     args.check()
+    clock = CLOCKS[args.clock]
     rounds = args.rounds or (5 if args.quick else 9)
     m = args.frames or (3 if args.quick else 8)
     specs, cities = _paper_world(1, args.seed)
@@ -345,10 +361,10 @@ def render(args: Render) -> dict:
     renderer = FleetRenderer(specs, cities, 640, 480)
 
     def draw(frames):
-        t0 = time.perf_counter()
+        t0 = clock()
         for f in frames:
             renderer.render(0, f)
-        return time.perf_counter() - t0
+        return clock() - t0
 
     try:
         draw(states[:WARMUP_SLOTS])  # context, shaders
@@ -358,9 +374,9 @@ def render(args: Render) -> dict:
         full, base = round_sums(full, rounds), round_sums(base, rounds)
     finally:
         renderer.close()
-    result = {"benchmark": "render", "width": 640, "height": 480, "frames": rounds * m, "rounds": rounds,
-              "frames_per_round": m, "frames_per_s": _median(m / full), "ms_per_frame": _median(1e3 * full / m),
-              "bare_frames_per_s": _median(m / base)}
+    result = {"benchmark": "render", "clock": args.clock, "width": 640, "height": 480, "frames": rounds * m,
+              "rounds": rounds, "frames_per_round": m, "frames_per_s": _median(m / full),
+              "ms_per_frame": _median(1e3 * full / m), "bare_frames_per_s": _median(m / base)}
     _put_ratio(result, "decoration_cost_ratio", full / base)
     result["mujoco_gl"] = os.environ.get("MUJOCO_GL", "")
     _report(result, args.json_out)
@@ -378,6 +394,8 @@ class Scaling:
     """Fewer, shorter rounds (a smoke run)."""
     json_out: JsonFlag = False
     """Print only the JSON result."""
+    clock: str = "cpu"
+    """cpu (this process's CPU time: robust to other load) or wall (elapsed time)."""
     sizes: tuple[int, ...] = (20, 40, 80)
     """Fleet sizes; the first is the reference."""
     backend: str = "mujoco"
@@ -390,7 +408,7 @@ class Scaling:
     """Slots per round and fleet (default 6, 2 with --quick; x20 on the kinematic backend)."""
 
     def check(self) -> None:
-        _check_common(None, self.seed, self.rounds, self.slots, "--slots")
+        _check_common(None, self.seed, self.rounds, self.slots, "--slots", self.clock)
         checks.choice("--backend", self.backend, BACKENDS)
         if not self.sizes:
             raise ValueError("--sizes must name at least one fleet size")
@@ -403,6 +421,7 @@ class Scaling:
 def scaling(args: Scaling) -> dict:
     """Run the fleet-size scaling benchmark; returns (and prints) its result."""
     args.check()
+    clock = CLOCKS[args.clock]
     rounds = args.rounds or (5 if args.quick else 9)
     m = (args.slots or (2 if args.quick else 6)) * (KINEMATIC_SLOT_FACTOR if args.backend == "kinematic" else 1)
     sims, actions = [], []
@@ -410,7 +429,7 @@ def scaling(args: Scaling) -> dict:
         sim = FleetSim(*_paper_world(n, args.seed), backend=args.backend)
         a = np.random.default_rng(args.seed).integers(0, N_ACTIONS, size=(WARMUP_SLOTS + rounds * m, n))
         sim.reset(args.seed)
-        _time_slots(sim, a[:WARMUP_SLOTS])
+        _time_slots(sim, a[:WARMUP_SLOTS], clock)
         sims.append(sim)
         actions.append(a)
     k = len(sims)
@@ -418,10 +437,10 @@ def scaling(args: Scaling) -> dict:
     gc.collect()
     for i in range(rounds * m):
         for j in np.roll(np.arange(k), -i):  # rotate which size goes first
-            seconds[j, i] = _time_slots(sims[j], actions[j][WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1])
+            seconds[j, i] = _time_slots(sims[j], actions[j][WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1], clock)
     rates = np.stack([args.sizes[j] * m / round_sums(seconds[j], rounds) for j in range(k)])
-    result = {"benchmark": "scaling", "backend": args.backend, "sizes": list(args.sizes), "rounds": rounds,
-              "slots_per_round": m}
+    result = {"benchmark": "scaling", "clock": args.clock, "backend": args.backend, "sizes": list(args.sizes),
+              "rounds": rounds, "slots_per_round": m}
     for j, n in enumerate(args.sizes):
         result[f"uav_slots_per_s_{n}"] = _median(rates[j])
     for j, n in enumerate(args.sizes[1:], start=1):

@@ -131,6 +131,7 @@ def no_work(monkeypatch):
     (["scaling", "--sizes", "20", "20"], "--sizes"),
     (["scaling", "--sizes", "20", "0"], "--sizes"),
     (["scaling", "--backend", "warp"], "--backend"),
+    (["render", "--clock", "gpu"], "--clock"),
 ])
 def test_bad_arguments_rejected_before_any_work(argv, flag, no_work, capsys):
     with pytest.raises(SystemExit) as exc:
