@@ -43,8 +43,14 @@ class City:
         heights = np.full(len(boxes), 120.0) if self.heights is None else np.asarray(self.heights, float)
         if heights.shape != (len(boxes),):
             raise ValueError(f"heights must have shape ({len(boxes)},), got {heights.shape}")
-        if np.any(heights <= 0):
-            raise ValueError("building heights must be positive")
+        bad = ~(np.isfinite(heights) & (heights > 0))
+        if np.any(bad):
+            raise ValueError(f"building heights must be positive and finite, got {heights[bad].tolist()}")
+        lo, hi = boxes[:, :2] - boxes[:, 2:] / 2, boxes[:, :2] + boxes[:, 2:] / 2
+        outside = np.any(lo < 0, axis=1) | np.any(hi > size, axis=1)
+        if np.any(outside):
+            raise ValueError(f"boxes {np.flatnonzero(outside).tolist()} are not inside the {size:g} m area "
+                             "(each box must lie within [0, size] in x and y)")
         start = (float(self.start[0]), float(self.start[1]))
         if not (0 <= start[0] <= size and 0 <= start[1] <= size):
             raise ValueError(f"start {start} lies outside the {size} m area")

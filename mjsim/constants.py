@@ -18,6 +18,13 @@ RAY_DIRECTIONS = np.stack([np.cos(2 * np.pi * np.arange(N_RANGEFINDERS) / N_RANG
                            np.sin(2 * np.pi * np.arange(N_RANGEFINDERS) / N_RANGEFINDERS)], axis=1)
 RAY_DIRECTIONS.setflags(write=False)
 
+#: The level sensor head sits this far (m) above the UAV's centre of mass: outside
+#: the collision hull and above the rotor discs at any tilt, so its rays never
+#: meet the UAV itself.
+HEAD_OFFSET = 1.0
+#: Centre-to-rotor distance as a multiple of the rotor radius (discs never overlap).
+ARM_RATIO = 1.6
+
 # Element names inside one quadrotor (PyMJCF prefixes them with the UAV's name).
 CORE_BODY = "core"
 DRAG_GEOM = "drag"

@@ -6,13 +6,17 @@ import math
 import numbers
 from dataclasses import dataclass, fields
 
-from mjsim.city import City
-from mjsim.constants import GRAVITY
+from mjsim.city import START_CLEARANCE, City
+from mjsim.constants import ARM_RATIO, GRAVITY, HEAD_OFFSET, N_ROTORS
+from mjsim.control import ATTITUDE_RESERVE, ControlGains, SlotProfile
+from mjsim.power import PowerParams
 
 #: Flight altitude H of every UAV, metres.
 ALTITUDE = 75.0
 #: Airframe mass, kg: a 20 N rotorcraft, the weight the paper's power constants imply.
 DEFAULT_MASS = 2.04
+#: N/m^2: disc loadings W / A a rotorcraft can have (the paper's: 40).
+DISC_LOADING_RANGE = (5.0, 500.0)
 
 
 @dataclass(frozen=True)
@@ -38,7 +42,7 @@ class UavSpec:
     comm_power: float = 3.0
     """P_c, W: constant communication power."""
     max_thrust_to_weight: float = 2.5
-    """Maximum total rotor thrust over weight (>= 2 for 10 m/s^2 manoeuvres)."""
+    """Maximum total rotor thrust over weight (enough for max_accel: see manoeuvre_demand)."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -54,11 +58,39 @@ class UavSpec:
                 f"coverage_radius ({self.coverage_radius}) must not exceed "
                 f"observe_radius ({self.observe_radius})"
             )
-        if self.max_thrust_to_weight < 2.0:
-            raise ValueError(
-                f"max_thrust_to_weight must be >= 2 to fly 10 m/s^2 manoeuvres, "
-                f"got {self.max_thrust_to_weight}"
-            )
+        loading = self.weight / self.disc_area
+        lo, hi = DISC_LOADING_RANGE
+        if not lo <= loading <= hi:
+            raise ValueError(f"mass {self.mass} kg on disc_area {self.disc_area} m^2 is a disc loading of "
+                             f"{loading:.3g} N/m^2; a rotorcraft has {lo:g}-{hi:g}")
+        if self.airframe_radius >= min(HEAD_OFFSET, START_CLEARANCE):
+            raise ValueError(f"disc_area {self.disc_area} m^2 gives a {self.airframe_radius:.2f} m airframe radius; "
+                             f"the rangefinder head {HEAD_OFFSET} m above it would sit inside it")
+        tilt, need = self.manoeuvre_demand()
+        max_tilt = ControlGains().max_tilt_deg
+        if tilt > max_tilt:
+            raise ValueError(f"max_accel {self.max_accel} m/s^2 needs a {tilt:.1f} degree tilt at V_max "
+                             f"(the controller tilts at most {max_tilt:g})")
+        usable = (1.0 - ATTITUDE_RESERVE) * self.max_thrust_to_weight
+        if need > usable:
+            raise ValueError(f"max_thrust_to_weight {self.max_thrust_to_weight} cannot give max_accel "
+                             f"{self.max_accel} m/s^2: turning at V_max takes {need:.2f} weights of the "
+                             f"{usable:.2f} left after the attitude reserve")
+
+    @property
+    def airframe_radius(self) -> float:
+        """m: the hull sphere enclosing four rotors whose discs total ``disc_area``."""
+        rotor = math.sqrt(self.disc_area / (N_ROTORS * math.pi))
+        return (ARM_RATIO + 1.0) * rotor
+
+    def manoeuvre_demand(self) -> tuple[float, float]:
+        """(tilt in degrees, thrust in weights) of the hardest manoeuvre the
+        controller flies: the acceleration cap (``SlotProfile.accel_cap`` x
+        max_accel) across the drag of flight at V_max."""
+        p = PowerParams.physical(self.disc_area, self.weight)
+        drag = 0.5 * p.air_density * float(p.drag_area) * self.max_speed**2
+        horizontal = math.hypot(self.mass * SlotProfile().accel_cap * self.max_accel, drag) / self.weight
+        return math.degrees(math.atan(horizontal)), math.hypot(1.0, horizontal)
 
     @property
     def weight(self) -> float:
@@ -83,6 +115,10 @@ def check_fleet(specs, cities, same_size: bool = True) -> tuple[list[UavSpec], l
     sizes = sorted({c.size for c in cities})
     if same_size and len(sizes) != 1:
         raise ValueError(f"all areas must have the same size, got {sizes}")
+    for j, (s, c) in enumerate(zip(specs, cities)):
+        if s.observe_radius > c.size:
+            raise ValueError(f"UAV {j}: observe_radius {s.observe_radius} m is larger than its "
+                             f"{c.size:g} m area")
     return specs, cities
 
 

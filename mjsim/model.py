@@ -24,12 +24,7 @@ from mjsim.fleet import ALTITUDE, DEFAULT_MASS, UavSpec, check_fleet
 
 #: Physics time step, s (100 Hz).
 TIMESTEP = 0.01
-#: The level sensor head sits this far above the UAV's centre of mass: outside
-#: the collision hull and above the rotor discs at any tilt, so its rays never
-#: meet the UAV itself.
-HEAD_OFFSET = 1.0
-#: Centre-to-rotor distance as a multiple of the rotor radius (discs never overlap).
-ARM_RATIO = 1.6
+HEAD_OFFSET, ARM_RATIO = C.HEAD_OFFSET, C.ARM_RATIO
 
 
 @dataclass(frozen=True)
@@ -96,11 +91,7 @@ def _quadrotor(spec: UavSpec, name: str, actuation: str) -> tuple[mjcf.RootEleme
     for geom in quad.find_all("geom"):
         if geom.mass is not None and geom.mass > 0:
             geom.mass = geom.mass * spec.mass / DEFAULT_MASS
-    hull = frame.arm + frame.rotor_radius
-    if hull >= HEAD_OFFSET:
-        raise ValueError(f"disc_area {spec.disc_area} m^2 gives a {hull:.2f} m airframe radius; "
-                         f"the rangefinder head at {HEAD_OFFSET} m would sit inside it")
-    quad.find("geom", C.HULL_GEOM).size = [hull]
+    quad.find("geom", C.HULL_GEOM).size = [spec.airframe_radius]
     for k in range(C.N_ROTORS):
         act = quad.find("actuator", C.ROTOR_ACTUATOR.format(k=k))
         if actuation == "rotors":

@@ -30,9 +30,44 @@ def test_spec_rejects_coverage_beyond_observation_and_weak_rotors():
     with pytest.raises(ValueError, match="coverage_radius"):
         UavSpec(coverage_radius=80.0, observe_radius=75.0, max_accel=5.0)
     with pytest.raises(ValueError, match="max_thrust_to_weight"):
-        UavSpec(coverage_radius=50.0, observe_radius=75.0, max_accel=5.0, max_thrust_to_weight=1.5)
+        UavSpec(coverage_radius=50.0, observe_radius=75.0, max_accel=5.0, max_thrust_to_weight=1.2)
     with pytest.raises(ValueError):
         paper_fleet(0)
+
+
+def test_manoeuvre_demand_hand_value():
+    # UAV 20: 1.25 x 10 m/s^2 across the drag at 20 m/s, 0.5 rho (0.6 x 0.05 x 1.1) 400 = 8.085 N.
+    s = paper_fleet(20)[19]
+    h = np.hypot(2.04 * 12.5, 0.5 * 1.225 * 0.6 * 0.05 * 1.1 * 400.0) / (2.04 * 9.81)
+    tilt, thrust = s.manoeuvre_demand()
+    assert tilt == pytest.approx(np.degrees(np.arctan(h)))
+    assert thrust == pytest.approx(np.hypot(1.0, h))
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(max_accel=20.0), "tilt"),  # 25 m/s^2 needs about 70 degrees
+    (dict(mass=1e-6), "disc loading"),
+    (dict(disc_area=1e-4), "disc loading"),
+    (dict(disc_area=5.0, mass=20.0), "airframe radius"),  # 2.6 x 0.63 m > the 1 m sensor head
+    (dict(max_speed=float("nan")), "max_speed"),
+])
+def test_spec_refuses_airframes_that_cannot_fly(kwargs, match):
+    base = dict(coverage_radius=50.0, observe_radius=75.0, max_accel=5.0)
+    with pytest.raises(ValueError, match=match):
+        UavSpec(**{**base, **kwargs})
+
+
+def test_paper_fleet_stops_where_the_airframe_cannot_give_alpha_c():
+    assert len(paper_fleet(31)) == 31  # alpha_c = 12.75 m/s^2 needs a 59.6 degree tilt
+    with pytest.raises(ValueError, match="tilt"):
+        paper_fleet(32)  # 13 m/s^2: 60.1 degrees, beyond the controller's 60
+
+
+def test_fleet_refuses_radii_beyond_the_area():
+    from mjsim.fleet import check_fleet
+    spec = UavSpec(coverage_radius=50.0, observe_radius=120.0, max_accel=5.0)
+    with pytest.raises(ValueError, match="larger than"):
+        check_fleet([spec], [City(size=100.0, start=(50.0, 50.0))])
 
 
 def test_random_city_follows_the_paper():
@@ -65,6 +100,13 @@ def test_city_rejects_bad_input():
         City(boxes=np.array([[100.0, 100.0, -5.0, 10.0]]))
     with pytest.raises(ValueError, match="size"):
         City(size=-10.0)
+    with pytest.raises(ValueError, match="not inside"):
+        City(boxes=np.array([[490.0, 100.0, 40.0, 20.0]]))  # reaches x = 510
+    with pytest.raises(ValueError, match="not inside"):
+        City(boxes=np.array([[100.0, 5.0, 40.0, 20.0]]))  # reaches y = -5
+    for h in (np.nan, np.inf, 0.0):
+        with pytest.raises(ValueError, match="heights"):
+            City(boxes=np.array([[100.0, 100.0, 40.0, 20.0]]), heights=np.array([h]))
 
 
 def test_ray_box_distances_hand_values():
