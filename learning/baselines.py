@@ -3,13 +3,18 @@
 Both act for a whole fleet at once: ``act(obs)`` takes observations
 ``(U, D)`` and returns atomic-action indices ``(U,)``. They see the
 environment only through the observation layout (name -> slice) and the
-numbers a script hands them; they never import the simulator.
+numbers a script hands them; they never import the simulator. The manual
+route plans around what each UAV's rangefinders have sensed: an
+:class:`OccupancyGrid` per UAV and an A* planner (:func:`plan_path`).
 """
 
 from __future__ import annotations
 
+import heapq
 from collections.abc import Mapping
+from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 
@@ -38,17 +43,296 @@ def lawnmower_route(area_size: float, blocks: int = 5) -> np.ndarray:
     return np.concatenate(rows)
 
 
+# ----------------------------------------------------------------- sensed map
+class OccupancyGrid:
+    """What each UAV has sensed of its city: a coarse grid of rangefinder hits.
+
+    Cell ``(i, j)`` covers x in [i c, (i + 1) c), y in [j c, (j + 1) c). A
+    reading short of the observe radius marks the cell holding its hit point;
+    for every cell the grid keeps the distance from its centre to the nearest
+    hit cell's centre (capped at ``reach``), stamped around each new hit, so
+    a clearance query is one lookup. Unsensed cells count as free (the UAV
+    sees a building before it gets there), and hits are never cleared, since
+    buildings do not move.
+    """
+
+    def __init__(self, n_uavs: int, area_size: float, cell: float = 2.5, reach: float = 14.0):
+        if n_uavs < 1 or not area_size > 0 or not cell > 0 or not reach > cell:
+            raise ValueError("n_uavs, area_size and cell must be positive and reach > cell")
+        self.n_uavs, self.size, self.cell, self.reach = int(n_uavs), float(area_size), float(cell), float(reach)
+        self.n = int(np.ceil(self.size / self.cell))
+        r = int(np.ceil(self.reach / self.cell))
+        ox, oy = np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1), indexing="ij")
+        d = np.hypot(ox, oy) * self.cell
+        keep = d <= self.reach
+        self._stencil, self._stencil_dist = np.stack([ox[keep], oy[keep]], axis=1), d[keep].astype(np.float32)
+        # A hit point lies anywhere in its cell: distances are known to half a diagonal.
+        self.slack = self.cell / np.sqrt(2.0)
+        centre = (np.arange(self.n) + 0.5) * self.cell
+        edge = np.minimum(centre, self.size - centre)
+        self.edge = np.minimum.outer(edge, edge).astype(np.float32)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything sensed."""
+        self.hit = np.zeros((self.n_uavs, self.n, self.n), bool)
+        self.dist = np.full((self.n_uavs, self.n, self.n), self.reach, np.float32)
+
+    def cell_of(self, xy: np.ndarray) -> np.ndarray:
+        """Integer cell ``(..., 2)`` holding each point ``(..., 2)`` (clipped into the grid)."""
+        return np.clip(np.floor(np.asarray(xy) / self.cell).astype(np.int64), 0, self.n - 1)
+
+    def update(self, pos: np.ndarray, ranges: np.ndarray, rays: np.ndarray, observe: np.ndarray) -> np.ndarray:
+        """Mark the hits of readings ``ranges`` (U, K) in m along ``rays`` (K, 2) from
+        ``pos`` (U, 2); a reading at the observe radius (U,) is a miss. Returns the
+        number of newly marked cells per UAV (U,)."""
+        hit = ranges < observe[:, None] * (1.0 - 1e-4)
+        pts = pos[:, None, :] + ranges[..., None] * rays[None]
+        hit &= np.all((pts >= 0.0) & (pts <= self.size), axis=-1)
+        u, k = np.nonzero(hit)
+        ij = self.cell_of(pts[u, k])
+        new = ~self.hit[u, ij[:, 0], ij[:, 1]]
+        u, ij = u[new], ij[new]
+        if len(u):
+            self.hit[u, ij[:, 0], ij[:, 1]] = True
+            cells = ij[:, None, :] + self._stencil[None]
+            inside = np.all((cells >= 0) & (cells < self.n), axis=-1)
+            uu = np.broadcast_to(u[:, None], inside.shape)[inside]
+            dd = np.broadcast_to(self._stencil_dist, inside.shape)[inside]
+            np.minimum.at(self.dist, (uu, cells[..., 0][inside], cells[..., 1][inside]), dd)
+        return np.bincount(u, minlength=self.n_uavs)
+
+    def clearance(self, uav: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        """Lower bound of the distance (m) from points ``xy`` (..., 2) of UAVs ``uav``
+        (broadcast to ``xy[..., 0]``) to anything sensed or to the area's edge."""
+        ij = self.cell_of(xy)
+        sensed = self.dist[uav, ij[..., 0], ij[..., 1]] - self.slack
+        x, y = xy[..., 0], xy[..., 1]
+        edge = np.minimum(np.minimum(x, self.size - x), np.minimum(y, self.size - y))
+        return np.minimum(sensed, edge)
+
+    def clearance_map(self, uav: int) -> np.ndarray:
+        """:meth:`clearance` at every cell centre of one UAV's grid (n, n)."""
+        return np.minimum(self.dist[uav] - np.float32(self.slack), self.edge)
+
+
+_STEPS = np.array([[1, 0], [1, 1], [0, 1], [-1, 1], [-1, 0], [-1, -1], [0, -1], [1, -1]])
+
+
+@numba.njit(cache=True)
+def _astar(clear, start_i, start_j, goal_x, goal_y, goal_radius, block, soft, soft_weight, block_cost):
+    """A* over the 8-connected grid ``clear`` (n, n) of clearances (m).
+
+    Entering a cell costs its step length (1 or sqrt 2 cells) times
+    1 + soft_weight ((soft - clear) / soft)^2 where clear < soft, plus
+    block_cost where clear < block (costly rather than forbidden, so that a UAV
+    already inside that margin can get out). The goal is any cell with
+    clear >= block whose centre lies within goal_radius (cells) of
+    (goal_x, goal_y) (cell units, centres at integers). Returns the path's
+    flat cell indices (i n + j), start first; empty if no goal cell exists.
+    """
+    n = clear.shape[0]
+    g = np.full(n * n, np.inf)
+    parent = np.full(n * n, -1, np.int64)
+    closed = np.zeros(n * n, np.bool_)
+    start = start_i * n + start_j
+    g[start] = 0.0
+    heap = [(max(0.0, np.hypot(start_i - goal_x, start_j - goal_y) - goal_radius), start)]
+    found = -1
+    while len(heap) > 0:
+        _, c = heapq.heappop(heap)
+        if closed[c]:
+            continue
+        closed[c] = True
+        ci, cj = c // n, c % n
+        if clear[ci, cj] >= block and np.hypot(ci - goal_x, cj - goal_y) <= goal_radius:
+            found = c
+            break
+        for k in range(8):
+            ni, nj = ci + _STEPS[k, 0], cj + _STEPS[k, 1]
+            if ni < 0 or nj < 0 or ni >= n or nj >= n:
+                continue
+            nc = ni * n + nj
+            if closed[nc]:
+                continue
+            cl = clear[ni, nj]
+            mult = 1.0
+            if cl < soft:
+                mult += soft_weight * ((soft - cl) / soft) ** 2
+            if cl < block:
+                mult += block_cost
+            step = 1.0 if k % 2 == 0 else np.sqrt(2.0)
+            ng = g[c] + step * mult
+            if ng < g[nc]:
+                g[nc] = ng
+                parent[nc] = c
+                h = max(0.0, np.hypot(ni - goal_x, nj - goal_y) - goal_radius)
+                heapq.heappush(heap, (ng + h, nc))
+    if found < 0:
+        return np.empty(0, np.int64)
+    length, c = 1, found
+    while c != start:
+        c = parent[c]
+        length += 1
+    path = np.empty(length, np.int64)
+    c = found
+    for m in range(length - 1, -1, -1):
+        path[m] = c
+        c = parent[c]
+    return path
+
+
+def plan_path(clear: np.ndarray, start: np.ndarray, goal: np.ndarray, goal_radius: float, cell: float,
+              block: float, soft: float, soft_weight: float = 4.0) -> tuple[np.ndarray, bool]:
+    """Shortest path over a clearance grid from ``start`` to within ``goal_radius``
+    of ``goal`` (points in m), keeping away from what was sensed.
+
+    Cells closer than ``block`` (m) to an obstacle are crossed only to leave a
+    start inside that margin; cells closer than ``soft`` cost more (see
+    :func:`_astar`). Returns the path's cells (P, 2), start first, and whether
+    the goal is reachable: False when no goal cell is free or the best path has
+    to cross a blocked cell after leaving the start's margin.
+    """
+    clear = np.ascontiguousarray(clear, np.float32)
+    n = clear.shape[0]
+    si, sj = np.clip(np.floor(np.asarray(start, float) / cell).astype(np.int64), 0, n - 1)
+    gx, gy = np.asarray(goal, float) / cell - 0.5
+    flat = _astar(clear, si, sj, gx, gy, goal_radius / cell, block, soft, soft_weight, 1000.0)
+    cells = np.stack([flat // n, flat % n], axis=1)
+    if len(cells) == 0:
+        return cells, False
+    blocked = clear[cells[:, 0], cells[:, 1]] < block
+    escaped = np.cumsum(~blocked) > 0  # past the first free cell
+    return cells, not np.any(blocked & escaped)
+
+
+
+class RangeView:
+    """What the current rangefinder readings say about where each UAV can fly.
+
+    Between two rays anything may hide, so towards a point the free distance
+    is the shorter of the two readings around its direction, unless the way
+    stays within ``band`` of one ray's line, which then answers alone (so that
+    a UAV can fly along a narrow gap). A ray that hit something in this slot
+    and the last, at points less than ``face_gap`` apart, has seen a face
+    along the line through them; the face may run on, unseen, to the next ray,
+    so that line bounds the free distance in both wedges beside the ray.
+    """
+
+    def __init__(self, ray_directions: np.ndarray, n_uavs: int, band: float = 0.75, face_gap: float = 12.0):
+        self.rays = np.asarray(ray_directions, float)
+        self.angle = np.arctan2(self.rays[:, 1], self.rays[:, 0])
+        self.n_uavs, self.band, self.face_gap = int(n_uavs), float(band), float(face_gap)
+        self.reset()
+
+    def reset(self) -> None:
+        shape = (self.n_uavs, len(self.rays))
+        self.hit, self.point = np.zeros(shape, bool), np.zeros(shape + (2,))
+        self.face_ok, self.face_dir = np.zeros(shape, bool), np.zeros(shape + (2,))
+        self.pos, self.ranges = np.zeros((self.n_uavs, 2)), np.zeros(shape)
+
+    def update(self, pos: np.ndarray, ranges: np.ndarray, observe: np.ndarray) -> None:
+        """Take this slot's readings (U, K) in m from ``pos`` (U, 2); ``observe`` (U,) is a miss."""
+        hit = ranges < observe[:, None] * (1.0 - 1e-4)
+        point = pos[:, None] + ranges[..., None] * self.rays
+        step = point - self.point
+        length = np.linalg.norm(step, axis=-1)
+        both = hit & self.hit
+        fresh = both & (length > 0.5) & (length < self.face_gap)
+        # A UAV hovering sees the same point again: the face it had stays.
+        keep = both & (length <= 0.5) & self.face_ok
+        self.face_dir = np.where(fresh[..., None], step / np.maximum(length, 1e-9)[..., None], self.face_dir)
+        self.face_ok = fresh | keep
+        self.hit, self.point, self.pos, self.ranges = hit, point, pos, ranges
+
+    def free(self, offset: np.ndarray) -> np.ndarray:
+        """Free distance (U, ...) from each UAV towards the points ``pos + offset`` (U, ..., 2)."""
+        k = len(self.rays)
+        step = 2 * np.pi / k
+        shape = offset.shape[:-1]
+        flat = offset.reshape(self.n_uavs, -1, 2)
+        dist = np.linalg.norm(flat, axis=-1)
+        unit = flat / np.maximum(dist, 1e-9)[..., None]
+        rel = np.mod(np.arctan2(flat[..., 1], flat[..., 0]) - self.angle[0], 2 * np.pi)
+        k0 = np.floor(rel / step).astype(int) % k
+        k1 = (k0 + 1) % k
+        delta = rel - k0 * step  # from ray k0, in [0, step)
+        r0, r1 = np.take_along_axis(self.ranges, k0, axis=1), np.take_along_axis(self.ranges, k1, axis=1)
+        free = np.minimum(r0, r1)
+        free = np.where(dist * np.sin(delta) <= self.band, np.maximum(free, r0), free)
+        free = np.where(dist * np.sin(step - delta) <= self.band, np.maximum(free, r1), free)
+        for kk in (k0, k1):
+            ok = np.take_along_axis(self.face_ok, kk, axis=1)
+            along = np.take_along_axis(self.face_dir, kk[..., None], axis=1)
+            normal = np.stack([-along[..., 1], along[..., 0]], axis=-1)
+            gap = np.take_along_axis(self.point, kk[..., None], axis=1) - self.pos[:, None]
+            num, den = (normal * gap).sum(-1), (normal * unit).sum(-1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = num / den
+            free = np.where(ok & (np.abs(den) > 1e-9) & (t > 0), np.minimum(free, t), free)
+        return free.reshape(shape)
+
+
+# ------------------------------------------------------------------ the route
+@dataclass(frozen=True)
+class ManualConfig:
+    """Tuning of :class:`ManualPolicy` (distances in m, speeds in m/s, times in slots)."""
+
+    cruise_speed: float = 10.0
+    """Speed in the open, near the power-minimising 8-10 m/s."""
+    arrive_radius: float = 20.0
+    """A waypoint closer than this is reached."""
+    cell: float = 2.5
+    """Side of the sensed grid's cells."""
+    block_radius: float = 4.0
+    """The planner does not cross cells closer than this to a hit (walls sensed a few cells apart close up)."""
+    soft_radius: float = 12.0
+    """The planner pays extra for cells closer than this to a hit."""
+    min_clearance: float = 2.0
+    """An action whose predicted flight comes closer than this to a hit (or to the edge) is not taken."""
+    margin: float = 3.0
+    """Free distance kept, by the current readings, beyond the stopping point."""
+    ray_band: float = 0.75
+    """A way that stays this close to one ray's line is judged by that ray alone."""
+    lookahead: float = 15.0
+    """The UAV steers at the path point this far ahead."""
+    horizon: float = 60.0
+    """A newly blocked path is replanned when the block is this close along it."""
+    patience: int = 30
+    """Slots without getting 1 m closer before a waypoint is skipped."""
+    stuck_slots: int = 5
+    """Slots within 2 m of one spot after which the UAV replans and relaxes its margins."""
+
+    def __post_init__(self) -> None:
+        for name in ("cruise_speed", "arrive_radius", "cell", "block_radius", "soft_radius", "lookahead", "horizon"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        for name in ("min_clearance", "margin", "ray_band"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        for name in ("patience", "stuck_slots"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
+        if self.soft_radius <= self.block_radius:
+            raise ValueError("soft_radius must exceed block_radius")
+
+
 class ManualPolicy:
     """The manual policy of the paper's Fig. 3(b): a lawnmower route over the
-    5 x 5 blocks, flown with atomic actions, steering past buildings.
+    5 x 5 block centres, flown with atomic actions around the buildings it senses.
 
-    Each slot it picks, among the 17 actions, the one whose next velocity is
-    closest to a desired velocity (towards the current waypoint at a cruise
-    speed, through the waypoints; slower on detours), discarding actions whose heading lacks the
-    clearance, read off the rangefinders, to fly this slot and the next and
-    then brake. When the way to the waypoint is blocked it heads along the
-    open ray direction closest to it; a waypoint it cannot reach (inside a
-    building, or no progress for a while) is skipped.
+    Each UAV maps its rangefinder hits into an :class:`OccupancyGrid` and
+    plans with A* (:func:`plan_path`) to its current waypoint, replanning
+    when a new hit blocks the rest of its path, when it strays from the path or
+    when it stops moving. A waypoint is reached within ``arrive_radius``;
+    one the sensed walls shut off is skipped at once, and one it gets no
+    closer to for ``patience`` slots is skipped too. Each slot, for all UAVs
+    at once, it takes the action whose next velocity (eqs. 4-5) is closest to
+    the cruise velocity towards the path point ``lookahead`` ahead, among the
+    actions whose predicted flight and stopping point (1 s slots) keep
+    ``min_clearance`` from the sensed grid and lie, with ``margin`` to spare,
+    within the current readings (:class:`RangeView`). A UAV stuck in
+    one spot halves those margins until it moves.
     """
 
     def __init__(
@@ -60,26 +344,20 @@ class ManualPolicy:
         max_speed: np.ndarray,
         max_accel: np.ndarray,
         observe_radius: np.ndarray,
-        cruise_speed: float = 10.0,
-        arrive_radius: float = 20.0,
-        margin: float = 8.0,
-        patience: int = 25,
-        blocks: int = 5,
+        config: ManualConfig | None = None,
+        route: np.ndarray | None = None,
     ):
         """
         Args:
             layout: observation part name -> slice ("position", "velocity", "obstacles").
             action_table: (A, 2) acceleration per unit alpha_c of each action.
-            ray_directions: (8, 2) unit vectors of the rangefinders.
+            ray_directions: (K, 2) unit vectors of the rangefinders, evenly spaced counter-clockwise.
             area_size: side L of the square area, m (positions are normalised by it).
             max_speed: (U,) V_max, m/s (velocities are normalised by it).
             max_accel: (U,) alpha_c, m/s^2.
             observe_radius: (U,) R_j, m (rangefinder readings are normalised by it).
-            cruise_speed: speed between waypoints, m/s (near the power-minimising 8-10 m/s).
-            arrive_radius: a waypoint closer than this is reached, m.
-            margin: clearance kept from buildings beyond the braking distance, m.
-            patience: slots without getting closer before a waypoint is skipped.
-            blocks: the route's grid is blocks x blocks.
+            config: tuning (default :class:`ManualConfig`).
+            route: (W, 2) waypoints in m (default: :func:`lawnmower_route` of the area).
         """
         for name in ("position", "velocity", "obstacles"):
             if name not in layout:
@@ -92,80 +370,201 @@ class ManualPolicy:
         self.alpha = np.asarray(max_accel, float)
         self.observe = np.asarray(observe_radius, float)
         n = len(self.alpha)
-        if not (self.vmax.shape == self.observe.shape == (n,)):
-            raise ValueError("max_speed, max_accel and observe_radius must all have shape (U,)")
-        if cruise_speed <= 0 or arrive_radius <= 0 or margin < 0 or patience < 1:
-            raise ValueError("cruise_speed, arrive_radius, patience must be positive and margin >= 0")
-        self.cruise, self.arrive, self.margin, self.patience = cruise_speed, arrive_radius, margin, patience
-        self.route = lawnmower_route(self.size, blocks)
+        if not (self.vmax.shape == self.observe.shape == (n,)) or n == 0:
+            raise ValueError("max_speed, max_accel and observe_radius must all have shape (U,), U >= 1")
+        if self.table.ndim != 2 or self.table.shape[1] != 2:
+            raise ValueError(f"action_table must have shape (A, 2), got {self.table.shape}")
+        k = len(self.rays)
         self.ray_angle = np.arctan2(self.rays[:, 1], self.rays[:, 0])
+        spacing = np.mod(np.diff(self.ray_angle, append=self.ray_angle[0]), 2 * np.pi)
+        if k < 3 or not np.allclose(spacing, 2 * np.pi / k):
+            raise ValueError("ray_directions must be K >= 3 unit vectors evenly spaced counter-clockwise")
+        self.cfg = ManualConfig() if config is None else config
+        self.route = lawnmower_route(self.size) if route is None else np.asarray(route, float)
+        if self.route.ndim != 2 or self.route.shape[1] != 2 or len(self.route) == 0 or \
+                np.any((self.route < 0) | (self.route > self.size)):
+            raise ValueError("route must be (W, 2) waypoints inside the area")
+        self.grid = OccupancyGrid(n, self.size, self.cfg.cell, self.cfg.soft_radius + self.cfg.cell)
+        self.view = RangeView(self.rays, n, self.cfg.ray_band)
+        self.reset_stats()
+        self._active = False
         self.reset()
 
+    # ------------------------------------------------------------- bookkeeping
     def reset(self) -> None:
-        self.index = None
-        self.best = np.full(len(self.alpha), np.inf)
-        self.stall = np.zeros(len(self.alpha), int)
+        """Start a new episode: the route's first waypoint, nothing sensed."""
+        self._close_episode()
+        u = len(self.alpha)
+        self.grid.reset()
+        self.view.reset()
+        self.index = np.zeros(u, int)
+        self.best = np.full(u, np.inf)
+        self.stall = np.zeros(u, int)
+        self.anchor = np.full((u, 2), np.nan)
+        self.still = np.zeros(u, int)
+        self.need_plan = np.ones(u, bool)
+        self.path_xy = np.zeros((u, 1, 2))
+        self.path_clear = np.zeros((u, 1))
+        self.path_len = np.zeros(u, int)
+        self.ptr = np.zeros(u, int)
 
-    def _clearance(self, ranges: np.ndarray, headings: np.ndarray) -> np.ndarray:
-        """Free distance along headings (U, C, 2): the smaller reading of the two
-        rays bracketing each heading (the wedge between them may hold a corner)."""
-        ang = np.arctan2(headings[..., 1], headings[..., 0])
-        step = 2 * np.pi / len(self.rays)
-        k0 = np.floor(np.mod(ang - self.ray_angle[0], 2 * np.pi) / step).astype(int) % len(self.rays)
-        k1 = (k0 + 1) % len(self.rays)
-        r0 = np.take_along_axis(ranges, k0.reshape(len(ranges), -1), axis=1).reshape(k0.shape)
-        r1 = np.take_along_axis(ranges, k1.reshape(len(ranges), -1), axis=1).reshape(k1.shape)
-        on_ray = np.isclose(np.mod(ang - self.ray_angle[0], step), 0.0, atol=1e-9)
-        return np.where(on_ray, r0, np.minimum(r0, r1))
+    def reset_stats(self) -> None:
+        """Zero the counters of :meth:`waypoint_stats`."""
+        shape = (len(self.alpha), len(self.route))
+        self._reached, self._skipped, self._unfinished = (np.zeros(shape, int) for _ in range(3))
+
+    def _close_episode(self) -> None:
+        if self._active:
+            self._unfinished[np.arange(len(self.index)), self.index] += 1
+        self._active = False
+
+    def waypoint_stats(self) -> dict[str, np.ndarray]:
+        """How the route went, per waypoint (W,), summed over UAVs and over the
+        episodes since construction or :meth:`reset_stats`: ``reached``,
+        ``skipped`` (shut off by sensed walls, or no progress), ``unfinished``
+        (the waypoint a UAV was heading for when its episode ended, the
+        running episode included); the same per UAV as ``*_per_uav`` (U, W);
+        and the ``waypoints`` themselves (W, 2)."""
+        unfinished = self._unfinished.copy()
+        if self._active:
+            unfinished[np.arange(len(self.index)), self.index] += 1
+        out = {"waypoints": self.route.copy()}
+        for name, per_uav in (("reached", self._reached), ("skipped", self._skipped), ("unfinished", unfinished)):
+            out[name], out[f"{name}_per_uav"] = per_uav.sum(axis=0), per_uav.copy()
+        return out
+
+    def _finish(self, done: np.ndarray, reached: np.ndarray) -> None:
+        """Count and leave the waypoints of UAVs ``done`` (reached or skipped)."""
+        rows = np.arange(len(done))
+        self._reached[rows[done & reached], self.index[done & reached]] += 1
+        self._skipped[rows[done & ~reached], self.index[done & ~reached]] += 1
+        self.index = np.where(done, (self.index + 1) % len(self.route), self.index)
+        self.best = np.where(done, np.inf, self.best)
+        self.stall = np.where(done, 0, self.stall)
+        self.need_plan |= done
+
+    def _advance(self, pos: np.ndarray) -> None:
+        for _ in range(len(self.route)):
+            dist = np.linalg.norm(self.route[self.index] - pos, axis=1)
+            self.stall = np.where(dist < self.best - 1.0, 0, self.stall)
+            self.best = np.minimum(self.best, dist)
+            reached = dist < self.cfg.arrive_radius
+            done = reached | (self.stall > self.cfg.patience)
+            if not done.any():
+                break
+            self._finish(done, reached)
+        self.stall += 1
+
+    # ---------------------------------------------------------------- planning
+    def _watch(self, pos: np.ndarray) -> None:
+        """Flag UAVs to replan: stuck in one spot, off their path, or their path newly blocked."""
+        cfg = self.cfg
+        moved = ~(np.linalg.norm(pos - self.anchor, axis=1) <= 2.0)  # NaN anchor: moved
+        self.anchor = np.where(moved[:, None], pos, self.anchor)
+        self.still = np.where(moved, 0, self.still + 1)
+        self.need_plan |= (self.still > 0) & (self.still % cfg.stuck_slots == 0)
+        has = self.path_len > 0
+        if not has.any():
+            return
+        rows = np.arange(len(pos))
+        # Move along the path to its point nearest the UAV (within a window ahead).
+        last = np.maximum(self.path_len - 1, 0)
+        window = np.minimum(self.ptr[:, None] + np.arange(2 * int(cfg.lookahead / cfg.cell) + 2), last[:, None])
+        d = np.linalg.norm(self.path_xy[rows[:, None], window] - pos[:, None], axis=-1)
+        self.ptr = np.where(has, window[rows, np.argmin(d, axis=1)], 0)
+        self.need_plan |= has & (d.min(axis=1) > cfg.lookahead)
+        # A hit that blocks the path's next stretch calls for a new path; one
+        # farther on is seen again when the UAV gets there.
+        ahead = np.minimum(self.ptr[:, None] + np.arange(int(cfg.horizon / cfg.cell) + 1), last[:, None])
+        clear = self.grid.clearance(rows[:, None], self.path_xy[rows[:, None], ahead])
+        blocked = (clear < cfg.block_radius) & (self.path_clear[rows[:, None], ahead] >= cfg.block_radius)
+        self.need_plan |= has & blocked.any(axis=1)
+
+    def _plan(self, u: int, pos: np.ndarray) -> None:
+        """Plan UAV ``u``'s path to its waypoint, skipping waypoints the sensed walls shut off."""
+        cfg = self.cfg
+        clear = self.grid.clearance_map(u)
+        for _ in range(len(self.route)):
+            cells, ok = plan_path(clear, pos, self.route[self.index[u]], cfg.arrive_radius - cfg.cell, cfg.cell,
+                                  cfg.block_radius, cfg.soft_radius)
+            if ok:
+                break
+            done = np.arange(len(self.index)) == u
+            self._finish(done, np.zeros_like(done))
+        else:  # every waypoint shut off: fly straight at the current one
+            self.path_len[u], self.need_plan[u] = 0, False
+            return
+        if len(cells) > self.path_xy.shape[1]:
+            grow = len(cells) - self.path_xy.shape[1]
+            self.path_xy = np.pad(self.path_xy, ((0, 0), (0, grow), (0, 0)))
+            self.path_clear = np.pad(self.path_clear, ((0, 0), (0, grow)))
+        self.path_xy[u, : len(cells)] = (cells + 0.5) * cfg.cell
+        self.path_clear[u, : len(cells)] = clear[cells[:, 0], cells[:, 1]]
+        self.path_len[u], self.ptr[u], self.need_plan[u] = len(cells), 0, False
+
+    # ------------------------------------------------------------------ flying
+    def _desired_velocity(self, pos: np.ndarray) -> np.ndarray:
+        cfg, rows = self.cfg, np.arange(len(pos))
+        has = self.path_len > 0
+        last = np.maximum(self.path_len - 1, 0)
+        look = max(1, int(round(cfg.lookahead / cfg.cell)))
+        goal = self.route[self.index]
+        target = np.where(has[:, None], self.path_xy[rows, np.minimum(self.ptr + look, last)], goal)
+        far = np.where(has[:, None], self.path_xy[rows, np.minimum(self.ptr + 2 * look, last)], goal)
+        d = target - pos
+        # At the path's end, head through the waypoint.
+        d = np.where(np.linalg.norm(d, axis=1, keepdims=True) < 1.0, goal - pos, d)
+        heading = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+        ahead = far - target
+        n_ahead = np.linalg.norm(ahead, axis=1)
+        turning = (n_ahead > 1.0) & ((heading * ahead).sum(1) < np.cos(np.pi / 4) * n_ahead)
+        clear = self.grid.clearance(rows, pos)
+        speed = np.clip(clear - cfg.min_clearance, 3.0, cfg.cruise_speed)
+        speed = np.where(turning, np.minimum(speed, 0.6 * cfg.cruise_speed), speed)
+        return heading * speed[:, None]
+
+    def _choose(self, pos, vel, v_des) -> np.ndarray:
+        """The action whose next velocity is closest to ``v_des`` among the safe ones;
+        when none is safe, the one that keeps farthest from what was sensed."""
+        cfg, rows = self.cfg, np.arange(len(pos))
+        v_next = vel[:, None] + self.table[None] * self.alpha[:, None, None]
+        n = np.linalg.norm(v_next, axis=-1, keepdims=True)
+        v_next = np.where(n > self.vmax[:, None, None], v_next / np.maximum(n, 1e-9) * self.vmax[:, None, None],
+                          v_next)
+        s_next = np.linalg.norm(v_next, axis=-1)
+        unit = v_next / np.maximum(s_next, 1e-9)[..., None]
+        # 1 s slots: this slot flies V(t) (already set), the next V(t+1), then the UAV brakes at alpha_c.
+        p1 = (pos + vel)[:, None, None]
+        p2 = p1 + v_next[:, :, None]
+        p3 = p2 + (unit * (s_next**2 / (2 * self.alpha[:, None]))[..., None])[:, :, None]
+        f = np.array([0.5, 1.0])[:, None]
+        samples = np.concatenate([p1 + f * (p2 - p1), p2 + f * (p3 - p2)], axis=2)
+        clear = self.grid.clearance(rows[:, None, None], samples).min(axis=-1)
+        relax = np.where(self.still >= cfg.stuck_slots, 0.5, 1.0)
+        floor = np.minimum(relax * cfg.min_clearance, self.grid.clearance(rows, pos) - 0.5)
+        deficit = np.maximum(floor[:, None] - clear, 0.0)
+        # Every point of the way, the committed stretch included, within the readings.
+        way = np.concatenate([np.broadcast_to(p1, samples[:, :, :1].shape), samples], axis=2) - pos[:, None, None]
+        reach = np.linalg.norm(way, axis=-1)
+        short = reach + relax[:, None, None] * cfg.margin - self.view.free(way)
+        deficit += np.where(reach > 1e-6, np.maximum(short, 0.0), 0.0).max(axis=-1)
+        cost = ((v_next - v_des[:, None]) ** 2).sum(-1) + np.where(deficit > 0, 1e6 + 1e3 * deficit, 0.0)
+        return np.argmin(cost, axis=1)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
+        """Atomic actions (U,) for observations (U, D)."""
         obs = np.asarray(obs, float)
         u = len(self.alpha)
-        if obs.shape[0] != u:
-            raise ValueError(f"expected observations for {u} UAVs, got {obs.shape[0]}")
+        if obs.ndim != 2 or obs.shape[0] != u:
+            raise ValueError(f"expected observations for {u} UAVs, got shape {obs.shape}")
         pos = obs[:, self.layout["position"]] * self.size
         vel = obs[:, self.layout["velocity"]] * self.vmax[:, None]
         ranges = obs[:, self.layout["obstacles"]] * self.observe[:, None]
-        if self.index is None:  # every UAV starts the route at its first block
-            self.index = np.zeros(u, int)
-        # Advance past reached or hopeless waypoints.
-        for _ in range(len(self.route)):
-            d = self.route[self.index] - pos
-            dist = np.hypot(d[:, 0], d[:, 1])
-            improved = dist < self.best - 1.0
-            self.stall = np.where(improved, 0, self.stall)
-            self.best = np.minimum(self.best, dist)
-            done = (dist < self.arrive) | (self.stall > self.patience)
-            if not done.any():
-                break
-            self.index = np.where(done, (self.index + 1) % len(self.route), self.index)
-            self.best = np.where(done, np.inf, self.best)
-            self.stall = np.where(done, 0, self.stall)
-        self.stall += 1
-        d = self.route[self.index] - pos
-        dist = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
-        goal = d / dist[:, None]
-        # Head straight for the waypoint when the way is open, else along the
-        # open ray closest to it.
-        direct_free = self._clearance(ranges, goal[:, None])[:, 0] >= np.minimum(dist, 40.0)
-        open_ray = ranges >= np.minimum(dist, 40.0)[:, None]
-        score = np.where(open_ray, goal @ self.rays.T, -np.inf)
-        detour = self.rays[np.argmax(score, axis=1)]
-        heading = np.where(direct_free[:, None], goal, detour)
-        # Cruise through waypoints (the route only turns there); detours slower.
-        speed = np.where(direct_free, self.cruise, min(self.cruise, 6.0))
-        v_des = heading * speed[:, None]
-        # Candidate next velocities (eqs. 4-5) and their safety.
-        v_next = vel[:, None] + self.table[None] * self.alpha[:, None, None]
-        n = np.linalg.norm(v_next, axis=-1)
-        over = n > self.vmax[:, None]
-        v_next = np.where(over[..., None], v_next / np.maximum(n, 1e-9)[..., None] * self.vmax[:, None, None],
-                          v_next)
-        s_next = np.linalg.norm(v_next, axis=-1)
-        s_now = np.linalg.norm(vel, axis=1)
-        need = s_now[:, None] + s_next + s_next**2 / (2 * self.alpha[:, None]) + self.margin
-        moving = s_next > 1e-6
-        clear = self._clearance(ranges, np.where(moving[..., None], v_next, 1.0))
-        unsafe = moving & (clear < need)
-        cost = ((v_next - v_des[:, None]) ** 2).sum(-1) + np.where(unsafe, 1e6 + s_next, 0.0)
-        return np.argmin(cost, axis=1)
+        self._active = True
+        self.grid.update(pos, ranges, self.rays, self.observe)
+        self.view.update(pos, ranges, self.observe)
+        self._advance(pos)
+        self._watch(pos)
+        for j in np.flatnonzero(self.need_plan):
+            self._plan(int(j), pos[j])
+        return self._choose(pos, vel, self._desired_velocity(pos))
