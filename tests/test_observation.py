@@ -96,3 +96,17 @@ def test_scale_rejects_bad_normalisers():
         ObservationScale(1.0, np.ones(1), np.array([np.nan]), 1, 1, 1.0, 1.0)
     with pytest.raises(ValueError, match="horizon"):
         ObservationScale(1.0, np.ones(1), np.ones(1), 1, 0, 1.0, 1.0)
+
+
+def test_nearest_ues_keep_index_order_on_ties_and_pad():
+    # Four UEs 10 m away in four directions, one 5 m away; room for 6.
+    ue_xy = np.array([[[110.0, 100.0], [100.0, 110.0], [90.0, 100.0], [100.0, 90.0], [105.0, 100.0]]])
+    observed = np.ones((1, 5), bool)
+    feats, count = nearest_ues(ue_xy, np.arange(5.0)[None], np.ones((1, 5)), observed, np.array([[100.0, 100.0]]),
+                               n_near=6)
+    np.testing.assert_array_equal(feats[0, :, 2], [4, 0, 1, 2, 3, 0])
+    np.testing.assert_array_equal(feats[0, 5], 0.0)
+    assert count.tolist() == [5]
+    # None observed: all padding.
+    feats, count = nearest_ues(ue_xy, np.ones((1, 5)), np.ones((1, 5)), ~observed, np.array([[0.0, 0.0]]), n_near=2)
+    assert count.tolist() == [0] and not feats.any()
