@@ -1,7 +1,9 @@
 """Mobile-edge-computing accounting: UE motion, tasks, uplink, UAV compute, metrics.
 
 Implements the paper's section III-B/III-C (eqs. 9-16) for all U areas at once;
-per-UE state is shaped ``(U, K)``, one UAV per area. Numpy only.
+per-UE state is shaped ``(U, K)``, one UAV per area. The per-slot work runs
+in two compiled kernels (numba): the UE walk, and everything from task
+generation to the metrics; rates and the random draws stay numpy calls.
 
 Units: bytes (1 KB = 1000 bytes), CPU cycles, seconds, metres, watts, joules.
 
@@ -26,10 +28,11 @@ Decisions (see also ``MecModel``):
   arrival, ``T_c`` = completion - admission.
 * Compute: up to ``W_j`` tasks run in parallel, each at ``f_max / n_running``
   (processor sharing); the rest wait FIFO by arrival time. Exact event-driven
-  schedule, vectorised over UAVs; per slot the loop takes at most
-  ``2 M + 2`` passes, M = the largest UAV task pool (carried tasks + this
-  slot's chunks, <= carried + K): each pass is an arrival, a completion, or
-  the slot end for every UAV still before the slot end.
+  schedule per UAV (``_ps_fifo``): each pass is an arrival, a completion or
+  the slot end, so a slot costs O(M) passes for a pool of M tasks (carried +
+  this slot's chunks). Events falling exactly on the slot end (a chunk that
+  took the whole slot to upload) are handled in that slot, so one UAV's
+  schedule never depends on the rest of the fleet.
 * Metrics: processed bytes (``Lambda*_j``, eq. 13) count completed tasks; a
   task's ``T_task`` enters eq. (14) when it completes (tasks still in flight
   at the end are not counted); eta is 0 while no energy has been spent.
@@ -40,6 +43,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numba
 import numpy as np
 
 from .city import City, pad_boxes
@@ -56,15 +60,6 @@ CHANNEL_GAIN = 1.42e-4
 ANTENNA_GAIN = 2.2846
 NOISE_POWER = 1e-12
 """sigma^2, W: the paper's -90 dBm taken as the channel's total noise power."""
-
-# Task states in the UAV pool.
-_EMPTY, _PENDING, _WAITING, _RUNNING, _DONE = 0, 1, 2, 3, 4
-# Running tasks whose finish times agree to this relative tolerance finish
-# together; it stops float noise from splitting a tie into two events.
-_TIE_REL = 1e-9
-# Cell side, m, of the grid that pre-filters the UE-in-building test.
-_CELL = 5.0
-
 
 def uplink_rate(
     d: np.ndarray | float,
@@ -106,47 +101,344 @@ def _positive(name: str, v: float, allow_zero: bool = False) -> float:
     return v
 
 
+# Task states in the UAV pool. Admitted tasks are a row prefix (FIFO), so
+# only "running" and "done" need telling apart from "queued".
+_EMPTY, _QUEUED, _RUNNING, _DONE = 0, 1, 2, 3
+# Running tasks whose finish times agree to this relative tolerance finish
+# together; it stops float noise from splitting a tie into two events.
+_TIE_REL = 1e-9
+# Cell side, m, of the grid that pre-filters the UE-in-building test.
+_CELL = 5.0
+# Float fields of the pool, rows of ``_Pool.f``.
+_BYTES, _REM, _START, _ARR, _ADM, _TW, _TDONE = range(7)
+_N_FLOAT = 7
+# Rows of the per-UAV accumulators ``MecModel._acc``.
+_PROCESSED, _ENERGY, _TASK_TIME, _PART_TW, _PART_TR, _PART_TQ, _PART_TC = range(7)
+_N_ACC = 7
+# Rows of the per-slot float results of ``_slot_kernel``.
+_SLOT_FIELDS = ("processed_bytes", "task_time", "observed_coverage", "delta_observed_coverage",
+                "delta_coverage", "delta_eta", "waiting_time", "delta_waiting", "full_waiting")
+# Rows of the per-task float results, the ``completed`` keys after "uav", "ue".
+_TASK_FIELDS = ("bytes", "t_w", "t_r", "t_q", "t_c", "t_task", "t_arrive", "t_admit", "t_done")
+
+
+@numba.njit(cache=True)
+def _blocked_kernel(p, grid, box_c, box_half):
+    """``City.blocked`` (margin 0) of points ``p`` ``(U, N, 2)``, area u's boxes for row u."""
+    u_n, n = p.shape[0], p.shape[1]
+    top = grid.shape[1] - 1.0
+    out = np.zeros((u_n, n), dtype=np.bool_)
+    for u in range(u_n):
+        for i in range(n):
+            x, y = p[u, i, 0], p[u, i, 1]
+            cx, cy = math.floor(x / _CELL), math.floor(y / _CELL)
+            ci, cj = min(max(cx, 0.0), top), min(max(cy, 0.0), top)
+            # Only points in a cell a box touches, or off the grid, get the exact test.
+            if ci == cx and cj == cy and not grid[u, int(ci), int(cj)]:
+                continue
+            for b in range(box_c.shape[1]):
+                # City.blocked's own arithmetic, so edge points agree bit for bit.
+                if abs(x - box_c[u, b, 0]) <= box_half[u, b, 0] and abs(y - box_c[u, b, 1]) <= box_half[u, b, 1]:
+                    out[u, i] = True
+                    break
+    return out
+
+
+@numba.njit(cache=True)
+def _walk_kernel(xy, theta, stride, size, grid, box_c, box_half, uav_xy):
+    """Eq. (9) strides of all UEs in directions ``theta`` (refused off the area
+    or into a building), then the UE-UAV distances. Returns both, new arrays."""
+    u_n, k_n = theta.shape
+    cand = np.empty_like(xy)
+    for u in range(u_n):
+        for i in range(k_n):
+            cand[u, i, 0] = xy[u, i, 0] + stride * math.cos(theta[u, i])
+            cand[u, i, 1] = xy[u, i, 1] + stride * math.sin(theta[u, i])
+    blocked = _blocked_kernel(cand, grid, box_c, box_half)
+    dist = np.empty((u_n, k_n))
+    for u in range(u_n):
+        s = size[u]
+        for i in range(k_n):
+            x, y = cand[u, i, 0], cand[u, i, 1]
+            if x < 0 or y < 0 or x > s or y > s or blocked[u, i]:
+                x, y = xy[u, i, 0], xy[u, i, 1]
+                cand[u, i, 0], cand[u, i, 1] = x, y
+            dist[u, i] = math.hypot(x - uav_xy[u, 0], y - uav_xy[u, 1])
+    return cand, dist
+
+
+@numba.njit(cache=True)
+def _ps_fifo(pf, st, m, tag, t0, t1, f, w):
+    """Processor sharing with FIFO admission of one UAV's pool over [t0, t1].
+
+    ``pf`` ``(7, C)`` and ``st`` ``(C,)`` are the UAV's pool row (first ``m``
+    entries live, sorted by arrival, running tasks first); ``tag`` is scratch.
+    Up to ``w`` admitted tasks run, each at ``f / n_running``. Exact events:
+    each pass is an arrival, a completion or the slot end; at the slot end it
+    goes on while arrivals, admissions or completions fall exactly on t1, so
+    the result depends on this UAV's pool alone. Updates the row in place and
+    returns the number of passes.
+
+    All running tasks gain service at the same rate, so one counter ``serv``
+    (cycles given to each running task since t0) replaces per-task updates: a
+    running task finishes when ``serv`` reaches its tag = cycles left +
+    ``serv`` at admission.
+    """
+    n_run = 0
+    n_arr = 0
+    for j in range(m):
+        if st[j] == _RUNNING:
+            tag[j] = pf[_REM, j]
+            n_run += 1
+        else:
+            tag[j] = np.inf
+        if pf[_ARR, j] <= t0:
+            n_arr += 1
+    n_adm = n_run  # running tasks are the admitted prefix
+    lo = 0  # tags before lo are all inf (done)
+    serv = 0.0
+    clock = t0
+    passes = 0
+    while True:
+        at_end = clock >= t1
+        changed = False
+        q_new = min(n_adm + (w - n_run), n_arr)
+        if q_new > n_adm:  # FIFO admission of the arrived prefix
+            for j in range(n_adm, q_new):
+                pf[_ADM, j] = clock
+                tag[j] = pf[_REM, j] + serv
+            n_run += q_new - n_adm
+            n_adm = q_new
+            changed = True
+        share = f / max(n_run, 1)
+        while lo < n_adm and tag[lo] == np.inf:
+            lo += 1
+        tmin = np.inf
+        for j in range(lo, n_adm):
+            tmin = min(tmin, tag[j])
+        rmin = max(tmin - serv, 0.0)  # float overshoot must not turn time back
+        t_cmp = clock + rmin / share
+        t_arr = pf[_ARR, n_arr] if n_arr < m else np.inf
+        nxt = min(min(t_cmp, t_arr), t1)
+        serv += (nxt - clock) * share
+        if t_arr <= nxt:
+            n_arr += 1
+            changed = True
+        if t_cmp <= nxt:
+            # Tags within a relative hair of the minimum finish together,
+            # so float noise cannot split one tie into two events.
+            thr = tmin + rmin * _TIE_REL
+            for j in range(lo, n_adm):
+                if tag[j] <= thr:
+                    pf[_TDONE, j] = nxt
+                    tag[j] = np.inf
+                    n_run -= 1
+            changed = True
+        clock = nxt
+        passes += 1
+        if at_end and not changed:
+            break
+    for j in range(m):
+        if j < n_adm:
+            if tag[j] < np.inf:
+                pf[_REM, j] = tag[j] - serv
+                st[j] = _RUNNING
+            else:
+                pf[_REM, j] = 0.0
+                st[j] = _DONE
+    return passes
+
+
+@numba.njit(cache=True)
+def _merge_row(pf, pi, st, m, new_f, new_ue, n_new, keys, tmp_f, tmp_i, tmp_s):
+    """Drop the row's done (emptied) tasks, append ``n_new`` new ones, stable-sort
+    by arrival (carried tasks ahead of new ties). Returns the new live count."""
+    n_car = 0
+    for j in range(m):
+        if st[j] != _EMPTY:
+            for r in range(_N_FLOAT):
+                tmp_f[r, n_car] = pf[r, j]
+            tmp_i[n_car] = pi[j]
+            tmp_s[n_car] = st[j]
+            keys[n_car] = pf[_ARR, j]
+            n_car += 1
+    for i in range(n_new):
+        for r in range(_N_FLOAT):
+            tmp_f[r, n_car + i] = new_f[r, i]
+        tmp_i[n_car + i] = new_ue[i]
+        tmp_s[n_car + i] = _QUEUED
+        keys[n_car + i] = new_f[_ARR, i]
+    n = n_car + n_new
+    order = np.argsort(keys[:n], kind="mergesort")
+    for j in range(n):
+        o = order[j]
+        for r in range(_N_FLOAT):
+            pf[r, j] = tmp_f[r, o]
+        pi[j] = tmp_i[o]
+        st[j] = tmp_s[o]
+    for j in range(n, m):  # padding: no bytes, never an arrival
+        for r in range(_N_FLOAT):
+            pf[r, j] = 0.0
+        pf[_ARR, j] = np.inf
+        pi[j] = 0
+        st[j] = _EMPTY
+    return n
+
+
+@numba.njit(cache=True)
+def _slot_kernel(rate, in_cov, observed, backlog, t_full, generated, covered_ever,
+                 pf, pue, state, n, acc, prev_obs_cov, energy, scalars, cpu_hz, parallel):
+    """One slot of every area after the UE walk: generation, upload, pool merge,
+    compute schedule, harvest and the per-UAV metrics (see ``MecModel.step``).
+
+    ``pf``, ``pue``, ``state``, ``n`` are the ``_Pool`` arrays; ``scalars`` are
+    t0, t1, dt, task bytes, cap, cycles per byte and the horizon in s. The
+    pool, ``generated``, ``covered_ever`` and ``acc`` are updated in place. Returns
+    the new backlog and t_full, the slot's uploads and generation ``(U, K)``,
+    the per-UAV results (rows ``_SLOT_FIELDS``; ints: covered, observed, newly
+    covered, tasks completed), the completed tasks (rows ``_TASK_FIELDS``;
+    ints: UAV, UE) and the most event passes of a UAV.
+    """
+    t0, t1, dt, task_bytes, cap, cpb, horizon_s = scalars
+    u_n, k_n = rate.shape
+    cap_n = state.shape[1]
+    new_backlog = np.empty((u_n, k_n))
+    new_t_full = np.empty((u_n, k_n))
+    up = np.zeros((u_n, k_n))
+    gen = np.empty((u_n, k_n))
+    new_f = np.zeros((_N_FLOAT, k_n))
+    new_ue = np.empty(k_n, dtype=np.int64)
+    keys = np.empty(cap_n)
+    tmp_f = np.empty((_N_FLOAT, cap_n))
+    tmp_i = np.empty(cap_n, dtype=np.int64)
+    tmp_s = np.empty(cap_n, dtype=np.int8)
+    tag = np.empty(cap_n)
+    events = 0
+    n_done = 0
+    for u in range(u_n):
+        n_new = 0
+        for i in range(k_n):
+            # Generation at the slot start, clipped at the cap.
+            b0 = backlog[u, i]
+            b = min(b0 + task_bytes, cap)
+            gen[u, i] = b - b0
+            generated[u, i] += b - b0
+            tf = t_full[u, i]
+            if b >= cap and math.isnan(tf):
+                tf = t0
+            # Upload from the slot start, one chunk per UE and slot.
+            if in_cov[u, i]:
+                bps = rate[u, i] / 8.0  # bytes/s
+                x = min(b, bps * dt)
+                if x > 0:
+                    up[u, i] = x
+                    emptied = x >= b
+                    # An emptied UE finishes at backlog / rate; otherwise it sent all slot.
+                    tau = min(b / bps if emptied else dt, dt)
+                    new_f[_BYTES, n_new] = x
+                    new_f[_REM, n_new] = x * cpb
+                    new_f[_START, n_new] = t0
+                    new_f[_ARR, n_new] = t0 + tau
+                    new_f[_TW, n_new] = 0.0 if math.isnan(tf) else t0 - tf
+                    new_ue[n_new] = i
+                    n_new += 1
+                    b = 0.0 if emptied else b - x
+            new_backlog[u, i] = b
+            new_t_full[u, i] = np.nan if b < cap else tf
+        n[u] = _merge_row(pf[u], pue[u], state[u], n[u], new_f, new_ue, n_new, keys, tmp_f, tmp_i, tmp_s)
+        events = max(events, _ps_fifo(pf[u], state[u], n[u], tag, t0, t1, cpu_hz[u], parallel[u]))
+        for j in range(n[u]):
+            n_done += state[u, j] == _DONE
+
+    slot_f = np.zeros((len(_SLOT_FIELDS), u_n))
+    slot_i = np.zeros((4, u_n), dtype=np.int64)
+    done_f = np.empty((len(_TASK_FIELDS), n_done))
+    done_i = np.empty((2, n_done), dtype=np.int64)
+    d = 0
+    for u in range(u_n):
+        r = pf[u]
+        processed = task_time = s_tw = s_tr = s_tq = s_tc = 0.0
+        for j in range(n[u]):
+            if state[u, j] != _DONE:
+                continue
+            t_w, t_r = r[_TW, j], r[_ARR, j] - r[_START, j]
+            t_q, t_c = r[_ADM, j] - r[_ARR, j], r[_TDONE, j] - r[_ADM, j]
+            t_task = t_w + (r[_TDONE, j] - r[_START, j])
+            for row, v in enumerate((r[_BYTES, j], t_w, t_r, t_q, t_c, t_task,
+                                     r[_ARR, j], r[_ADM, j], r[_TDONE, j])):
+                done_f[row, d] = v
+            done_i[0, d], done_i[1, d] = u, pue[u, j]
+            d += 1
+            processed += r[_BYTES, j]
+            task_time += t_task
+            s_tw += t_w
+            s_tr += t_r
+            s_tq += t_q
+            s_tc += t_c
+            # Harvested: the slot is dropped at the next merge and holds no bytes.
+            state[u, j] = _EMPTY
+            r[_BYTES, j] = 0.0
+            slot_i[3, u] += 1
+        n_cov = n_obs = n_new_cov = n_ever0 = n_full = 0
+        for i in range(k_n):
+            n_ever0 += covered_ever[u, i]
+            if in_cov[u, i] and not covered_ever[u, i]:
+                n_new_cov += 1
+                covered_ever[u, i] = True
+            n_cov += in_cov[u, i]
+            n_obs += observed[u, i]
+            n_full += not math.isnan(new_t_full[u, i])
+        w_prev = (acc[_TASK_TIME, u] + horizon_s * (k_n - n_ever0)) / k_n
+        acc[_PROCESSED, u] += processed
+        acc[_TASK_TIME, u] += task_time
+        acc[_ENERGY, u] += energy[u]
+        acc[_PART_TW, u] += s_tw
+        acc[_PART_TR, u] += s_tr
+        acc[_PART_TQ, u] += s_tq
+        acc[_PART_TC, u] += s_tc
+        obs_cov = n_cov / max(n_obs, 1) if n_obs > 0 else 0.0
+        w_now = (acc[_TASK_TIME, u] + horizon_s * (k_n - n_ever0 - n_new_cov)) / k_n
+        e = energy[u]
+        for row, v in enumerate((processed, task_time, obs_cov, obs_cov - prev_obs_cov[u],
+                                 n_new_cov / k_n, processed / KB / e if e > 0 else 0.0,
+                                 w_now, w_now - w_prev, dt * n_full)):
+            slot_f[row, u] = v
+        slot_i[0, u], slot_i[1, u], slot_i[2, u] = n_cov, n_obs, n_new_cov
+    return new_backlog, new_t_full, up, gen, slot_f, slot_i, done_f, done_i, events
+
+
 class _Pool:
-    """UAV task pool, arrays ``(U, M)``; row u holds UAV u's tasks in FIFO order."""
+    """UAV task pools: row u of each array holds UAV u's tasks, the first
+    ``n[u]`` live and sorted by arrival (FIFO), padding after them.
 
-    FIELDS = ("ue", "bytes", "rem", "start", "arr", "adm", "tw", "tdone", "state")
+    ``f`` ``(U, 7, C)`` holds the float fields (``_BYTES`` ... ``_TDONE``),
+    ``ue`` and ``state`` ``(U, C)``; the capacity C grows on demand.
+    """
 
-    def __init__(self, u: int, m: int) -> None:
-        self.ue = np.zeros((u, m), dtype=np.int64)
-        self.bytes = np.zeros((u, m))
-        self.rem = np.zeros((u, m))  # cycles still to compute
-        self.start = np.zeros((u, m))  # upload start
-        self.arr = np.full((u, m), np.inf)  # upload end = arrival at the UAV
-        self.adm = np.zeros((u, m))  # admission to the processor
-        self.tw = np.zeros((u, m))  # T_w of eq. (12)
-        self.tdone = np.zeros((u, m))
-        self.state = np.zeros((u, m), dtype=np.int8)
+    def __init__(self, u: int, capacity: int) -> None:
+        self.f = np.zeros((u, _N_FLOAT, capacity))
+        self.f[:, _ARR] = np.inf  # padding must never look like an arrival
+        self.ue = np.zeros((u, capacity), dtype=np.int64)
+        self.state = np.zeros((u, capacity), dtype=np.int8)
+        self.n = np.zeros(u, dtype=np.int64)
 
-    @property
-    def m(self) -> int:
-        return self.state.shape[1]
-
-    def merge(self, new: dict[str, np.ndarray]) -> None:
-        """Append ``new`` (fields shaped ``(U, K)``), drop empty slots, sort rows by arrival."""
-        u = self.state.shape[0]
-        cat = {f: np.concatenate([getattr(self, f), new[f]], axis=1) for f in self.FIELDS}
-        live = cat["state"] != _EMPTY
-        width = live.shape[1]
-        m = int(live.sum(axis=1).max()) if live.size else 0
-        # Stable: carried tasks (earlier in the row) stay ahead of new ties.
-        idx = np.argsort(np.where(live, cat["arr"], np.inf), axis=1, kind="stable")[:, :m]
-        flat = (idx + (np.arange(u) * width)[:, None]).ravel()
-        for f in self.FIELDS:
-            setattr(self, f, cat[f].ravel().take(flat).reshape(u, m))
-        dead = self.state == _EMPTY
-        if np.count_nonzero(dead):
-            self.arr[dead] = np.inf  # padding must never look like an arrival
-            self.bytes[dead] = 0.0
-            self.rem[dead] = 0.0
+    def reserve(self, extra: int) -> None:
+        """Make room for ``extra`` more tasks in every row."""
+        need = int(self.n.max()) + extra
+        cap = self.state.shape[1]
+        if need <= cap:
+            return
+        new = _Pool(len(self.n), max(need, 2 * cap))
+        new.f[:, :, :cap] = self.f
+        new.ue[:, :cap] = self.ue
+        new.state[:, :cap] = self.state
+        new.n = self.n
+        self.f, self.ue, self.state = new.f, new.ue, new.state
 
     def in_flight_bytes(self) -> np.ndarray:
-        # Harvest empties done slots and padding holds 0 bytes.
-        return self.bytes.sum(axis=1)
+        # Harvest zeroes done tasks and padding holds 0 bytes; summing the same
+        # width as the live rows keeps numpy's summation order.
+        return self.f[:, _BYTES, : int(self.n.max())].sum(axis=1)
 
 
 class MecModel:
@@ -208,38 +500,26 @@ class MecModel:
         self._size = np.array([c.size for c in cities])
         self.boxes, self.box_valid = pad_boxes(cities)
         # Padding gets a negative half-size, so it never contains a point.
-        self._box_c = self.boxes[..., :2]
+        self._box_c = np.ascontiguousarray(self.boxes[..., :2])
         self._box_half = np.where(self.box_valid[..., None], self.boxes[..., 2:] / 2, -1.0)
-        # Coarse occupancy grid: only points in a cell a box touches get the
-        # exact box test, which keeps the per-slot cost near O(U K).
-        self._ncell = int(math.ceil(float(self._size.max()) / _CELL)) + 1
-        self._grid = np.zeros((self.n_uavs, self._ncell, self._ncell), dtype=bool)
+        # Coarse occupancy grid (one byte a cell, so it stays in cache): only
+        # points in a cell a box touches get the exact box test, which keeps
+        # the per-slot cost near O(U K).
+        ncell = int(math.ceil(float(self._size.max()) / _CELL)) + 1
+        self._grid = np.zeros((self.n_uavs, ncell, ncell), dtype=bool)
         for u, c in enumerate(cities):
             for cx, cy, bw, bh in c.boxes:
                 # Grown by a hair so float rounding at an edge can't escape the grid.
                 ex, ey = bw / 2 + 1e-6, bh / 2 + 1e-6
-                i0, i1 = (int(np.clip(math.floor(v / _CELL), 0, self._ncell - 1)) for v in (cx - ex, cx + ex))
-                j0, j1 = (int(np.clip(math.floor(v / _CELL), 0, self._ncell - 1)) for v in (cy - ey, cy + ey))
+                i0, i1 = (int(np.clip(math.floor(v / _CELL), 0, ncell - 1)) for v in (cx - ex, cx + ex))
+                j0, j1 = (int(np.clip(math.floor(v / _CELL), 0, ncell - 1)) for v in (cy - ey, cy + ey))
                 self._grid[u, i0 : i1 + 1, j0 : j1 + 1] = True
-        self._ue_index = np.broadcast_to(np.arange(self.n_ues), (self.n_uavs, self.n_ues))
         self._rng: np.random.Generator | None = None
 
     # ----------------------------------------------------------------- geometry
     def _blocked(self, p: np.ndarray) -> np.ndarray:
-        """Exact ``City.blocked`` (margin 0) for points ``(U, K, 2)``."""
-        out = np.zeros(p.shape[:2], dtype=bool)
-        if self._box_c.shape[1] == 0:
-            return out
-        cell = np.floor(p / _CELL)
-        ci = np.clip(cell, 0, self._ncell - 1).astype(np.intp)
-        flag = self._grid[np.arange(self.n_uavs)[:, None], ci[..., 0], ci[..., 1]]
-        flag |= (cell != ci).any(axis=-1)  # off the grid: test exactly
-        ui, ki = np.nonzero(flag)
-        if ui.size:
-            # City.blocked's own arithmetic, so edge points agree bit for bit.
-            d = np.abs(p[ui, ki][:, None, :] - self._box_c[ui])
-            out[ui, ki] = (d <= self._box_half[ui]).all(axis=-1).any(axis=-1)
-        return out
+        """Exact ``City.blocked`` (margin 0) for points ``(U, N, 2)``."""
+        return _blocked_kernel(np.ascontiguousarray(p, dtype=float), self._grid, self._box_c, self._box_half)
 
     def _outside(self, p: np.ndarray) -> np.ndarray:
         s = self._size[:, None]
@@ -257,9 +537,13 @@ class MecModel:
         raise ValueError("could not place UEs outside buildings: an area is (almost) fully built")
 
     def _link(self, uav_xy: np.ndarray) -> None:
-        self._uav_xy = uav_xy.copy()
         diff = self._ue_xy - uav_xy[:, None, :]
         self._dist = np.hypot(diff[..., 0], diff[..., 1])
+        self._set_link(uav_xy)
+
+    def _set_link(self, uav_xy: np.ndarray) -> None:
+        """Rates and coverage from ``self._dist``."""
+        self._uav_xy = uav_xy.copy()
         # Same expression as uplink_rate(), minus its per-call validation.
         self._rate = self._bw_over_ln2 * np.log1p(self._snr0 / (self._h2 + self._dist**2))
         self._in_cov = self._dist < self._cover_r[:, None]
@@ -290,12 +574,14 @@ class MecModel:
         self._t_full = np.where(self._backlog >= self.backlog_cap, 0.0, np.nan)
         self._generated = self._backlog.copy()  # per UE
         self._covered_ever = np.zeros((u, k), dtype=bool)
-        self._pool = _Pool(u, 0)
-        self._processed = np.zeros(u)
+        self._pool = _Pool(u, k)
+        # The step kernel adds to the rows of one array; the names are views of it.
+        self._acc = np.zeros((_N_ACC, u))
+        self._processed = self._acc[_PROCESSED]
+        self._energy = self._acc[_ENERGY]
+        self._task_time = self._acc[_TASK_TIME]  # sum of T_task over completed tasks
+        self._task_parts = self._acc[_PART_TW:].T  # sums of T_w, T_r, T_q, T_c
         self._uploaded = np.zeros(u)
-        self._energy = np.zeros(u)
-        self._task_time = np.zeros(u)  # sum of T_task over completed tasks
-        self._task_parts = np.zeros((u, 4))  # sums of T_w, T_r, T_q, T_c
         self._n_tasks = np.zeros(u, dtype=np.int64)
         if uav_xy is None:
             uav_xy = np.array([c.start for c in self.cities], dtype=float)
@@ -375,182 +661,40 @@ class MecModel:
         t1 = t0 + self.dt
 
         # Eq. (9): a stride is drawn every slot (even with stride 0) so the
-        # random stream does not depend on the stride.
+        # random stream does not depend on the stride. (The kernel's libm cos,
+        # sin and hypot give numpy's numbers; log1p stays numpy's, which
+        # differs from libm's in the last bit on some CPUs.)
         theta = self._rng.uniform(0.0, 2.0 * np.pi, size=(u, k))
-        cand = self._ue_xy + self.stride * np.stack([np.cos(theta), np.sin(theta)], axis=-1)
-        ok = ~(self._outside(cand) | self._blocked(cand))
-        self._ue_xy = np.where(ok[..., None], cand, self._ue_xy)
-        self._link(xy)
+        self._ue_xy, self._dist = _walk_kernel(self._ue_xy, theta, self.stride, self._size, self._grid,
+                                               self._box_c, self._box_half, xy)
+        self._set_link(xy)
 
-        # Generation at the slot start, clipped at the cap.
-        new_b = np.minimum(self._backlog + self.task_bytes, self.backlog_cap)
-        gen = new_b - self._backlog
-        self._generated += gen
-        self._backlog = new_b
-        self._t_full = np.where((new_b >= self.backlog_cap) & np.isnan(self._t_full), t0, self._t_full)
-
-        # Upload from the slot start, one chunk per UE and slot.
-        cov = self._in_cov
-        bps = self._rate / 8.0  # bytes/s
-        up = np.where(cov, np.minimum(self._backlog, bps * self.dt), 0.0)
-        sending = up > 0
-        emptied = sending & (up >= self._backlog)
-        # An emptied UE finishes at backlog / rate; otherwise it sent all slot.
-        tau = np.where(emptied, self._backlog / bps, self.dt)
-        tau = np.minimum(tau, self.dt)
-        tw = np.where(sending & ~np.isnan(self._t_full), t0 - np.nan_to_num(self._t_full), 0.0)
-        self._backlog = np.where(emptied, 0.0, self._backlog - up)
-        self._t_full = np.where(self._backlog < self.backlog_cap, np.nan, self._t_full)
-        self._uploaded += up.sum(axis=1)
-
-        new = {
-            "ue": self._ue_index,
-            "bytes": up,
-            "rem": up * self.cycles_per_byte,
-            "start": np.full((u, k), t0),
-            "arr": np.where(sending, t0 + tau, np.inf),
-            "adm": np.zeros((u, k)),
-            "tw": tw,
-            "tdone": np.zeros((u, k)),
-            "state": np.where(sending, _PENDING, _EMPTY).astype(np.int8),
-        }
-        self._pool.merge(new)
-        events = self._compute(t0, t1)
-        done = self._harvest()
-
-        processed = np.bincount(done["uav"], weights=done["bytes"], minlength=u)
-        task_time = np.bincount(done["uav"], weights=done["t_task"], minlength=u)
-        for i, part in enumerate(("t_w", "t_r", "t_q", "t_c")):
-            self._task_parts[:, i] += np.bincount(done["uav"], weights=done[part], minlength=u)
-        self._n_tasks += np.bincount(done["uav"], minlength=u)
-        w_prev = self._waiting_per_uav()
-        self._processed += processed
-        self._task_time += task_time
-        self._energy += e
-        new_cov = cov & ~self._covered_ever
-        self._covered_ever |= cov
-        n_cov = cov.sum(axis=1)
-        n_obs = self._observed.sum(axis=1)
-        obs_cov = self._observed_coverage()
-        # UEs still at the cap after this slot's uploads: each waited the whole slot.
-        full_waiting = self.dt * np.count_nonzero(~np.isnan(self._t_full), axis=1)
-        w_now = self._waiting_per_uav()
-        info = {
-            "t": self.t,
-            "processed_bytes": processed,
-            "uploaded_bytes": up.sum(axis=1),
-            "generated_bytes": gen.sum(axis=1),
-            "in_flight_bytes": self._pool.in_flight_bytes(),
-            "n_in_coverage": n_cov,
-            "n_observed": n_obs,
-            "new_covered": new_cov.sum(axis=1),
-            "delta_coverage": new_cov.sum(axis=1) / k,
-            "observed_coverage": obs_cov,
-            "delta_observed_coverage": obs_cov - self._prev_obs_cov,
-            "delta_eta": np.where(e > 0, processed / KB / np.where(e > 0, e, 1.0), 0.0),
-            "task_time": task_time,
-            "waiting_time": w_now,
-            "delta_waiting": w_now - w_prev,
-            "full_waiting": full_waiting,
-            "completed": done,
-            "events": events,
-        }
-        self._prev_obs_cov = obs_cov
+        p = self._pool
+        p.reserve(k)
+        scalars = (t0, t1, self.dt, self.task_bytes, self.backlog_cap, self.cycles_per_byte, self.horizon * self.dt)
+        self._backlog, self._t_full, up, gen, slot_f, slot_i, done_f, done_i, events = _slot_kernel(
+            self._rate, self._in_cov, self._observed, self._backlog, self._t_full, self._generated,
+            self._covered_ever, p.f, p.ue, p.state, p.n, self._acc, self._prev_obs_cov, e, scalars,
+            self._cpu_hz, self._parallel)
+        uploaded = up.sum(axis=1)
+        self._uploaded += uploaded
+        self._n_tasks += slot_i[3]
+        info = dict(zip(_SLOT_FIELDS, slot_f))
+        done = {"uav": done_i[0], "ue": done_i[1], **dict(zip(_TASK_FIELDS, done_f))}
+        info.update(
+            t=self.t,
+            uploaded_bytes=uploaded,
+            generated_bytes=gen.sum(axis=1),
+            in_flight_bytes=p.in_flight_bytes(),
+            n_in_coverage=slot_i[0],
+            n_observed=slot_i[1],
+            new_covered=slot_i[2],
+            completed=done,
+            events=events,
+        )
+        self._prev_obs_cov = info["observed_coverage"]
         self.t += 1
         return info
-
-    def _compute(self, t0: float, t1: float) -> int:
-        """Exact processor sharing with FIFO admission over [t0, t1]; returns passes.
-
-        Rows are sorted by arrival, so arrived and admitted tasks are row
-        prefixes, tracked by two counters per UAV. All running tasks of a UAV
-        gain service at the same rate, so one counter ``serv`` (cycles given
-        to each running task since t0) replaces per-task updates: a running
-        task finishes when ``serv`` reaches its tag = cycles left + ``serv``
-        at admission.
-        """
-        p = self._pool
-        m = p.m
-        if m == 0:
-            return 0
-        st, arr = p.state, p.arr
-        u = self.n_uavs
-        rows = np.arange(u)
-        col_idx = np.arange(m)[None, :]
-        arr_flat = np.concatenate([arr, np.full((u, 1), np.inf)], axis=1).ravel()
-        base = rows * (m + 1)
-        running0 = st == _RUNNING
-        # Not running (waiting, pending, done, empty) <=> tag = inf.
-        tag = np.where(running0, p.rem, np.inf)
-        n_run = running0.sum(axis=1)
-        n_adm = n_run.copy()
-        n_arr = (arr <= t0).sum(axis=1)
-        serv = np.zeros(u)
-        clock = np.full(u, t0)
-        f, w = self._cpu_hz, self._parallel
-        # Each pass is, for every UAV still before t1, an arrival, a
-        # completion or the slot end: at most 2 M + 1 passes, + 1 to notice.
-        # (count_nonzero is the cheap any() for these small arrays.)
-        for it in range(2 * m + 2):  # noqa: B007 (the pass count is returned)
-            if not np.count_nonzero(clock < t1):
-                break
-            q_new = np.minimum(n_adm + (w - n_run), n_arr)
-            if np.count_nonzero(q_new > n_adm):  # FIFO admission of the arrived prefix
-                admit = (col_idx >= n_adm[:, None]) & (col_idx < q_new[:, None])
-                np.copyto(p.adm, clock[:, None], where=admit)
-                np.add(p.rem, serv[:, None], out=tag, where=admit)
-                n_run += q_new - n_adm
-                n_adm = q_new
-            share = f / np.maximum(n_run, 1)
-            tmin = tag.min(axis=1)
-            rmin = np.maximum(tmin - serv, 0.0)  # float overshoot must not turn time back
-            t_cmp = clock + rmin / share
-            t_arr = arr_flat.take(base + n_arr)
-            nxt = np.minimum(np.minimum(t_cmp, t_arr), t1)
-            completes = t_cmp <= nxt
-            serv += (nxt - clock) * share
-            n_arr += t_arr <= nxt
-            if np.count_nonzero(completes):
-                # Tags within a relative hair of the minimum finish together,
-                # so float noise cannot split one tie into two events.
-                fin = tag <= np.where(completes, tmin + rmin * _TIE_REL, -np.inf)[:, None]
-                np.copyto(p.tdone, nxt[:, None], where=fin)
-                np.copyto(tag, np.inf, where=fin)
-                n_run -= fin.sum(axis=1)
-            clock = nxt
-        else:
-            raise RuntimeError("compute event loop exceeded its bound")  # pragma: no cover
-        admitted = col_idx < n_adm[:, None]
-        running = np.isfinite(tag)
-        done = admitted & ~running
-        np.subtract(tag, serv[:, None], out=p.rem, where=running)
-        p.rem[done] = 0.0
-        st[(col_idx < n_arr[:, None]) & (st != _EMPTY)] = _WAITING
-        st[running] = _RUNNING
-        st[done] = _DONE
-        return it
-
-    def _harvest(self) -> dict:
-        p = self._pool
-        uav, j = np.nonzero(p.state == _DONE)
-        sel = (uav, j)
-        start, arr, adm, tdone, tw = p.start[sel], p.arr[sel], p.adm[sel], p.tdone[sel], p.tw[sel]
-        out = {
-            "uav": uav,
-            "ue": p.ue[sel],
-            "bytes": p.bytes[sel],
-            "t_w": tw,
-            "t_r": arr - start,
-            "t_q": adm - arr,
-            "t_c": tdone - adm,
-            "t_task": tw + (tdone - start),
-            "t_arrive": arr,
-            "t_admit": adm,
-            "t_done": tdone,
-        }
-        p.state[sel] = _EMPTY
-        p.bytes[sel] = 0.0
-        return out
 
     # ------------------------------------------------------------------ metrics
     def _waiting_per_uav(self) -> np.ndarray:
