@@ -15,11 +15,11 @@ $(BIN)/.installed: pyproject.toml constraints.txt
 # The main job: random and manual policies on the 20-UAV paper fleet, both backends.
 EPISODES ?= 3
 demo: $(BIN)/.installed
-	$(BIN)/python scripts/evaluate.py --policy random manual --backend kinematic --episodes $(EPISODES) --out $(OUT)/eval/kinematic
-	$(BIN)/python scripts/evaluate.py --policy random manual --backend mujoco --episodes $(EPISODES) --out $(OUT)/eval/mujoco
+	$(BIN)/python scripts/evaluate.py --policy random manual --backend kinematic --episodes $(EPISODES) --out $(OUT)/eval/kinematic --overwrite
+	$(BIN)/python scripts/evaluate.py --policy random manual --backend mujoco --episodes $(EPISODES) --out $(OUT)/eval/mujoco --overwrite
 
 fly: $(BIN)/.installed
-	$(BIN)/python scripts/fly.py --out $(OUT)/fly
+	$(BIN)/python scripts/fly.py --out $(OUT)/fly --overwrite
 
 test: $(BIN)/.installed
 	$(BIN)/python -m pytest
@@ -30,7 +30,7 @@ bench: $(BIN)/.installed
 	$(BIN)/python scripts/bench.py render --json
 
 validate: $(BIN)/.installed
-	$(BIN)/python scripts/validate_power.py --out $(OUT)/power
+	$(BIN)/python scripts/validate_power.py --out $(OUT)/power --overwrite
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check .
