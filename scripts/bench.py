@@ -40,6 +40,8 @@ from mjsim.fleet import paper_spec  # noqa: E402
 from mjsim.sim import BACKENDS, FleetSim  # noqa: E402
 
 N_ACTIONS = 17
+ROUNDS, QUICK_ROUNDS = 9, 7
+"""Default number of rounds: enough for a median that one disturbed round cannot move far."""
 WARMUP_SLOTS = 3
 """Slots (or frames) run before the timed rounds: kernels compiled, caches warm."""
 KINEMATIC_SLOT_FACTOR = 20
@@ -168,6 +170,11 @@ def _mujoco_rounds(specs, cities, actions, seed: int, rounds: int, actuation: st
     return round_sums(full, rounds), round_sums(bare, rounds), steps_per_slot
 
 
+def _plan(quick: bool, rounds: int | None, per_round: int | None, default: int, quick_default: int):
+    """Rounds and items per round: as given, else the benchmark's defaults (fewer with --quick)."""
+    return rounds or (QUICK_ROUNDS if quick else ROUNDS), per_round or (quick_default if quick else default)
+
+
 def _check_common(n_uavs: int | None, seed: int, rounds: int | None, per_round: int | None, per_name: str,
                   clock: str) -> None:
     checks.integer("--seed", seed, 0)
@@ -201,9 +208,9 @@ class Physics:
     seed: int = 0
     """Seed of the cities and the random actions (>= 0)."""
     rounds: int | None = None
-    """Alternating rounds of full run and bare replay (default 9, 5 with --quick)."""
+    """Alternating rounds of full run and bare replay (default 9, 7 with --quick)."""
     slots: int | None = None
-    """Slots per round (default 16, 6 with --quick)."""
+    """Slots per round (default 16, 4 with --quick)."""
 
     def check(self) -> None:
         _check_common(self.n_uavs, self.seed, self.rounds, self.slots, "--slots", self.clock)
@@ -213,8 +220,7 @@ def physics(args: Physics) -> dict:
     """Run the physics benchmark; returns (and prints) its result."""
     args.check()
     clock = CLOCKS[args.clock]
-    rounds = args.rounds or (5 if args.quick else 9)
-    m = args.slots or (6 if args.quick else 16)
+    rounds, m = _plan(args.quick, args.rounds, args.slots, 16, 4)
     n = args.n_uavs
     specs, cities = _paper_world(n, args.seed)
     rng = np.random.default_rng(args.seed)
@@ -267,9 +273,9 @@ class Env:
     seed: int = 0
     """Seed of the cities, the UEs and the random actions (>= 0)."""
     rounds: int | None = None
-    """Alternating rounds of env and physics (default 9, 5 with --quick)."""
+    """Alternating rounds of env and physics (default 9, 7 with --quick)."""
     slots: int | None = None
-    """Slots per round (default 16, 6 with --quick)."""
+    """Slots per round (default 16, 4 with --quick)."""
 
     def check(self) -> None:
         _check_common(self.n_uavs, self.seed, self.rounds, self.slots, "--slots", self.clock)
@@ -281,8 +287,7 @@ def env(args: Env) -> dict:
 
     args.check()
     clock = CLOCKS[args.clock]
-    rounds = args.rounds or (5 if args.quick else 9)
-    m = args.slots or (6 if args.quick else 16)
+    rounds, m = _plan(args.quick, args.rounds, args.slots, 16, 4)
     n, seed = args.n_uavs, args.seed
     total = WARMUP_SLOTS + rounds * m
     result = {"benchmark": "env", "clock": args.clock, "n_uavs": n, "slots": rounds * m, "rounds": rounds,
@@ -330,9 +335,9 @@ class Render:
     seed: int = 0
     """Seed of the city and the UEs (>= 0)."""
     rounds: int | None = None
-    """Alternating rounds of decorated and bare frames (default 9, 5 with --quick)."""
+    """Alternating rounds of decorated and bare frames (default 9, 7 with --quick)."""
     frames: int | None = None
-    """Frames per round (default 8, 3 with --quick)."""
+    """Frames per round (default 8, 2 with --quick)."""
 
     def check(self) -> None:
         _check_common(None, self.seed, self.rounds, self.frames, "--frames", self.clock)
@@ -345,8 +350,7 @@ def render(args: Render) -> dict:
 
     args.check()
     clock = CLOCKS[args.clock]
-    rounds = args.rounds or (5 if args.quick else 9)
-    m = args.frames or (3 if args.quick else 8)
+    rounds, m = _plan(args.quick, args.rounds, args.frames, 8, 2)
     specs, cities = _paper_world(1, args.seed)
     fleet_env = FleetEnv(specs, backend="kinematic", seed=args.seed, cities=cities,
                          horizon=max(150, WARMUP_SLOTS + rounds * m))
@@ -403,7 +407,7 @@ class Scaling:
     seed: int = 0
     """Seed of the cities and the random actions (>= 0)."""
     rounds: int | None = None
-    """Rounds, each flying every fleet (default 9, 5 with --quick)."""
+    """Rounds, each flying every fleet (default 9, 7 with --quick)."""
     slots: int | None = None
     """Slots per round and fleet (default 6, 2 with --quick; x20 on the kinematic backend)."""
 
@@ -422,8 +426,8 @@ def scaling(args: Scaling) -> dict:
     """Run the fleet-size scaling benchmark; returns (and prints) its result."""
     args.check()
     clock = CLOCKS[args.clock]
-    rounds = args.rounds or (5 if args.quick else 9)
-    m = (args.slots or (2 if args.quick else 6)) * (KINEMATIC_SLOT_FACTOR if args.backend == "kinematic" else 1)
+    rounds, m = _plan(args.quick, args.rounds, args.slots, 6, 2)
+    m *= KINEMATIC_SLOT_FACTOR if args.backend == "kinematic" else 1
     sims, actions = [], []
     for n in args.sizes:
         sim = FleetSim(*_paper_world(n, args.seed), backend=args.backend)
