@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mjsim.rays import cast_rays
+
 #: The paper's start cell for every UAV, in area-local metres.
 START_XY = (250.0, 250.0)
 #: Half-width of the square around the start point kept free of buildings.
@@ -150,27 +152,11 @@ def ray_box_distances(
     ``origins`` (U, 2), ``directions`` (K, 2) unit vectors, ``boxes`` (U, N, 4)
     padded per area with ``valid`` (U, N) marking real boxes. A ray starting
     inside a box reports the distance to that box's far wall, as MuJoCo's
-    rangefinder does. Slab method, vectorised over UAVs, rays and boxes.
+    rangefinder does (see :func:`mjsim.rays.cast_rays`).
     """
-    o = np.asarray(origins, float)[:, None, None, :]  # U,1,1,2
-    d = np.asarray(directions, float)[None, :, None, :]  # 1,K,1,2
-    b = np.asarray(boxes, float)[:, None, :, :]  # U,1,N,4
-    lo = b[..., :2] - b[..., 2:] / 2
-    hi = b[..., :2] + b[..., 2:] / 2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / d
-        t1 = (lo - o) * inv
-        t2 = (hi - o) * inv
-    # A zero direction component: inside the slab -> always, outside -> never.
-    zero = d == 0
-    inside_slab = (o >= lo) & (o <= hi)
-    t_near_ax = np.where(zero, np.where(inside_slab, -np.inf, np.inf), np.minimum(t1, t2))
-    t_far_ax = np.where(zero, np.where(inside_slab, np.inf, -np.inf), np.maximum(t1, t2))
-    t_near = t_near_ax.max(axis=-1)
-    t_far = t_far_ax.min(axis=-1)
-    hit = t_far >= np.maximum(t_near, 0.0)
-    t = np.where(t_near >= 0, t_near, t_far)
-    t = np.where(hit, t, np.inf)
-    if valid is not None:
-        t = np.where(np.asarray(valid, bool)[:, None, :], t, np.inf)
-    return t.min(axis=-1) if t.shape[-1] else np.full(t.shape[:2], np.inf)
+    o = np.ascontiguousarray(origins, dtype=float)
+    b = np.ascontiguousarray(boxes, dtype=float)
+    v = np.ones(b.shape[:2], bool) if valid is None else np.ascontiguousarray(valid, dtype=bool)
+    out = np.empty((len(o), len(directions)))
+    cast_rays(o, np.ascontiguousarray(directions, dtype=float), b, v, np.full(len(o), np.inf), out)
+    return out

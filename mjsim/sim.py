@@ -16,7 +16,7 @@ import numpy as np
 
 from mjsim import actions as act
 from mjsim import checks, power
-from mjsim.city import City, in_boxes, pad_boxes, ray_box_distances
+from mjsim.city import City, in_boxes, pad_boxes
 from mjsim.constants import ACTUATIONS, GRAVITY, N_ROTORS, RAY_DIRECTIONS
 from mjsim.control import ControlGains, FleetController, SlotProfile
 from mjsim.energy import POWER_TERMS, accumulate_work, mechanical_energy, slot_power
@@ -24,6 +24,7 @@ from mjsim.envelope import AREA, BUILDING, ENVELOPE, NONE, VIOLATIONS, FlightEnv
 from mjsim.fleet import ALTITUDE, UavSpec, check_fleet
 from mjsim.model import HEAD_OFFSET, TIMESTEP, compile_fleet
 from mjsim.physics_step import fleet_step
+from mjsim.rays import cast_rays
 
 __all__ = ["BACKENDS", "POWER_MODELS", "POWER_TERMS", "SLOT", "VIOLATIONS", "FleetSim", "FleetState"]
 
@@ -135,9 +136,12 @@ class FleetSim:
         return np.any((xy < 0) | (xy > self.size), axis=1)
 
     def analytic_ranges(self, xy: np.ndarray) -> np.ndarray:
-        """Rangefinder readings computed geometrically (kinematic backend)."""
-        d = ray_box_distances(xy, RAY_DIRECTIONS, self.boxes, self.box_valid)
-        return np.minimum(d, self.observe[:, None])
+        """Rangefinder readings at area-local ``xy`` (U, 2): the 8 level rays cast
+        against the area's own boxes, capped at each observe radius."""
+        out = np.empty((self.n, len(RAY_DIRECTIONS)))
+        cast_rays(np.ascontiguousarray(xy, dtype=float), RAY_DIRECTIONS, self.boxes, self.box_valid, self.observe,
+                  out)
+        return out
 
     def reset(self, seed: int | None = None) -> FleetState:
         """Every UAV hovers at its area's start cell with zero velocity.
@@ -151,9 +155,7 @@ class FleetSim:
         zeros = np.zeros(self.n)
         if self.backend == "mujoco":
             self._reset_mujoco()
-            ranges = self._mujoco_ranges()
-        else:
-            ranges = self.analytic_ranges(self._pos)
+        ranges = self.analytic_ranges(self._pos)
         return FleetState(self._pos.copy(), self._vel.copy(), zeros.copy(), ranges,
                           np.zeros(self.n, bool), np.full(self.n, ALTITUDE), 0,
                           violation=np.zeros(self.n, np.int8), mean_velocity=np.zeros((self.n, 2)))
@@ -282,8 +284,14 @@ class FleetSim:
         _, v_start, peak = self._slot_state[:3]
         v_start[mask] = peak[mask] = 0.0
 
-    def _mujoco_ranges(self) -> np.ndarray:
-        """Read the rangefinders once: level heads above each UAV, one kinematics pass."""
+    def sensor_ranges(self) -> np.ndarray:
+        """(U, 8) the model's MuJoCo rangefinder sensors at the current state (MuJoCo backend).
+
+        The level heads are moved above each UAV and the sensors evaluated in
+        one kinematics pass. They read what :meth:`analytic_ranges` computes
+        (a test checks it); the slot loop uses the latter, because every
+        sensor ray is tested against every geom of every area, a cost that
+        grows as the square of the fleet size."""
         m, d = self.model, self.data
         head = d.qpos[self._ix_pos].copy()
         head[:, 2] += HEAD_OFFSET
@@ -352,8 +360,8 @@ class FleetSim:
                    "mechanical_change": np.where(bad, np.nan, e_end - e_start)}
         if np.any(bad):
             self._restore(bad, start_xy)
-        ranges = self._mujoco_ranges()
         xy = d.qpos[self._ix_pos][:, :2] - self._world_origin[:, :2]
+        ranges = self.analytic_ranges(xy)
         vel = d.qvel[self._ix_lin][:, :2].copy()
         mean_vel = (xy - start_xy) / SLOT
         self._pos, self._vel = xy.copy(), vel
@@ -417,7 +425,8 @@ class FleetSim:
     def read_ranges(self) -> np.ndarray:
         """Rangefinder readings at the current state (U, 8)."""
         if self.backend == "mujoco":
-            return self._mujoco_ranges()
+            xy = self.data.qpos[self._ix_pos][:, :2] - self._world_origin[:, :2]
+            return self.analytic_ranges(xy)
         return self.analytic_ranges(self._pos)
 
 

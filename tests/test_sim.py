@@ -4,7 +4,7 @@ import pytest
 
 from mjsim import actions as act
 from mjsim import power
-from mjsim.city import City
+from mjsim.city import City, random_cities
 from mjsim.fleet import paper_fleet
 from mjsim.sim import POWER_TERMS, FleetSim
 
@@ -68,7 +68,23 @@ def test_rangefinders_are_level_and_never_see_the_uav(hand_sims, quat):
     sim.reset(0)
     sim.set_attitude(np.tile(quat, (2, 1)))
     for j in range(2):
+        np.testing.assert_allclose(sim.sensor_ranges()[j], hand_expected(sim.observe[j]), atol=1e-6)
         np.testing.assert_allclose(sim.read_ranges()[j], hand_expected(sim.observe[j]), atol=1e-6)
+
+
+def test_area_rays_read_what_the_mujoco_rangefinders_read():
+    """At random positions, inside buildings too, and random attitudes in random cities."""
+    n = 6
+    sim = FleetSim(paper_fleet(n), random_cities(9, n))
+    sim.reset(0)
+    rng = np.random.default_rng(4)
+    d = sim.data
+    for _ in range(30):
+        xy = rng.uniform(0.0, 500.0, size=(n, 2))
+        d.qpos[sim._ix_pos] = np.concatenate([xy + sim.layout.origins, np.full((n, 1), 75.0)], axis=1)
+        q = rng.normal(size=(n, 4)) * [1.0, 0.2, 0.2, 1.0]
+        sim.set_attitude(q)
+        np.testing.assert_allclose(sim.read_ranges(), sim.sensor_ranges(), atol=1e-6)
 
 
 def test_empty_city_reports_the_cap(open_sim):
