@@ -95,11 +95,7 @@ class OccupancyGrid:
         u, ij = u[new], ij[new]
         if len(u):
             self.hit[u, ij[:, 0], ij[:, 1]] = True
-            cells = ij[:, None, :] + self._stencil[None]
-            inside = np.all((cells >= 0) & (cells < self.n), axis=-1)
-            uu = np.broadcast_to(u[:, None], inside.shape)[inside]
-            dd = np.broadcast_to(self._stencil_dist, inside.shape)[inside]
-            np.minimum.at(self.dist, (uu, cells[..., 0][inside], cells[..., 1][inside]), dd)
+            _stamp(self.dist, u, ij, self._stencil, self._stencil_dist)
         return np.bincount(u, minlength=self.n_uavs)
 
     def clearance(self, uav: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -114,6 +110,17 @@ class OccupancyGrid:
     def clearance_map(self, uav: int) -> np.ndarray:
         """:meth:`clearance` at every cell centre of one UAV's grid (n, n)."""
         return np.minimum(self.dist[uav] - np.float32(self.slack), self.edge)
+
+
+@numba.njit(cache=True)
+def _stamp(dist, uav, cells, stencil, stencil_dist):
+    """Lower ``dist`` (U, n, n) around each new hit cell ``cells[m]`` of UAV ``uav[m]``."""
+    n = dist.shape[1]
+    for m in range(len(uav)):
+        for s in range(len(stencil)):
+            i, j = cells[m, 0] + stencil[s, 0], cells[m, 1] + stencil[s, 1]
+            if 0 <= i < n and 0 <= j < n and stencil_dist[s] < dist[uav[m], i, j]:
+                dist[uav[m], i, j] = stencil_dist[s]
 
 
 _STEPS = np.array([[1, 0], [1, 1], [0, 1], [-1, 1], [-1, 0], [-1, -1], [0, -1], [1, -1]])
@@ -247,30 +254,47 @@ class RangeView:
 
     def free(self, offset: np.ndarray) -> np.ndarray:
         """Free distance (U, ...) from each UAV towards the points ``pos + offset`` (U, ..., 2)."""
-        k = len(self.rays)
-        step = 2 * np.pi / k
-        shape = offset.shape[:-1]
-        flat = offset.reshape(self.n_uavs, -1, 2)
-        dist = np.linalg.norm(flat, axis=-1)
-        unit = flat / np.maximum(dist, 1e-9)[..., None]
-        rel = np.mod(np.arctan2(flat[..., 1], flat[..., 0]) - self.angle[0], 2 * np.pi)
-        k0 = np.floor(rel / step).astype(int) % k
-        k1 = (k0 + 1) % k
-        delta = rel - k0 * step  # from ray k0, in [0, step)
-        r0, r1 = np.take_along_axis(self.ranges, k0, axis=1), np.take_along_axis(self.ranges, k1, axis=1)
-        free = np.minimum(r0, r1)
-        free = np.where(dist * np.sin(delta) <= self.band, np.maximum(free, r0), free)
-        free = np.where(dist * np.sin(step - delta) <= self.band, np.maximum(free, r1), free)
-        for kk in (k0, k1):
-            ok = np.take_along_axis(self.face_ok, kk, axis=1)
-            along = np.take_along_axis(self.face_dir, kk[..., None], axis=1)
-            normal = np.stack([-along[..., 1], along[..., 0]], axis=-1)
-            gap = np.take_along_axis(self.point, kk[..., None], axis=1) - self.pos[:, None]
-            num, den = (normal * gap).sum(-1), (normal * unit).sum(-1)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = num / den
-            free = np.where(ok & (np.abs(den) > 1e-9) & (t > 0), np.minimum(free, t), free)
-        return free.reshape(shape)
+        flat = np.ascontiguousarray(offset, float).reshape(self.n_uavs, -1, 2)
+        out = _free(flat, self.ranges, float(self.angle[0]), self.band, self.face_ok, self.face_dir,
+                    self.point - self.pos[:, None])
+        return out.reshape(offset.shape[:-1])
+
+
+@numba.njit(cache=True)
+def _free(offset, ranges, angle0, band, face_ok, face_dir, face_point):
+    """:meth:`RangeView.free` for offsets (U, M, 2); ``face_point`` relative to each UAV."""
+    u_n, m_n = offset.shape[0], offset.shape[1]
+    k = ranges.shape[1]
+    step = 2.0 * np.pi / k
+    out = np.empty((u_n, m_n))
+    for u in range(u_n):
+        for m in range(m_n):
+            x, y = offset[u, m, 0], offset[u, m, 1]
+            dist = np.sqrt(x * x + y * y)
+            rel = np.arctan2(y, x) - angle0
+            rel -= 2.0 * np.pi * np.floor(rel / (2.0 * np.pi))
+            k0 = int(rel // step) % k
+            k1 = (k0 + 1) % k
+            delta = rel - k0 * step  # from ray k0, in [0, step)
+            r0, r1 = ranges[u, k0], ranges[u, k1]
+            free = min(r0, r1)
+            # A way that keeps within the band of one ray's line: that ray answers.
+            if dist * np.sin(delta) <= band:
+                free = max(free, r0)
+            if dist * np.sin(step - delta) <= band:
+                free = max(free, r1)
+            ux, uy = x / max(dist, 1e-9), y / max(dist, 1e-9)
+            for kk in (k0, k1):
+                if not face_ok[u, kk]:
+                    continue
+                nx, ny = -face_dir[u, kk, 1], face_dir[u, kk, 0]
+                den = nx * ux + ny * uy
+                if abs(den) > 1e-9:
+                    t = (nx * face_point[u, kk, 0] + ny * face_point[u, kk, 1]) / den
+                    if 0.0 < t < free:
+                        free = t
+            out[u, m] = free
+    return out
 
 
 # ------------------------------------------------------------------ the route
@@ -323,8 +347,8 @@ class ManualPolicy:
 
     Each UAV maps its rangefinder hits into an :class:`OccupancyGrid` and
     plans with A* (:func:`plan_path`) to its current waypoint, replanning
-    when a new hit blocks the rest of its path, when it strays from the path or
-    when it stops moving. A waypoint is reached within ``arrive_radius``;
+    when a new hit blocks the next ``horizon`` metres of its path, when it
+    strays from the path or when it stops moving. A waypoint is reached within ``arrive_radius``;
     one the sensed walls shut off is skipped at once, and one it gets no
     closer to for ``patience`` slots is skipped too. Each slot, for all UAVs
     at once, it takes the action whose next velocity (eqs. 4-5) is closest to
@@ -504,6 +528,8 @@ class ManualPolicy:
 
     # ------------------------------------------------------------------ flying
     def _desired_velocity(self, pos: np.ndarray) -> np.ndarray:
+        """Towards the path point ``lookahead`` ahead: cruise in the open, slower near
+        what was sensed and before a sharp turn."""
         cfg, rows = self.cfg, np.arange(len(pos))
         has = self.path_len > 0
         last = np.maximum(self.path_len - 1, 0)
