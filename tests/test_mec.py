@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from mjsim import mec
 from mjsim.city import City
 from mjsim.fleet import UavSpec, paper_fleet
 from mjsim.mec import KB, MecModel, uplink_rate
@@ -395,3 +396,151 @@ def test_bad_arguments_raise():
         m.set_ue_state(xy=np.full((1, 3, 2), 600.0))
     with pytest.raises(ValueError):
         m.ue_xy[0, 0, 0] = 1.0  # read-only view
+
+
+# ------------------------------------------------------------------ compiled schedule
+def reference_ps_fifo(arr, cycles, running, f, w, t0, t1):
+    """Plain event simulation of processor sharing + FIFO over [t0, t1].
+
+    Tasks are in FIFO (arrival) order; ``running`` marks a prefix already on
+    the processor at t0. Each running task's remaining cycles shrink by
+    f / n_running per second; the next event is the earliest completion, the
+    next FIFO task's arrival while a processor slot is free, or t1. Events at
+    exactly t1 still count. Returns admission times, completion times (None
+    where not reached) and the cycles left.
+    """
+    n = len(arr)
+    left = list(cycles)
+    adm, done = [None] * n, [None] * n
+    active = [j for j in range(n) if running[j]]
+    nxt = len(active)  # next task in FIFO order
+    t = t0
+    while True:
+        while len(active) < w and nxt < n and arr[nxt] <= t:
+            adm[nxt] = t
+            active.append(nxt)
+            nxt += 1
+        share = f / len(active) if active else 0.0
+        t_done = t + min(left[j] for j in active) / share if active else math.inf
+        t_arr = arr[nxt] if nxt < n and len(active) < w else math.inf
+        if t >= t1 and t_done > t1 and t_arr > t1:
+            return adm, done, left
+        t_next = min(t_done, t_arr, t1)
+        for j in active:
+            left[j] -= share * (t_next - t)
+        for j in [j for j in active if left[j] <= 1e-9 * cycles[j]]:
+            done[j] = t_next
+            left[j] = 0.0
+            active.remove(j)
+        t = t_next
+
+
+def compiled_ps_fifo(arr, cycles, running, f, w, t0, t1):
+    """``mec._ps_fifo`` on one pool row built from the same task list."""
+    m = len(arr)
+    pf = np.zeros((mec._N_FLOAT, m + 2))
+    pf[mec._ARR] = np.inf
+    pf[mec._ARR, :m] = arr
+    pf[mec._REM, :m] = cycles
+    st = np.where(np.arange(m + 2) < m, mec._QUEUED, mec._EMPTY).astype(np.int8)
+    st[:m][running] = mec._RUNNING
+    mec._ps_fifo(pf, st, m, np.empty(m + 2), t0, t1, f, w)
+    admitted = st[:m] != mec._QUEUED
+    adm = [float(a) if ok and not r else None for a, ok, r in zip(pf[mec._ADM, :m], admitted, running)]
+    done = [float(d) if s == mec._DONE else None for d, s in zip(pf[mec._TDONE, :m], st[:m])]
+    left = np.where(st[:m] == mec._RUNNING, pf[mec._REM, :m], np.where(st[:m] == mec._DONE, 0.0, cycles))
+    return adm, done, left
+
+
+def random_pool(rng):
+    """A small FIFO pool at t0 = 3: a running prefix, arrivals before, inside and
+    after the slot, some exactly at the slot end, some equal sizes (ties)."""
+    m = int(rng.integers(1, 9))
+    n_run = int(rng.integers(0, min(m, 3) + 1))
+    arr = np.sort(np.concatenate([
+        rng.uniform(2.0, 3.0, n_run),  # already running
+        rng.choice([rng.uniform(2.5, 4.5), 4.0, 3.5], m - n_run)]))
+    cycles = rng.choice([2e8, 5e8, 1e9], m) * rng.choice([1.0, 1.0, rng.uniform(0.1, 1.0)], m)
+    running = np.arange(m) < n_run
+    w = int(rng.integers(max(n_run, 1), 5))
+    return arr, cycles, running, float(rng.choice([5e8, 1e9, 3e9])), w
+
+
+def test_compiled_schedule_matches_plain_event_simulation():
+    rng = np.random.default_rng(12)
+    n_done = n_queued = n_carried = 0
+    for _ in range(400):
+        arr, cycles, running, f, w = random_pool(rng)
+        want = reference_ps_fifo(arr, cycles, running, f, w, 3.0, 4.0)
+        got = compiled_ps_fifo(arr, cycles, running, f, w, 3.0, 4.0)
+        for g, r in zip(got[:2], want[:2]):  # admission, completion times
+            assert [x is None for x in g] == [x is None for x in r]
+            assert [x for x in g if x is not None] == pytest.approx([x for x in r if x is not None], abs=1e-9)
+        np.testing.assert_allclose(got[2], want[2], rtol=1e-9, atol=1e-3)  # cycles left
+        n_done += sum(d is not None for d in want[1])
+        n_queued += sum(a is None for a, r in zip(want[0], running) if not r)
+        n_carried += sum(0 < c < c0 for c, c0 in zip(want[2], cycles))
+    assert n_done > 300 and n_queued > 100 and n_carried > 100  # every branch was hit
+
+
+def test_compiled_schedule_by_hand():
+    # W = 2, f = 1e9 on [0, 1]. A runs from before t0 with 2e8 cycles left;
+    # B (4e8) arrives 0.1, C (1e8) arrives 0.2 and waits for a free slot.
+    # 0-0.1 A alone: 1e8 done, 1e8 left. 0.1-0.3 A, B share 5e8: A done at 0.3
+    # (B has 1e8 of 4e8), C admitted at 0.3. 0.3-0.5 B, C share: C done 0.5,
+    # B has 2e8 of 4e8. B alone: done 0.7.
+    adm, done, left = compiled_ps_fifo([-0.5, 0.1, 0.2], [2e8, 4e8, 1e8], np.array([True, False, False]),
+                                       1e9, 2, 0.0, 1.0)
+    assert adm[1:] == pytest.approx([0.1, 0.3])
+    assert done == pytest.approx([0.3, 0.7, 0.5])
+    assert left.tolist() == [0.0, 0.0, 0.0]
+
+
+def test_schedule_of_one_uav_does_not_depend_on_the_fleet():
+    # UAV 0: three UEs about 150 m away holding more than a slot's upload, so
+    # their chunks arrive exactly at the slot end; f = 1e9 / 3 makes the
+    # service counter inexact. The other UAVs' pools take more events per
+    # slot; UAV 0's results must be the same bits with or without them (an
+    # event loop stepping all UAVs in lockstep handled UAV 0's slot-end
+    # arrivals differently when others still had events, and drifted here).
+    far = [10.0, 10.0]
+    xy0 = np.array([[400.0, 250.0], [250.0, 400.0], [100.0, 250.0], far, far, far])
+    b0 = np.array([9e5, 7e5, 8e5, 1e5, 1e5, 1e5])
+
+    def run(n_uavs):
+        m = hand_model(n_uavs=n_uavs, n_ues=6, cpu_hz=1e9 / 3, parallel=2, horizon=10)
+        rng = np.random.default_rng(5)
+        m.set_ue_state(xy=np.stack([xy0] + [rng.uniform(200, 300, (6, 2)) for _ in range(n_uavs - 1)]),
+                       backlog_bytes=np.stack([b0] + [rng.uniform(1e4, 5e5, 6) for _ in range(n_uavs - 1)]))
+        out = []
+        for _ in range(10):
+            d = m.step(np.full((n_uavs, 2), 250.0), np.ones(n_uavs))["completed"]
+            out.append({k: v[d["uav"] == 0] for k, v in d.items()})
+        return out, m.processed_bytes[0], m.in_flight_bytes[0]
+
+    alone, crowd = run(1), run(3)
+    assert sum(len(s["ue"]) for s in alone[0]) >= 5
+    assert any(np.any(s["t_arrive"] == np.round(s["t_arrive"])) for s in alone[0])  # slot-end arrivals
+    for a, c in zip(alone[0], crowd[0]):
+        for k in a:
+            assert np.array_equal(a[k], c[k]), k
+    assert alone[1:] == crowd[1:]
+
+
+def test_pool_grows_past_its_capacity_and_stays_fifo():
+    # 4 UEs, each uploading every slot into a slow single-task CPU: the queue
+    # outgrows the initial capacity (one row entry per UE) and must keep FIFO.
+    m = hand_model(n_ues=4, cpu_hz=2e8, parallel=1, horizon=60, task_bytes=10 * KB)
+    m.set_ue_state(xy=np.array([[[250.0, 250.0], [260.0, 250.0], [250.0, 260.0], [240.0, 250.0]]]),
+                   backlog_bytes=np.full((1, 4), 3e5))
+    cap0 = m._pool.state.shape[1]
+    log = [m.step(CENTRE, np.ones(1))["completed"] for _ in range(60)]
+    assert m._pool.state.shape[1] > cap0
+    d = {k: np.concatenate([x[k] for x in log]) for k in log[0]}
+    assert np.all(np.diff(d["t_admit"]) > 0) and np.all(np.diff(d["t_done"]) > 0)  # one at a time, in order
+    # Never idle while a task waits: each starts when it arrives or when the previous one ends.
+    np.testing.assert_allclose(d["t_admit"][1:], np.maximum(d["t_arrive"][1:], d["t_done"][:-1]), atol=1e-9)
+    assert np.any(d["t_q"] > 0.5)  # a real queue built up
+    order = np.lexsort((d["ue"], d["t_arrive"]))
+    assert np.array_equal(order, np.arange(len(order)))  # admitted in arrival order, ties by UE
+    np.testing.assert_allclose(m.generated_bytes, m.backlog_bytes.sum(axis=1) + m.in_flight_bytes + m.processed_bytes)
