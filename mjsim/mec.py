@@ -250,7 +250,7 @@ def _ps_fifo(pf, st, m, tag, t0, t1, f, w):
 
 
 @numba.njit(cache=True)
-def _merge_row(pf, pi, st, m, new_f, new_ue, n_new, keys, tmp_f, tmp_i, tmp_s):
+def _merge_row(pf, pi, st, m, new_f, new_ue, n_new, keys, order, tmp_f, tmp_i, tmp_s):
     """Drop the row's done (emptied) tasks, append ``n_new`` new ones, stable-sort
     by arrival (carried tasks ahead of new ties). Returns the new live count."""
     n_car = 0
@@ -269,7 +269,14 @@ def _merge_row(pf, pi, st, m, new_f, new_ue, n_new, keys, tmp_f, tmp_i, tmp_s):
         tmp_s[n_car + i] = _QUEUED
         keys[n_car + i] = new_f[_ARR, i]
     n = n_car + n_new
-    order = np.argsort(keys[:n], kind="mergesort")
+    # Stable insertion sort of the order (numba's argsort takes seconds to
+    # compile); the carried prefix is sorted already, so only new tasks move.
+    for j in range(n):
+        o, key, i = j, keys[j], j - 1
+        while i >= 0 and keys[order[i]] > key:
+            order[i + 1] = order[i]
+            i -= 1
+        order[i + 1] = o
     for j in range(n):
         o = order[j]
         for r in range(_N_FLOAT):
@@ -309,6 +316,7 @@ def _slot_kernel(rate, in_cov, observed, backlog, t_full, generated, covered_eve
     new_f = np.zeros((_N_FLOAT, k_n))
     new_ue = np.empty(k_n, dtype=np.int64)
     keys = np.empty(cap_n)
+    order = np.empty(cap_n, dtype=np.int64)
     tmp_f = np.empty((_N_FLOAT, cap_n))
     tmp_i = np.empty(cap_n, dtype=np.int64)
     tmp_s = np.empty(cap_n, dtype=np.int8)
@@ -345,7 +353,7 @@ def _slot_kernel(rate, in_cov, observed, backlog, t_full, generated, covered_eve
                     b = 0.0 if emptied else b - x
             new_backlog[u, i] = b
             new_t_full[u, i] = np.nan if b < cap else tf
-        n[u] = _merge_row(pf[u], pue[u], state[u], n[u], new_f, new_ue, n_new, keys, tmp_f, tmp_i, tmp_s)
+        n[u] = _merge_row(pf[u], pue[u], state[u], n[u], new_f, new_ue, n_new, keys, order, tmp_f, tmp_i, tmp_s)
         events = max(events, _ps_fifo(pf[u], state[u], n[u], tag, t0, t1, cpu_hz[u], parallel[u]))
         for j in range(n[u]):
             n_done += state[u, j] == _DONE
@@ -364,9 +372,10 @@ def _slot_kernel(rate, in_cov, observed, backlog, t_full, generated, covered_eve
             t_w, t_r = r[_TW, j], r[_ARR, j] - r[_START, j]
             t_q, t_c = r[_ADM, j] - r[_ARR, j], r[_TDONE, j] - r[_ADM, j]
             t_task = t_w + (r[_TDONE, j] - r[_START, j])
-            for row, v in enumerate((r[_BYTES, j], t_w, t_r, t_q, t_c, t_task,
-                                     r[_ARR, j], r[_ADM, j], r[_TDONE, j])):
-                done_f[row, d] = v
+            # Rows in _TASK_FIELDS order.
+            done_f[0, d], done_f[1, d], done_f[2, d] = r[_BYTES, j], t_w, t_r
+            done_f[3, d], done_f[4, d], done_f[5, d] = t_q, t_c, t_task
+            done_f[6, d], done_f[7, d], done_f[8, d] = r[_ARR, j], r[_ADM, j], r[_TDONE, j]
             done_i[0, d], done_i[1, d] = u, pue[u, j]
             d += 1
             processed += r[_BYTES, j]
@@ -399,10 +408,11 @@ def _slot_kernel(rate, in_cov, observed, backlog, t_full, generated, covered_eve
         obs_cov = n_cov / max(n_obs, 1) if n_obs > 0 else 0.0
         w_now = (acc[_TASK_TIME, u] + horizon_s * (k_n - n_ever0 - n_new_cov)) / k_n
         e = energy[u]
-        for row, v in enumerate((processed, task_time, obs_cov, obs_cov - prev_obs_cov[u],
-                                 n_new_cov / k_n, processed / KB / e if e > 0 else 0.0,
-                                 w_now, w_now - w_prev, dt * n_full)):
-            slot_f[row, u] = v
+        # Rows in _SLOT_FIELDS order.
+        slot_f[0, u], slot_f[1, u] = processed, task_time
+        slot_f[2, u], slot_f[3, u] = obs_cov, obs_cov - prev_obs_cov[u]
+        slot_f[4, u], slot_f[5, u] = n_new_cov / k_n, processed / KB / e if e > 0 else 0.0
+        slot_f[6, u], slot_f[7, u], slot_f[8, u] = w_now, w_now - w_prev, dt * n_full
         slot_i[0, u], slot_i[1, u], slot_i[2, u] = n_cov, n_obs, n_new_cov
     return new_backlog, new_t_full, up, gen, slot_f, slot_i, done_f, done_i, events
 
