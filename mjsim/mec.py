@@ -238,6 +238,9 @@ def _ps_fifo(pf, st, m, tag, t0, t1, f, w):
         passes += 1
         if at_end and not changed:
             break
+        # Every pass but the last two admits, counts an arrival or completes.
+        if passes > 3 * m + 2:
+            raise RuntimeError("compute event loop exceeded its bound")
     for j in range(m):
         if j < n_adm:
             if tag[j] < np.inf:
@@ -655,7 +658,8 @@ class MecModel:
         slot), waiting_time and delta_waiting (the UAV's running W_T, eq. 14),
         full_waiting (s of waiting added this slot by UEs sitting at the cap
         unserved: the growth of their T_w),
-        completed (per-task arrays), events (event-loop iterations), t.
+        completed (per-task arrays), events (the most event passes of one
+        UAV's schedule this slot), t.
         """
         self._require_reset()
         if self.t >= self.horizon:
