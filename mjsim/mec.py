@@ -145,10 +145,13 @@ def _blocked_kernel(p, grid, box_c, box_half):
 
 
 @numba.njit(cache=True)
-def _walk_kernel(xy, theta, stride, size, grid, box_c, box_half, uav_xy):
+def _walk_kernel(xy, theta, stride, size, grid, box_c, box_half, uav_xy, radii, link):
     """Eq. (9) strides of all UEs in directions ``theta`` (refused off the area
-    or into a building), then the UE-UAV distances. Returns both, new arrays."""
+    or into a building), then the links to the UAVs at ``uav_xy``: distance,
+    eq. (11)'s SNR, strictly inside coverage / observe radius (``radii``
+    ``(2, U)``). ``link`` is (SNR numerator, altitude squared). New arrays."""
     u_n, k_n = theta.shape
+    snr0, h2 = link
     cand = np.empty_like(xy)
     for u in range(u_n):
         for i in range(k_n):
@@ -156,6 +159,9 @@ def _walk_kernel(xy, theta, stride, size, grid, box_c, box_half, uav_xy):
             cand[u, i, 1] = xy[u, i, 1] + stride * math.sin(theta[u, i])
     blocked = _blocked_kernel(cand, grid, box_c, box_half)
     dist = np.empty((u_n, k_n))
+    snr = np.empty((u_n, k_n))
+    in_cov = np.empty((u_n, k_n), dtype=np.bool_)
+    observed = np.empty((u_n, k_n), dtype=np.bool_)
     for u in range(u_n):
         s = size[u]
         for i in range(k_n):
@@ -163,8 +169,12 @@ def _walk_kernel(xy, theta, stride, size, grid, box_c, box_half, uav_xy):
             if x < 0 or y < 0 or x > s or y > s or blocked[u, i]:
                 x, y = xy[u, i, 0], xy[u, i, 1]
                 cand[u, i, 0], cand[u, i, 1] = x, y
-            dist[u, i] = math.hypot(x - uav_xy[u, 0], y - uav_xy[u, 1])
-    return cand, dist
+            d = math.hypot(x - uav_xy[u, 0], y - uav_xy[u, 1])
+            dist[u, i] = d
+            snr[u, i] = snr0 / (h2 + d * d)
+            in_cov[u, i] = d < radii[0, u]
+            observed[u, i] = d < radii[1, u]
+    return cand, dist, snr, in_cov, observed
 
 
 @numba.njit(cache=True)
@@ -508,6 +518,7 @@ class MecModel:
 
         self._cover_r = np.array([s.coverage_radius for s in specs])
         self._observe_r = np.array([s.observe_radius for s in specs])
+        self._radii = np.stack([self._cover_r, self._observe_r])
         self._cpu_hz = np.array([s.cpu_hz for s in specs], dtype=float)
         self._parallel = np.array([int(s.parallel_tasks) for s in specs])
         self._size = np.array([c.size for c in cities])
@@ -550,13 +561,10 @@ class MecModel:
         raise ValueError("could not place UEs outside buildings: an area is (almost) fully built")
 
     def _link(self, uav_xy: np.ndarray) -> None:
+        # step() computes the same in _walk_kernel.
+        self._uav_xy = uav_xy.copy()
         diff = self._ue_xy - uav_xy[:, None, :]
         self._dist = np.hypot(diff[..., 0], diff[..., 1])
-        self._set_link(uav_xy)
-
-    def _set_link(self, uav_xy: np.ndarray) -> None:
-        """Rates and coverage from ``self._dist``."""
-        self._uav_xy = uav_xy.copy()
         # Same expression as uplink_rate(), minus its per-call validation.
         self._rate = self._bw_over_ln2 * np.log1p(self._snr0 / (self._h2 + self._dist**2))
         self._in_cov = self._dist < self._cover_r[:, None]
@@ -679,9 +687,12 @@ class MecModel:
         # sin and hypot give numpy's numbers; log1p stays numpy's, which
         # differs from libm's in the last bit on some CPUs.)
         theta = self._rng.uniform(0.0, 2.0 * np.pi, size=(u, k))
-        self._ue_xy, self._dist = _walk_kernel(self._ue_xy, theta, self.stride, self._size, self._grid,
-                                               self._box_c, self._box_half, xy)
-        self._set_link(xy)
+        self._ue_xy, self._dist, rate, self._in_cov, self._observed = _walk_kernel(
+            self._ue_xy, theta, self.stride, self._size, self._grid, self._box_c, self._box_half, xy,
+            self._radii, (self._snr0, self._h2))
+        self._uav_xy = xy.copy()
+        # The same numbers as _link(): bandwidth / ln 2 * log1p(SNR).
+        self._rate = np.multiply(np.log1p(rate, out=rate), self._bw_over_ln2, out=rate)
 
         p = self._pool
         p.reserve(k)
