@@ -1,0 +1,253 @@
+"""Checkpoints that load safely: one atomic file, plain data only, checked before use.
+
+A checkpoint is one ``torch.save`` file holding::
+
+    {"format": "skyfed-checkpoint", "version": 1,
+     "meta": "<JSON text>", "digest": "<blake2b of meta and state>", "state": {...}}
+
+``state`` is the nested dict a trainer hands in (an agent's ``state_dict``,
+episode counters, metrics so far): tensors, numpy arrays (stored as tensors
+with a marker so they come back as numpy arrays of the same dtype), numpy
+scalars, Python scalars, strings, None, and lists, tuples, sets and dicts of
+them. Nothing else is written, so :func:`load_checkpoint` reads the file with
+``torch.load(weights_only=True)``: a checkpoint cannot run code when loaded.
+
+The digest covers every byte of every tensor and every other leaf, because
+``torch.load`` alone accepts a file whose tensor data has been altered (a
+flipped byte loads as a different number). ``meta`` is JSON (algorithm, fleet
+size, observation layout, versions, episode) so a mismatch is reported
+before the state is touched.
+
+The file is written to a temporary file in the target's folder, fsynced and
+``os.replace``\\ d onto the target (``mjsim.outputs`` does the same for the
+CLIs' files, but ``learning`` never imports ``mjsim``): a reader, or a run
+resumed after a kill, sees the old complete checkpoint or the new one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import secrets
+from collections.abc import Mapping
+from contextlib import suppress
+from pathlib import Path
+
+import numpy as np
+import torch
+
+FORMAT = "skyfed-checkpoint"
+VERSION = 1
+#: Marks a numpy array stored as a tensor (so it loads back as numpy).
+_NDARRAY = "__ndarray__"
+#: Marks a numpy scalar (a 0-d array with this flag).
+_SCALAR = "__npscalar__"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used; the message is one line naming the file and what is wrong."""
+
+
+def _one_line(text) -> str:
+    line = " ".join(str(text).split())
+    return line if len(line) <= 200 else line[:197] + "..."
+
+
+# ------------------------------------------------------------------ encoding
+def _encode(obj, where: str):
+    """``obj`` with numpy arrays and scalars replaced by marked tensors; TypeError on anything else."""
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().cpu().clone()
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.kind not in "biuf":
+            raise TypeError(f"{where}: numpy arrays of dtype {obj.dtype} cannot be checkpointed")
+        return {_NDARRAY: torch.from_numpy(np.ascontiguousarray(obj).copy())}
+    if isinstance(obj, np.generic):
+        if obj.dtype.kind not in "biuf":
+            raise TypeError(f"{where}: numpy scalars of dtype {obj.dtype} cannot be checkpointed")
+        return {_NDARRAY: torch.from_numpy(np.array(obj)), _SCALAR: True}
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    if isinstance(obj, Mapping):
+        out = {}
+        for k, v in obj.items():
+            if not isinstance(k, (str, int)) or isinstance(k, bool):
+                raise TypeError(f"{where}: dict keys must be str or int, got {k!r}")
+            if k in (_NDARRAY, _SCALAR):
+                raise TypeError(f"{where}: the key {k!r} is reserved")
+            out[k] = _encode(v, f"{where}.{k}")
+        return out
+    if isinstance(obj, list):
+        return [_encode(v, f"{where}[{i}]") for i, v in enumerate(obj)]
+    if isinstance(obj, tuple):
+        return tuple(_encode(v, f"{where}[{i}]") for i, v in enumerate(obj))
+    if isinstance(obj, (set, frozenset)):
+        return {_encode(v, f"{where}{{}}") for v in obj}
+    raise TypeError(f"{where}: {type(obj).__name__} cannot be checkpointed (tensors, arrays and plain data only)")
+
+
+def _decode(obj):
+    if isinstance(obj, dict):
+        if _NDARRAY in obj:
+            arr = obj[_NDARRAY].numpy().copy()
+            return arr[()] if obj.get(_SCALAR) else arr
+        return {k: _decode(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_decode(v) for v in obj]
+    if isinstance(obj, tuple):
+        return tuple(_decode(v) for v in obj)
+    return obj
+
+
+def _digest(meta_text: str, encoded) -> str:
+    """blake2b over the meta text and every leaf of the encoded state, in order."""
+    h = hashlib.blake2b(digest_size=32)
+    h.update(meta_text.encode())
+
+    def walk(obj):
+        if isinstance(obj, torch.Tensor):
+            t = obj.detach().contiguous().reshape(-1)
+            h.update(f"T{t.dtype}{tuple(obj.shape)}".encode())
+            h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        elif isinstance(obj, dict):
+            h.update(f"D{len(obj)}".encode())
+            for k, v in obj.items():
+                h.update(f"K{k!r}".encode())
+                walk(v)
+        elif isinstance(obj, (list, tuple)):
+            h.update(f"{type(obj).__name__[0]}{len(obj)}".encode())
+            for v in obj:
+                walk(v)
+        elif isinstance(obj, (set, frozenset)):
+            h.update(f"S{len(obj)}".encode())
+            for r in sorted(repr(v) for v in obj):
+                h.update(r.encode())
+        else:
+            h.update(f"V{obj!r}".encode())
+
+    walk(encoded)
+    return h.hexdigest()
+
+
+def _json_value(x):
+    """``x`` as JSON would give it back (tuples as lists), for comparing meta values."""
+    return json.loads(json.dumps(x))
+
+
+def layout_meta(slices: Mapping[str, slice]) -> list[list]:
+    """An observation layout (name -> slice) as JSON-able ``[[name, start, stop], ...]``."""
+    return [[name, int(s.start), int(s.stop)] for name, s in slices.items()]
+
+
+def versions() -> dict[str, str]:
+    """The library versions a checkpoint records."""
+    return {"python": platform.python_version(), "numpy": np.__version__, "torch": torch.__version__,
+            "checkpoint_format": str(VERSION)}
+
+
+# -------------------------------------------------------------- save and load
+def save_checkpoint(path: str | os.PathLike, state: dict, meta: dict) -> Path:
+    """Write ``state`` and JSON ``meta`` to ``path`` atomically; returns ``path``.
+
+    ``meta`` should name what a loader checks (``algo``, ``n_agents``,
+    ``obs_dim``, ``n_actions``, ``layout`` from :func:`layout_meta`,
+    ``episode``); :func:`versions` is added under ``versions`` unless given.
+    Raises TypeError (naming the key path) for a value that is not a tensor,
+    array or plain data, and ValueError for meta that is not strict JSON.
+    """
+    path = Path(path)
+    meta = dict(meta)
+    meta.setdefault("versions", versions())
+    try:
+        meta_text = json.dumps(meta, sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"checkpoint meta must be strict JSON: {e}") from None
+    encoded = _encode(state, "state")
+    payload = {"format": FORMAT, "version": VERSION, "meta": meta_text,
+               "digest": _digest(meta_text, encoded), "state": encoded}
+    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+    try:
+        with open(tmp, "xb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    fd = os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    return path
+
+
+def read_checkpoint(path: str | os.PathLike) -> tuple[dict, dict]:
+    """``(state, meta)`` of a checkpoint, with its format and digest checked (no expectations)."""
+    return load_checkpoint(path, {})
+
+
+def load_checkpoint(path: str | os.PathLike, expect: Mapping | None = None) -> tuple[dict, dict]:
+    """Load ``(state, meta)`` from ``path``; refuse anything unsafe, damaged or mismatched.
+
+    ``expect`` maps meta keys to the values this run needs (e.g.
+    ``{"algo": "sac", "n_agents": 20, "layout": layout_meta(env.layout.slices)}``);
+    each must equal the checkpoint's. Raises :class:`CheckpointError` with one
+    line naming the file and the problem: missing, not a checkpoint, truncated
+    or corrupted (unreadable or a digest mismatch), holding objects beyond
+    plain data, or made for another algorithm, fleet size or layout.
+    """
+    path = Path(path)
+
+    def fail(what: str):
+        raise CheckpointError(_one_line(f"checkpoint {path}: {what}"))
+
+    if not path.exists():
+        fail("no such file")
+    if not path.is_file():
+        fail("is not a file")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except RuntimeError as e:
+        fail(f"truncated or corrupted, not a readable torch file ({_one_line(e)[:80]})")
+    except Exception as e:  # pickle errors of every kind, and weights_only refusals
+        if "Unsupported global" in str(e) or "GLOBAL" in str(e):
+            fail("holds objects other than tensors and plain data; refused (weights_only)")
+        fail(f"truncated or corrupted, not a readable torch file ({type(e).__name__})")
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        fail(f"not a {FORMAT} file")
+    if payload.get("version") != VERSION:
+        fail(f"format version {payload.get('version')!r}, this code reads version {VERSION}")
+    meta_text, state = payload.get("meta"), payload.get("state")
+    if not isinstance(meta_text, str) or "digest" not in payload:
+        fail("corrupted (meta or digest missing)")
+    if _digest(meta_text, state) != payload["digest"]:
+        fail("corrupted (digest mismatch: its contents changed after it was written)")
+    try:
+        meta = json.loads(meta_text)
+    except ValueError:
+        fail("corrupted (meta is not JSON)")
+    for key, want in (expect or {}).items():
+        if key not in meta:
+            fail(f"records no {key!r}; expected {key}={_json_value(want)!r}")
+        have, want = meta[key], _json_value(want)
+        if have != want:
+            if key == "layout":
+                fail(f"was made for another observation layout ({_layout_difference(have, want)})")
+            fail(f"was made for {key}={have!r}, this run needs {key}={want!r}")
+    return _decode(state), meta
+
+
+def _layout_difference(have, want) -> str:
+    try:
+        h, w = {n: (a, b) for n, a, b in have}, {n: (a, b) for n, a, b in want}
+    except (TypeError, ValueError):
+        return "unreadable layout"
+    for name in list(w) + list(h):
+        if h.get(name) != w.get(name):
+            return f"part {name!r}: checkpoint {h.get(name)}, this run {w.get(name)}"
+    return "parts in another order"
