@@ -1,0 +1,183 @@
+"""A fleet of U independent MLPs held as one module.
+
+Every parameter is stacked on a leading agent axis, so the whole fleet runs
+as one batched matrix multiply per layer (``torch.baddbmm``) instead of a
+Python loop over UAVs. The agents share nothing: agent j's output depends
+only on agent j's input rows and agent j's slice of every parameter, and so
+do its gradients.
+
+One agent's parameters can be read and written as a name -> tensor map or
+as one flat vector; federation moves them that way. The map uses the keys
+and shapes of the equivalent plain network
+``torch.nn.Sequential(Linear, ReLU, ..., Linear)`` (``"0.weight"`` is
+(out, in), ``"0.bias"`` is (out,), ``"2.weight"`` the next linear layer, and
+so on), so one agent loads straight into a plain torch module and back.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["FleetMLP", "polyak_update"]
+
+
+class FleetMLP(nn.Module):
+    """U independent MLPs with parameters stacked on a leading agent axis.
+
+    Args:
+        n_agents: U, the number of independent networks.
+        in_dim: input features per agent.
+        out_dim: outputs per agent.
+        hidden: widths of the hidden layers (ReLU after each); the paper's
+            networks are three layers of 256.
+        generator: seeded generator for the initial weights; drawn like
+            ``torch.nn.Linear`` (uniform in +-1/sqrt(fan_in)), agent by agent,
+            layer by layer.
+    """
+
+    def __init__(
+        self,
+        n_agents: int,
+        in_dim: int,
+        out_dim: int,
+        hidden: Sequence[int] = (256, 256, 256),
+        generator: torch.Generator | None = None,
+    ):
+        super().__init__()
+        dims = (int(in_dim), *(int(h) for h in hidden), int(out_dim))
+        if int(n_agents) < 1 or min(dims) < 1:
+            raise ValueError(f"n_agents, in_dim, out_dim and hidden widths must be positive, got "
+                             f"n_agents={n_agents!r}, dims={dims}")
+        self.n_agents = int(n_agents)
+        self.dims = dims
+        # Stored (U, in, out) so that x @ W needs no transpose in the hot path.
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(dims[:-1], dims[1:]):
+            bound = 1.0 / math.sqrt(fan_in)
+            w = torch.empty(self.n_agents, fan_in, fan_out).uniform_(-bound, bound, generator=generator)
+            b = torch.empty(self.n_agents, fan_out).uniform_(-bound, bound, generator=generator)
+            self.weights.append(nn.Parameter(w))
+            self.biases.append(nn.Parameter(b))
+
+    @property
+    def n_layers(self) -> int:
+        return len(self.weights)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """(U, B, in_dim) -> (U, B, out_dim): agent j's rows through agent j's net."""
+        if x.dim() != 3 or x.shape[0] != self.n_agents or x.shape[2] != self.dims[0]:
+            raise ValueError(f"input must be (n_agents={self.n_agents}, B, {self.dims[0]}), got {tuple(x.shape)}")
+        last = self.n_layers - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            x = torch.baddbmm(b.unsqueeze(1), x, w)
+            if i < last:
+                x = torch.relu(x)
+        return x
+
+    # ------------------------------------------------------- one agent in/out
+    def _check_agent(self, j: int) -> int:
+        if not 0 <= int(j) < self.n_agents:
+            raise ValueError(f"agent index must be in [0, {self.n_agents}), got {j!r}")
+        return int(j)
+
+    def agent_state(self, j: int) -> dict[str, Tensor]:
+        """Copies of agent j's tensors, keyed and shaped like the state_dict of
+        the equivalent ``nn.Sequential(Linear, ReLU, ..., Linear)``."""
+        j = self._check_agent(j)
+        state = {}
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            state[f"{2 * i}.weight"] = w.detach()[j].t().clone()
+            state[f"{2 * i}.bias"] = b.detach()[j].clone()
+        return state
+
+    @torch.no_grad()
+    def load_agent_state(self, j: int, state: Mapping[str, Tensor]) -> None:
+        """Write agent j's tensors from a map like :meth:`agent_state` gives;
+        every key must be present with its exact shape."""
+        j = self._check_agent(j)
+        expected = {f"{2 * i}.{kind}" for i in range(self.n_layers) for kind in ("weight", "bias")}
+        if set(state) != expected:
+            raise ValueError(f"agent state keys must be {sorted(expected)}, got {sorted(state)}")
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            wt = torch.as_tensor(state[f"{2 * i}.weight"])
+            bt = torch.as_tensor(state[f"{2 * i}.bias"])
+            if wt.shape != w.shape[2:0:-1] or bt.shape != b.shape[1:]:
+                raise ValueError(f"layer {2 * i}: expected weight {tuple(w.shape[2:0:-1])} and bias "
+                                 f"{tuple(b.shape[1:])}, got {tuple(wt.shape)} and {tuple(bt.shape)}")
+            w[j].copy_(wt.t())
+            b[j].copy_(bt)
+
+    @property
+    def n_params(self) -> int:
+        """P, the length of one agent's flat vector."""
+        return sum(w[0].numel() + b[0].numel() for w, b in zip(self.weights, self.biases))
+
+    def vectors(self) -> Tensor:
+        """(U, P): every agent's parameters flattened in :meth:`agent_state`'s order."""
+        parts = []
+        for w, b in zip(self.weights, self.biases):
+            parts.append(w.detach().transpose(1, 2).reshape(self.n_agents, -1))
+            parts.append(b.detach())
+        return torch.cat(parts, dim=1)
+
+    @torch.no_grad()
+    def load_vectors(self, vecs) -> None:
+        """Write every agent from (U, P) vectors laid out like :meth:`vectors`."""
+        vecs = torch.as_tensor(vecs, dtype=self.weights[0].dtype)
+        if vecs.shape != (self.n_agents, self.n_params):
+            raise ValueError(f"vectors must be ({self.n_agents}, {self.n_params}), got {tuple(vecs.shape)}")
+        start = 0
+        for w, b in zip(self.weights, self.biases):
+            n = w[0].numel()
+            w.copy_(vecs[:, start:start + n].reshape(self.n_agents, w.shape[2], w.shape[1]).transpose(1, 2))
+            start += n
+            b.copy_(vecs[:, start:start + b.shape[1]])
+            start += b.shape[1]
+
+    def agent_vector(self, j: int) -> Tensor:
+        """(P,): a flat copy of agent j's parameters, in :meth:`agent_state`'s order."""
+        j = self._check_agent(j)
+        parts = []
+        for w, b in zip(self.weights, self.biases):
+            parts.append(w.detach()[j].t().reshape(-1))
+            parts.append(b.detach()[j])
+        return torch.cat(parts)
+
+    @torch.no_grad()
+    def load_agent_vector(self, j: int, vec) -> None:
+        """Write agent j from a flat (P,) vector laid out like :meth:`agent_vector`."""
+        j = self._check_agent(j)
+        vec = torch.as_tensor(vec, dtype=self.weights[0].dtype)
+        if vec.shape != (self.n_params,):
+            raise ValueError(f"agent vector must be ({self.n_params},), got {tuple(vec.shape)}")
+        start = 0
+        for w, b in zip(self.weights, self.biases):
+            n = w[0].numel()
+            w[j].copy_(vec[start:start + n].reshape(w.shape[2], w.shape[1]).t())
+            start += n
+            b[j].copy_(vec[start:start + b.shape[1]])
+            start += b.shape[1]
+
+
+@torch.no_grad()
+def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """Soft target update in place: theta_target <- (1 - tau) theta_target + tau theta_source.
+
+    ``tau = 1`` copies the source (a hard target sync). Both modules must
+    have the same parameters in the same order.
+    """
+    if not 0.0 <= tau <= 1.0:
+        raise ValueError(f"tau must be in [0, 1], got {tau!r}")
+    tgt = list(target.parameters())
+    src = list(source.parameters())
+    if len(tgt) != len(src) or any(t.shape != s.shape for t, s in zip(tgt, src)):
+        raise ValueError("target and source must have the same parameter shapes")
+    if tau == 1.0:
+        torch._foreach_copy_(tgt, src)
+    else:
+        torch._foreach_lerp_(tgt, src, float(tau))
