@@ -112,8 +112,13 @@ class City:
 
     def outside(self, points: np.ndarray) -> np.ndarray:
         """True where a point ``(..., 2)`` is outside the ``[0, size]^2`` area."""
-        p = np.asarray(points, dtype=float)
-        return np.any((p < 0) | (p > self.size), axis=-1)
+        return outside_area(np.asarray(points, dtype=float), self.size)
+
+
+def outside_area(points: np.ndarray, size) -> np.ndarray:
+    """True where points ``(..., 2)`` lie outside the square ``[0, size]^2`` (its border is
+    inside); an array ``size`` must broadcast against ``points``, e.g. ``(U, 1, 1)``."""
+    return np.any((points < 0) | (points > size), axis=-1)
 
 
 def in_boxes(points: np.ndarray, boxes: np.ndarray, valid: np.ndarray | None = None,

@@ -6,6 +6,8 @@ import math
 import numbers
 from dataclasses import dataclass, fields
 
+import numpy as np
+
 from mjsim.city import START_CLEARANCE, City
 from mjsim.constants import ARM_RATIO, GRAVITY, HEAD_OFFSET, N_ROTORS
 from mjsim.control import ATTITUDE_RESERVE, ControlGains, SlotProfile
@@ -95,6 +97,41 @@ class UavSpec:
     @property
     def weight(self) -> float:
         """Weight in newtons."""
+        return self.mass * GRAVITY
+
+
+@dataclass(frozen=True)
+class FleetParams:
+    """Every UavSpec field as a read-only (U,) array, built once per fleet."""
+
+    coverage_radius: np.ndarray
+    observe_radius: np.ndarray
+    max_accel: np.ndarray
+    max_speed: np.ndarray
+    disc_area: np.ndarray
+    cpu_hz: np.ndarray
+    parallel_tasks: np.ndarray
+    mass: np.ndarray
+    comm_power: np.ndarray
+    max_thrust_to_weight: np.ndarray
+
+    @classmethod
+    def from_specs(cls, specs) -> FleetParams:
+        specs = list(specs)
+        arrays = {}
+        for f in fields(cls):
+            a = np.array([getattr(s, f.name) for s in specs], dtype=np.int64 if f.name == "parallel_tasks" else float)
+            a.setflags(write=False)
+            arrays[f.name] = a
+        return cls(**arrays)
+
+    @property
+    def n(self) -> int:
+        return len(self.max_speed)
+
+    @property
+    def weight(self) -> np.ndarray:
+        """(U,) weights, N."""
         return self.mass * GRAVITY
 
 

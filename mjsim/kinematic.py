@@ -1,0 +1,54 @@
+"""The kinematic backend: the paper's point mass, exactly eqs. (4)-(6).
+
+V(t+1) = clip(V(t) + a dt), X(t+1) = X(t) + V(t) dt, rolled back to X(t) with
+zero velocity on a violation; energy (P(|V(t)|) + P_c) dt from eq. (7).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from mjsim import power
+from mjsim.city import City
+from mjsim.envelope import AREA, BUILDING, NONE
+from mjsim.fleet import ALTITUDE, UavSpec
+from mjsim.sim import SLOT, FleetSim, FleetState
+
+
+class KinematicSim(FleetSim):
+    """The fleet as point masses (``FleetSim(..., backend="kinematic")``)."""
+
+    backend = "kinematic"
+
+    def __init__(self, specs: Sequence[UavSpec], cities: Sequence[City], backend: str = "kinematic",
+                 power_model: str | None = None):
+        """
+        Args:
+            specs, cities: one UavSpec and one City per UAV.
+            backend: "kinematic" (for the ``FleetSim`` factory).
+            power_model: eq. (7)'s constants, "paper" (Table II, default) or "physical"
+                (derived from each airframe, as the MuJoCo backend measures).
+        """
+        if backend != "kinematic":
+            raise ValueError(f"KinematicSim is the kinematic backend, got backend={backend!r}")
+        self._init_common(specs, cities, power_model or "paper")
+
+    def _advance(self, target: np.ndarray) -> FleetState:
+        # The point mass reaches any velocity in one slot; the slot's move uses V(t).
+        v_old = self._vel
+        v_new = target
+        x_new = self._pos + v_old * SLOT  # eq. (6): moves with V(t)
+        code = np.where(self._outside(x_new), AREA, np.where(self._blocked(x_new), BUILDING, NONE)).astype(np.int8)
+        bad = code != NONE
+        x_new[bad] = self._pos[bad]
+        v_new[bad] = 0.0
+        speed = np.linalg.norm(v_old, axis=1)
+        flight = power.propulsion_power(speed, params=self.power_params)
+        self._pos, self._vel = x_new, v_new
+        self._slot += 1
+        energy = (flight + self.comm_power) * SLOT
+        terms = {"flight": flight, "comm": self.comm_power.copy()}
+        return FleetState(x_new.copy(), v_new.copy(), energy, self.analytic_ranges(x_new), bad,
+                          np.full(self.n, ALTITUDE), self._slot, terms, code, np.where(bad[:, None], 0.0, v_old))
