@@ -127,7 +127,7 @@ class FleetEnv(VectorEnv):
         self.scale = ObservationScale(area_size=self.size, max_speed=self.sim.max_speed,
                                       observe_radius=self.sim.observe, n_ues=n_ues, horizon=horizon,
                                       backlog_cap=self.mec.backlog_cap, best_rate=float(uplink_rate(0.0)))
-        self.blocks = BlockTracker(self.size, np.array([s.coverage_radius for s in specs]))
+        self.blocks = BlockTracker(self.size, self.sim.params.coverage_radius)
         self.num_envs = len(specs)
         low, high = self.layout.bounds()
         self.single_observation_space = spaces.Box(low, high, dtype=np.float32)

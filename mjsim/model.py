@@ -20,7 +20,7 @@ from dm_control import mjcf
 from mjsim import constants as C
 from mjsim import power
 from mjsim.city import City
-from mjsim.fleet import ALTITUDE, DEFAULT_MASS, UavSpec, check_fleet
+from mjsim.fleet import ALTITUDE, DEFAULT_MASS, FleetParams, UavSpec, check_fleet
 
 #: Physics time step, s (100 Hz).
 TIMESTEP = 0.01
@@ -67,7 +67,7 @@ class Airframe:
 def tile_layout(specs: Sequence[UavSpec], size: float) -> np.ndarray:
     """World-frame origin (corner) of every area, ``(U, 2)``."""
     u = len(specs)
-    gap = 10.0 * math.ceil((max(s.observe_radius for s in specs) + 10.0) / 10.0)
+    gap = 10.0 * math.ceil((FleetParams.from_specs(specs).observe_radius.max() + 10.0) / 10.0)
     pitch = size + gap
     cols = math.ceil(math.sqrt(u))
     j = np.arange(u)

@@ -22,7 +22,7 @@ import numpy as np
 
 from mjsim.city import City
 from mjsim.constants import N_RANGEFINDERS, RAY_DIRECTIONS
-from mjsim.fleet import ALTITUDE, UavSpec
+from mjsim.fleet import ALTITUDE, FleetParams, UavSpec
 from mjsim.mec import BACKLOG_CAP  # UE colours saturate to red at the cap
 from mjsim.model import HEAD_OFFSET, compile_fleet
 from mjsim.outputs import atomic_path
@@ -177,8 +177,8 @@ class FleetRenderer:
         self.n = len(self.specs)
         self.size = self.cities[0].size
         self.backlog_cap = float(backlog_cap)
-        self.coverage = np.array([s.coverage_radius for s in self.specs])
-        self.observe = np.array([s.observe_radius for s in self.specs])
+        params = FleetParams.from_specs(self.specs)
+        self.coverage, self.observe = params.coverage_radius, params.observe_radius
         vis = self.model.vis
         vis.global_.offwidth = max(vis.global_.offwidth, self.width)
         vis.global_.offheight = max(vis.global_.offheight, self.height)
