@@ -7,9 +7,12 @@ OUT ?= out
 
 .PHONY: demo fly test bench validate lint clean
 
-$(BIN)/.installed: pyproject.toml constraints.txt
+$(BIN)/.installed: pyproject.toml constraints.txt skyfed-gymnasium.pth
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev]"
+	# An editable install leaves out data files; put the start-up hook that registers
+	# skyfed/UavMec-v0 with gymnasium where a regular install puts it.
+	$(BIN)/python -c "import shutil, sysconfig; shutil.copy('skyfed-gymnasium.pth', sysconfig.get_paths()['purelib'])"
 	touch $@
 
 # The main job: random and manual policies on the 20-UAV paper fleet, both backends.

@@ -3,10 +3,13 @@
 This package never imports torch; learning code sees it only through
 Gymnasium spaces and named observation layouts.
 
-Importing it registers ``skyfed/UavMec-v0`` with Gymnasium. Without importing
-it first, ``gymnasium.make("mjsim:skyfed/UavMec-v0")`` imports it (Gymnasium
-1.x's "module:id" form); :func:`register_envs` is also the distribution's
-``gymnasium.envs`` entry point, for clients that load registration plugins.
+Importing it registers ``skyfed/UavMec-v0`` with Gymnasium. The installed
+start-up hook (``skyfed_gymnasium``, loaded by ``skyfed-gymnasium.pth``) imports
+it whenever gymnasium is imported, so ``gymnasium.make("skyfed/UavMec-v0")``
+needs no import of mjsim first; ``"mjsim:skyfed/UavMec-v0"`` (Gymnasium 1.x's
+"module:id" form) works as well. :func:`register_envs` is also the
+distribution's ``gymnasium.envs`` entry point, for clients that load
+registration plugins (Gymnasium 1.x itself no longer does).
 """
 
 import os as _os

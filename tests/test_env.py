@@ -264,30 +264,32 @@ def _fresh_python(code: str) -> subprocess.CompletedProcess:
 
 
 def test_make_without_importing_mjsim_first():
-    """Gymnasium 1.x imports the package named before the colon."""
+    """The installed start-up hook (skyfed-gymnasium.pth) registers the ids as
+    soon as gymnasium is imported; Gymnasium 1.x's "module:id" form works too."""
     res = _fresh_python(
-        "import sys, gymnasium as gym\n"
-        "assert 'mjsim' not in sys.modules\n"
-        "env = gym.make('mjsim:skyfed/UavMec-v0', n_ues=5, horizon=2)\n"
-        "env.reset(seed=0)\n"
-        "print(type(env.unwrapped).__name__, env.unwrapped.spec.id)\n")
+        "import sys\n"
+        "assert 'mjsim' not in sys.modules and 'mujoco' not in sys.modules\n"
+        "import gymnasium as gym\n"
+        "assert 'mujoco' not in sys.modules  # the hook imports nothing heavy\n"
+        "for env_id in ('skyfed/UavMec-v0', 'mjsim:skyfed/UavMec-v0'):\n"
+        "    env = gym.make(env_id, n_ues=5, horizon=2)\n"
+        "    env.reset(seed=0)\n"
+        "    print(type(env.unwrapped).__name__, env.unwrapped.spec.id)\n")
     assert res.returncode == 0, res.stderr
-    assert res.stdout.split() == ["UavMecEnv", "skyfed/UavMec-v0"]
+    assert res.stdout.split() == ["UavMecEnv", "skyfed/UavMec-v0"] * 2
 
 
 def test_gymnasium_entry_point_registers_the_env():
-    """What a client that loads ``gymnasium.envs`` plugins does, in a process
-    that has not imported mjsim."""
+    """What a client that loads ``gymnasium.envs`` plugins does: the entry point
+    registers (idempotently) and names the ids."""
     res = _fresh_python(
-        "import sys, gymnasium as gym\n"
+        "import gymnasium as gym\n"
         "from importlib.metadata import entry_points\n"
         "(ep,) = [e for e in entry_points(group='gymnasium.envs') if e.name == 'skyfed']\n"
-        "assert 'mjsim' not in sys.modules and 'skyfed/UavMec-v0' not in gym.registry\n"
         "print(*ep.load()())\n"
-        "env = gym.make('skyfed/UavMec-v0', n_ues=5, horizon=2)\n"
-        "print(env.reset(seed=0)[0].shape)\n")
+        "print('skyfed/UavMec-v0' in gym.registry)\n")
     assert res.returncode == 0, res.stderr
-    assert res.stdout.split("\n")[:2] == ["skyfed/UavMec-v0", "(129,)"]
+    assert res.stdout.split("\n")[:2] == ["skyfed/UavMec-v0", "True"]
 
 
 @pytest.mark.slow
@@ -297,7 +299,7 @@ def test_subprocess_vector_env_without_importing_mjsim(tmp_path):
     script.write_text(
         "import sys, gymnasium as gym\n"
         "if __name__ == '__main__':\n"
-        "    envs = gym.make_vec('mjsim:skyfed/UavMec-v0', num_envs=2, vectorization_mode='async',\n"
+        "    envs = gym.make_vec('skyfed/UavMec-v0', num_envs=2, vectorization_mode='async',\n"
         "                        vector_kwargs={'context': 'spawn'}, n_ues=5, horizon=2)\n"
         "    envs.reset(seed=0)\n"
         "    out = [envs.step(envs.action_space.sample())[3].tolist() for _ in range(3)]\n"
