@@ -46,8 +46,8 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-from .city import City, pad_boxes
-from .fleet import ALTITUDE, UavSpec, check_fleet
+from .city import City, outside_area, pad_boxes
+from .fleet import ALTITUDE, FleetParams, UavSpec, check_fleet
 
 KB = 1000.0
 """Bytes per KB (decimal)."""
@@ -516,11 +516,11 @@ class MecModel:
         self._h2 = float(altitude) ** 2
         self.specs, self.cities = specs, cities
 
-        self._cover_r = np.array([s.coverage_radius for s in specs])
-        self._observe_r = np.array([s.observe_radius for s in specs])
+        params = FleetParams.from_specs(specs)
+        self._cover_r, self._observe_r = params.coverage_radius, params.observe_radius
         self._radii = np.stack([self._cover_r, self._observe_r])
-        self._cpu_hz = np.array([s.cpu_hz for s in specs], dtype=float)
-        self._parallel = np.array([int(s.parallel_tasks) for s in specs])
+        self._cpu_hz = params.cpu_hz
+        self._parallel = params.parallel_tasks
         self._size = np.array([c.size for c in cities])
         self.boxes, self.box_valid = pad_boxes(cities)
         # Padding gets a negative half-size, so it never contains a point.
@@ -546,8 +546,7 @@ class MecModel:
         return _blocked_kernel(np.ascontiguousarray(p, dtype=float), self._grid, self._box_c, self._box_half)
 
     def _outside(self, p: np.ndarray) -> np.ndarray:
-        s = self._size[:, None]
-        return (p[..., 0] < 0) | (p[..., 1] < 0) | (p[..., 0] > s) | (p[..., 1] > s)
+        return outside_area(p, self._size[:, None, None])
 
     def _sample_free(self, rng: np.random.Generator) -> np.ndarray:
         u, k = self.n_uavs, self.n_ues
