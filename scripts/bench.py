@@ -4,11 +4,13 @@ same run, since the machine is shared and noisy.
     python scripts/bench.py {physics,env,render,scaling} [--quick] [--json]
 
 Method: after a warm-up (numba kernels compiled, caches and GL context warm),
-candidate and baseline run in alternating short rounds over the same slots or
-frames (candidate first in even rounds, baseline first in odd ones), so that
-both see the same content and the same machine load. Each ratio is the median
-of the per-round ratios, with its spread (``<key>_iqr``, ``<key>_min``,
-``<key>_max``); each rate is the median of the per-round rates.
+candidate and baseline alternate slot by slot (frame by frame) over the same
+slots, the candidate first for even slots, so that both see the same content
+and the same machine load; the pairs are summed into short rounds of
+consecutive slots. Each ratio is the median of the per-round ratios, with its
+spread (``<key>_iqr``, ``<key>_min``, ``<key>_max``); each rate is the median
+of the per-round rates. Times are this process's CPU time unless ``--clock
+wall``.
 """
 
 from __future__ import annotations
@@ -189,13 +191,8 @@ def _check_common(n_uavs: int | None, seed: int, rounds: int | None, per_round: 
 
 # ------------------------------------------------------------------ benchmarks
 @dataclass(frozen=True)
-class Physics:
-    """Fleet physics: MuJoCo backend slot cost vs a bare mj_step replay of the
-    same slots, and the kinematic backend.
-
-    The headline keys use the default wrench actuation; ``rotors_*`` keys time
-    the same slots with one site actuator per rotor.
-    """
+class _Options:
+    """Options every benchmark takes."""
 
     quick: bool = False
     """Fewer, shorter rounds (a smoke run)."""
@@ -203,12 +200,23 @@ class Physics:
     """Print only the JSON result."""
     clock: str = "cpu"
     """cpu (this process's CPU time: robust to other load) or wall (elapsed time)."""
+    seed: int = 0
+    """Seed of the cities, the UEs and the random actions (>= 0)."""
+    rounds: int | None = None
+    """Rounds the paired slots (frames) are summed into (default 9, 7 with --quick)."""
+
+
+@dataclass(frozen=True)
+class Physics(_Options):
+    """Fleet physics: MuJoCo backend slot cost vs a bare mj_step replay of the
+    same slots, and the kinematic backend.
+
+    The headline keys use the default wrench actuation; ``rotors_*`` keys time
+    the same slots with one site actuator per rotor.
+    """
+
     n_uavs: int = 20
     """Fleet size (the paper fleet, repeated beyond 20 UAVs; random paper cities)."""
-    seed: int = 0
-    """Seed of the cities and the random actions (>= 0)."""
-    rounds: int | None = None
-    """Alternating rounds of full run and bare replay (default 9, 7 with --quick)."""
     slots: int | None = None
     """Slots per round (default 16, 4 with --quick)."""
 
@@ -258,22 +266,12 @@ def physics(args: Physics) -> dict:
 
 
 @dataclass(frozen=True)
-class Env:
+class Env(_Options):
     """Full FleetEnv step (physics + MEC + observation) vs the physics alone,
     in alternating rounds over the same slots of one episode."""
 
-    quick: bool = False
-    """Fewer, shorter rounds (a smoke run)."""
-    json_out: JsonFlag = False
-    """Print only the JSON result."""
-    clock: str = "cpu"
-    """cpu (this process's CPU time: robust to other load) or wall (elapsed time)."""
     n_uavs: int = 20
     """Fleet size (the paper fleet, repeated beyond 20 UAVs; random paper cities)."""
-    seed: int = 0
-    """Seed of the cities, the UEs and the random actions (>= 0)."""
-    rounds: int | None = None
-    """Alternating rounds of env and physics (default 9, 7 with --quick)."""
     slots: int | None = None
     """Slots per round (default 16, 4 with --quick)."""
 
@@ -322,20 +320,10 @@ def env(args: Env) -> dict:
 
 
 @dataclass(frozen=True)
-class Render:
+class Render(_Options):
     """Off-screen frames of one area at 640 x 480 (chase camera, 100 UEs, rays,
     circles, HUD) vs the same camera and poses with nothing drawn on top."""
 
-    quick: bool = False
-    """Fewer, shorter rounds (a smoke run)."""
-    json_out: JsonFlag = False
-    """Print only the JSON result."""
-    clock: str = "cpu"
-    """cpu (this process's CPU time: robust to other load) or wall (elapsed time)."""
-    seed: int = 0
-    """Seed of the city and the UEs (>= 0)."""
-    rounds: int | None = None
-    """Alternating rounds of decorated and bare frames (default 9, 7 with --quick)."""
     frames: int | None = None
     """Frames per round (default 8, 2 with --quick)."""
 
@@ -388,26 +376,16 @@ def render(args: Render) -> dict:
 
 
 @dataclass(frozen=True)
-class Scaling:
+class Scaling(_Options):
     """Cost per UAV-slot against the fleet size: a fleet of each size (the
     paper fleet of 20 repeated, random paper cities) flies the same slots per
     round, in rotating order; each ratio is a size's per-UAV-slot rate over
     the first size's, per round."""
 
-    quick: bool = False
-    """Fewer, shorter rounds (a smoke run)."""
-    json_out: JsonFlag = False
-    """Print only the JSON result."""
-    clock: str = "cpu"
-    """cpu (this process's CPU time: robust to other load) or wall (elapsed time)."""
     sizes: tuple[int, ...] = (20, 40, 80)
     """Fleet sizes; the first is the reference."""
     backend: str = "mujoco"
     """Physics backend: mujoco or kinematic."""
-    seed: int = 0
-    """Seed of the cities and the random actions (>= 0)."""
-    rounds: int | None = None
-    """Rounds, each flying every fleet (default 9, 7 with --quick)."""
     slots: int | None = None
     """Slots per round and fleet (default 6, 2 with --quick; x20 on the kinematic backend)."""
 
