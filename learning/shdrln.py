@@ -1,0 +1,338 @@
+"""SHDRLN (Algorithm 1): a skill policy network over pretrained skill networks, for a whole fleet.
+
+Per UAV j the SPN (discrete SAC over the D skills on the global state s_t^j)
+samples a skill d; the skill's DSN (a pretrained, frozen network over the
+skill's local state s_{t,d}^j) picks the atomic actions slot by slot until
+the skill's termination rule holds for that UAV; the UAV then stores one
+skill transition in its S-ER and the SPN picks again. UAVs choose and
+finish skills at their own slots, while the fleet is stepped in one env
+call: each slot the agent asks the SPN only for the UAVs that need a skill,
+and runs each DSN once on the local states of all UAVs currently in it.
+
+S-ER semantics. A skill chosen in state s at slot t and ended after k slots
+(its rule, or the episode's end) is stored as (s, d, R, s', k) with
+
+    R = r_t + gamma r_{t+1} + ... + gamma^(k-1) r_{t+k-1}
+
+the eq. (20) env rewards of the slots the skill flew, and s' the state after
+its last slot; done is the env's termination (a truncation at the horizon
+is a time limit, so the target still bootstraps from s'). The SPN's soft
+target then discounts by gamma^k (the SMDP target). One SPN update per slot
+once every UAV's S-ER holds ``warmup`` skill transitions.
+
+The DSNs: one network per skill, shared by the fleet (the intra-skill
+policy is common; each UAV's termination uses its own numbers), each a
+:class:`FleetMLP` with one agent applied to all UAVs' local states at once.
+:class:`SkillLearner` pretrains one by discrete SAC on atomic actions with
+the skill's reward (:mod:`learning.skills`), fed every UAV's experience.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import torch
+
+from learning.batched import FleetMLP
+from learning.replay import FleetReplay, SkillReplay
+from learning.sac import FleetDiscreteSAC, SacConfig
+from learning.skills import Skill, SkillContext, SkillSet
+
+__all__ = ["ShdrlnAgent", "SkillLearner", "N_ATOMIC", "dsn_from_state", "obs_dim_of"]
+
+N_ATOMIC = 17
+"""Atomic actions: zero, and 8 directions x {0.5, 1} alpha_c."""
+
+
+def obs_dim_of(layout) -> int:
+    """Length of the observation vector a name -> slice layout describes."""
+    sl = getattr(layout, "slices", layout)
+    return max(s.stop for s in sl.values())
+
+
+def _sample(logits: torch.Tensor, greedy: bool, generator: torch.Generator) -> torch.Tensor:
+    """(N, A) logits -> (N,) actions: argmax, or a draw from the softmax."""
+    if greedy:
+        return logits.argmax(-1)
+    return torch.multinomial(torch.softmax(logits, -1), 1, generator=generator).squeeze(-1)
+
+
+def dsn_from_state(state: Mapping[str, torch.Tensor]) -> FleetMLP:
+    """A one-agent FleetMLP rebuilt from a DSN's weights, its depth and widths read from them.
+
+    ``state`` is either a plain ``nn.Sequential`` map as ``FleetMLP.agent_state``
+    gives ("0.weight" (out, in), "0.bias", "2.weight", ...) or a one-agent
+    ``FleetMLP.state_dict()``.
+    """
+    if any(k.startswith("weights.") for k in state):
+        n = sum(1 for k in state if k.startswith("weights."))
+        shapes = [tuple(state[f"weights.{i}"].shape) for i in range(n)]
+        if any(s[0] != 1 for s in shapes):
+            raise ValueError(f"a DSN is one network; these weights hold {shapes[0][0]}")
+        dims = [shapes[0][1]] + [s[2] for s in shapes]
+        net = FleetMLP(1, dims[0], dims[-1], dims[1:-1])
+        net.load_state_dict(state)
+    else:
+        n = sum(1 for k in state if k.endswith(".weight"))
+        if n == 0:
+            raise ValueError("DSN weights hold no layers")
+        shapes = [tuple(state[f"{2 * i}.weight"].shape) for i in range(n)]
+        dims = [shapes[0][1]] + [s[0] for s in shapes]
+        net = FleetMLP(1, dims[0], dims[-1], dims[1:-1])
+        net.load_agent_state(0, state)
+    return net.requires_grad_(False)
+
+
+class SkillLearner:
+    """Pretrains one skill's DSN by discrete SAC on atomic actions with the skill's reward.
+
+    One network (a FleetDiscreteSAC with one agent) learns from every UAV's
+    experience: each slot all U transitions (local state, atomic action,
+    skill reward, next local state) are stored, per UAV in its own ring of
+    ``ceil(buffer_size / U)``, and an update samples ``ceil(batch_size / U)``
+    from each ring (every UAV equally represented) as one batch. Updates
+    start once ``warmup`` transitions are stored in all, one per slot.
+
+    The skill's termination rule is tracked per UAV (``steps`` restart when a
+    run ends; the statistics count runs), but the target bootstraps through
+    it: termination returns control to the SPN, it does not end the value of
+    what the skill does (reading it as terminal would teach skills 1-2 to
+    stay just short of their 75 % goal, since every slot's reward is >= 0).
+
+    Args:
+        skill: the skill to learn.
+        layout: the observation layout (name -> slice).
+        n_uavs: U, UAVs feeding experience.
+        config: the SAC hyperparameters.
+        seed: seeds the networks, the replay's sampling and action sampling.
+    """
+
+    def __init__(self, skill: Skill, layout, n_uavs: int, config: SacConfig | None = None, seed: int = 0):
+        if int(n_uavs) < 1:
+            raise ValueError(f"n_uavs must be >= 1, got {n_uavs!r}")
+        self.skill, self.layout, self.n_uavs = skill, getattr(layout, "slices", layout), int(n_uavs)
+        self.sac_config = config or SacConfig()
+        self.seed = int(seed)
+        dim = skill.local_dim(self.layout)
+        self.sac = FleetDiscreteSAC(1, dim, N_ATOMIC, self.sac_config, seed)
+        cap = math.ceil(self.sac_config.buffer_size / self.n_uavs)
+        self.replay = FleetReplay(self.n_uavs, cap, dim, seed=seed + 1)
+        self.per_uav_batch = math.ceil(self.sac_config.batch_size / self.n_uavs)
+        self._gen = torch.Generator().manual_seed(seed + 2)
+        self.steps = np.zeros(self.n_uavs, np.int64)
+        self.runs = 0
+        self.run_slots = 0
+
+    def reset(self, obs: np.ndarray) -> None:
+        """Episode start: every UAV starts a new run of the skill."""
+        self.steps[:] = 0
+
+    def network(self) -> FleetMLP:
+        """The DSN being trained (the SAC actor, one agent): logits over atomic actions."""
+        return self.sac.actor
+
+    def dsn_state(self) -> dict[str, torch.Tensor]:
+        """The DSN's weights as a plain ``nn.Sequential`` map (what ShdrlnAgent.load_skill takes)."""
+        return self.sac.actor.agent_state(0)
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, greedy: bool = False) -> np.ndarray:
+        """(U,) atomic actions of every UAV from its local state."""
+        local = torch.as_tensor(self.skill.local_state(obs, self.layout), dtype=torch.float32)
+        probs = self.sac.probs(local.unsqueeze(0))[0]
+        if greedy:
+            return probs.argmax(-1).numpy()
+        return torch.multinomial(probs, 1, generator=self._gen).squeeze(-1).numpy()
+
+    def observe(self, obs, action, next_obs, info, context: SkillContext, terminated=None) -> dict[str, float]:
+        """Store every UAV's transition under the skill's reward; one update once warm.
+
+        Returns the update's losses (once warm), the mean skill reward and the
+        number of skill runs that ended this slot.
+        """
+        reward = self.skill.reward(obs, next_obs, info, self.layout, context)
+        done = np.zeros(self.n_uavs) if terminated is None else np.asarray(terminated, np.float64)
+        self.replay.add(self.skill.local_state(obs, self.layout), np.asarray(action, np.int64), reward,
+                        self.skill.local_state(next_obs, self.layout), done)
+        self.steps += 1
+        ended = self.skill.done(self.steps, next_obs, info, self.layout, context)
+        self.runs += int(ended.sum())
+        self.run_slots += int(self.steps[ended].sum())
+        self.steps[ended] = 0
+        out = {"skill_reward": float(reward.mean()), "runs_ended": float(ended.sum())}
+        if self.replay.sizes().sum() >= self.sac_config.warmup:
+            batch = self.replay.sample(self.per_uav_batch)
+            # U rings of b samples -> one agent's batch of U * b.
+            batch = {k: v.reshape(1, -1, *v.shape[2:]) for k, v in batch.items()}
+            out.update(self.sac.update(batch))
+        return out
+
+    def mean_run_slots(self) -> float:
+        """Mean length of the skill's completed runs so far (slots); 0 before any."""
+        return self.run_slots / self.runs if self.runs else 0.0
+
+    def state_dict(self) -> dict:
+        return {"sac": self.sac.state_dict(), "replay": self.replay.state_dict(), "rng": self._gen.get_state(),
+                "steps": self.steps.copy(), "runs": self.runs, "run_slots": self.run_slots}
+
+    def load_state_dict(self, d: Mapping) -> None:
+        self.sac.load_state_dict(d["sac"])
+        self.replay.load_state_dict(d["replay"])
+        self._gen.set_state(d["rng"])
+        self.steps[:] = np.asarray(d["steps"])
+        self.runs, self.run_slots = int(d["runs"]), int(d["run_slots"])
+
+    def config(self) -> dict:
+        return {"skill": self.skill.name, "parts": list(self.skill.parts), "max_slots": self.skill.max_slots,
+                "n_uavs": self.n_uavs, "seed": self.seed, "sac": _jsonable(dataclasses.asdict(self.sac_config))}
+
+
+def _jsonable(d: dict) -> dict:
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+
+DEFAULT_SPN_CONFIG = SacConfig(warmup=128)
+"""The SPN's SAC settings: the paper's, with a warm-up of 128 skill transitions
+per UAV (about 4 episodes; 1,000 would take some 30 episodes at ~4 slots a skill)."""
+
+
+class ShdrlnAgent:
+    """SHDRLN for a fleet of U UAVs: one batched SPN, shared frozen DSNs, per-UAV S-ER.
+
+    Implements the FleetAgent protocol (reset, act, observe, state_dict,
+    load_state_dict, config). ``act`` must be followed by ``observe`` every
+    slot, also in evaluation: ``observe`` advances the skills. Set
+    ``training = False`` to keep the bookkeeping but store and learn nothing.
+
+    Args:
+        n_uavs: U.
+        layout: the observation layout (name -> slice).
+        config: the SPN's SAC settings (default :data:`DEFAULT_SPN_CONFIG`).
+        skills: the skills (default: the six of section V-C).
+        dsn_hidden: hidden widths of the DSNs until pretrained weights are loaded
+            (loading takes the widths from the weights).
+        context: what the termination rules need besides obs and info
+            (default: no hover energies, phi_4 = 1.2).
+        seed: seeds the SPN, the S-ER's sampling, the initial DSNs and DSN sampling.
+        dsn_greedy: DSNs take their most likely action instead of sampling.
+    """
+
+    name = "shdrln"
+
+    def __init__(self, n_uavs: int, layout, config: SacConfig | None = None, skills: SkillSet | None = None,
+                 dsn_hidden: Sequence[int] = (256, 256, 256), context: SkillContext | None = None,
+                 seed: int = 0, dsn_greedy: bool = False):
+        if int(n_uavs) < 1:
+            raise ValueError(f"n_uavs must be >= 1, got {n_uavs!r}")
+        self.n_uavs, self.layout = int(n_uavs), getattr(layout, "slices", layout)
+        self.sac_config = config or DEFAULT_SPN_CONFIG
+        self.skills = skills if skills is not None else SkillSet()
+        self.context = context or SkillContext()
+        self.seed, self.dsn_greedy, self.training = int(seed), bool(dsn_greedy), True
+        self.obs_dim = obs_dim_of(self.layout)
+        self.gamma = float(self.sac_config.gamma)
+        self.spn = FleetDiscreteSAC(self.n_uavs, self.obs_dim, len(self.skills), self.sac_config, seed)
+        self.replay = SkillReplay(self.n_uavs, self.sac_config.buffer_size, self.obs_dim, seed=seed + 1)
+        g = torch.Generator().manual_seed(seed + 3)
+        self.dsns = [FleetMLP(1, dim, N_ATOMIC, tuple(dsn_hidden), generator=g).requires_grad_(False)
+                     for dim in self.skills.local_dims(self.layout)]
+        self._gen = torch.Generator().manual_seed(seed + 2)
+        u = self.n_uavs
+        self.skill = np.zeros(u, np.int64)        # current skill of each UAV
+        self.active = np.zeros(u, bool)           # a skill is running
+        self.steps = np.zeros(u, np.int64)        # slots flown in it so far
+        self.ret = np.zeros(u, np.float64)        # sum of gamma^k r_k so far
+        self.start_obs = np.zeros((u, self.obs_dim), np.float32)  # s where it was chosen
+        self.usage = np.zeros((u, len(self.skills)), np.int64)    # skills chosen this episode
+
+    # ------------------------------------------------------------- DSNs
+    def load_skill(self, skill: int | str, state: Mapping[str, torch.Tensor]) -> None:
+        """Install a pretrained DSN (weights as :func:`dsn_from_state` takes) for one skill."""
+        d = self.skills.index(skill) if isinstance(skill, str) else int(skill)
+        net = dsn_from_state(state)
+        want = self.skills[d].local_dim(self.layout)
+        if net.dims[0] != want or net.dims[-1] != N_ATOMIC:
+            raise ValueError(f"DSN for skill {self.skills[d].name!r} maps {net.dims[0]} -> {net.dims[-1]}; "
+                             f"it must map its local state ({want}) -> {N_ATOMIC} atomic actions")
+        self.dsns[d] = net
+
+    def load_skills(self, states: Mapping[str, Mapping] | Sequence[Mapping]) -> None:
+        """Install several DSNs: a map skill name -> weights, or one weights map per skill in order."""
+        items = states.items() if isinstance(states, Mapping) else enumerate(states)
+        for key, state in items:
+            self.load_skill(key, state)
+
+    # ------------------------------------------------------------- FleetAgent
+    def reset(self, obs: np.ndarray) -> None:
+        """Episode start: every UAV picks a new skill at the next act."""
+        self.active[:] = False
+        self.usage[:] = 0
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, greedy: bool = False) -> np.ndarray:
+        """(U,) atomic actions: new skills from the SPN where needed, then each skill's DSN."""
+        obs = np.asarray(obs, np.float32)
+        need = ~self.active
+        if need.any():
+            chosen = self.spn.act(obs, greedy=greedy)
+            self.skill[need] = chosen[need]
+            self.start_obs[need] = obs[need]
+            self.steps[need] = 0
+            self.ret[need] = 0.0
+            self.active[need] = True
+            np.add.at(self.usage, (np.flatnonzero(need), self.skill[need]), 1)
+        actions = np.empty(self.n_uavs, np.int64)
+        for d in np.unique(self.skill):
+            rows = np.flatnonzero(self.skill == d)
+            local = torch.as_tensor(self.skills[d].local_state(obs[rows], self.layout))
+            logits = self.dsns[d](local.unsqueeze(0))[0]
+            actions[rows] = _sample(logits, greedy or self.dsn_greedy, self._gen).numpy()
+        return actions
+
+    def observe(self, obs, action, reward, next_obs, terminated, truncated, info) -> dict[str, float]:
+        """Accumulate the slot's reward into each UAV's skill, store the skills that ended, one SPN update."""
+        if not self.active.all():
+            raise RuntimeError("observe() needs act() first in every slot")
+        terminated, truncated = np.asarray(terminated, bool), np.asarray(truncated, bool)
+        self.ret += self.gamma ** self.steps * np.asarray(reward, np.float64)
+        self.steps += 1
+        ended = self.skills.done(self.skill, self.steps, next_obs, info, self.layout, self.context)
+        ended = ended | terminated | truncated
+        out = {"skills_ended": float(ended.sum())}
+        if self.training and ended.any():
+            self.replay.add(self.start_obs, self.skill, self.ret, next_obs, terminated.astype(np.float32),
+                            mask=ended, duration=self.steps)
+        self.active[ended] = False
+        if self.training and self.replay.sizes().min() >= self.sac_config.warmup:
+            out.update(self.spn.update(self.replay.sample(self.sac_config.batch_size)))
+        return out
+
+    # ------------------------------------------------------------- resume
+    def state_dict(self) -> dict:
+        """Everything for an exact resume: SPN (nets, optimisers, alpha, RNG), S-ER, DSNs, skills in flight."""
+        return {"spn": self.spn.state_dict(), "replay": self.replay.state_dict(),
+                "dsns": [{k: v.clone() for k, v in net.state_dict().items()} for net in self.dsns],
+                "rng": self._gen.get_state(), "skill": self.skill.copy(), "active": self.active.copy(),
+                "steps": self.steps.copy(), "ret": self.ret.copy(), "start_obs": self.start_obs.copy(),
+                "usage": self.usage.copy(), "training": self.training}
+
+    def load_state_dict(self, d: Mapping) -> None:
+        self.spn.load_state_dict(d["spn"])
+        self.replay.load_state_dict(d["replay"])
+        for k, state in enumerate(d["dsns"]):
+            self.dsns[k] = dsn_from_state(state)
+        self._gen.set_state(d["rng"])
+        for name in ("skill", "active", "steps", "ret", "start_obs", "usage"):
+            getattr(self, name)[...] = np.asarray(d[name])
+        self.training = bool(d["training"])
+
+    def config(self) -> dict:
+        """JSON-able resolved settings."""
+        return {"algo": self.name, "n_uavs": self.n_uavs, "obs_dim": self.obs_dim, "seed": self.seed,
+                "skills": [{"name": s.name, "parts": list(s.parts), "max_slots": s.max_slots} for s in self.skills],
+                "dsn_dims": [list(net.dims) for net in self.dsns], "dsn_greedy": self.dsn_greedy,
+                "penalty_weight": self.context.penalty_weight,
+                "spn": _jsonable(dataclasses.asdict(self.sac_config))}
