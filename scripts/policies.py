@@ -1,15 +1,33 @@
-"""The policy registry shared by the CLIs: name -> factory(env, seed).
+"""The policy registries shared by the CLIs: baselines by name, learning agents by name, checkpoints by path.
 
-Wiring lives here, in scripts/: learning's policies see only what the
-environment's spaces, layout and fleet parameters tell them.
+Wiring lives here, in scripts/: learning's policies and agents see only what
+the environment's spaces, layout and fleet parameters tell them.
+
+* :data:`POLICIES`: name -> factory(env, seed) of the policies that need no
+  training (random, manual).
+* :data:`AGENTS`: algorithm name -> :class:`AgentEntry`, how ``train.py``
+  builds a learning agent (a ``learning.agents.FleetAgent``) for an env from
+  its hyperparameter dataclass, and how a checkpoint's agent is rebuilt.
+* :func:`load_agent`: a checkpoint written by ``train.py`` -> the agent in it,
+  refused (one line naming the file) when made for another fleet or layout.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
 from learning.baselines import ManualPolicy, RandomPolicy
+from learning.checkpoint import CheckpointError, layout_meta, load_checkpoint
 from mjsim.checks import choice
 from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
+
+#: The file a train.py run folder keeps its latest checkpoint in.
+CHECKPOINT = "checkpoint.pt"
 
 
 def make_random(env: FleetEnv, seed: int):
@@ -24,11 +42,152 @@ def make_manual(env: FleetEnv, seed: int):
 POLICIES = {"random": make_random, "manual": make_manual}
 
 
+# ------------------------------------------------------------ learning agents
+@dataclass(frozen=True)
+class AgentEntry:
+    """How to build one learning algorithm's fleet agent."""
+
+    build: Callable[..., Any]
+    """``build(env, config, seed, skills_dir) -> FleetAgent``."""
+    config_type: type | None = None
+    """The dataclass of its hyperparameters (train.py's ``--<algo>.*`` flags); None: it has none."""
+
+
+def _build_sac(env: FleetEnv, config, seed: int, skills_dir: Path | None):
+    from learning.agents import SacAgent
+
+    return SacAgent(env.num_envs, env.single_observation_space.shape[0], int(env.single_action_space.n),
+                    config, seed)
+
+
+def _build_d3qn(env: FleetEnv, config, seed: int, skills_dir: Path | None):
+    from learning.agents import D3qnAgent
+
+    return D3qnAgent(env.num_envs, env.single_observation_space.shape[0], int(env.single_action_space.n),
+                     config, seed)
+
+
+def _config_type(module: str, name: str) -> type | None:
+    # The algorithms' modules land separately; an algorithm whose module is
+    # missing is simply not offered.
+    import importlib
+
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError):
+        return None
+
+
+def _registered() -> dict[str, AgentEntry]:
+    agents = {}
+    sac = _config_type("learning.sac", "SacConfig")
+    if sac is not None and _config_type("learning.agents", "SacAgent") is not None:
+        agents["sac"] = AgentEntry(_build_sac, sac)
+    d3qn = _config_type("learning.d3qn", "D3qnConfig")
+    if d3qn is not None and _config_type("learning.agents", "D3qnAgent") is not None:
+        agents["d3qn"] = AgentEntry(_build_d3qn, d3qn)
+    return agents
+
+
+AGENTS: dict[str, AgentEntry] = _registered()
+
+
+def check_algo(name: str) -> str:
+    """``name`` if it is a registered algorithm; ValueError naming ``--algo`` and the valid ones otherwise."""
+    return choice("--algo", name, AGENTS)
+
+
+def config_from_dict(algo: str, data: Mapping | None):
+    """The hyperparameter dataclass of ``algo`` from its JSON form (lists back to tuples)."""
+    kind = AGENTS[algo].config_type
+    if kind is None:
+        return None
+    fields = {f.name for f in dataclasses.fields(kind)}
+    unknown = sorted(set(data or {}) - fields)
+    if unknown:
+        raise ValueError(f"{algo} config has no field(s) {', '.join(unknown)}")
+    return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in (data or {}).items()})
+
+
+def config_to_dict(config) -> dict:
+    """JSON-able form of a hyperparameter dataclass (None -> {})."""
+    return {} if config is None else dataclasses.asdict(config)
+
+
+def fleet_expectation(env: FleetEnv) -> dict:
+    """What a checkpoint must have been made for to act in ``env``."""
+    return {"n_agents": env.num_envs, "obs_dim": int(env.single_observation_space.shape[0]),
+            "n_actions": int(env.single_action_space.n), "layout": layout_meta(env.layout.slices)}
+
+
+def checkpoint_file(path: str | Path) -> Path:
+    """A checkpoint path, or a train.py run folder (its latest checkpoint)."""
+    path = Path(path)
+    return path / CHECKPOINT if path.is_dir() else path
+
+
+def read_agent_checkpoint(path: str | Path, expect: Mapping) -> tuple[dict, dict]:
+    """``(state, meta)`` of a train.py checkpoint made for ``expect``, its algorithm registered."""
+    path = checkpoint_file(path)
+    state, meta = load_checkpoint(path, expect)
+    if meta.get("algo") not in AGENTS:
+        raise CheckpointError(f"checkpoint {path}: algorithm {meta.get('algo')!r} is not one this code "
+                              f"can build (valid: {', '.join(AGENTS) or 'none'})")
+    if "agent" not in state:
+        raise CheckpointError(f"checkpoint {path}: holds no agent state (not written by train.py)")
+    return state, meta
+
+
+def agent_from_checkpoint(state: dict, meta: dict, env: FleetEnv, skills_dir: Path | None = None):
+    """Rebuild the agent a checkpoint holds (its algorithm and hyperparameters) and load its state."""
+    algo = meta["algo"]
+    agent = AGENTS[algo].build(env, config_from_dict(algo, meta.get("config")), int(meta.get("seed", 0)),
+                               skills_dir)
+    agent.load_state_dict(state["agent"])
+    return agent
+
+
+class GreedyAgentPolicy:
+    """A trained agent as an evaluation policy: greedy actions, ``reset()`` like the baselines'."""
+
+    def __init__(self, agent):
+        self.agent = agent
+        self._fresh = True
+
+    def reset(self) -> None:
+        # The agent's reset needs the first observation; it comes with the first act.
+        self._fresh = True
+
+    def act(self, obs):
+        if self._fresh:
+            self.agent.reset(obs)
+            self._fresh = False
+        return self.agent.act(obs, greedy=True)
+
+
+def is_checkpoint_label(name: str) -> bool:
+    """Whether a ``--policy`` entry names a checkpoint (a path) rather than a baseline."""
+    return name not in POLICIES and ("/" in name or name.endswith(".pt") or Path(name).exists())
+
+
 def check_policy(name: str) -> str:
-    """``name`` if it is registered; ValueError naming ``--policy`` and the valid names otherwise."""
-    return choice("--policy", name, POLICIES)
+    """``name`` if it is a registered baseline or a checkpoint path; ValueError naming ``--policy`` otherwise."""
+    if is_checkpoint_label(name):
+        return name
+    if name not in POLICIES:
+        raise ValueError(f"unknown --policy {name!r}; valid: {', '.join(POLICIES)}, or a checkpoint path "
+                         f"(a .pt file or a train.py run folder)")
+    return name
 
 
-def make_policy(name: str, env: FleetEnv, seed: int):
-    """Build policy ``name`` for ``env``; an unknown name lists the valid ones."""
-    return POLICIES[check_policy(name)](env, seed)
+def make_policy(name: str, env: FleetEnv, seed: int, loaded: Mapping[str, tuple[dict, dict]] | None = None):
+    """Build policy ``name`` for ``env``: a baseline, or the greedy agent of a checkpoint path.
+
+    ``loaded`` maps checkpoint labels to ``(state, meta)`` read earlier (so a
+    checkpoint is read once); others are read now, checked against ``env``.
+    """
+    check_policy(name)
+    if name in POLICIES:
+        return POLICIES[name](env, seed)
+    state, meta = (loaded or {}).get(name) or read_agent_checkpoint(name, fleet_expectation(env))
+    return GreedyAgentPolicy(agent_from_checkpoint(state, meta, env))

@@ -1,0 +1,415 @@
+"""Train a fleet of UAVs (SHDRLN, flat discrete SAC or D3QN) on the MEC task; resumable.
+
+    python scripts/train.py --algo sac --backend kinematic --n-uavs 20 --episodes 50 --seed 0 \\
+        --run-dir out/train/sac-s0 --checkpoint-every 10
+    python scripts/train.py ... --episodes 100 --resume      # continue the same run to episode 100
+
+Each episode resets the environment with its own seed (derived from --seed
+and the episode number, so no environment state needs saving), lets the
+agent act for --horizon slots and hands it every transition (one update per
+slot once its replay is warm). The vector env's autoreset step is never
+taken.
+
+Writes in --run-dir (each file atomically, rewritten as the run goes, so a
+killed run leaves complete files):
+
+* ``metrics.csv``: one row per episode: episode, eta (KB/J), waiting_time (s),
+  coverage, reward (the fleet's mean return per UAV), violations (mean per
+  UAV), seconds, then the agent's per-slot losses and statistics (alpha,
+  entropy, ...) averaged over the episode's slots (empty before updates start).
+* ``per_uav.csv``: episode, uav, eta, waiting_time, coverage, reward, violations.
+* ``averages.csv``: means over blocks of 10 episodes (the paper's Fig. 4).
+* ``learning_curves.png``: eta, W_T, c_T and reward per episode, raw and
+  10-episode average (at the end, and at checkpoints at most once a minute).
+* ``config.json``: the resolved arguments and hyperparameters, seed, git
+  commit, library versions, machine, and the episodes each resume started at.
+* ``checkpoint.pt``: the latest checkpoint (every --checkpoint-every episodes
+  and at the end; :mod:`learning.checkpoint`): the agent's full state (nets,
+  optimisers, replay, RNGs), the episode counter, the global RNG states and
+  the metrics so far.
+* ``manifest.json``: written last, when the run reaches --episodes.
+
+``--resume`` continues from ``checkpoint.pt`` up to --episodes: the run ends
+with exactly the metrics of an uninterrupted run with the same arguments
+(every column but ``seconds``); episodes finished after the last checkpoint
+are run again. A checkpoint made with other arguments (algorithm, fleet,
+backend, seed, horizon, hyperparameters) is refused with one line.
+
+``--new-cities-every-episode`` draws a new city for every UAV at each episode
+(from the seed and the episode number), so a trained fleet can be evaluated
+on cities it never saw (scripts/evaluate.py with another --seed). It builds a
+new environment per episode: cheap on the kinematic backend, a MuJoCo model
+compilation per episode on the mujoco backend (seconds at 20 UAVs).
+
+Arguments and --run-dir are checked before any work (a bad one exits 2 with
+one line naming the flag); a --run-dir holding an earlier run is refused
+unless --overwrite (start again) or --resume.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import platform
+import random
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cli
+import numpy as np
+import torch
+import tyro
+from tqdm import tqdm
+
+from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, versions
+from mjsim import outputs
+from mjsim.checks import choice, integer
+from mjsim.city import random_cities
+from mjsim.env import FleetEnv
+from mjsim.fleet import UavSpec, paper_fleet
+from mjsim.sim import BACKENDS, POWER_MODELS
+from policies import AGENTS, CHECKPOINT, check_algo, config_to_dict, fleet_expectation
+
+METRICS = ("eta", "waiting_time", "coverage", "reward")
+LABELS = {"eta": "eta (KB/J)", "waiting_time": "W_T (s)", "coverage": "c_T", "reward": "return per UAV"}
+#: metrics.csv's first columns; the agent's statistics follow.
+BASE_COLUMNS = ("episode", "eta", "waiting_time", "coverage", "reward", "violations", "seconds")
+PER_UAV_COLUMNS = ("episode", "uav", "eta", "waiting_time", "coverage", "reward", "violations")
+#: Episodes per block of averages.csv and of the curves' average line (the paper's Fig. 4).
+BLOCK = 10
+OUTPUTS = ("metrics.csv", "per_uav.csv", "averages.csv", "learning_curves.png", "config.json", CHECKPOINT)
+#: Least wall time between two redraws of learning_curves.png during a run (s).
+PLOT_EVERY_S = 60.0
+#: Arguments a resumed run must share with its checkpoint (the rest may change).
+IDENTITY = ("algo", "backend", "n_uavs", "seed", "horizon", "new_cities_every_episode", "power_model")
+
+
+def _config_fields():
+    """One field per registered algorithm with hyperparameters: the nested ``--<algo>.*`` flags."""
+    return [(name, entry.config_type, field(default_factory=entry.config_type))
+            for name, entry in AGENTS.items() if entry.config_type is not None]
+
+
+@dataclass
+class _Args:
+    algo: str = "shdrln"
+    """Learning algorithm (a name of scripts/policies.py AGENTS: shdrln, sac, d3qn)."""
+    backend: str = "kinematic"
+    """Physics backend: kinematic or mujoco."""
+    n_uavs: int = 20
+    """UAVs j = 1..n of the paper fleet."""
+    episodes: int = 50
+    """Episodes to train in total (a resumed run continues up to this many)."""
+    seed: int = 0
+    """Seeds the cities, every episode's UEs and the agent."""
+    run_dir: Path = Path("out/train")
+    """Folder of the run's files and checkpoint."""
+    checkpoint_every: int = 10
+    """Write checkpoint.pt every this many episodes (and at the end)."""
+    resume: bool = False
+    """Continue the run in --run-dir from its checkpoint up to --episodes."""
+    overwrite: bool = False
+    """Start again in a --run-dir holding an earlier run (its files are removed)."""
+    new_cities_every_episode: bool = False
+    """Draw new cities at every episode (a new environment each time; slow on mujoco)."""
+    skills_dir: Path = Path("assets/models/skills")
+    """Pretrained skill networks (skill_<name>.pt) for shdrln."""
+    horizon: int = 150
+    """Slots per episode (T)."""
+    power_model: str | None = None
+    """Kinematic backend's eq. (7) constants: paper (default) or physical."""
+    torch_threads: int = 1
+    """torch intra-op threads (more than one stalls when another process holds a core)."""
+
+
+# The hyperparameters of every registered algorithm, as nested flags (--sac.actor-lr, ...).
+Args = dataclasses.make_dataclass("Args", _config_fields(), bases=(_Args,))
+Args.__doc__ = "Arguments of train.py."
+
+
+# --------------------------------------------------------------------- checks
+def check_args(args) -> list[UavSpec]:
+    """Every argument, before any work: a bad one exits 2 naming its flag. Returns the fleet."""
+    with cli.arguments():
+        check_algo(args.algo)
+        choice("--backend", args.backend, BACKENDS)
+        integer("--n-uavs", args.n_uavs, minimum=1)
+        integer("--episodes", args.episodes, minimum=1)
+        integer("--seed", args.seed, minimum=0)
+        integer("--checkpoint-every", args.checkpoint_every, minimum=1)
+        integer("--horizon", args.horizon, minimum=1)
+        integer("--torch-threads", args.torch_threads, minimum=1)
+        if args.power_model is not None:
+            choice("--power-model", args.power_model, POWER_MODELS)
+        if args.backend == "mujoco" and args.power_model not in (None, "physical"):
+            raise ValueError(f"--power-model {args.power_model} applies to the kinematic backend; "
+                             "with --backend mujoco (which measures its power) only physical is valid")
+        if args.resume and args.overwrite:
+            raise ValueError("--resume and --overwrite exclude each other (continue the run, or start again)")
+        if args.algo == "shdrln" and not Path(args.skills_dir).is_dir():
+            raise ValueError(f"--skills-dir {args.skills_dir} is not a folder (pretrain the skills with "
+                             "scripts/pretrain_skills.py)")
+    return cli.checked("--n-uavs", paper_fleet, args.n_uavs)
+
+
+def algo_config(args):
+    """The hyperparameter dataclass of ``args.algo`` (None when it has none)."""
+    return getattr(args, args.algo, None) if AGENTS[args.algo].config_type is not None else None
+
+
+def identity(args) -> dict:
+    """The arguments that define a run (a resume must match them)."""
+    out = {k: getattr(args, k) for k in IDENTITY}
+    out["config"] = config_to_dict(algo_config(args))
+    return json.loads(json.dumps(out))
+
+
+def prepare_run_dir(args) -> Path:
+    """Check --run-dir before any work: writable; empty unless --overwrite; a checkpoint for --resume."""
+    run_dir = Path(args.run_dir)
+    with cli.arguments():
+        if args.resume:
+            outputs.prepare_out(run_dir, True, (), script="train.py", flag="--run-dir")
+            if not (run_dir / CHECKPOINT).is_file():
+                raise ValueError(f"--resume: --run-dir {run_dir} holds no {CHECKPOINT} to continue from")
+        else:
+            outputs.prepare_out(run_dir, args.overwrite, OUTPUTS, script="train.py", flag="--run-dir")
+    return run_dir
+
+
+def read_resume_checkpoint(args, run_dir: Path, env: FleetEnv) -> tuple[dict, dict]:
+    """The run's checkpoint, refused (exit 2, one line) when made for another fleet, layout or run."""
+    path = run_dir / CHECKPOINT
+    want = identity(args)
+    try:
+        state, meta = load_checkpoint(path, {"algo": args.algo, **fleet_expectation(env)})
+        for key, value in want.items():
+            if meta.get("run", {}).get(key) != value:
+                have = meta.get("run", {}).get(key)
+                flag = "--" + key.replace("_", "-") if key != "config" else f"--{args.algo}.*"
+                raise CheckpointError(f"checkpoint {path}: was made with {flag} {have!r}, this run has {value!r}")
+    except CheckpointError as e:
+        cli.fail(str(e))
+    if meta["episode"] > args.episodes:
+        cli.fail(f"--episodes {args.episodes}: the checkpoint {path} is already at episode {meta['episode']}")
+    return state, meta
+
+
+# ------------------------------------------------------------------ the run
+def episode_seed(seed: int, episode: int) -> int:
+    """The reset seed of ``episode`` (0-based) of a run seeded ``seed``: independent streams per pair."""
+    return int(np.random.SeedSequence([seed, episode]).generate_state(1, np.uint64)[0] >> 1)
+
+
+def episode_cities(seed: int, episode: int, n: int):
+    """The cities of ``episode`` under --new-cities-every-episode (never those of a plain --seed)."""
+    return random_cities(np.random.SeedSequence([seed, episode, 1]), n)
+
+
+def make_env(fleet, args, episode: int | None) -> FleetEnv:
+    """The run's env; with ``episode`` given (new cities per episode), that episode's cities."""
+    cities = None if episode is None else episode_cities(args.seed, episode, len(fleet))
+    return FleetEnv(fleet, backend=args.backend, seed=args.seed, cities=cities, horizon=args.horizon,
+                    power_model=args.power_model)
+
+
+def run_episode(env: FleetEnv, agent, seed: int, bar) -> tuple[dict, dict, dict]:
+    """One training episode: ``horizon`` slots of act -> step -> observe (never the autoreset step).
+
+    Returns the fleet metrics, per-UAV arrays and the agent's statistics
+    (each key's mean over the slots that reported it).
+    """
+    obs, _ = env.reset(seed=seed)
+    agent.reset(obs)
+    ret = np.zeros(env.num_envs)
+    violations = np.zeros(env.num_envs)
+    stats: dict[str, list[float]] = {}
+    for _ in range(env.horizon):
+        action = agent.act(obs)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        for k, v in (agent.observe(obs, action, reward, next_obs, terminated, truncated, info) or {}).items():
+            stats.setdefault(k, []).append(float(v))
+        ret += reward
+        violations += info["slot_violated"]
+        obs = next_obs
+        bar.update(1)
+    m = env.metrics()
+    fleet = {"eta": m["eta"], "waiting_time": m["waiting_time"], "coverage": m["coverage"],
+             "reward": float(ret.mean()), "violations": float(violations.mean())}
+    per_uav = {**{k: np.asarray(m["per_uav"][k], float) for k in ("eta", "waiting_time", "coverage")},
+               "reward": ret, "violations": violations}
+    means = {k: float(np.mean(v)) for k, v in stats.items()}
+    return fleet, per_uav, means
+
+
+def cell(x) -> str:
+    """A CSV cell: exact (repr) for floats so resumed and straight runs compare; empty when undefined."""
+    if x is None:
+        return ""
+    if isinstance(x, float):
+        return "" if not math.isfinite(x) else repr(x)
+    return str(x)
+
+
+def block_averages(rows: list[dict]) -> list[dict]:
+    """Means of each metric over episodes 1-10, 11-20, ... (a last, shorter block included)."""
+    out = []
+    for start in range(0, len(rows), BLOCK):
+        block = rows[start:start + BLOCK]
+        avg = {"first_episode": block[0]["episode"], "last_episode": block[-1]["episode"]}
+        for k in (*METRICS, "violations"):
+            vals = np.array([r[k] for r in block], float)
+            avg[k] = float(np.nanmean(vals)) if np.isfinite(vals).any() else float("nan")
+        out.append(avg)
+    return out
+
+
+def write_tables(run_dir: Path, rows: list[dict], uav_rows: list[dict]) -> None:
+    """metrics.csv, per_uav.csv and averages.csv from the rows so far (atomically)."""
+    extra = []
+    for r in rows:
+        extra += [k for k in r if k not in BASE_COLUMNS and k not in extra]
+    header = [*BASE_COLUMNS, *extra]
+    outputs.write_csv(run_dir / "metrics.csv", header, [[cell(r.get(k)) for k in header] for r in rows])
+    outputs.write_csv(run_dir / "per_uav.csv", PER_UAV_COLUMNS,
+                      [[cell(r[k]) for k in PER_UAV_COLUMNS] for r in uav_rows])
+    avg = block_averages(rows)
+    cols = ["first_episode", "last_episode", *METRICS, "violations"]
+    outputs.write_csv(run_dir / "averages.csv", cols, [[cell(a[k]) for k in cols] for a in avg])
+
+
+def plot_curves(path: Path, rows: list[dict], title: str) -> None:
+    """eta, W_T, c_T and reward per episode: raw and the 10-episode block average."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = np.array([r["episode"] for r in rows])
+    avg = block_averages(rows)
+    mid = np.array([(a["first_episode"] + a["last_episode"]) / 2 for a in avg])
+    fig, axes = plt.subplots(1, 4, figsize=(17, 3.6))
+    for ax, k in zip(axes, METRICS):
+        ax.plot(ep, [r[k] for r in rows], lw=0.8, alpha=0.45, label="episode")
+        ax.plot(mid, [a[k] for a in avg], "o-", lw=1.8, ms=3, label=f"{BLOCK}-episode average")
+        ax.set(xlabel="episode", ylabel=LABELS[k])
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    with outputs.atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+
+
+def git_commit() -> str | None:
+    """HEAD's commit (with ``-dirty`` when tracked files differ), or None outside a git checkout."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("-dirty" if dirty else "")
+
+
+def run_config(args, agent, resumes: list[int]) -> dict:
+    """config.json: what the run was, precisely enough to repeat it."""
+    import gymnasium
+    import mujoco
+
+    argv = {k: v for k, v in dataclasses.asdict(args).items() if k not in AGENTS}
+    return {"command": " ".join([Path(sys.executable).name, *sys.argv]), "args": argv,
+            "algo_config": config_to_dict(algo_config(args)), "agent": agent.config(),
+            "seed": args.seed, "episode_seeds": "numpy SeedSequence([seed, episode]) (train.py episode_seed)",
+            "commit": git_commit(), "resumed_at_episodes": resumes,
+            "versions": {**versions(), "mujoco": mujoco.__version__, "gymnasium": gymnasium.__version__},
+            "machine": {"platform": platform.platform(), "processor": platform.processor(),
+                        "cpus": os.cpu_count(), "torch_threads": torch.get_num_threads()}}
+
+
+def global_rng_states() -> dict:
+    """Python's, numpy's and torch's global generators (an agent may draw from them)."""
+    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+
+
+def set_global_rng_states(s: dict) -> None:
+    random.setstate(s["python"])
+    np.random.set_state(tuple(s["numpy"]))
+    torch.set_rng_state(s["torch"])
+
+
+def checkpoint(run_dir: Path, args, env: FleetEnv, agent, episode: int, rows, uav_rows, resumes) -> None:
+    """checkpoint.pt after ``episode`` episodes: everything a resume needs to continue exactly."""
+    state = {"agent": agent.state_dict(), "episode": episode, "rng": global_rng_states(),
+             "metrics": rows, "per_uav": uav_rows, "resumes": resumes}
+    meta = {"algo": args.algo, **fleet_expectation(env), "episode": episode, "seed": args.seed,
+            "config": config_to_dict(algo_config(args)), "run": identity(args), "agent": agent.config()}
+    save_checkpoint(run_dir / CHECKPOINT, state, meta)
+
+
+def main(args) -> dict:
+    fleet = check_args(args)
+    run_dir = prepare_run_dir(args)
+    torch.set_num_threads(args.torch_threads)
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    env = make_env(fleet, args, 0 if args.new_cities_every_episode else None)
+    resumed = read_resume_checkpoint(args, run_dir, env) if args.resume else None
+    if not args.resume:
+        # Start clean: no earlier checkpoint a later --resume could pick up by mistake.
+        for name in (*OUTPUTS, outputs.MANIFEST):
+            (run_dir / name).unlink(missing_ok=True)
+    else:
+        (run_dir / outputs.MANIFEST).unlink(missing_ok=True)
+    agent = AGENTS[args.algo].build(env, algo_config(args), args.seed, args.skills_dir)
+    start, rows, uav_rows, resumes = 0, [], [], []
+    if resumed is not None:
+        state, meta = resumed
+        agent.load_state_dict(state["agent"])
+        set_global_rng_states(state["rng"])
+        start, rows, uav_rows = int(state["episode"]), list(state["metrics"]), list(state["per_uav"])
+        resumes = [*state.get("resumes", []), start]
+    outputs.write_json(run_dir / "config.json", run_config(args, agent, resumes))
+    plotted = time.perf_counter()
+    title = f"{args.algo}, {args.backend} backend, {args.n_uavs} UAVs, seed {args.seed}"
+    with tqdm(total=args.episodes * args.horizon, initial=start * args.horizon, unit="slot",
+              desc=f"train {args.algo} ({args.backend})", dynamic_ncols=True) as bar:
+        for ep in range(start, args.episodes):
+            t0 = time.perf_counter()
+            if args.new_cities_every_episode and ep > 0:
+                env = make_env(fleet, args, ep)
+            fleet_m, per_uav, stats = run_episode(env, agent, episode_seed(args.seed, ep), bar)
+            rows.append({"episode": ep + 1, **fleet_m, "seconds": time.perf_counter() - t0, **stats})
+            uav_rows += [{"episode": ep + 1, "uav": j + 1, **{k: float(v[j]) for k, v in per_uav.items()}}
+                         for j in range(env.num_envs)]
+            bar.set_postfix(eta=f"{fleet_m['eta']:.3g}", W_T=f"{fleet_m['waiting_time']:.3g}",
+                            c_T=f"{fleet_m['coverage']:.3g}", refresh=False)
+            write_tables(run_dir, rows, uav_rows)
+            if (ep + 1) % args.checkpoint_every == 0 or ep + 1 == args.episodes:
+                checkpoint(run_dir, args, env, agent, ep + 1, rows, uav_rows, resumes)
+                # A figure costs about a second: redrawn at checkpoints at most once a minute.
+                if time.perf_counter() - plotted > PLOT_EVERY_S and ep + 1 < args.episodes:
+                    plot_curves(run_dir / "learning_curves.png", rows, title)
+                    plotted = time.perf_counter()
+    write_tables(run_dir, rows, uav_rows)
+    plot_curves(run_dir / "learning_curves.png", rows, title)
+    outputs.write_json(run_dir / outputs.MANIFEST, {"script": "train.py", "files": sorted(OUTPUTS),
+                                                    "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+    last = block_averages(rows)[-1]
+    print(f"\n{title}: episodes {last['first_episode']}-{last['last_episode']} average: "
+          f"eta {last['eta']:.3g} KB/J, W_T {last['waiting_time']:.3g} s, c_T {last['coverage']:.3g}, "
+          f"return {last['reward']:.4g}, violations {last['violations']:.3g} per UAV")
+    print(f"written: {run_dir}/{', '.join(OUTPUTS)}, manifest.json")
+    return {"rows": rows, "averages": block_averages(rows), "run_dir": str(run_dir)}
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

@@ -1,0 +1,213 @@
+"""train.py end to end on tiny runs: the files it promises, exact resume, usage errors, refused checkpoints."""
+
+import csv
+
+import numpy as np
+import pytest
+import torch
+import train
+
+import policies
+from learning.checkpoint import load_checkpoint, save_checkpoint
+
+
+class ToyAgent:
+    """A stand-in FleetAgent: per-UAV action values learnt as a bandit, with every kind of state to resume.
+
+    It samples from its own numpy Generator, draws one number per slot from
+    torch's *global* generator (so a resume that forgot the global RNG state
+    would change its statistics) and counts its updates.
+    """
+
+    name = "toy"
+
+    def __init__(self, n_agents: int, n_actions: int, seed: int):
+        self.values = np.zeros((n_agents, n_actions))
+        self.rng = np.random.default_rng(seed)
+        self.updates = 0
+        self.warmup = 3
+
+    def reset(self, obs):
+        assert obs.ndim == 2 and obs.shape[0] == self.values.shape[0]
+
+    def act(self, obs, greedy=False):
+        if greedy:
+            return self.values.argmax(axis=1)
+        explore = self.rng.random(len(self.values)) < 0.5
+        return np.where(explore, self.rng.integers(0, self.values.shape[1], len(self.values)),
+                        self.values.argmax(axis=1))
+
+    def observe(self, obs, action, reward, next_obs, terminated, truncated, info):
+        self.updates += 1
+        if self.updates <= self.warmup:
+            return {}
+        rows = np.arange(len(action))
+        td = reward - self.values[rows, action]
+        self.values[rows, action] += 0.1 * td
+        return {"loss": float(np.abs(td).mean()), "noise": float(torch.rand(1))}
+
+    def state_dict(self):
+        return {"values": self.values.copy(), "rng": self.rng.bit_generator.state, "updates": self.updates}
+
+    def load_state_dict(self, d):
+        self.values = np.array(d["values"])
+        self.rng.bit_generator.state = d["rng"]
+        self.updates = int(d["updates"])
+
+    def config(self):
+        return {"warmup": self.warmup}
+
+
+def _build_toy(env, config, seed, skills_dir):
+    return ToyAgent(env.num_envs, int(env.single_action_space.n), seed)
+
+
+@pytest.fixture(autouse=True)
+def toy_registered(monkeypatch):
+    monkeypatch.setitem(policies.AGENTS, "toy", policies.AgentEntry(_build_toy))
+
+
+def _args(run_dir, **kw):
+    base = dict(algo="toy", backend="kinematic", n_uavs=2, episodes=3, seed=5, run_dir=run_dir,
+                checkpoint_every=1, horizon=8)
+    return train.Args(**{**base, **kw})
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_tiny_run_writes_the_promised_files(tmp_path, capsys):
+    args = _args(tmp_path / "run")
+    out = train.main(args)
+    for name in (*train.OUTPUTS, "manifest.json"):
+        assert (args.run_dir / name).stat().st_size > 0, name
+    rows = _rows(args.run_dir / "metrics.csv")
+    assert list(rows[0])[: len(train.BASE_COLUMNS)] == list(train.BASE_COLUMNS)
+    assert {"loss", "noise"} <= set(rows[0])
+    assert [r["episode"] for r in rows] == ["1", "2", "3"]
+    for r, o in zip(rows, out["rows"]):
+        assert float(r["eta"]) == o["eta"] and 0 <= float(r["coverage"]) <= 1 and float(r["seconds"]) > 0
+    uav = _rows(args.run_dir / "per_uav.csv")
+    assert [(u["episode"], u["uav"]) for u in uav] == [(str(e), str(j)) for e in (1, 2, 3) for j in (1, 2)]
+    # The fleet's reward is the mean of the UAVs' returns, its violations their mean count.
+    for e in (1, 2, 3):
+        mine = [u for u in uav if u["episode"] == str(e)]
+        assert float(rows[e - 1]["reward"]) == pytest.approx(np.mean([float(u["reward"]) for u in mine]))
+        assert float(rows[e - 1]["violations"]) == pytest.approx(np.mean([float(u["violations"]) for u in mine]))
+    avg = _rows(args.run_dir / "averages.csv")
+    assert len(avg) == 1 and float(avg[0]["eta"]) == pytest.approx(np.mean([float(r["eta"]) for r in rows]))
+    state, meta = load_checkpoint(args.run_dir / "checkpoint.pt", {"algo": "toy", "n_agents": 2})
+    assert meta["episode"] == 3 and state["agent"]["updates"] == 3 * 8
+    assert "W_T" in capsys.readouterr().err  # the progress bar's live metrics
+
+
+def test_episode_seeds_differ_and_repeat():
+    seeds = [train.episode_seed(5, e) for e in range(4)]
+    assert len(set(seeds)) == 4 and seeds == [train.episode_seed(5, e) for e in range(4)]
+    assert train.episode_seed(6, 0) not in seeds
+
+
+def _comparable(path):
+    return [{k: v for k, v in r.items() if k != "seconds"} for r in _rows(path)]
+
+
+@pytest.mark.parametrize("every, first", [(1, 2), (2, 3)])
+def test_kill_and_resume_gives_the_metrics_of_a_straight_run(tmp_path, every, first):
+    straight = _args(tmp_path / "straight", episodes=5, checkpoint_every=every)
+    train.main(straight)
+    part = _args(tmp_path / "part", episodes=first, checkpoint_every=every)
+    train.main(part)
+    if first % every:
+        # A run killed after episode 3 with its last checkpoint at 2: its CSV holds a row the resume redoes.
+        state, meta = load_checkpoint(part.run_dir / "checkpoint.pt", {})
+        assert meta["episode"] == first
+    train.main(_args(tmp_path / "part", episodes=5, checkpoint_every=every, resume=True))
+    for name in ("metrics.csv", "per_uav.csv", "averages.csv"):
+        a, b = _comparable(straight.run_dir / name), _comparable(part.run_dir / name)
+        assert a == b, name
+    assert _rows(part.run_dir / "metrics.csv")[-1]["episode"] == "5"
+
+
+def test_resume_from_a_checkpoint_before_the_last_rows(tmp_path):
+    # Killed after episode 3 with the checkpoint at 2: episode 3 is run again, identically.
+    straight = _args(tmp_path / "s", episodes=4, checkpoint_every=2)
+    train.main(straight)
+    part = _args(tmp_path / "p", episodes=2, checkpoint_every=2)
+    train.main(part)
+    ck = (part.run_dir / "checkpoint.pt").read_bytes()
+    train.main(_args(tmp_path / "p", episodes=3, checkpoint_every=5, resume=True))
+    (part.run_dir / "checkpoint.pt").write_bytes(ck)
+    train.main(_args(tmp_path / "p", episodes=4, checkpoint_every=2, resume=True))
+    assert _comparable(straight.run_dir / "metrics.csv") == _comparable(part.run_dir / "metrics.csv")
+    cfg = (part.run_dir / "config.json").read_text()
+    assert '"resumed_at_episodes": [\n    2\n  ]' in cfg
+
+
+def test_new_cities_every_episode_changes_the_cities_reproducibly(tmp_path):
+    args = _args(tmp_path / "r", new_cities_every_episode=True, episodes=2)
+    envs = [train.make_env(train.check_args(args), args, e) for e in (0, 1)]
+    plain = train.make_env(train.check_args(args), args, None)
+    boxes = [[c.boxes for c in e.cities] for e in envs]
+    assert not np.array_equal(boxes[0][0], boxes[1][0])
+    assert not np.array_equal(boxes[0][0], plain.cities[0].boxes)
+    again = train.make_env(train.check_args(args), args, 1)
+    assert all(np.array_equal(a.boxes, b) for a, b in zip(again.cities, boxes[1]))
+    train.main(args)
+    assert len(_rows(args.run_dir / "metrics.csv")) == 2
+
+
+@pytest.mark.parametrize("flag, value", [("episodes", 0), ("n_uavs", 0), ("seed", -1), ("horizon", 0),
+                                         ("checkpoint_every", 0), ("algo", "ppo"), ("backend", "gazebo"),
+                                         ("torch_threads", 0)])
+def test_bad_arguments_exit_2_naming_the_flag(tmp_path, capsys, flag, value):
+    with pytest.raises(SystemExit) as e:
+        train.main(_args(tmp_path / "r", **{flag: value}))
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "--" + flag.replace("_", "-") in err and err.count("\n") == 1
+    assert not (tmp_path / "r").exists()
+
+
+def test_run_dir_rules(tmp_path, capsys):
+    args = _args(tmp_path / "r", episodes=1)
+    train.main(args)
+    with pytest.raises(SystemExit) as e:
+        train.main(args)  # an earlier run is there
+    assert e.value.code == 2 and "--run-dir" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train.main(_args(tmp_path / "r", episodes=1, resume=True, overwrite=True))
+    assert "--resume and --overwrite" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train.main(_args(tmp_path / "empty", resume=True))
+    assert "holds no checkpoint.pt" in capsys.readouterr().err
+    train.main(_args(tmp_path / "r", episodes=2, overwrite=True))
+    assert len(_rows(args.run_dir / "metrics.csv")) == 2
+
+
+@pytest.mark.parametrize("change, words", [({"n_uavs": 3}, "n_agents=2, this run needs n_agents=3"),
+                                           ({"seed": 6}, "--seed 5, this run has 6"),
+                                           ({"horizon": 9}, "--horizon 8, this run has 9")])
+def test_mismatched_checkpoint_on_resume_is_the_one_line_error(tmp_path, capsys, change, words):
+    train.main(_args(tmp_path / "r", episodes=1))
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        train.main(_args(tmp_path / "r", episodes=2, resume=True, **change))
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and words in err and "checkpoint.pt" in err and err.count("\n") == 1
+
+
+def test_damaged_or_foreign_checkpoint_on_resume_is_refused(tmp_path, capsys):
+    args = _args(tmp_path / "r", episodes=1)
+    train.main(args)
+    path = args.run_dir / "checkpoint.pt"
+    state, meta = load_checkpoint(path, {})
+    save_checkpoint(path, state, {**meta, "algo": "sac"})
+    with pytest.raises(SystemExit):
+        train.main(_args(tmp_path / "r", episodes=2, resume=True))
+    assert "algo='sac', this run needs algo='toy'" in capsys.readouterr().err
+    path.write_bytes(path.read_bytes()[:200])
+    with pytest.raises(SystemExit):
+        train.main(_args(tmp_path / "r", episodes=2, resume=True))
+    assert "truncated or corrupted" in capsys.readouterr().err
