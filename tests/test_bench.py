@@ -94,13 +94,23 @@ def test_repeated_paper_fleet_is_the_paper_fleet_up_to_20_then_repeats():
 
 
 # ----------------------------------------------------------------------- CLI
-@pytest.mark.parametrize("args", [[], ["physics"], ["env"], ["render"], ["scaling"]])
+@pytest.mark.parametrize("args", [[], ["physics"]])
 def test_help_exits_zero(args):
     out = _run(*args, "--help")
     assert out.returncode == 0, out.stderr
     assert "usage: bench.py" in out.stdout
     if args:
-        assert "--json" in out.stdout and "--seed" in out.stdout
+        assert "--json" in out.stdout and "--n-uavs" in out.stdout
+
+
+@pytest.mark.parametrize("command", ["env", "render", "scaling"])
+def test_subcommand_help_exits_zero(command, no_work, capsys):
+    # In-process (the subprocess path is covered above): each start costs about a second.
+    with pytest.raises(SystemExit) as exc:
+        bench.main([command, "--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert f"usage: bench.py {command}" in out and "--json" in out and "--rounds" in out
 
 
 def test_bad_argument_exits_2_with_one_line_naming_the_flag():
