@@ -228,7 +228,8 @@ class ShdrlnAgent:
         if int(n_uavs) < 1:
             raise ValueError(f"n_uavs must be >= 1, got {n_uavs!r}")
         self.n_uavs, self.layout = int(n_uavs), getattr(layout, "slices", layout)
-        self.sac_config = config or DEFAULT_SPN_CONFIG
+        # A copy: SacConfig is mutable, and the default is shared.
+        self.sac_config = dataclasses.replace(config or DEFAULT_SPN_CONFIG)
         self.skills = skills if skills is not None else SkillSet()
         self.context = context or SkillContext()
         self.seed, self.dsn_greedy, self.training = int(seed), bool(dsn_greedy), True
@@ -240,6 +241,7 @@ class ShdrlnAgent:
         self.dsns = [FleetMLP(1, dim, N_ATOMIC, tuple(dsn_hidden), generator=g).requires_grad_(False)
                      for dim in self.skills.local_dims(self.layout)]
         self._gen = torch.Generator().manual_seed(seed + 2)
+        self._fused: tuple[FleetMLP, torch.Tensor] | None = None
         u = self.n_uavs
         self.skill = np.zeros(u, np.int64)        # current skill of each UAV
         self.active = np.zeros(u, bool)           # a skill is running
@@ -258,12 +260,38 @@ class ShdrlnAgent:
             raise ValueError(f"DSN for skill {self.skills[d].name!r} maps {net.dims[0]} -> {net.dims[-1]}; "
                              f"it must map its local state ({want}) -> {N_ATOMIC} atomic actions")
         self.dsns[d] = net
+        self._fused = None
 
     def load_skills(self, states: Mapping[str, Mapping] | Sequence[Mapping]) -> None:
         """Install several DSNs: a map skill name -> weights, or one weights map per skill in order."""
         items = states.items() if isinstance(states, Mapping) else enumerate(states)
         for key, state in items:
             self.load_skill(key, state)
+
+    def _fused_dsns(self) -> tuple[FleetMLP, torch.Tensor] | None:
+        """All DSNs as one FleetMLP of D agents over zero-padded local states, and the
+        (D, width) gather index of each skill's local state into [obs, 0]; None when
+        the DSNs' hidden widths differ. One call then runs every skill on every UAV
+        (D x U rows), cheaper here than D calls on the UAVs of each skill."""
+        if self._fused is None:
+            hidden = {net.dims[1:] for net in self.dsns}
+            if len(hidden) != 1:
+                return None
+            width = max(net.dims[0] for net in self.dsns)
+            fused = FleetMLP(len(self.dsns), width, N_ATOMIC, next(iter(hidden))[:-1]).requires_grad_(False)
+            index = torch.full((len(self.dsns), width), self.obs_dim, dtype=torch.int64)
+            with torch.no_grad():
+                fused.weights[0].zero_()
+                for d, net in enumerate(self.dsns):
+                    n = net.dims[0]
+                    fused.weights[0][d, :n] = net.weights[0][0]
+                    for layer in range(net.n_layers):
+                        if layer:
+                            fused.weights[layer][d] = net.weights[layer][0]
+                        fused.biases[layer][d] = net.biases[layer][0]
+                    index[d, :n] = torch.as_tensor(self.skills[d].indices(self.layout))
+            self._fused = (fused, index)
+        return self._fused
 
     # ------------------------------------------------------------- FleetAgent
     def reset(self, obs: np.ndarray) -> None:
@@ -284,12 +312,21 @@ class ShdrlnAgent:
             self.ret[need] = 0.0
             self.active[need] = True
             np.add.at(self.usage, (np.flatnonzero(need), self.skill[need]), 1)
+        return self._dsn_actions(obs, greedy or self.dsn_greedy)
+
+    def _dsn_actions(self, obs: np.ndarray, greedy: bool) -> np.ndarray:
+        fused = self._fused_dsns()
+        if fused is not None:
+            net, index = fused
+            padded = torch.cat([torch.as_tensor(obs), torch.zeros(self.n_uavs, 1)], dim=1)
+            logits = net(padded[:, index].transpose(0, 1))  # (D, U, A)
+            mine = logits[torch.as_tensor(self.skill), torch.arange(self.n_uavs)]
+            return _sample(mine, greedy, self._gen).numpy()
         actions = np.empty(self.n_uavs, np.int64)
         for d in np.unique(self.skill):
             rows = np.flatnonzero(self.skill == d)
             local = torch.as_tensor(self.skills[d].local_state(obs[rows], self.layout))
-            logits = self.dsns[d](local.unsqueeze(0))[0]
-            actions[rows] = _sample(logits, greedy or self.dsn_greedy, self._gen).numpy()
+            actions[rows] = _sample(self.dsns[d](local.unsqueeze(0))[0], greedy, self._gen).numpy()
         return actions
 
     def observe(self, obs, action, reward, next_obs, terminated, truncated, info) -> dict[str, float]:
@@ -324,6 +361,7 @@ class ShdrlnAgent:
         self.replay.load_state_dict(d["replay"])
         for k, state in enumerate(d["dsns"]):
             self.dsns[k] = dsn_from_state(state)
+        self._fused = None
         self._gen.set_state(d["rng"])
         for name in ("skill", "active", "steps", "ret", "start_obs", "usage"):
             getattr(self, name)[...] = np.asarray(d[name])

@@ -234,3 +234,21 @@ def test_skill_learner_feeds_every_uavs_experience_to_one_network():
     assert torch.equal(agent.dsns[5](local), learner.network()(local))
     assert agent.dsns[5].dims == (37, 8, N_ATOMIC)
     assert torch.equal(dsn_from_state(learner.network().state_dict())(local), learner.network()(local))
+
+
+def test_fused_dsns_give_each_skills_own_network_output():
+    """All DSNs run as one padded batched call; each UAV's logits match its skill's network alone."""
+    agent = ShdrlnAgent(U + 3, LAYOUT, tiny_config(), dsn_hidden=(8, 8), seed=4)
+    obs = np.random.default_rng(1).random((U + 3, 129)).astype(np.float32)
+    agent.skill[:] = [0, 1, 2, 3, 4, 5]
+    net, index = agent._fused_dsns()
+    padded = torch.cat([torch.as_tensor(obs), torch.zeros(U + 3, 1)], dim=1)
+    fused = net(padded[:, index].transpose(0, 1))
+    for j, d in enumerate(agent.skill):
+        local = torch.as_tensor(agent.skills[d].local_state(obs[j:j + 1], LAYOUT)).unsqueeze(0)
+        torch.testing.assert_close(fused[d, j], agent.dsns[d](local)[0, 0], rtol=1e-5, atol=1e-6)
+    greedy = agent._dsn_actions(obs, greedy=True)
+    agent.load_skill(0, constant_dsn(48, 16))  # other widths: the per-skill path
+    assert agent._fused_dsns() is None
+    looped = agent._dsn_actions(obs, greedy=True)
+    assert looped[0] == 16 and np.array_equal(looped[1:], greedy[1:])
