@@ -59,5 +59,10 @@ def wrench_actuator_name(j: int, axis: str) -> str:
     return f"{uav_name(j)}_{axis}"
 
 
+def area_name(j: int) -> str:
+    """Static body holding area ``j``'s buildings."""
+    return f"area{j}"
+
+
 def building_name(j: int, b: int) -> str:
     return f"area{j}_building{b}"

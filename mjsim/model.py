@@ -145,10 +145,13 @@ def build_fleet_mjcf(
                 f"area {j}: buildings must be taller than the flight altitude "
                 f"({ALTITUDE} m); heights {city.heights[too_low].tolist()} are not"
             )
+        # Each area's buildings in a static body of their own: its bounding box
+        # stays in its tile, so the broadphase pairs a UAV with its area only
+        # (in the world body, every UAV would meet every area's buildings).
+        area = root.worldbody.add("body", name=C.area_name(j), pos=[ox, oy, 0.0])
         for b, ((cx, cy, w, h), z) in enumerate(zip(city.boxes, city.heights)):
-            root.worldbody.add("geom", name=C.building_name(j, b), type="box", material="building",
-                               pos=[ox + cx, oy + cy, z / 2], size=[w / 2, h / 2, z / 2],
-                               contype=0, conaffinity=1)
+            area.add("geom", name=C.building_name(j, b), type="box", material="building",
+                     pos=[cx, cy, z / 2], size=[w / 2, h / 2, z / 2], contype=0, conaffinity=1)
         quad, frame = _quadrotor(spec, C.uav_name(j), actuation)
         frames.append(frame)
         sx, sy = city.start
