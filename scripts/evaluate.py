@@ -2,6 +2,13 @@
 
     python scripts/evaluate.py --policy random manual --backend kinematic --episodes 5 --seed 0 --out out/eval
 
+``--policy`` takes baseline names (random, manual) and checkpoints of
+scripts/train.py (a ``.pt`` file, or a run folder for its latest
+checkpoint), mixed as you like; each summary row is keyed by the label as
+given. A checkpoint's agent acts greedily (``act(obs, greedy=True)``) and
+learns nothing; one made for another fleet size or observation layout is
+refused with one line naming the file, before any work.
+
 Writes DIR/summary.json ({policy: {"eta": [mean, std], "waiting_time": [...],
 "coverage": [...], "per_uav": {...}}}), DIR/table.csv, DIR/per_uav.csv and
 DIR/per_uav.png, and prints the table. Means and standard deviations are over
@@ -26,11 +33,14 @@ import numpy as np
 import tyro
 from tqdm import tqdm
 
+from learning.checkpoint import CheckpointError, layout_meta
+from mjsim.actions import N_ACTIONS
 from mjsim.checks import choice, integer
 from mjsim.env import FleetEnv
 from mjsim.fleet import UavSpec, paper_fleet
+from mjsim.observation import ObservationLayout
 from mjsim.sim import BACKENDS, POWER_MODELS
-from policies import POLICIES, make_policy
+from policies import POLICIES, check_policy, is_checkpoint_label, make_policy, read_agent_checkpoint
 
 METRICS = ("eta", "waiting_time", "coverage")
 UNITS = {"eta": "KB/J", "waiting_time": "s", "coverage": ""}
@@ -42,7 +52,7 @@ OUTPUTS = ("summary.json", "table.csv", "per_uav.csv", "per_uav.png")
 @dataclass
 class Args:
     policy: list[str] = field(default_factory=lambda: ["random", "manual"])
-    """Policies to evaluate (see scripts/policies.py: random, manual)."""
+    """Policies to evaluate: random, manual, or train.py checkpoints (a .pt file or a run folder)."""
     backend: str = "kinematic"
     """Physics backend: mujoco or kinematic."""
     episodes: int = 5
@@ -61,16 +71,24 @@ class Args:
     """Replace the files of an earlier run in --out (refused otherwise)."""
 
 
-def run_policy(name: str, env: FleetEnv, args: Args, bar) -> dict:
-    """Episodes seed, seed + 1, ... of one policy (each reset replays its seed exactly)."""
-    policy = make_policy(name, env, args.seed)
+def run_policy(name: str, env: FleetEnv, args: Args, bar, loaded=None) -> dict:
+    """Episodes seed, seed + 1, ... of one policy (each reset replays its seed exactly).
+
+    ``loaded``: checkpoints read by :func:`check_args` (label -> (state, meta)).
+    """
+    policy = make_policy(name, env, args.seed, loaded)
+    observe = getattr(policy, "observe", None)  # agents that follow their own slots (SHDRLN's skills)
     fleet = {m: [] for m in METRICS}
     per_uav = {m: [] for m in METRICS}
     for ep in range(args.episodes):
         obs, _ = env.reset(seed=args.seed + ep)
         policy.reset()
         for _ in range(env.horizon):
-            obs, _, _, _, _ = env.step(policy.act(obs))
+            action = policy.act(obs)
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            if observe is not None:
+                observe(obs, action, reward, next_obs, terminated, truncated, info)
+            obs = next_obs
             bar.update(1)
         m = env.metrics()
         for k in METRICS:
@@ -111,10 +129,18 @@ def cell(x) -> str:
     return "" if x is None or not math.isfinite(x) else f"{x:.6g}"
 
 
-def check_args(args: Args) -> list[UavSpec]:
-    """Every argument, before any work: a bad one exits 2 naming its flag. Returns the fleet."""
+def check_args(args: Args) -> tuple[list[UavSpec], dict]:
+    """Every argument, before any work: a bad one exits 2 naming its flag.
+
+    Returns the fleet and the checkpoints named by --policy (label -> (state,
+    meta)), each read once and checked against this fleet and layout.
+    """
     with cli.arguments():
-        cli.distinct("--policy", args.policy, POLICIES)
+        if not args.policy:
+            raise ValueError(f"--policy needs at least one name; valid: {', '.join(POLICIES)} or a checkpoint path")
+        for name in args.policy:
+            check_policy(name)
+        cli.distinct("--policy", args.policy, args.policy)
         choice("--backend", args.backend, BACKENDS)
         integer("--episodes", args.episodes, minimum=1)
         integer("--seed", args.seed, minimum=0)
@@ -125,11 +151,21 @@ def check_args(args: Args) -> list[UavSpec]:
         if args.backend == "mujoco" and args.power_model not in (None, "physical"):
             raise ValueError(f"--power-model {args.power_model} applies to the kinematic backend; "
                              "with --backend mujoco (which measures its power) only physical is valid")
-    return cli.checked("--n-uavs", paper_fleet, args.n_uavs)
+    fleet = cli.checked("--n-uavs", paper_fleet, args.n_uavs)
+    expect = {"n_agents": len(fleet), "obs_dim": ObservationLayout().size, "n_actions": N_ACTIONS,
+              "layout": layout_meta(ObservationLayout().slices)}
+    loaded = {}
+    for name in args.policy:
+        if is_checkpoint_label(name):
+            try:
+                loaded[name] = read_agent_checkpoint(name, expect)
+            except CheckpointError as e:
+                cli.fail(f"--policy {name}: {e}")
+    return fleet, loaded
 
 
 def main(args: Args) -> dict:
-    fleet = check_args(args)
+    fleet, loaded = check_args(args)
     run = cli.prepare_out(args, OUTPUTS, "evaluate.py")
     total = len(args.policy) * args.episodes * args.horizon
     env = FleetEnv(fleet, backend=args.backend, seed=args.seed, power_model=args.power_model,
@@ -137,7 +173,7 @@ def main(args: Args) -> dict:
     summary = {}
     with tqdm(total=total, desc=f"evaluate ({args.backend})", unit="slot") as bar:
         for name in args.policy:
-            summary[name] = run_policy(name, env, args, bar)
+            summary[name] = run_policy(name, env, args, bar, loaded)
             # Rewritten after every policy, so a crash keeps what was measured (in the staging folder).
             run.write_json("summary.json", summary)
     run.write_csv("table.csv", ["policy"] + [f"{m}_{s}" for m in METRICS for s in ("mean", "std")],
@@ -150,14 +186,15 @@ def main(args: Args) -> dict:
     constants = f", {args.power_model} power constants" if args.power_model else ""
     print(f"\n{args.backend} backend{constants}, {args.n_uavs} UAVs, {args.episodes} episodes "
           "(paper's Table III in brackets)")
-    print(f"{'policy':>8} | {'eta (KB/J)':>18} | {'W_T (s)':>18} | {'c_T':>16}")
+    w = max(8, *map(len, summary))
+    print(f"{'policy':>{w}} | {'eta (KB/J)':>18} | {'W_T (s)':>18} | {'c_T':>16}")
     for name, r in summary.items():
         paper = PAPER_TABLE_III.get(name)
         cells = []
         for i, m in enumerate(METRICS):
             ref = f" [{paper[i]:g}]" if paper else ""
             cells.append(f"{r[m][0]:.3g} +- {r[m][1]:.2g}{ref}")
-        print(f"{name:>8} | {cells[0]:>18} | {cells[1]:>18} | {cells[2]:>16}")
+        print(f"{name:>{w}} | {cells[0]:>18} | {cells[1]:>18} | {cells[2]:>16}")
     print(f"written: {args.out}/{', '.join(OUTPUTS)}, manifest.json")
     return summary
 

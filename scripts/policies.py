@@ -20,6 +20,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from learning.baselines import ManualPolicy, RandomPolicy
 from learning.checkpoint import CheckpointError, layout_meta, load_checkpoint
 from mjsim.checks import choice
@@ -51,6 +53,14 @@ class AgentEntry:
     """``build(env, config, seed, skills_dir) -> FleetAgent``."""
     config_type: type | None = None
     """The dataclass of its hyperparameters (train.py's ``--<algo>.*`` flags); None: it has none."""
+    default_config: Callable[[], Any] | None = None
+    """Its default hyperparameters (default: ``config_type()``)."""
+
+    def make_default(self):
+        """The default hyperparameters (None when it has none)."""
+        if self.default_config is not None:
+            return self.default_config()
+        return None if self.config_type is None else self.config_type()
 
 
 def _build_sac(env: FleetEnv, config, seed: int, skills_dir: Path | None):
@@ -67,6 +77,48 @@ def _build_d3qn(env: FleetEnv, config, seed: int, skills_dir: Path | None):
                      config, seed)
 
 
+def skill_context(env: FleetEnv):
+    """What the skills need from the simulator: each UAV's energy of one hover slot, and phi_4."""
+    from learning.skills import SkillContext
+    from mjsim.power import propulsion_power
+    from mjsim.sim import SLOT
+
+    hover_w = propulsion_power(np.zeros(env.num_envs), params=env.sim.power_params) + env.sim.comm_power
+    return SkillContext(hover_energy_j=np.asarray(hover_w, float) * SLOT, penalty_weight=env.weights.penalty)
+
+
+def skill_file(skills_dir: str | Path, name: str) -> Path:
+    """Where scripts/pretrain_skills.py writes skill ``name``'s DSN."""
+    return Path(skills_dir) / f"skill_{name}.pt"
+
+
+def skill_expectation(skill, layout) -> dict:
+    """What a skill's DSN checkpoint must have been made for."""
+    return {"kind": "skill_dsn", "skill": skill.name, "parts": list(skill.parts),
+            "local_dim": int(skill.local_dim(layout.slices)), "n_actions": 17}
+
+
+def load_skill_dsns(skills_dir: str | Path, skills, layout) -> dict:
+    """skill name -> DSN weights from ``skills_dir``; CheckpointError (one line) for a missing or wrong file."""
+    out = {}
+    for skill in skills:
+        state, _ = load_checkpoint(skill_file(skills_dir, skill.name), skill_expectation(skill, layout))
+        out[skill.name] = state["dsn"]
+    return out
+
+
+def _build_shdrln(env: FleetEnv, config, seed: int, skills_dir: Path | None):
+    from learning.shdrln import ShdrlnAgent
+    from learning.skills import SkillSet
+
+    skills = SkillSet()
+    agent = ShdrlnAgent(env.num_envs, env.layout.slices, config, skills, context=skill_context(env), seed=seed)
+    # A checkpoint carries its DSNs: only a new run reads them from skills_dir.
+    if skills_dir is not None:
+        agent.load_skills(load_skill_dsns(skills_dir, skills, env.layout))
+    return agent
+
+
 def _config_type(module: str, name: str) -> type | None:
     # The algorithms' modules land separately; an algorithm whose module is
     # missing is simply not offered.
@@ -81,6 +133,9 @@ def _config_type(module: str, name: str) -> type | None:
 def _registered() -> dict[str, AgentEntry]:
     agents = {}
     sac = _config_type("learning.sac", "SacConfig")
+    spn = _config_type("learning.shdrln", "DEFAULT_SPN_CONFIG")
+    if sac is not None and spn is not None:
+        agents["shdrln"] = AgentEntry(_build_shdrln, sac, lambda: dataclasses.replace(spn))
     if sac is not None and _config_type("learning.agents", "SacAgent") is not None:
         agents["sac"] = AgentEntry(_build_sac, sac)
     d3qn = _config_type("learning.d3qn", "D3qnConfig")
@@ -148,14 +203,23 @@ def agent_from_checkpoint(state: dict, meta: dict, env: FleetEnv, skills_dir: Pa
 
 
 class GreedyAgentPolicy:
-    """A trained agent as an evaluation policy: greedy actions, ``reset()`` like the baselines'."""
+    """A trained agent as an evaluation policy: greedy actions, learning nothing.
+
+    ``reset()`` like the baselines' (the agent's own reset needs the first
+    observation, so it comes with the first ``act``). Agents that must see
+    every slot to act (SHDRLN advances its skills in ``observe``) and have a
+    ``training`` switch get ``observe`` with training off; others are not fed
+    (their ``observe`` would store and learn).
+    """
 
     def __init__(self, agent):
         self.agent = agent
         self._fresh = True
+        self.feeds = hasattr(agent, "training")
+        if self.feeds:
+            agent.training = False
 
     def reset(self) -> None:
-        # The agent's reset needs the first observation; it comes with the first act.
         self._fresh = True
 
     def act(self, obs):
@@ -163,6 +227,10 @@ class GreedyAgentPolicy:
             self.agent.reset(obs)
             self._fresh = False
         return self.agent.act(obs, greedy=True)
+
+    def observe(self, obs, action, reward, next_obs, terminated, truncated, info) -> None:
+        if self.feeds:
+            self.agent.observe(obs, action, reward, next_obs, terminated, truncated, info)
 
 
 def is_checkpoint_label(name: str) -> bool:

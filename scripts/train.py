@@ -91,7 +91,7 @@ IDENTITY = ("algo", "backend", "n_uavs", "seed", "horizon", "new_cities_every_ep
 
 def _config_fields():
     """One field per registered algorithm with hyperparameters: the nested ``--<algo>.*`` flags."""
-    return [(name, entry.config_type, field(default_factory=entry.config_type))
+    return [(name, entry.config_type, field(default_factory=entry.make_default))
             for name, entry in AGENTS.items() if entry.config_type is not None]
 
 
@@ -129,7 +129,7 @@ class _Args:
 
 # The hyperparameters of every registered algorithm, as nested flags (--sac.actor-lr, ...).
 Args = dataclasses.make_dataclass("Args", _config_fields(), bases=(_Args,))
-Args.__doc__ = "Arguments of train.py."
+Args.__doc__ = __doc__.split("\n")[0]
 
 
 # --------------------------------------------------------------------- checks
@@ -151,7 +151,7 @@ def check_args(args) -> list[UavSpec]:
                              "with --backend mujoco (which measures its power) only physical is valid")
         if args.resume and args.overwrite:
             raise ValueError("--resume and --overwrite exclude each other (continue the run, or start again)")
-        if args.algo == "shdrln" and not Path(args.skills_dir).is_dir():
+        if args.algo == "shdrln" and not args.resume and not Path(args.skills_dir).is_dir():
             raise ValueError(f"--skills-dir {args.skills_dir} is not a folder (pretrain the skills with "
                              "scripts/pretrain_skills.py)")
     return cli.checked("--n-uavs", paper_fleet, args.n_uavs)
@@ -363,13 +363,14 @@ def main(args) -> dict:
     torch.manual_seed(args.seed)
     env = make_env(fleet, args, 0 if args.new_cities_every_episode else None)
     resumed = read_resume_checkpoint(args, run_dir, env) if args.resume else None
-    if not args.resume:
-        # Start clean: no earlier checkpoint a later --resume could pick up by mistake.
-        for name in (*OUTPUTS, outputs.MANIFEST):
-            (run_dir / name).unlink(missing_ok=True)
-    else:
-        (run_dir / outputs.MANIFEST).unlink(missing_ok=True)
-    agent = AGENTS[args.algo].build(env, algo_config(args), args.seed, args.skills_dir)
+    try:
+        # A resumed agent's skills come from its checkpoint, not from --skills-dir.
+        agent = AGENTS[args.algo].build(env, algo_config(args), args.seed, None if args.resume else args.skills_dir)
+    except CheckpointError as e:
+        cli.fail(f"--skills-dir: {e}")
+    # Start clean: no earlier checkpoint a later --resume could pick up by mistake.
+    for name in (outputs.MANIFEST,) if args.resume else (*OUTPUTS, outputs.MANIFEST):
+        (run_dir / name).unlink(missing_ok=True)
     start, rows, uav_rows, resumes = 0, [], [], []
     if resumed is not None:
         state, meta = resumed
