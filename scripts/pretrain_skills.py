@@ -38,7 +38,7 @@ import numpy as np
 import torch
 import tyro
 from tqdm import tqdm
-from train import cell, episode_seed, git_commit
+from train import cell, command_line, episode_seed, git_commit
 
 from learning.checkpoint import layout_meta, save_checkpoint, versions
 from learning.sac import SacConfig
@@ -149,7 +149,8 @@ def main(args: Args) -> dict:
     header = [*BASE_COLUMNS, *extra]
     run.write_csv("skills.csv", header, [[cell(r.get(k)) for k in header] for r in rows])
     run.write_json("provenance.json", {
-        "command": " ".join([Path(sys.executable).name, *sys.argv]), "seed": args.seed, "commit": git_commit(),
+        "command": command_line("pretrain_skills.py", args), "argv": sys.argv, "seed": args.seed,
+        "commit": git_commit(),
         "episodes": args.episodes, "skills": args.skills, "backend": args.backend, "n_uavs": args.n_uavs,
         "horizon": args.horizon, "sac": dataclasses.asdict(args.sac),
         "wall_time_s": {"total": time.perf_counter() - t_start, **wall},

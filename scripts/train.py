@@ -319,13 +319,32 @@ def git_commit() -> str | None:
     return head + ("-dirty" if dirty else "")
 
 
+def command_line(script: str, args) -> str:
+    """The command that repeats a run: every field of ``args`` as its flag (nested dataclasses dotted)."""
+    def flags(obj, prefix: str) -> list[str]:
+        out = []
+        for f in dataclasses.fields(obj):
+            value, flag = getattr(obj, f.name), f"--{prefix}{f.name.replace('_', '-')}"
+            if dataclasses.is_dataclass(value):
+                out += flags(value, f"{prefix}{f.name}.")
+            elif isinstance(value, bool):
+                out.append(flag if value else f"--{prefix}no-{f.name.replace('_', '-')}")
+            elif isinstance(value, (list, tuple)):
+                out.append(" ".join([flag, *map(str, value)]))
+            elif value is not None:
+                out.append(f"{flag} {value}")
+        return out
+
+    return " ".join(["python", f"scripts/{script}", *flags(args, "")])
+
+
 def run_config(args, agent, resumes: list[int]) -> dict:
     """config.json: what the run was, precisely enough to repeat it."""
     import gymnasium
     import mujoco
 
     argv = {k: v for k, v in dataclasses.asdict(args).items() if k not in AGENTS}
-    return {"command": " ".join([Path(sys.executable).name, *sys.argv]), "args": argv,
+    return {"command": command_line("train.py", args), "argv": sys.argv, "args": argv,
             "algo_config": config_to_dict(algo_config(args)), "agent": agent.config(),
             "seed": args.seed, "episode_seeds": "numpy SeedSequence([seed, episode]) (train.py episode_seed)",
             "commit": git_commit(), "resumed_at_episodes": resumes,

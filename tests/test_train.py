@@ -211,3 +211,139 @@ def test_damaged_or_foreign_checkpoint_on_resume_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         train.main(_args(tmp_path / "r", episodes=2, resume=True))
     assert "truncated or corrupted" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------ evaluate.py with checkpoints
+def test_evaluate_takes_checkpoints_and_acts_greedily(tmp_path):
+    import evaluate
+
+    from mjsim.env import FleetEnv
+    from mjsim.fleet import paper_fleet
+
+    run = _args(tmp_path / "run", episodes=2)
+    train.main(run)
+    labels = ["random", str(run.run_dir), str(run.run_dir / "checkpoint.pt")]
+    args = evaluate.Args(policy=labels, n_uavs=2, horizon=6, episodes=2, seed=9, out=tmp_path / "ev")
+    summary = evaluate.main(args)
+    assert list(summary) == labels
+    assert summary[labels[1]] == summary[labels[2]]
+    # The same episodes by hand: the checkpoint's values, argmax actions, seeds 9 and 10.
+    state, _ = load_checkpoint(run.run_dir / "checkpoint.pt", {})
+    env = FleetEnv(paper_fleet(2), backend="kinematic", seed=9, horizon=6)
+    etas = []
+    for ep in range(2):
+        obs, _ = env.reset(seed=9 + ep)
+        for _ in range(6):
+            obs, *_ = env.step(state["agent"]["values"].argmax(axis=1))
+        etas.append(env.metrics()["eta"])
+    assert summary[labels[1]]["eta"] == pytest.approx([np.mean(etas), np.std(etas)])
+
+
+def test_evaluate_refuses_a_checkpoint_of_another_fleet_before_any_work(tmp_path, capsys):
+    import evaluate
+
+    run = _args(tmp_path / "run", episodes=1)
+    train.main(run)
+    capsys.readouterr()
+    args = evaluate.Args(policy=["manual", str(run.run_dir)], n_uavs=3, horizon=6, episodes=1, out=tmp_path / "ev")
+    with pytest.raises(SystemExit) as e:
+        evaluate.main(args)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.count("\n") == 1
+    assert "--policy" in err and "n_agents=2, this run needs n_agents=3" in err
+    assert not (tmp_path / "ev").exists()
+    with pytest.raises(SystemExit):
+        evaluate.main(evaluate.Args(policy=["lawnmower"], out=tmp_path / "ev"))
+    assert "unknown --policy 'lawnmower'" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------ SHDRLN and pretrained skills
+TINY_SAC = dict(hidden=(8, 8), warmup=2, batch_size=4, buffer_size=64)
+
+
+@pytest.fixture(scope="module")
+def skills_dir(tmp_path_factory):
+    import pretrain_skills
+
+    from learning.sac import SacConfig
+
+    out = tmp_path_factory.mktemp("skills") / "skills"
+    pretrain_skills.main(pretrain_skills.Args(episodes=2, n_uavs=2, horizon=6, out=out, seed=3,
+                                              sac=SacConfig(**TINY_SAC)))
+    return out
+
+
+def test_pretrain_skills_writes_loadable_dsns_and_provenance(skills_dir):
+    import json
+
+    from learning.skills import SKILL_NAMES
+
+    prov = json.loads((skills_dir / "provenance.json").read_text())
+    assert prov["episodes"] == 2 and prov["seed"] == 3
+    assert prov["command"].startswith("python scripts/pretrain_skills.py --skills cover_ues cover_backlog")
+    assert "--episodes 2 " in prov["command"] and "--sac.hidden 8 8 " in prov["command"]
+    assert set(prov["wall_time_s"]) == {"total", *SKILL_NAMES}
+    rows = _rows(skills_dir / "skills.csv")
+    assert [(r["skill"], r["episode"]) for r in rows] == [(s, str(e)) for s in SKILL_NAMES for e in (1, 2)]
+    # save_energy's reward is -(slot energy) / (hover energy): about -1 per slot near hover, never above 0.
+    saving = [float(r["skill_reward"]) for r in rows if r["skill"] == "save_energy"]
+    assert all(-3 < s < -0.5 for s in saving)
+    for name in SKILL_NAMES:
+        state, meta = load_checkpoint(skills_dir / f"skill_{name}.pt", {"kind": "skill_dsn", "skill": name})
+        assert state["dsn"]["0.weight"].shape == (8, meta["local_dim"]) and meta["episodes"] == 2
+
+
+def _shdrln_args(run_dir, skills_dir, **kw):
+    from learning.sac import SacConfig
+
+    return _args(run_dir, algo="shdrln", skills_dir=skills_dir, shdrln=SacConfig(**TINY_SAC), **kw)
+
+
+def test_shdrln_kill_and_resume_gives_the_metrics_of_a_straight_run(tmp_path, skills_dir):
+    straight = _shdrln_args(tmp_path / "s", skills_dir, episodes=3)
+    train.main(straight)
+    train.main(_shdrln_args(tmp_path / "p", skills_dir, episodes=2))
+    train.main(_shdrln_args(tmp_path / "p", skills_dir, episodes=3, resume=True))
+    a, b = _comparable(straight.run_dir / "metrics.csv"), _comparable(tmp_path / "p" / "metrics.csv")
+    assert a == b and "critic_loss" in a[-1] and a[-1]["critic_loss"] != ""
+
+
+def test_shdrln_refuses_a_wrong_skill_file(tmp_path, skills_dir, capsys):
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(skills_dir, bad)
+    shutil.copy(bad / "skill_cover_ues.pt", bad / "skill_save_energy.pt")
+    with pytest.raises(SystemExit) as e:
+        train.main(_shdrln_args(tmp_path / "r", bad, episodes=1))
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "--skills-dir" in err and "skill_save_energy.pt" in err and err.count("\n") == 1
+
+
+def test_shdrln_checkpoint_evaluates_with_its_own_dsns(tmp_path, skills_dir):
+    import shutil
+
+    import evaluate
+
+    copy = tmp_path / "skills"
+    shutil.copytree(skills_dir, copy)
+    run = _shdrln_args(tmp_path / "run", copy, episodes=1)
+    train.main(run)
+    ev = evaluate.Args(policy=[str(run.run_dir)], n_uavs=2, horizon=6, episodes=2, out=tmp_path / "ev")
+    first = evaluate.main(ev)
+    # The checkpoint carries its DSNs: evaluation needs no skills folder, and repeats exactly.
+    shutil.rmtree(copy)
+    again = evaluate.main(evaluate.Args(**{**vars(ev), "out": tmp_path / "ev2"}))
+    assert first == again and 0 <= first[str(run.run_dir)]["coverage"][0] <= 1
+
+
+def test_recorded_command_parses_back_to_the_same_arguments(tmp_path):
+    import tyro
+
+    from learning.sac import SacConfig
+
+    args = train.Args(algo="shdrln", n_uavs=3, episodes=4, run_dir=tmp_path / "r", resume=True,
+                      power_model="physical", shdrln=SacConfig(hidden=(8, 4), warmup=7, bf16=True))
+    words = train.command_line("train.py", args).split()
+    assert words[:2] == ["python", "scripts/train.py"]
+    assert tyro.cli(train.Args, args=words[2:]) == args
