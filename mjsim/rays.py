@@ -24,30 +24,22 @@ def cast_rays(origins, directions, boxes, valid, cap, out):
     """
     u, k = out.shape
     for j in range(u):
-        ox, oy = origins[j, 0], origins[j, 1]
         for r in range(k):
-            dx, dy = directions[r, 0], directions[r, 1]
             best = cap[j]
             for b in range(boxes.shape[1]):
                 if not valid[j, b]:
                     continue
-                lo_x = boxes[j, b, 0] - 0.5 * boxes[j, b, 2]
-                hi_x = boxes[j, b, 0] + 0.5 * boxes[j, b, 2]
-                lo_y = boxes[j, b, 1] - 0.5 * boxes[j, b, 3]
-                hi_y = boxes[j, b, 1] + 0.5 * boxes[j, b, 3]
                 t_near, t_far = -np.inf, np.inf
-                if dx == 0.0:
-                    if ox < lo_x or ox > hi_x:
-                        continue
-                else:
-                    t1, t2 = (lo_x - ox) / dx, (hi_x - ox) / dx
-                    t_near, t_far = max(t_near, min(t1, t2)), min(t_far, max(t1, t2))
-                if dy == 0.0:
-                    if oy < lo_y or oy > hi_y:
-                        continue
-                else:
-                    t1, t2 = (lo_y - oy) / dy, (hi_y - oy) / dy
-                    t_near, t_far = max(t_near, min(t1, t2)), min(t_far, max(t1, t2))
+                for ax in range(2):  # the x slab, then the y slab
+                    o, d = origins[j, ax], directions[r, ax]
+                    lo = boxes[j, b, ax] - 0.5 * boxes[j, b, 2 + ax]
+                    hi = boxes[j, b, ax] + 0.5 * boxes[j, b, 2 + ax]
+                    if d == 0.0:
+                        if o < lo or o > hi:  # parallel to the slab, outside it: a miss
+                            t_far = -np.inf
+                    else:
+                        t1, t2 = (lo - o) / d, (hi - o) / d
+                        t_near, t_far = max(t_near, min(t1, t2)), min(t_far, max(t1, t2))
                 if t_far < max(t_near, 0.0):
                     continue
                 t = t_near if t_near >= 0.0 else t_far
