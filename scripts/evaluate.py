@@ -40,7 +40,7 @@ from mjsim.env import FleetEnv
 from mjsim.fleet import UavSpec, paper_fleet
 from mjsim.observation import ObservationLayout
 from mjsim.sim import BACKENDS, POWER_MODELS
-from policies import POLICIES, check_policy, is_checkpoint_label, make_policy, read_agent_checkpoint
+from policies import POLICIES, GreedyAgentPolicy, check_policy, is_checkpoint_label, make_policy, read_agent_checkpoint
 
 METRICS = ("eta", "waiting_time", "coverage")
 UNITS = {"eta": "KB/J", "waiting_time": "s", "coverage": ""}
@@ -77,7 +77,8 @@ def run_policy(name: str, env: FleetEnv, args: Args, bar, loaded=None) -> dict:
     ``loaded``: checkpoints read by :func:`check_args` (label -> (state, meta)).
     """
     policy = make_policy(name, env, args.seed, loaded)
-    observe = getattr(policy, "observe", None)  # agents that follow their own slots (SHDRLN's skills)
+    # A trained agent sees every slot (SHDRLN advances its skills in observe); baselines do not.
+    observe = policy.observe if isinstance(policy, GreedyAgentPolicy) else None
     fleet = {m: [] for m in METRICS}
     per_uav = {m: [] for m in METRICS}
     for ep in range(args.episodes):

@@ -347,3 +347,31 @@ def test_recorded_command_parses_back_to_the_same_arguments(tmp_path):
     words = train.command_line("train.py", args).split()
     assert words[:2] == ["python", "scripts/train.py"]
     assert tyro.cli(train.Args, args=words[2:]) == args
+
+
+# ------------------------------------------------------------ the flat baselines
+def _flat_args(run_dir, algo, **kw):
+    if algo == "sac":
+        from learning.sac import SacConfig
+
+        return _args(run_dir, algo="sac", sac=SacConfig(**TINY_SAC), **kw)
+    from learning.d3qn import D3qnConfig
+
+    return _args(run_dir, algo="d3qn", d3qn=D3qnConfig(hidden=(8, 8), warmup=2, batch_size=4, buffer_size=64,
+                                                      target_sync=3, eps_decay_slots=10), **kw)
+
+
+@pytest.mark.parametrize("algo", ["sac", "d3qn"])
+def test_flat_agents_resume_to_the_metrics_of_a_straight_run(tmp_path, algo):
+    pytest.importorskip("learning.agents")
+    straight = _flat_args(tmp_path / "s", algo, episodes=3, checkpoint_every=2)
+    train.main(straight)
+    train.main(_flat_args(tmp_path / "p", algo, episodes=2, checkpoint_every=2))
+    train.main(_flat_args(tmp_path / "p", algo, episodes=3, checkpoint_every=2, resume=True))
+    a, b = _comparable(straight.run_dir / "metrics.csv"), _comparable(tmp_path / "p" / "metrics.csv")
+    assert a == b and len(a[0]) > len(train.BASE_COLUMNS) - 1  # the agent's losses are recorded
+    # A changed hyperparameter is another run: refused on resume.
+    other = _flat_args(tmp_path / "p", algo, episodes=4, resume=True)
+    getattr(other, algo).gamma = 0.9
+    with pytest.raises(SystemExit):
+        train.main(other)
