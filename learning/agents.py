@@ -1,0 +1,129 @@
+"""Fleet agents as the training loop drives them, and the two flat baselines.
+
+A :class:`FleetAgent` acts for all U UAVs at once and learns from each slot
+it is shown. :class:`SacAgent` and :class:`D3qnAgent` are the paper's flat
+baselines: discrete SAC or D3QN directly on the 17 atomic actions, one
+:class:`~learning.replay.FleetReplay` ring per UAV, one update of every UAV
+per slot once every ring holds ``config.warmup`` transitions.
+
+Transitions are stored with ``done = terminated``: the horizon's truncation
+is not a terminal state of the task, so its value is bootstrapped.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import asdict
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from learning.batched import keep_freed_memory
+from learning.d3qn import D3qnConfig, FleetD3QN
+from learning.replay import FleetReplay
+from learning.sac import FleetDiscreteSAC, SacConfig
+
+__all__ = ["FleetAgent", "SacAgent", "D3qnAgent"]
+
+
+@runtime_checkable
+class FleetAgent(Protocol):
+    """What scripts/train.py drives: one object acting and learning for the whole fleet."""
+
+    name: str
+
+    def reset(self, obs: np.ndarray) -> None:
+        """Episode start, with the first observations (U, D)."""
+
+    def act(self, obs: np.ndarray, greedy: bool = False) -> np.ndarray:
+        """(U,) atomic actions for observations (U, D)."""
+
+    def observe(self, obs, action, reward, next_obs, terminated, truncated, info) -> dict[str, float]:
+        """Store the slot's transitions and learn; returns the update's losses (empty before warm-up)."""
+
+    def state_dict(self) -> dict:
+        """Everything an exact resume needs: nets, optimisers, replay, RNGs."""
+
+    def load_state_dict(self, d: Mapping) -> None: ...
+
+    def config(self) -> dict:
+        """JSON-able resolved hyperparameters."""
+
+
+class _FlatAgent:
+    """A batched learner on atomic actions plus its per-UAV replay."""
+
+    name = ""
+
+    def __init__(self, learner, cfg, n_agents: int, obs_dim: int, n_actions: int, seed: int, replay_seed: int):
+        self.learner, self._cfg = learner, cfg
+        self.n_agents, self.obs_dim, self.n_actions, self.seed = int(n_agents), int(obs_dim), int(n_actions), seed
+        self.replay = FleetReplay(n_agents, cfg.buffer_size, obs_dim, seed=replay_seed)
+
+    def reset(self, obs: np.ndarray) -> None:
+        pass
+
+    def act(self, obs: np.ndarray, greedy: bool = False) -> np.ndarray:
+        return self.learner.act(obs, greedy=greedy)
+
+    def observe(self, obs, action, reward, next_obs, terminated, truncated, info) -> dict[str, float]:
+        self.replay.add(obs, action, reward, next_obs, terminated)
+        if self.replay.sizes().min() < self._cfg.warmup:
+            return {}
+        return self.learner.update(self.replay.sample(self._cfg.batch_size))
+
+    def state_dict(self) -> dict:
+        return {"name": self.name, "learner": self.learner.state_dict(), "replay": self.replay.state_dict()}
+
+    def load_state_dict(self, d: Mapping) -> None:
+        if d.get("name") != self.name:
+            raise ValueError(f"state is for agent {d.get('name')!r}, not {self.name!r}")
+        self.learner.load_state_dict(d["learner"])
+        self.replay.load_state_dict(d["replay"])
+
+    def config(self) -> dict:
+        cfg = asdict(self._cfg)
+        cfg["hidden"] = list(cfg["hidden"])
+        return {"algo": self.name, "n_agents": self.n_agents, "obs_dim": self.obs_dim,
+                "n_actions": self.n_actions, "seed": self.seed, **cfg}
+
+
+def _seeds(seed: int) -> tuple[int, int]:
+    learner_seed, replay_seed = np.random.SeedSequence(seed).generate_state(2)
+    return int(learner_seed), int(replay_seed)
+
+
+class SacAgent(_FlatAgent):
+    """Flat discrete SAC on the atomic actions, one network set per UAV, batched.
+
+    Args:
+        n_agents: U. obs_dim: D (129 for the paper's observation). n_actions: 17.
+        config: :class:`~learning.sac.SacConfig`. seed: seeds nets, sampling and replay.
+    """
+
+    name = "sac"
+
+    def __init__(self, n_agents: int, obs_dim: int, n_actions: int = 17, config: SacConfig | None = None,
+                 seed: int = 0):
+        keep_freed_memory()
+        cfg = config if config is not None else SacConfig()
+        learner_seed, replay_seed = _seeds(seed)
+        super().__init__(FleetDiscreteSAC(n_agents, obs_dim, n_actions, cfg, seed=learner_seed), cfg,
+                         n_agents, obs_dim, n_actions, seed, replay_seed)
+
+
+class D3qnAgent(_FlatAgent):
+    """Flat D3QN on the atomic actions, one dueling network per UAV, batched.
+
+    Args: as :class:`SacAgent`, with a :class:`~learning.d3qn.D3qnConfig`.
+    """
+
+    name = "d3qn"
+
+    def __init__(self, n_agents: int, obs_dim: int, n_actions: int = 17, config: D3qnConfig | None = None,
+                 seed: int = 0):
+        keep_freed_memory()
+        cfg = config if config is not None else D3qnConfig()
+        learner_seed, replay_seed = _seeds(seed)
+        super().__init__(FleetD3QN(n_agents, obs_dim, n_actions, cfg, seed=learner_seed), cfg,
+                         n_agents, obs_dim, n_actions, seed, replay_seed)
