@@ -1,0 +1,161 @@
+"""Strategies and the runtime: FedAvg, DFRL targets, validated uploads, exact resume."""
+
+import logging
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from federation.link import Link
+from federation.strategy import Dfrl, FedAvg, FederationRuntime, check_upload, fleet_policy, make_strategy
+from federation.virtual_states import BoxSampler, RecentSampler
+from learning.replay import FleetReplay
+from learning.sac import FleetDiscreteSAC, SacConfig
+
+U, D, A = 5, 5, 3
+
+
+def tiny_agent(seed=0):
+    sac = FleetDiscreteSAC(U, D, A, SacConfig(hidden=(8,)), seed=seed)
+    replay = FleetReplay(U, 64, D, seed=seed)
+    g = np.random.default_rng(seed)
+    for _ in range(20):
+        replay.add(g.random((U, D)), g.integers(0, A, U), g.random(U), g.random((U, D)), np.zeros(U))
+    return SimpleNamespace(learner=sac, replay=replay)
+
+
+def runtime(strategy, success=1.0, sampler=None, seed=0):
+    sampler = sampler if sampler is not None else BoxSampler(np.zeros(D), np.ones(D))
+    return FederationRuntime(strategy, Link(U, success, seed=seed), sampler, n_states=16, seed=seed)
+
+
+def test_fedavg_of_identical_agents_changes_nothing():
+    agent = tiny_agent()
+    actor = agent.learner.actor
+    actor.load_vectors(actor.vectors()[:1].repeat(U, 1))
+    before = actor.vectors().clone()
+    stats = runtime(FedAvg()).round(agent)
+    assert stats["exchanged"] == U and stats["mean_kl"] == 0.0
+    assert torch.equal(actor.vectors(), before)
+
+
+def test_fedavg_replaces_every_receiver_by_the_mean():
+    agent = tiny_agent()
+    actor = agent.learner.actor
+    mean = actor.vectors().double().mean(0)
+    runtime(FedAvg()).round(agent)
+    np.testing.assert_allclose(actor.vectors().double(), mean.expand(U, -1), rtol=1e-6, atol=1e-7)
+
+
+def test_dfrl_targets_are_the_means_of_the_top_g_copies():
+    copies = {j: np.full(3, float(j), np.float32) for j in range(4)}
+    kl = np.array([[0.0, 0.1, 0.9, 0.4],
+                   [0.2, 0.0, 0.3, 0.5],
+                   [0.6, 0.1, 0.0, 0.2],
+                   [0.7, 0.8, 0.1, 0.0]])
+    targets = Dfrl(G=2).aggregate(copies, [0, 2, 3], kl)
+    # Column j: 0 -> {0, 1}; 2 -> {2, 3}; 3 -> {3, 2}.
+    np.testing.assert_allclose(targets[0], 0.5)
+    np.testing.assert_allclose(targets[2], 2.5)
+    np.testing.assert_allclose(targets[3], 2.5)
+    assert set(targets) == {0, 2, 3}
+
+
+def test_dfrl_round_moves_only_receivers():
+    agent = tiny_agent()
+    actor = agent.learner.actor
+    before = actor.vectors().clone()
+    rt = runtime(Dfrl(G=3))
+    download = np.array([True, False, True, True, False])
+    uploads = {j: before[j].numpy().copy() for j in range(U)}
+    stats = rt.exchange(agent, uploads, download)
+    after = actor.vectors()
+    assert stats["exchanged"] == 3 and stats["uav_update_steps"] == 8
+    for j in range(U):
+        assert torch.equal(after[j], before[j]) != bool(download[j])
+    assert np.isfinite(rt.last_kl).all() and (np.diag(rt.last_kl) == 0).all()
+
+
+def test_check_upload_reasons():
+    good = np.zeros(4, np.float32)
+    assert check_upload(good, 4) is None
+    assert "shape" in check_upload(np.zeros(3, np.float32), 4)
+    assert "dtype" in check_upload(np.zeros(4, np.float64), 4)
+    assert "non-finite" in check_upload(np.array([0, np.inf, 0, 0], np.float32), 4)
+    assert "norm" in check_upload(np.full(4, 10.0, np.float32), 4, max_norm=5.0)
+    assert "not an array" in check_upload([0.0] * 4, 4)
+
+
+@pytest.mark.parametrize("name", ["fedavg", "dfrl"])
+def test_bad_uploads_are_rejected_and_the_others_aggregates_are_unchanged(name, caplog):
+    good = tiny_agent()
+    vecs = good.learner.actor.vectors().numpy().copy()
+    reference = tiny_agent()  # the same fleet; UAVs 3 and 4 simply do not upload
+    rt_ref = runtime(make_strategy(name, G=2))
+    rt_ref.exchange(reference, {j: vecs[j].copy() for j in range(3)}, np.ones(U, bool))
+
+    nan = vecs[3].copy()
+    nan[7] = np.nan
+    uploads = {0: vecs[0].copy(), 1: vecs[1].copy(), 2: vecs[2].copy(), 3: nan, 4: vecs[4][:-1].copy()}
+    rt = runtime(make_strategy(name, G=2))
+    with caplog.at_level(logging.WARNING, logger="federation"):
+        stats = rt.exchange(good, uploads, np.ones(U, bool))
+    assert stats["rejected"] == 2 and [j for j, _ in rt.last_rejections] == [3, 4]
+    assert "non-finite" in rt.last_rejections[0][1] and "shape" in rt.last_rejections[1][1]
+    assert "UAV 3" in caplog.text and "UAV 4" in caplog.text
+    after, ref = good.learner.actor.vectors(), reference.learner.actor.vectors()
+    assert torch.equal(after[3:], torch.as_tensor(vecs[3:]))  # the senders keep their parameters
+    assert torch.equal(after, ref)                           # and nobody else saw them
+    assert np.isnan(rt.last_kl[3:]).all() and np.isnan(rt.last_kl[:, 3:]).all()
+
+
+def test_a_rejected_uav_also_loses_its_stale_copy():
+    agent = tiny_agent()
+    vecs = agent.learner.actor.vectors().numpy().copy()
+    rt = runtime(FedAvg())
+    rt.exchange(agent, {j: vecs[j].copy() for j in range(U)}, np.zeros(U, bool))
+    assert rt.has.all()
+    rt.exchange(agent, {0: np.full_like(vecs[0], np.nan)}, np.zeros(U, bool))
+    assert not rt.has[0] and rt.has[1:].all()
+
+
+def _run(agent, rt, rounds, states):
+    out = []
+    for r in range(rounds):
+        stats = rt.round(agent, states=states[r])
+        stats.pop("seconds"), stats.pop("kl_seconds"), stats.pop("aggregate_seconds"), stats.pop("update_seconds")
+        out.append((stats, agent.learner.actor.vectors().clone(), rt.last_kl.copy()))
+    return out
+
+
+def test_state_dict_round_trip_reproduces_the_next_rounds_exactly():
+    g = np.random.default_rng(1)
+    states = g.random((6, U, 10, D)).astype(np.float32)
+
+    def fresh():
+        return tiny_agent(), runtime(Dfrl(G=3), success=0.6, sampler=RecentSampler(np.zeros(D), np.ones(D)),
+                                     seed=4)
+
+    agent, rt = fresh()
+    _run(agent, rt, 3, states[:3])
+    saved_rt, saved_sac, saved_replay = rt.state_dict(), agent.learner.state_dict(), agent.replay.state_dict()
+    want = _run(agent, rt, 3, states[3:])
+
+    agent2, rt2 = fresh()
+    agent2.learner.load_state_dict(saved_sac)
+    agent2.replay.load_state_dict(saved_replay)
+    rt2.load_state_dict(saved_rt)
+    got = _run(agent2, rt2, 3, states[3:])
+    assert any(w[0]["exchanged"] not in (0, U) for w in want)  # the link mattered
+    for (ws, wv, wk), (gs, gv, gk) in zip(want, got):
+        assert ws == pytest.approx(gs, nan_ok=True)
+        assert torch.equal(wv, gv)
+        np.testing.assert_array_equal(wk, gk)
+
+
+def test_fleet_policy_needs_a_sac_and_a_replay():
+    with pytest.raises(TypeError):
+        fleet_policy(SimpleNamespace(learner=None, replay=None))
+    with pytest.raises(ValueError):
+        make_strategy("fedprox")
