@@ -110,8 +110,9 @@ def learn(quick: bool = False, json_out: bool = False, n_agents: int = 20, threa
         raise ValueError(f"n_agents and threads must be positive, got {n_agents!r}, {threads!r}")
     torch.set_num_threads(int(threads))
     keep_freed_memory()
-    # CPU time of this process (all its threads) is immune to time lost to other processes on a shared machine.
-    clock = time.process_time
+    # One thread: this process's CPU time, immune to time lost to other processes on a shared machine.
+    # More threads: wall time, since waiting OpenMP threads spin and would count as work.
+    clock = time.process_time if int(threads) == 1 else time.perf_counter
     rounds, per_round = (5, 2) if quick else (9, 4)
     fleet = FleetDiscreteSAC(n_agents, OBS_DIM, N_ACTIONS, SacConfig(), seed=0)
     fleet_bf16 = FleetDiscreteSAC(n_agents, OBS_DIM, N_ACTIONS, SacConfig(bf16=True), seed=0)
@@ -141,7 +142,7 @@ def learn(quick: bool = False, json_out: bool = False, n_agents: int = 20, threa
     ratio_bf16 = np.asarray(ms["separate"]) / np.asarray(ms["fleet_bf16"])
     result = {
         "n_agents": int(n_agents), "threads": int(threads), "batch": BATCH, "hidden": list(fleet.config.hidden),
-        "obs_dim": OBS_DIM, "n_actions": N_ACTIONS, "clock": "cpu", "rounds": rounds, "updates_per_round": per_round,
+        "obs_dim": OBS_DIM, "n_actions": N_ACTIONS, "clock": "cpu" if int(threads) == 1 else "wall", "rounds": rounds, "updates_per_round": per_round,
         "fleet_update_ms": med["fleet"], "fleet_bf16_update_ms": med["fleet_bf16"],
         "separate_update_ms": med["separate"],
         "batched_speedup": float(np.median(ratio)), "batched_speedup_min": float(ratio.min()),
