@@ -142,7 +142,8 @@ def learn(quick: bool = False, json_out: bool = False, n_agents: int = 20, threa
     ratio_bf16 = np.asarray(ms["separate"]) / np.asarray(ms["fleet_bf16"])
     result = {
         "n_agents": int(n_agents), "threads": int(threads), "batch": BATCH, "hidden": list(fleet.config.hidden),
-        "obs_dim": OBS_DIM, "n_actions": N_ACTIONS, "clock": "cpu" if int(threads) == 1 else "wall", "rounds": rounds, "updates_per_round": per_round,
+        "obs_dim": OBS_DIM, "n_actions": N_ACTIONS, "clock": "cpu" if int(threads) == 1 else "wall",
+        "rounds": rounds, "updates_per_round": per_round,
         "fleet_update_ms": med["fleet"], "fleet_bf16_update_ms": med["fleet_bf16"],
         "separate_update_ms": med["separate"],
         "batched_speedup": float(np.median(ratio)), "batched_speedup_min": float(ratio.min()),
