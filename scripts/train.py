@@ -295,15 +295,15 @@ def plot_curves(path: Path, rows: list[dict], title: str) -> None:
     avg = block_averages(rows)
     mid = np.array([(a["first_episode"] + a["last_episode"]) / 2 for a in avg])
     fig, axes = plt.subplots(1, 4, figsize=(17, 3.6))
+    fig.subplots_adjust(left=0.05, right=0.99, bottom=0.15, top=0.86, wspace=0.3)  # tight_layout costs more
     for ax, k in zip(axes, METRICS):
         ax.plot(ep, [r[k] for r in rows], lw=0.8, alpha=0.45, label="episode")
         ax.plot(mid, [a[k] for a in avg], "o-", lw=1.8, ms=3, label=f"{BLOCK}-episode average")
         ax.set(xlabel="episode", ylabel=LABELS[k])
     axes[0].legend(fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout()
     with outputs.atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100)
+        fig.savefig(tmp, dpi=80)
     plt.close(fig)
 
 

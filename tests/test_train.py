@@ -113,7 +113,7 @@ def _comparable(path):
     return [{k: v for k, v in r.items() if k != "seconds"} for r in _rows(path)]
 
 
-@pytest.mark.parametrize("every, first", [(1, 2), (2, 3)])
+@pytest.mark.parametrize("every, first", [pytest.param(1, 2, marks=pytest.mark.slow), (2, 3)])
 def test_kill_and_resume_gives_the_metrics_of_a_straight_run(tmp_path, every, first):
     straight = _args(tmp_path / "straight", episodes=5, checkpoint_every=every)
     train.main(straight)
