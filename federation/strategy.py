@@ -230,6 +230,7 @@ class FederationRuntime:
         self.last_kl = np.full((self.n_agents, self.n_agents), np.nan)
         self.last_rejections: list[tuple[int, str]] = []
         self._net = None  # the server's evaluation copy of the actor
+        self.clock = time.perf_counter  # benchmarks on a shared machine use time.process_time
 
     # ------------------------------------------------------------- server
     def receive(self, uploads: Mapping[int, np.ndarray], n_params: int, states=None) -> list[tuple[int, str]]:
@@ -267,20 +268,20 @@ class FederationRuntime:
     # -------------------------------------------------------------- round
     def exchange(self, agent, uploads: Mapping[int, np.ndarray], download, states=None) -> dict[str, float]:
         """One round from given uploads and download outcomes (U,) bool (tests inject uploads here)."""
-        t0 = time.perf_counter()
+        t0 = self.clock()
         fleet = fleet_policy(agent)
         n_params = int(fleet.actor.n_params)
         self.last_rejections = rejections = self.receive(uploads, n_params, states)
-        t1 = time.perf_counter()
+        t1 = self.clock()
         self.last_kl = kl = self.kl(fleet.actor)
-        t2 = time.perf_counter()
+        t2 = self.clock()
         bad = {j for j, _ in rejections}
         receivers = [int(j) for j in sorted(uploads) if j not in bad and bool(download[j])]
         copies = {int(k): self.copies[k] for k in np.flatnonzero(self.has)}
         targets = self.strategy.aggregate(copies, receivers, kl)
-        t3 = time.perf_counter()
+        t3 = self.clock()
         extra = self.strategy.apply(fleet, targets)
-        t4 = time.perf_counter()
+        t4 = self.clock()
         self.rounds += 1
         off = kl[~np.eye(self.n_agents, dtype=bool)]
         off = off[np.isfinite(off)]
