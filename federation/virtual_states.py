@@ -15,10 +15,10 @@ D = 6 outputs, 3 x 256 nets, M = 128, README "Federation"): two groups of
 ten policies fine-tuned from one initialisation towards two different
 state-dependent targets on each UAV's own kinematic-episode states, judged
 on another episode's states. Mean KL across groups / mean KL within a
-group: ``recent`` 8.4, ``box`` 3.2; the top-10 group of each UAV holds only
-its own group's UAVs under ``recent`` (precision 1.00) against 0.95 under
-``box``. With independently initialised policies against slightly perturbed
-copies the ratios are 595 and 218. Uniform Box states are mostly unlike any
+group: ``recent`` 9.7, ``box`` 4.5; the top-10 group of each UAV holds only
+its own group's UAVs under ``recent`` (precision 1.000) against 0.993 under
+``box``. With independently initialised policies against copies 5 % apart
+the ratios are 701 and 289. Uniform Box states are mostly unlike any
 state a UAV visits (all 75 dwell, covered and processed entries independent,
 UE offsets everywhere), so there the networks' outputs are dominated by
 what the policies did not learn. ``recent`` is the default
