@@ -178,3 +178,15 @@ def test_kl_outputs_round_trip_and_draw(tmp_path):
                 mean_kl_curve(tmp_path / "curve.png", {"G = 2": ([1, 2, 3], mats)})):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["curve.png", "kl.npz", "kl.png"]  # no temporaries left
+
+
+def test_runtime_drives_a_sac_agent_and_skips_eq28_on_an_empty_replay():
+    from learning.agents import SacAgent
+
+    agent = SacAgent(3, D, A, SacConfig(hidden=(8,)), seed=0)
+    before = agent.learner.actor.vectors().clone()
+    rt = FederationRuntime(Dfrl(G=2), Link(3, 1.0), BoxSampler(np.zeros(D), np.ones(D)), n_states=8)
+    stats = rt.round(agent)
+    assert stats["exchanged"] == 3 and stats["uav_update_steps"] == 0
+    assert torch.equal(agent.learner.actor.vectors(), before)
+    assert np.isfinite(rt.last_kl).all()
