@@ -1,7 +1,7 @@
 """Speed benchmarks. Each reports ratios against a baseline measured in the
 same run, since the machine is shared and noisy.
 
-    python scripts/bench.py {physics,env,render,scaling} [--quick] [--json]
+    python scripts/bench.py {physics,env,render,scaling,learn,federate,train} [--quick] [--json]
 
 Method: after a warm-up (numba kernels compiled, caches and GL context warm),
 candidate and baseline alternate slot by slot (frame by frame) over the same
@@ -431,6 +431,92 @@ def scaling(args: Scaling) -> dict:
     return result
 
 
+@dataclass(frozen=True)
+class Learn:
+    """One discrete-SAC update of the fleet (20 agents at paper sizes: batch 128,
+    3 x 256, 129 inputs, 17 actions), float32 and bf16 autocast, against the
+    same math for 20 separate agents, interleaved rounds (scripts/bench_learn.py)."""
+
+    quick: bool = False
+    """Fewer, shorter rounds."""
+    json_out: JsonFlag = False
+    """Print only the JSON result."""
+    n_agents: int = 20
+    """Fleet size U."""
+    threads: int = 1
+    """torch threads (one: CPU-time clock; more: wall clock)."""
+
+    def check(self) -> None:
+        checks.integer("--n-agents", self.n_agents, 1)
+        checks.integer("--threads", self.threads, 1)
+
+
+def learn(args: Learn) -> dict:
+    """Run the learning-update benchmark."""
+    from bench_learn import learn as run
+
+    return run(args.quick, args.json_out, args.n_agents, args.threads)
+
+
+@dataclass(frozen=True)
+class Federate:
+    """One DFRL round of 20 UAVs at paper settings, its parts and a FedAvg round,
+    and the overhead against one SHDRLN training episode (scripts/bench_federate.py)."""
+
+    quick: bool = False
+    """Fewer, shorter rounds."""
+    json_out: JsonFlag = False
+    """Print only the JSON result."""
+    n_agents: int = 20
+    """Fleet size U."""
+    threads: int = 1
+    """torch threads."""
+    episode_seconds: float | None = None
+    """A measured SHDRLN episode time to divide by (default: 150 SPN updates as a proxy)."""
+
+    def check(self) -> None:
+        checks.integer("--n-agents", self.n_agents, 1)
+        checks.integer("--threads", self.threads, 1)
+        if self.episode_seconds is not None:
+            checks.positive("--episode-seconds", self.episode_seconds)
+
+
+def federate(args: Federate) -> dict:
+    """Run the federation benchmark."""
+    from bench_federate import federate as run
+
+    return run(args.quick, args.json_out, args.n_agents, args.threads, args.episode_seconds)
+
+
+@dataclass(frozen=True)
+class Train:
+    """Seconds per SHDRLN training episode of the fleet, one SPN update per slot,
+    on the MuJoCo and the kinematic backend (wall clock; scripts/bench_train.py)."""
+
+    episodes: int = 2
+    """Timed episodes per backend, after one warm-up episode."""
+    json_out: JsonFlag = False
+    """Print only the JSON result."""
+    n_uavs: int = 20
+    """Fleet size (the paper fleet)."""
+    threads: int = 1
+    """torch threads."""
+    bf16: bool = False
+    """bf16 autocast in the SPN update."""
+
+    def check(self) -> None:
+        checks.integer("--episodes", self.episodes, 1)
+        checks.integer("--n-uavs", self.n_uavs, 1)
+        checks.integer("--threads", self.threads, 1)
+
+
+def train(args: Train) -> dict:
+    """Run the training-speed benchmark."""
+    from bench_train import train as run
+
+    return run(args.episodes, args.json_out, args.n_uavs, threads=args.threads, bf16=args.bf16)
+
+
 def _report(result: dict, json_out: bool) -> None:
     if json_out:
         print(json.dumps(result))
@@ -440,7 +526,8 @@ def _report(result: dict, json_out: bool) -> None:
 
 
 BENCHMARKS = {"physics": (Physics, physics), "env": (Env, env), "render": (Render, render),
-              "scaling": (Scaling, scaling)}
+              "scaling": (Scaling, scaling), "learn": (Learn, learn), "federate": (Federate, federate),
+              "train": (Train, train)}
 
 
 def main(argv: Sequence[str] | None = None) -> dict:

@@ -113,6 +113,39 @@ def test_subcommand_help_exits_zero(command, no_work, capsys):
     assert f"usage: bench.py {command}" in out and "--json" in out and "--rounds" in out
 
 
+@pytest.mark.parametrize("command, option", [("learn", "--n-agents"), ("federate", "--episode-seconds"),
+                                             ("train", "--episodes")])
+def test_learning_benchmarks_have_help(command, option, capsys):
+    with pytest.raises(SystemExit) as exc:
+        bench.main([command, "--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert f"usage: bench.py {command}" in out and "--json" in out and option in out
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["learn", "--n-agents", "0"], "--n-agents"),
+    (["learn", "--threads", "0"], "--threads"),
+    (["federate", "--episode-seconds", "-1"], "--episode-seconds"),
+    (["train", "--episodes", "0"], "--episodes"),
+    (["train", "--n-uavs", "0"], "--n-uavs"),
+])
+def test_learning_benchmarks_check_their_arguments(argv, flag, monkeypatch, capsys):
+    import bench_federate
+    import bench_learn
+    import bench_train
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a benchmark started work despite a bad argument")
+    for module, name in ((bench_learn, "learn"), (bench_federate, "federate"), (bench_train, "train")):
+        monkeypatch.setattr(module, name, refuse)
+    with pytest.raises(SystemExit) as exc:
+        bench.main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and flag in err
+
+
 def test_bad_argument_exits_2_with_one_line_naming_the_flag():
     out = _run("physics", "--n-uavs", "0", "--json")
     assert out.returncode == 2

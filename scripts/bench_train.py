@@ -1,0 +1,81 @@
+"""Training speed: seconds per SHDRLN episode of a 20-UAV fleet, one SPN update per slot.
+
+    python scripts/bench_train.py --episodes 2 --json
+
+The SPN's warm-up is set to one skill transition, so updates run from the
+first slots on, as they do for the rest of a long run; the DSNs keep their
+initial weights (pretrained ones cost the same). The first episode is a
+warm-up (numba kernels, allocator, optimiser state); the reported figure is
+the median of the timed episodes, on each backend.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+import numpy as np
+import torch
+
+from learning.batched import keep_freed_memory
+from learning.shdrln import DEFAULT_SPN_CONFIG, ShdrlnAgent
+from mjsim.env import FleetEnv
+from mjsim.fleet import paper_fleet
+from policies import skill_context
+
+
+def _episode(env: FleetEnv, agent: ShdrlnAgent, seed: int) -> float:
+    t0 = time.perf_counter()
+    obs, _ = env.reset(seed=seed)
+    agent.reset(obs)
+    for _ in range(env.horizon):
+        a = agent.act(obs)
+        next_obs, r, term, trunc, info = env.step(a)
+        agent.observe(obs, a, r, next_obs, term, trunc, info)
+        obs = next_obs
+    return time.perf_counter() - t0
+
+
+def train(episodes: int = 2, json_out: bool = False, n_uavs: int = 20, backends=("mujoco", "kinematic"),
+          threads: int = 1, bf16: bool = False) -> dict:
+    """Seconds per SHDRLN training episode (wall clock, the figure a user waits for)."""
+    if int(episodes) < 1 or int(n_uavs) < 1 or int(threads) < 1:
+        raise ValueError(f"episodes, n_uavs and threads must be positive, got {episodes!r}, {n_uavs!r}, {threads!r}")
+    torch.set_num_threads(int(threads))
+    keep_freed_memory()
+    config = dataclasses.replace(DEFAULT_SPN_CONFIG, warmup=1, bf16=bool(bf16))
+    result = {"benchmark": "train", "algo": "shdrln", "n_uavs": int(n_uavs), "episodes": int(episodes),
+              "threads": int(threads), "bf16": bool(bf16), "clock": "wall"}
+    for backend in backends:
+        env = FleetEnv(paper_fleet(n_uavs), backend=backend, seed=0)
+        agent = ShdrlnAgent(env.num_envs, env.layout.slices, config, context=skill_context(env), seed=0)
+        _episode(env, agent, seed=0)  # warm-up
+        times = [_episode(env, agent, seed=1 + e) for e in range(int(episodes))]
+        key = "" if backend == "mujoco" else f"{backend}_"
+        result[f"{key}seconds_per_episode"] = float(np.median(times))
+        result[f"{key}updates_per_episode"] = env.horizon
+    if json_out:
+        print(json.dumps(result))
+    else:
+        for k, v in result.items():
+            print(f"{k:>32}: {v:.4g}" if isinstance(v, float) else f"{k:>32}: {v}")
+    return result
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--episodes", type=int, default=2, help="timed episodes per backend, after one warm-up")
+    p.add_argument("--json", dest="json_out", action="store_true", help="print one JSON line")
+    p.add_argument("--n-uavs", type=int, default=20)
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument("--bf16", action="store_true", help="bf16 autocast in the SPN update")
+    a = p.parse_args(argv)
+    if a.episodes < 1 or a.n_uavs < 1 or a.threads < 1:
+        p.error("--episodes, --n-uavs and --threads must be positive")
+    return train(a.episodes, a.json_out, a.n_uavs, threads=a.threads, bf16=a.bf16)
+
+
+if __name__ == "__main__":
+    main()
