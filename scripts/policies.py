@@ -8,6 +8,8 @@ the environment's spaces, layout and fleet parameters tell them.
 * :data:`AGENTS`: algorithm name -> :class:`AgentEntry`, how ``train.py``
   builds a learning agent (a ``learning.agents.FleetAgent``) for an env from
   its hyperparameter dataclass, and how a checkpoint's agent is rebuilt.
+* :func:`federated_policy`: what the federation runtime sees of a trained
+  agent (the network it shares, its critics and replay).
 * :func:`load_agent`: a checkpoint written by ``train.py`` -> the agent in it,
   refused (one line naming the file) when made for another fleet or layout.
 """
@@ -55,6 +57,8 @@ class AgentEntry:
     """The dataclass of its hyperparameters (train.py's ``--<algo>.*`` flags); None: it has none."""
     default_config: Callable[[], Any] | None = None
     """Its default hyperparameters (default: ``config_type()``)."""
+    federates: str | None = None
+    """The network train.py's --federation shares (e.g. "the SAC actor"); None: it cannot be federated."""
 
     def make_default(self):
         """The default hyperparameters (None when it has none)."""
@@ -135,9 +139,9 @@ def _registered() -> dict[str, AgentEntry]:
     sac = _config_type("learning.sac", "SacConfig")
     spn = _config_type("learning.shdrln", "DEFAULT_SPN_CONFIG")
     if sac is not None and spn is not None:
-        agents["shdrln"] = AgentEntry(_build_shdrln, sac, lambda: dataclasses.replace(spn))
+        agents["shdrln"] = AgentEntry(_build_shdrln, sac, lambda: dataclasses.replace(spn), federates="the SPN")
     if sac is not None and _config_type("learning.agents", "SacAgent") is not None:
-        agents["sac"] = AgentEntry(_build_sac, sac)
+        agents["sac"] = AgentEntry(_build_sac, sac, federates="the SAC actor")
     d3qn = _config_type("learning.d3qn", "D3qnConfig")
     if d3qn is not None and _config_type("learning.agents", "D3qnAgent") is not None:
         agents["d3qn"] = AgentEntry(_build_d3qn, d3qn)
@@ -150,6 +154,31 @@ AGENTS: dict[str, AgentEntry] = _registered()
 def check_algo(name: str) -> str:
     """``name`` if it is a registered algorithm; ValueError naming ``--algo`` and the valid ones otherwise."""
     return choice("--algo", name, AGENTS)
+
+
+def federated_policy(agent, generator):
+    """What :class:`federation.strategy.FederationRuntime` sees of ``agent``: its federated network
+    (SAC actor or SPN), critics, temperature and replay, with eq. (28)'s batches drawn by ``generator``.
+
+    The batches come from the agent's own replay, but drawn with the
+    federation's ``generator`` (a ``torch.Generator`` the caller checkpoints),
+    so a round leaves the agent's sampling stream exactly where it was: the
+    agent's own updates draw the same indices with federation on or off.
+    """
+    from federation.strategy import fleet_policy
+
+    fleet = fleet_policy(agent)
+    replay = agent.replay
+
+    def sample(batch_size: int):
+        # FleetReplay.sample has no generator argument: lend it ours for this call.
+        own, replay._rng = replay._rng, generator
+        try:
+            return replay.sample(batch_size)
+        finally:
+            replay._rng = own
+
+    return dataclasses.replace(fleet, sample=sample)
 
 
 def config_from_dict(algo: str, data: Mapping | None):

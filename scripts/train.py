@@ -35,6 +35,20 @@ with exactly the metrics of an uninterrupted run with the same arguments
 are run again. A checkpoint made with other arguments (algorithm, fleet,
 backend, seed, horizon, hyperparameters) is refused with one line.
 
+``--federation fedavg|dfrl`` runs one federation round after every episode
+(Algorithm 1, line 29; :mod:`federation`) on the network :data:`AGENTS`
+names (the SAC actor, the SHDRLN SPN; D3QN has none and is refused), over a
+link whose uploads and downloads each succeed with probability
+--link-success. The round's mean KL, exchanges, rejected uploads and
+seconds go into metrics.csv (``fed_*`` columns, after the base ones), every
+episode's KL matrix into ``kl.npz``, the last one as ``kl_heatmap.png``
+(Fig. 6) and the mean KL per episode as ``mean_kl.png`` (Fig. 8b/8d). The
+runtime draws only from its own generators (link, virtual states, eq. (28)'s
+batches), so with --link-success 0 a run has exactly the metrics of
+``--federation none`` (no runtime at all, and none of these columns or
+files). Its state (link generator, server copies, sampler, KL history) is in
+the checkpoint; a resume with other federation flags is refused.
+
 ``--new-cities-every-episode`` draws a new city for every UAV at each episode
 (from the seed and the episode number), so a trained fleet can be evaluated
 on cities it never saw (scripts/evaluate.py with another --seed). It builds a
@@ -67,14 +81,19 @@ import torch
 import tyro
 from tqdm import tqdm
 
+from federation import plots as fed_plots
+from federation.link import Link
+from federation.strategy import FederationRuntime, make_strategy
+from federation.uav_update import UavUpdateConfig
+from federation.virtual_states import DEFAULT_M, DEFAULT_SAMPLER, BoxSampler, make_sampler
 from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, versions
 from mjsim import outputs
-from mjsim.checks import choice, integer
+from mjsim.checks import choice, in_range, integer, positive
 from mjsim.city import random_cities
 from mjsim.env import FleetEnv
 from mjsim.fleet import UavSpec, paper_fleet
 from mjsim.sim import BACKENDS, POWER_MODELS
-from policies import AGENTS, CHECKPOINT, check_algo, config_to_dict, fleet_expectation
+from policies import AGENTS, CHECKPOINT, check_algo, config_to_dict, federated_policy, fleet_expectation
 
 METRICS = ("eta", "waiting_time", "coverage", "reward")
 LABELS = {"eta": "eta (KB/J)", "waiting_time": "W_T (s)", "coverage": "c_T", "reward": "return per UAV"}
@@ -84,6 +103,16 @@ PER_UAV_COLUMNS = ("episode", "uav", "eta", "waiting_time", "coverage", "reward"
 #: Episodes per block of averages.csv and of the curves' average line (the paper's Fig. 4).
 BLOCK = 10
 OUTPUTS = ("metrics.csv", "per_uav.csv", "averages.csv", "learning_curves.png", "config.json", CHECKPOINT)
+#: metrics.csv's columns of a federated run, after BASE_COLUMNS: the episode's round.
+FEDERATION_COLUMNS = ("fed_mean_kl", "fed_exchanged", "fed_rejected", "fed_seconds")
+#: The files a federated run writes besides OUTPUTS.
+FEDERATION_OUTPUTS = ("kl.npz", "kl_heatmap.png", "mean_kl.png")
+FEDERATIONS = ("none", "fedavg", "dfrl")
+VIRTUAL_STATES = ("box", "recent")
+#: The federation settings a resume must repeat, after --federation itself.
+FEDERATION_FLAGS = ("G", "M", "epochs", "tau", "link_success", "virtual_states", "upload_max_norm")
+#: The paper's group size (Table II), capped at the fleet size when --G is not given.
+DEFAULT_G = 10
 #: Least wall time between two redraws of learning_curves.png during a run (s).
 PLOT_EVERY_S = 60.0
 #: Arguments a resumed run must share with its checkpoint (the rest may change).
@@ -126,6 +155,22 @@ class _Args:
     """Kinematic backend's eq. (7) constants: paper (default) or physical."""
     torch_threads: int = 1
     """torch intra-op threads (more than one stalls when another process holds a core)."""
+    federation: str = "none"
+    """Federation after every episode: none (no runtime), fedavg or dfrl (sac and shdrln only)."""
+    G: int | None = None
+    """DFRL group size: the G most similar policies each UAV's aggregate averages (default min(10, n_uavs))."""
+    M: int = DEFAULT_M
+    """Virtual states on which the server compares policies (eq. 26)."""
+    epochs: int = UavUpdateConfig.epochs
+    """E, epochs of DFRL's UAV-side update (eq. 28), each of a few replay batches."""
+    tau: float = UavUpdateConfig.tau
+    """Update rate of eq. (28), in (0, 1]."""
+    link_success: float = 1.0
+    """V: the probability that one upload or one download succeeds, per UAV and round."""
+    virtual_states: str = DEFAULT_SAMPLER
+    """Virtual states: box (uniform in the observation box) or recent (the UAVs' latest episode's states)."""
+    upload_max_norm: float = 1e3
+    """The server rejects an upload whose parameter vector's norm exceeds this."""
 
 
 # The hyperparameters of every registered algorithm, as nested flags (--sac.actor-lr, ...).
@@ -152,10 +197,37 @@ def check_args(args) -> list[UavSpec]:
                              "with --backend mujoco (which measures its power) only physical is valid")
         if args.resume and args.overwrite:
             raise ValueError("--resume and --overwrite exclude each other (continue the run, or start again)")
+        check_federation(args)
         if args.algo == "shdrln" and not args.resume and not Path(args.skills_dir).is_dir():
             raise ValueError(f"--skills-dir {args.skills_dir} is not a folder (pretrain the skills with "
                              "scripts/pretrain_skills.py)")
     return cli.checked("--n-uavs", paper_fleet, args.n_uavs)
+
+
+def check_federation(args) -> None:
+    """The federation flags (ValueError naming the flag); their values are checked with federation off too."""
+    choice("--federation", args.federation, FEDERATIONS)
+    if args.G is not None:
+        integer("--G", args.G, minimum=1, maximum=args.n_uavs)
+    integer("--M", args.M, minimum=1)
+    integer("--epochs", args.epochs, minimum=1)
+    in_range("--tau", args.tau, 0.0, 1.0, low_open=True)
+    in_range("--link-success", args.link_success, 0.0, 1.0)
+    choice("--virtual-states", args.virtual_states, VIRTUAL_STATES)
+    positive("--upload-max-norm", args.upload_max_norm)
+    if args.federation != "none" and AGENTS[args.algo].federates is None:
+        raise ValueError(f"--federation {args.federation}: --algo {args.algo} has no network to federate "
+                         f"(valid with {', '.join(k for k, e in AGENTS.items() if e.federates)})")
+
+
+def federation_settings(args) -> dict | None:
+    """The resolved federation flags (None for --federation none): config.json's and the checkpoint's."""
+    if args.federation == "none":
+        return None
+    G = args.G if args.G is not None else min(DEFAULT_G, args.n_uavs)
+    return {"federation": args.federation, "G": int(G), "M": int(args.M), "epochs": int(args.epochs),
+            "tau": float(args.tau), "link_success": float(args.link_success),
+            "virtual_states": args.virtual_states, "upload_max_norm": float(args.upload_max_norm)}
 
 
 def algo_config(args):
@@ -167,7 +239,21 @@ def identity(args) -> dict:
     """The arguments that define a run (a resume must match them)."""
     out = {k: getattr(args, k) for k in IDENTITY}
     out["config"] = config_to_dict(algo_config(args))
+    # None without federation: a checkpoint written before federation existed matches it.
+    out["federation"] = federation_settings(args)
     return json.loads(json.dumps(out))
+
+
+def _flag_of(key: str, have, want, algo: str) -> tuple[str, object, object]:
+    """The flag behind a mismatched identity entry, and the two values to show."""
+    if key == "config":
+        return f"--{algo}.*", have, want
+    if key == "federation":
+        have, want = have or {"federation": "none"}, want or {"federation": "none"}
+        for k in ("federation", *FEDERATION_FLAGS):
+            if have.get(k) != want.get(k):
+                return "--" + k.replace("_", "-"), have.get(k), want.get(k)
+    return "--" + key.replace("_", "-"), have, want
 
 
 def prepare_run_dir(args) -> Path:
@@ -179,7 +265,8 @@ def prepare_run_dir(args) -> Path:
             if not (run_dir / CHECKPOINT).is_file():
                 raise ValueError(f"--resume: --run-dir {run_dir} holds no {CHECKPOINT} to continue from")
         else:
-            outputs.prepare_out(run_dir, args.overwrite, OUTPUTS, script="train.py", flag="--run-dir")
+            outputs.prepare_out(run_dir, args.overwrite, (*OUTPUTS, *FEDERATION_OUTPUTS), script="train.py",
+                                flag="--run-dir")
     return run_dir
 
 
@@ -191,8 +278,7 @@ def read_resume_checkpoint(args, run_dir: Path, env: FleetEnv) -> tuple[dict, di
         state, meta = load_checkpoint(path, {"algo": args.algo, **fleet_expectation(env)})
         for key, value in want.items():
             if meta.get("run", {}).get(key) != value:
-                have = meta.get("run", {}).get(key)
-                flag = "--" + key.replace("_", "-") if key != "config" else f"--{args.algo}.*"
+                flag, have, value = _flag_of(key, meta.get("run", {}).get(key), value, args.algo)
                 raise CheckpointError(f"checkpoint {path}: was made with {flag} {have!r}, this run has {value!r}")
     except CheckpointError as e:
         cli.fail(str(e))
@@ -219,11 +305,12 @@ def make_env(fleet, args, episode: int | None) -> FleetEnv:
                     power_model=args.power_model)
 
 
-def run_episode(env: FleetEnv, agent, seed: int, bar) -> tuple[dict, dict, dict]:
+def run_episode(env: FleetEnv, agent, seed: int, bar, states: list | None = None) -> tuple[dict, dict, dict]:
     """One training episode: ``horizon`` slots of act -> step -> observe (never the autoreset step).
 
     Returns the fleet metrics, per-UAV arrays and the agent's statistics
-    (each key's mean over the slots that reported it).
+    (each key's mean over the slots that reported it). ``states``, when
+    given, receives every slot's observation (U, D) the agent acted on.
     """
     obs, _ = env.reset(seed=seed)
     agent.reset(obs)
@@ -231,6 +318,8 @@ def run_episode(env: FleetEnv, agent, seed: int, bar) -> tuple[dict, dict, dict]
     violations = np.zeros(env.num_envs)
     stats: dict[str, list[float]] = {}
     for _ in range(env.horizon):
+        if states is not None:
+            states.append(obs.copy())
         action = agent.act(obs)
         next_obs, reward, terminated, truncated, info = env.step(action)
         for k, v in (agent.observe(obs, action, reward, next_obs, terminated, truncated, info) or {}).items():
@@ -246,6 +335,79 @@ def run_episode(env: FleetEnv, agent, seed: int, bar) -> tuple[dict, dict, dict]
                "reward": ret, "violations": violations}
     means = {k: float(np.mean(v)) for k, v in stats.items()}
     return fleet, per_uav, means
+
+
+def _seeds(seed: int) -> list[int]:
+    """The federation's own seeds (link, virtual states, eq. 28's batches): streams no agent or env draws from."""
+    return [int(x) for x in np.random.SeedSequence([seed, 10]).generate_state(3)]
+
+
+class FederatedTraining:
+    """A run's federation: the runtime, one round per episode, its KL history and files.
+
+    Args:
+        settings: :func:`federation_settings` (not None).
+        env: the run's environment (its fleet size and observation box).
+        agent: the fleet agent (its network as ``AGENTS`` names it).
+        seed: the run's --seed; the runtime's generators are derived from it.
+    """
+
+    def __init__(self, settings: dict, env: FleetEnv, agent, seed: int):
+        self.settings = settings
+        link_seed, server_seed, batch_seed = _seeds(seed)
+        box = env.single_observation_space
+        sampler = make_sampler(settings["virtual_states"], box.low, box.high)
+        update = UavUpdateConfig(tau=settings["tau"], epochs=settings["epochs"])
+        strategy = make_strategy(settings["federation"], settings["G"], update)
+        self.runtime = FederationRuntime(strategy, Link(env.num_envs, settings["link_success"], seed=link_seed),
+                                         sampler, n_states=settings["M"], max_norm=settings["upload_max_norm"],
+                                         seed=server_seed)
+        self.batches = torch.Generator().manual_seed(batch_seed)
+        self.policy = federated_policy(agent, self.batches)
+        # A Box sampler ignores uploaded states: the episode's are not collected for it.
+        self.wants_states = type(sampler).observe is not BoxSampler.observe
+        self.episodes: list[int] = []
+        self.matrices: list[np.ndarray] = []
+
+    def round(self, episode: int, states: list | None) -> dict:
+        """The round after ``episode`` (1-based); ``states``: the episode's observations, (T, U, D) as a list.
+
+        Returns metrics.csv's federation columns.
+        """
+        up = None if states is None else np.stack(states, axis=1)
+        stats = self.runtime.round(self.policy, states=up)
+        self.episodes.append(int(episode))
+        self.matrices.append(self.runtime.last_kl.copy())
+        return {"fed_mean_kl": stats["mean_kl"], "fed_exchanged": int(stats["exchanged"]),
+                "fed_rejected": int(stats["rejected"]), "fed_seconds": float(stats["seconds"])}
+
+    def config(self) -> dict:
+        """config.json's ``federation``: the flags and the strategy's resolved settings."""
+        return {**self.settings, "strategy": self.runtime.strategy.config(),
+                "sampler": type(self.runtime.sampler).__name__, "seeds": "SeedSequence([seed, 10]) (train.py _seeds)"}
+
+    def write(self, run_dir: Path, title: str, figures: bool) -> None:
+        """kl.npz (every episode so far); with ``figures``, the heatmap of the last and the mean-KL curve."""
+        if not self.episodes:
+            return
+        fed_plots.write_kl_npz(run_dir / "kl.npz", self.episodes, self.matrices)
+        if figures:
+            last = self.matrices[-1]
+            fed_plots.kl_heatmap(run_dir / "kl_heatmap.png", last,
+                                 title=f"{title}, episode {self.episodes[-1]}: mean KL {fed_plots.mean_kl(last):.3g}")
+            fed_plots.mean_kl_curve(run_dir / "mean_kl.png", {self.settings["federation"]: (self.episodes,
+                                                                                             self.matrices)},
+                                    title=f"{title}: policy similarity")
+
+    def state_dict(self) -> dict:
+        return {"runtime": self.runtime.state_dict(), "batches": self.batches.get_state(),
+                "episodes": list(self.episodes), "kl": [m.copy() for m in self.matrices]}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.runtime.load_state_dict(d["runtime"])
+        self.batches.set_state(d["batches"])
+        self.episodes = [int(e) for e in d["episodes"]]
+        self.matrices = [np.asarray(m, np.float64).copy() for m in d["kl"]]
 
 
 def cell(x) -> str:
@@ -274,8 +436,9 @@ def write_tables(run_dir: Path, rows: list[dict], uav_rows: list[dict]) -> None:
     """metrics.csv, per_uav.csv and averages.csv from the rows so far (atomically)."""
     extra = []
     for r in rows:
-        extra += [k for k in r if k not in BASE_COLUMNS and k not in extra]
-    header = [*BASE_COLUMNS, *extra]
+        extra += [k for k in r if k not in BASE_COLUMNS and k not in FEDERATION_COLUMNS and k not in extra]
+    fed = [k for k in FEDERATION_COLUMNS if any(k in r for r in rows)]
+    header = [*BASE_COLUMNS, *fed, *extra]
     outputs.write_csv(run_dir / "metrics.csv", header, [[cell(r.get(k)) for k in header] for r in rows])
     outputs.write_csv(run_dir / "per_uav.csv", PER_UAV_COLUMNS,
                       [[cell(r[k]) for k in PER_UAV_COLUMNS] for r in uav_rows])
@@ -339,7 +502,7 @@ def command_line(script: str, args) -> str:
     return " ".join(["python", f"scripts/{script}", *flags(args, "")])
 
 
-def run_config(args, agent, resumes: list[int]) -> dict:
+def run_config(args, agent, resumes: list[int], fed: FederatedTraining | None = None) -> dict:
     """config.json: what the run was, precisely enough to repeat it."""
     import gymnasium
     import mujoco
@@ -347,6 +510,7 @@ def run_config(args, agent, resumes: list[int]) -> dict:
     argv = {k: v for k, v in dataclasses.asdict(args).items() if k not in AGENTS}
     return {"command": command_line("train.py", args), "argv": sys.argv, "args": argv,
             "algo_config": config_to_dict(algo_config(args)), "agent": agent.config(),
+            "federation": None if fed is None else fed.config(),
             "seed": args.seed, "episode_seeds": "numpy SeedSequence([seed, episode]) (train.py episode_seed)",
             "commit": git_commit(), "resumed_at_episodes": resumes,
             "versions": {**versions(), "mujoco": mujoco.__version__, "gymnasium": gymnasium.__version__},
@@ -365,10 +529,13 @@ def set_global_rng_states(s: dict) -> None:
     torch.set_rng_state(s["torch"])
 
 
-def checkpoint(run_dir: Path, args, env: FleetEnv, agent, episode: int, rows, uav_rows, resumes) -> None:
+def checkpoint(run_dir: Path, args, env: FleetEnv, agent, episode: int, rows, uav_rows, resumes,
+               fed: FederatedTraining | None = None) -> None:
     """checkpoint.pt after ``episode`` episodes: everything a resume needs to continue exactly."""
     state = {"agent": agent.state_dict(), "episode": episode, "rng": global_rng_states(),
              "metrics": rows, "per_uav": uav_rows, "resumes": resumes}
+    if fed is not None:
+        state["federation"] = fed.state_dict()
     meta = {"algo": args.algo, **fleet_expectation(env), "episode": episode, "seed": args.seed,
             "config": config_to_dict(algo_config(args)), "run": identity(args), "agent": agent.config()}
     save_checkpoint(run_dir / CHECKPOINT, state, meta)
@@ -388,47 +555,68 @@ def main(args) -> dict:
         agent = AGENTS[args.algo].build(env, algo_config(args), args.seed, None if args.resume else args.skills_dir)
     except CheckpointError as e:
         cli.fail(f"--skills-dir: {e}")
+    settings = federation_settings(args)
+    fed = None if settings is None else FederatedTraining(settings, env, agent, args.seed)
     # Start clean: no earlier checkpoint a later --resume could pick up by mistake.
-    for name in (outputs.MANIFEST,) if args.resume else (*OUTPUTS, outputs.MANIFEST):
+    for name in (outputs.MANIFEST,) if args.resume else (*OUTPUTS, *FEDERATION_OUTPUTS, outputs.MANIFEST):
         (run_dir / name).unlink(missing_ok=True)
     start, rows, uav_rows, resumes = 0, [], [], []
     if resumed is not None:
         state, meta = resumed
         agent.load_state_dict(state["agent"])
         set_global_rng_states(state["rng"])
+        if fed is not None:
+            fed.load_state_dict(state["federation"])
         start, rows, uav_rows = int(state["episode"]), list(state["metrics"]), list(state["per_uav"])
         resumes = [*state.get("resumes", []), start]
-    outputs.write_json(run_dir / "config.json", run_config(args, agent, resumes))
+    outputs.write_json(run_dir / "config.json", run_config(args, agent, resumes, fed))
     plotted = time.perf_counter()
     title = f"{args.algo}, {args.backend} backend, {args.n_uavs} UAVs, seed {args.seed}"
+    fed_title = None if fed is None else f"{args.algo} + {args.federation}, {args.n_uavs} UAVs"
     with tqdm(total=args.episodes * args.horizon, initial=start * args.horizon, unit="slot",
               desc=f"train {args.algo} ({args.backend})", dynamic_ncols=True) as bar:
         for ep in range(start, args.episodes):
             t0 = time.perf_counter()
             if args.new_cities_every_episode and ep > 0:
                 env = make_env(fleet, args, ep)
-            fleet_m, per_uav, stats = run_episode(env, agent, episode_seed(args.seed, ep), bar)
-            rows.append({"episode": ep + 1, **fleet_m, "seconds": time.perf_counter() - t0, **stats})
+            states = [] if fed is not None and fed.wants_states else None
+            fleet_m, per_uav, stats = run_episode(env, agent, episode_seed(args.seed, ep), bar, states)
+            # Algorithm 1, line 29: the round closes the episode (its seconds count in the episode's).
+            fed_m = {} if fed is None else fed.round(ep + 1, states)
+            rows.append({"episode": ep + 1, **fleet_m, "seconds": time.perf_counter() - t0, **fed_m, **stats})
             uav_rows += [{"episode": ep + 1, "uav": j + 1, **{k: float(v[j]) for k, v in per_uav.items()}}
                          for j in range(env.num_envs)]
+            live = {} if fed is None else {"KL": f"{fed_m['fed_mean_kl']:.3g}"}
             bar.set_postfix(eta=f"{fleet_m['eta']:.3g}", W_T=f"{fleet_m['waiting_time']:.3g}",
-                            c_T=f"{fleet_m['coverage']:.3g}", refresh=False)
+                            c_T=f"{fleet_m['coverage']:.3g}", **live, refresh=False)
             write_tables(run_dir, rows, uav_rows)
+            if fed is not None:
+                fed.write(run_dir, fed_title, figures=False)
             if (ep + 1) % args.checkpoint_every == 0 or ep + 1 == args.episodes:
-                checkpoint(run_dir, args, env, agent, ep + 1, rows, uav_rows, resumes)
+                checkpoint(run_dir, args, env, agent, ep + 1, rows, uav_rows, resumes, fed)
                 # A figure costs about a second: redrawn at checkpoints at most once a minute.
                 if time.perf_counter() - plotted > PLOT_EVERY_S and ep + 1 < args.episodes:
                     plot_curves(run_dir / "learning_curves.png", rows, title)
+                    if fed is not None:
+                        fed.write(run_dir, fed_title, figures=True)
                     plotted = time.perf_counter()
     write_tables(run_dir, rows, uav_rows)
     plot_curves(run_dir / "learning_curves.png", rows, title)
-    outputs.write_json(run_dir / outputs.MANIFEST, {"script": "train.py", "files": sorted(OUTPUTS),
+    written = OUTPUTS
+    if fed is not None:
+        fed.write(run_dir, fed_title, figures=True)
+        written = (*OUTPUTS, *FEDERATION_OUTPUTS)
+    outputs.write_json(run_dir / outputs.MANIFEST, {"script": "train.py", "files": sorted(written),
                                                     "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
     last = block_averages(rows)[-1]
     print(f"\n{title}: episodes {last['first_episode']}-{last['last_episode']} average: "
           f"eta {last['eta']:.3g} KB/J, W_T {last['waiting_time']:.3g} s, c_T {last['coverage']:.3g}, "
           f"return {last['reward']:.4g}, violations {last['violations']:.3g} per UAV")
-    print(f"written: {run_dir}/{', '.join(OUTPUTS)}, manifest.json")
+    if fed is not None:
+        sec = [r["fed_seconds"] for r in rows[-BLOCK:]]
+        print(f"federation {args.federation}: last mean KL {fed_plots.mean_kl(fed.matrices[-1]):.3g}, "
+              f"{np.mean(sec):.3g} s per round over the last {len(sec)} episodes")
+    print(f"written: {run_dir}/{', '.join(written)}, manifest.json")
     return {"rows": rows, "averages": block_averages(rows), "run_dir": str(run_dir)}
 
 
