@@ -1,0 +1,121 @@
+"""The Flower ClientApp: one SuperNode's UAVs (a :class:`~federation.flower.node.NodeTrainer`).
+
+Message types (see :mod:`federation.flower.server_app`):
+
+- ``train``: run the round's local episodes; reply with the node's UAVs
+  (``uavs``), the network's layer sizes, the observation box, and the
+  vectors (and recent states) of the UAVs whose upload succeeds.
+- ``train.apply``: the targets of some of the node's UAVs; the strategy's
+  UAV side applies them (eq. 28 for DFRL).
+- ``query``: every UAV's current vector (the end-of-run check).
+
+The node is built by ``node_factory(node, n_nodes, config)`` on the first
+message (``node`` = the SuperNode's ``partition-id``); ``federation`` never
+builds an env itself, so the script that makes the app passes the factory.
+
+Flower runs a deployment's ClientApp in a fresh process per message, so a
+node's state (agent, replay, optimisers, RNGs) is kept in a checkpoint in
+the SuperNode's ``state-dir`` (node config) between messages; without one
+(the simulation engine, one process) it stays in memory.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+
+import numpy as np
+from flwr.app import Context, Message
+from flwr.clientapp import ClientApp
+
+from federation.flower.node import NodeTrainer
+from federation.flower.records import pack, unpack
+from federation.flower.server_app import node_strategy
+from learning.checkpoint import load_checkpoint, save_checkpoint
+
+__all__ = ["NodeStore", "make_client_app"]
+
+NodeFactory = Callable[[int, int, dict], NodeTrainer]
+
+
+class NodeStore:
+    """Where a node lives between messages: in memory, and in ``state-dir`` when the node config names one."""
+
+    def __init__(self, factory: NodeFactory):
+        self.factory = factory
+        self.live: dict[tuple[int, int], NodeTrainer] = {}
+
+    @staticmethod
+    def _where(context: Context) -> tuple[int, int]:
+        return int(context.node_config.get("partition-id", 0)), int(context.node_config.get("num-partitions", 1))
+
+    def _path(self, context: Context) -> str | None:
+        d = context.node_config.get("state-dir")
+        return None if not d else os.path.join(str(d), f"node{self._where(context)[0]}_run{context.run_id}.pt")
+
+    def get(self, context: Context, cfg: dict) -> NodeTrainer:
+        key = (int(context.run_id), self._where(context)[0])
+        if key in self.live:
+            return self.live[key]
+        node = self.factory(*self._where(context), cfg)
+        path = self._path(context)
+        if path and os.path.exists(path):
+            state, _ = load_checkpoint(path)
+            node.agent.load_state_dict(state["agent"])
+            node.rounds_trained = int(state["rounds_trained"])
+            node.recent = None if state["recent"] is None else np.asarray(state["recent"], np.float32)
+        self.live[key] = node
+        return node
+
+    def put(self, context: Context, node: NodeTrainer) -> None:
+        path = self._path(context)
+        if path:
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            save_checkpoint(path, {"agent": node.agent.state_dict(), "rounds_trained": node.rounds_trained,
+                                   "recent": node.recent}, {"node": node.node, "uavs": list(node.uavs)})
+
+
+def _describe(node: NodeTrainer) -> tuple[dict, dict]:
+    box = node.env.single_observation_space
+    return ({"uavs": list(node.uavs), "dims": [int(d) for d in node.actor.dims]},
+            {"low": np.asarray(box.low, np.float32), "high": np.asarray(box.high, np.float32)})
+
+
+def make_client_app(node_factory: NodeFactory) -> ClientApp:
+    """A ClientApp whose nodes come from ``node_factory(node, n_nodes, config)``."""
+    app = ClientApp()
+    store = NodeStore(node_factory)
+
+    @app.train()
+    def train(msg: Message, context: Context) -> Message:
+        cfg, _ = unpack(msg.content)
+        node = store.get(context, cfg)
+        r = int(cfg["round"])
+        stats = node.train_round(r)
+        up = [i for i, u in enumerate(node.uavs) if bool(cfg["upload"][u])]
+        info, arrays = _describe(node)
+        arrays["uploaded"] = np.asarray([node.uavs[i] for i in up], np.int64)
+        if up:
+            arrays["vectors"] = node.vectors()[up]
+            if bool(cfg.get("upload-states", False)) and node.recent is not None:
+                arrays["states"] = node.recent[up]
+        store.put(context, node)
+        return Message(pack({**info, **stats}, arrays), reply_to=msg)
+
+    @app.train("apply")
+    def apply(msg: Message, context: Context) -> Message:
+        cfg, a = unpack(msg.content)
+        node = store.get(context, cfg)
+        targets = {int(u): t for u, t in zip(a["uavs"], a["targets"])}
+        stats = node.apply(node_strategy(cfg), targets, int(cfg["round"]))
+        store.put(context, node)
+        clean = {k: float(v) for k, v in stats.items() if np.isfinite(float(v))}
+        return Message(pack({"uavs": list(node.uavs), **clean}), reply_to=msg)
+
+    @app.query()
+    def query(msg: Message, context: Context) -> Message:
+        cfg, _ = unpack(msg.content)
+        node = store.get(context, cfg)
+        return Message(pack({"uavs": list(node.uavs)}, {"vectors": node.vectors()}), reply_to=msg)
+
+    return app

@@ -1,0 +1,257 @@
+"""The Flower ServerApp: the cloud server of DFRL (or FedAvg) on a SuperLink.
+
+One federation round (one per local training phase of the nodes):
+
+1. The link model draws the round's upload and download outcomes
+   (:class:`~federation.link.Link`, the in-process runtime's stream).
+2. ``train`` to every node: run the local episodes, then upload the
+   vectors of the node's UAVs whose upload succeeds (and their recent
+   states for the ``recent`` virtual-state sampler).
+3. :class:`~federation.flower.bridge.ServerCore`: the runtime's checks,
+   KL matrix on the M virtual states, and the strategy's aggregate.
+4. ``train.apply`` to each node that has at least one UAV with a target:
+   its own UAVs' theta_bar (DFRL is personalised; one message per node),
+   applied there by the strategy's UAV side (eq. 28 for DFRL).
+
+A node that does not answer in time (or that Flower no longer lists: a
+killed SuperNode) counts as a failed link for all its UAVs: the round
+completes with the others and the server keeps its latest copies.
+
+After the last round a ``query`` collects every node's final vectors
+(:attr:`FlowerResult.final`), outside the per-round byte counts.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from dataclasses import asdict, dataclass, field, fields
+
+import numpy as np
+from flwr.app import Context, Message
+from flwr.serverapp import Grid, ServerApp
+
+from federation.flower.bridge import ServerCore
+from federation.flower.records import content_bytes, pack, unpack
+from federation.strategy import make_strategy
+from federation.uav_update import UavUpdateConfig
+from federation.virtual_states import DEFAULT_M
+
+__all__ = ["FlowerSettings", "FlowerResult", "run_federation", "make_server_app"]
+
+log = logging.getLogger("federation.flower")
+
+
+@dataclass
+class FlowerSettings:
+    """A federation run's settings; Flower's run config carries them with ``-`` for ``_``."""
+
+    n_uavs: int = 3
+    """U, the UAVs of the whole fleet (the nodes split them, see :func:`~federation.flower.node.node_uavs`)."""
+    n_nodes: int = 3
+    """SuperNodes the server waits for before the first round."""
+    rounds: int = 2
+    """k, federation rounds."""
+    strategy: str = "dfrl"
+    """``dfrl``, ``fedavg`` or ``none``."""
+    G: int = 10
+    """DFRL group size (capped at the copies the server holds)."""
+    M: int = DEFAULT_M
+    """Virtual states per round (eq. 26)."""
+    sampler: str = "recent"
+    """Virtual-state sampler: ``recent`` (the uploaded states) or ``box``."""
+    link_success: float = 1.0
+    """V, each upload's and download's success probability."""
+    link_seed: int = 0
+    """Seeds the link model."""
+    seed: int = 0
+    """Seeds the virtual states, the nodes' agents and episodes."""
+    max_norm: float = 1e3
+    """Upload norm bound of the server's checks."""
+    epochs: int = 2
+    """Eq. (28) epochs E."""
+    batches: int = 4
+    """Eq. (28) batches per epoch."""
+    batch_size: int = 128
+    """Eq. (28) batch size Z."""
+    tau: float = 0.1
+    """Eq. (28) update rate."""
+    episodes: int = 1
+    """Local training episodes per node per round."""
+    upload_states: bool = True
+    """Send each UAV's last-episode states with its parameters (for ``recent``)."""
+    round_timeout: float = 600.0
+    """Seconds the server waits for a phase's replies before going on without the missing nodes."""
+    join_timeout: float = 120.0
+    """Seconds the server waits for ``n_nodes`` SuperNodes to connect."""
+    out_dir: str = ""
+    """Where the ServerApp writes ``flower_result.json`` and ``flower_params.npz`` (nothing when empty)."""
+
+    @classmethod
+    def from_run_config(cls, cfg) -> FlowerSettings:
+        """Settings from a Flower run config (``link-success`` -> ``link_success``); missing keys keep defaults."""
+        kw = {}
+        for f in fields(cls):
+            key = f.name.replace("_", "-")
+            if key in cfg:
+                kind, v = type(getattr(cls(), f.name)), cfg[key]
+                kw[f.name] = str(v).lower() in ("1", "true", "yes") if kind is bool else kind(v)
+        return cls(**kw)
+
+    def to_run_config(self) -> dict:
+        return {k.replace("_", "-"): v for k, v in asdict(self).items()}
+
+    def node_config(self) -> dict:
+        """What every message tells the nodes (they need no run config of their own)."""
+        return {"n-uavs": self.n_uavs, "seed": self.seed, "strategy": self.strategy, "G": self.G,
+                "epochs": self.epochs, "batches": self.batches, "batch-size": self.batch_size, "tau": self.tau,
+                "episodes": self.episodes, "upload-states": self.upload_states}
+
+
+def node_strategy(cfg):
+    """The strategy a node applies targets with, from a message's config."""
+    update = UavUpdateConfig(tau=float(cfg["tau"]), epochs=int(cfg["epochs"]), batches=int(cfg["batches"]),
+                             batch_size=int(cfg["batch-size"]))
+    return make_strategy(str(cfg["strategy"]), int(cfg["G"]), update)
+
+
+@dataclass
+class FlowerResult:
+    """What a run produced: per-round records and every UAV's final vector."""
+
+    rounds: list[dict] = field(default_factory=list)
+    final: np.ndarray | None = None
+    nodes: int = 0
+
+
+def _exchange(grid: Grid, messages: list[Message], timeout: float) -> tuple[list[Message], int]:
+    """Push ``messages``, pull their replies until all are in, ``timeout`` passes, or the
+    remaining destinations are no longer connected. Returns (good replies, bytes both ways)."""
+    if not messages:
+        return [], 0
+    sent = sum(content_bytes(m.content) for m in messages)
+    ids = list(grid.push_messages(messages))
+    dst = {i: m.metadata.dst_node_id for i, m in zip(ids, messages)}
+    pending, replies = set(ids), []
+    deadline = time.monotonic() + float(timeout)
+    next_check = time.monotonic() + 2.0
+    while pending and time.monotonic() < deadline:
+        for m in grid.pull_messages(list(pending)):
+            pending.discard(m.metadata.reply_to_message_id)
+            if m.has_error():
+                log.warning("node %d answered with an error: %s", m.metadata.src_node_id, m.error.reason)
+            else:
+                replies.append(m)
+        if pending and time.monotonic() > next_check:
+            alive = set(grid.get_node_ids())
+            gone = {i for i in pending if dst[i] not in alive}
+            for i in gone:
+                log.warning("node %d is gone; its UAVs count as failed links this round", dst[i])
+            pending -= gone
+            next_check = time.monotonic() + 2.0
+        if pending:
+            time.sleep(0.02)
+    for i in pending:
+        log.warning("node %d did not answer within %.0f s; its UAVs count as failed links", dst[i], timeout)
+    return replies, sent + sum(content_bytes(m.content) for m in replies)
+
+
+def _wait_for_nodes(grid: Grid, n: int, timeout: float) -> list[int]:
+    deadline = time.monotonic() + float(timeout)
+    while True:
+        ids = sorted(grid.get_node_ids())
+        if len(ids) >= n or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
+    if len(ids) < n:
+        raise RuntimeError(f"only {len(ids)} of {n} SuperNodes connected within {timeout:.0f} s")
+    return ids
+
+
+def run_federation(grid: Grid, s: FlowerSettings, result: FlowerResult | None = None) -> FlowerResult:
+    """The ServerApp's main loop (module docstring) on ``grid``."""
+    result = result if result is not None else FlowerResult()
+    core = ServerCore(make_strategy(s.strategy, s.G, UavUpdateConfig(s.tau, s.epochs, s.batches, s.batch_size)),
+                      s.n_uavs, s.link_success, s.link_seed, s.sampler, s.M, s.max_norm, s.seed)
+    nodes = _wait_for_nodes(grid, s.n_nodes, s.join_timeout)
+    result.nodes = len(nodes)
+    owner: dict[int, list[int]] = {}   # node id -> its UAVs (from its replies)
+    meta: dict = {}                    # network dims and observation box (from the first reply)
+    base = s.node_config()
+    for r in range(s.rounds):
+        t0 = time.perf_counter()
+        draw = core.draw()
+        cfg = {**base, "round": r, "upload": [int(b) for b in draw.upload]}
+        msgs = [Message(pack(cfg), dst_node_id=n, message_type="train") for n in nodes]
+        replies, nbytes = _exchange(grid, msgs, s.round_timeout)
+        t1 = time.perf_counter()
+        uploads, states = {}, {}
+        for m in replies:
+            c, a = unpack(m.content)
+            owner[m.metadata.src_node_id] = [int(u) for u in c["uavs"]]
+            meta.setdefault("dims", list(c["dims"]))
+            meta.setdefault("low", a["low"])
+            meta.setdefault("high", a["high"])
+            for i, u in enumerate(int(u) for u in a["uploaded"]):
+                uploads[u] = a["vectors"][i]
+                if "states" in a:
+                    states[u] = a["states"][i]
+        if meta:
+            targets, stats = core.serve(uploads, draw.download, meta["dims"], meta["low"], meta["high"],
+                                        states if s.upload_states else None)
+        else:  # no node answered: nothing to aggregate
+            targets, stats = {}, {}
+        t2 = time.perf_counter()
+        down = []
+        for n in sorted(owner):
+            mine = [u for u in owner[n] if u in targets]
+            if mine:
+                arr = {"targets": np.stack([targets[u] for u in mine]), "uavs": np.asarray(mine, np.int64)}
+                down.append(Message(pack(cfg, arr), dst_node_id=n,
+                                    message_type="train.apply"))
+        applied, nb = _exchange(grid, down, s.round_timeout)
+        t3 = time.perf_counter()
+        result.rounds.append({"round": r + 1, "replies": len(replies), "uploads": len(uploads),
+                              "exchanged": len(targets), "applied_nodes": len(applied), "bytes": nbytes + nb,
+                              "seconds": t3 - t0, "train_seconds": t1 - t0, "server_seconds": t2 - t1,
+                              "apply_seconds": t3 - t2, "mean_kl": stats.get("mean_kl", float("nan")),
+                              "rejected": stats.get("rejected", 0)})
+        log.info("round %d: %s", r + 1, result.rounds[-1])
+    final_replies, _ = _exchange(grid, [Message(pack(base), dst_node_id=n, message_type="query") for n in nodes],
+                                 s.round_timeout)
+    for m in final_replies:
+        c, a = unpack(m.content)
+        if result.final is None:
+            result.final = np.full((s.n_uavs, a["vectors"].shape[1]), np.nan, np.float32)
+        result.final[[int(u) for u in c["uavs"]]] = a["vectors"]
+    if s.out_dir:
+        _write(s.out_dir, result)
+    return result
+
+
+def _write(out_dir: str, result: FlowerResult) -> None:
+    os.makedirs(out_dir, exist_ok=True)
+    for name, write in (("flower_result.json", lambda f: json.dump({"rounds": result.rounds, "nodes": result.nodes},
+                                                                     f, indent=2)),):
+        tmp = os.path.join(out_dir, name + ".tmp")
+        with open(tmp, "w") as f:
+            write(f)
+        os.replace(tmp, os.path.join(out_dir, name))
+    if result.final is not None:
+        tmp = os.path.join(out_dir, "flower_params.tmp.npz")
+        np.savez(tmp, final=result.final)
+        os.replace(tmp, os.path.join(out_dir, "flower_params.npz"))
+
+
+def make_server_app(settings: FlowerSettings | None = None, result: FlowerResult | None = None) -> ServerApp:
+    """A ServerApp running :func:`run_federation`; without ``settings`` they come from the run config."""
+    app = ServerApp()
+
+    @app.main()
+    def main(grid: Grid, context: Context) -> None:
+        s = settings if settings is not None else FlowerSettings.from_run_config(context.run_config)
+        run_federation(grid, s, result)
+
+    return app
