@@ -46,6 +46,11 @@ class FleetAgent(Protocol):
 
     def load_state_dict(self, d: Mapping) -> None: ...
 
+    def policy_state(self) -> dict:
+        """Only what greedy acting needs (a shipped model): no replay, optimiser or critics."""
+
+    def load_policy_state(self, d: Mapping) -> None: ...
+
     def config(self) -> dict:
         """JSON-able resolved hyperparameters."""
 
@@ -80,6 +85,14 @@ class _FlatAgent:
             raise ValueError(f"state is for agent {d.get('name')!r}, not {self.name!r}")
         self.learner.load_state_dict(d["learner"])
         self.replay.load_state_dict(d["replay"])
+
+    def policy_state(self) -> dict:
+        return {"name": self.name, "learner": self.learner.policy_state()}
+
+    def load_policy_state(self, d: Mapping) -> None:
+        if d.get("name") != self.name:
+            raise ValueError(f"policy is for agent {d.get('name')!r}, not {self.name!r}")
+        self.learner.load_policy_state(d["learner"])
 
     def config(self) -> dict:
         cfg = asdict(self._cfg)

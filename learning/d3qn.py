@@ -164,6 +164,13 @@ class FleetD3QN:
             polyak_update(self.q_target, self.q, 1.0)
         return {"q_loss": float(loss.detach().mean()), "q": float(q_sa.detach().mean()), "epsilon": self.epsilon}
 
+    def policy_state(self) -> dict:
+        """What acting greedily needs: the online Q-network's weights."""
+        return {"q": copy.deepcopy(self.q.state_dict())}
+
+    def load_policy_state(self, d: Mapping) -> None:
+        self.q.load_state_dict(d["q"])
+
     def state_dict(self) -> dict:
         """Copies of the nets, the optimiser, the RNG and the counters."""
         return copy.deepcopy({

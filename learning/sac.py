@@ -281,6 +281,14 @@ class FleetDiscreteSAC:
             "optimizer": self.optimizer.state_dict(), "rng": self.rng.get_state(),
         })
 
+    def policy_state(self) -> dict:
+        """What acting needs, no more: the actor's weights (for shipping a trained fleet)."""
+        return {"actor": _clone(self.actor.state_dict())}
+
+    def load_policy_state(self, d: Mapping) -> None:
+        """Load :meth:`policy_state` (critics, optimiser and temperature stay as built)."""
+        self.actor.load_state_dict(d["actor"])
+
     def load_state_dict(self, d: Mapping) -> None:
         """Restore what :meth:`state_dict` saved (same sizes)."""
         self.actor.load_state_dict(d["actor"])

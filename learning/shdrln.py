@@ -367,6 +367,17 @@ class ShdrlnAgent:
             getattr(self, name)[...] = np.asarray(d[name])
         self.training = bool(d["training"])
 
+    def policy_state(self) -> dict:
+        """What acting needs: the SPNs' actors and the DSNs (no S-ER, critics or optimiser)."""
+        return {"spn": self.spn.policy_state(),
+                "dsns": [{k: v.clone() for k, v in net.state_dict().items()} for net in self.dsns]}
+
+    def load_policy_state(self, d: Mapping) -> None:
+        self.spn.load_policy_state(d["spn"])
+        for k, state in enumerate(d["dsns"]):
+            self.dsns[k] = dsn_from_state(state)
+        self._fused = None
+
     def config(self) -> dict:
         """JSON-able resolved settings."""
         return {"algo": self.name, "n_uavs": self.n_uavs, "obs_dim": self.obs_dim, "seed": self.seed,
