@@ -37,9 +37,11 @@ def _learning(path):
     return [{k: v for k, v in r.items() if not k.startswith("fed_") and k != "seconds"} for r in _rows(path)]
 
 
-def _actor_vectors(run_dir, n_uavs=U):
+def _actor_vectors(run_dir):
+    """The SAC actor's (U, P) parameters in a run's checkpoint."""
     state, meta = load_checkpoint(run_dir / "checkpoint.pt", {})
-    env = train.make_env(train.check_args(_args(run_dir, n_uavs=n_uavs)), _args(run_dir, n_uavs=n_uavs), None)
+    args = _args(run_dir)
+    env = train.make_env(train.check_args(args), args, None)
     return policies.agent_from_checkpoint(state, meta, env).learner.actor.vectors()
 
 
@@ -55,9 +57,9 @@ def test_dfrl_kill_and_resume_gives_the_metrics_of_a_straight_run(tmp_path):
     assert _rows(tmp_path / "s" / "per_uav.csv") == _rows(tmp_path / "p" / "per_uav.csv")
     # Some rounds lose exchanges on the link, and the agent learns (losses recorded).
     assert sorted({r["fed_exchanged"] for r in a}) != [str(U)] and a[-1]["critic_loss"] != ""
-    for (ea, ka), (eb, kb) in [(read_kl_npz(straight.run_dir / "kl.npz"), read_kl_npz(tmp_path / "p" / "kl.npz"))]:
-        np.testing.assert_array_equal(ea, eb)
-        np.testing.assert_array_equal(ka, kb)
+    (ea, ka), (eb, kb) = read_kl_npz(straight.run_dir / "kl.npz"), read_kl_npz(tmp_path / "p" / "kl.npz")
+    np.testing.assert_array_equal(ea, eb)
+    np.testing.assert_array_equal(ka, kb)
     assert torch.equal(_actor_vectors(straight.run_dir), _actor_vectors(tmp_path / "p"))
 
 
