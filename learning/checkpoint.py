@@ -136,6 +136,18 @@ def _json_value(x):
     return json.loads(json.dumps(x))
 
 
+def cast_floats(tree, dtype: torch.dtype):
+    """A copy of a nested state with every floating-point tensor cast to ``dtype``
+    (e.g. float16 to ship a trained policy at half the size, float32 to load it)."""
+    if isinstance(tree, torch.Tensor):
+        return tree.to(dtype) if tree.is_floating_point() else tree.clone()
+    if isinstance(tree, Mapping):
+        return {k: cast_floats(v, dtype) for k, v in tree.items()}
+    if isinstance(tree, (list, tuple)):
+        return type(tree)(cast_floats(v, dtype) for v in tree)
+    return tree
+
+
 def layout_meta(slices: Mapping[str, slice]) -> list[list]:
     """An observation layout (name -> slice) as JSON-able ``[[name, start, stop], ...]``."""
     return [[name, int(s.start), int(s.stop)] for name, s in slices.items()]
