@@ -108,16 +108,20 @@ class FleetReplay:
         self._pos[rows] = (cols + 1) % self.capacity
         self._size[rows] = torch.clamp(self._size[rows] + 1, max=self.capacity)
 
-    def sample(self, batch_size: int) -> dict[str, Tensor]:
+    def sample(self, batch_size: int, generator: torch.Generator | None = None) -> dict[str, Tensor]:
         """Independent uniform samples (with replacement) of ``batch_size``
         entries per agent: obs (U, B, D), action (U, B) long, reward (U, B),
-        next_obs (U, B, D), done (U, B) float, and every extra field (U, B)."""
+        next_obs (U, B, D), done (U, B) float, and every extra field (U, B).
+
+        ``generator`` draws the indices instead of the buffer's own (which then
+        stays where it was): a caller with a stream of its own, e.g. federation."""
         if int(batch_size) < 1:
             raise ValueError(f"batch_size must be positive, got {batch_size!r}")
         if bool((self._size == 0).any()):
             empty = torch.nonzero(self._size == 0).flatten().tolist()
             raise ValueError(f"cannot sample: agents {empty} have no entries")
-        u = torch.rand((self.n_agents, int(batch_size)), generator=self._rng, dtype=torch.float64)
+        g = self._rng if generator is None else generator
+        u = torch.rand((self.n_agents, int(batch_size)), generator=g, dtype=torch.float64)
         idx = (u * self._size.unsqueeze(1).to(torch.float64)).long()
         idx = torch.minimum(idx, (self._size - 1).unsqueeze(1))
         rows = torch.arange(self.n_agents).unsqueeze(1)

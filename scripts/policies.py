@@ -23,15 +23,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from learning.baselines import ManualPolicy, RandomPolicy
-from learning.checkpoint import CheckpointError, layout_meta, load_checkpoint
+from learning.checkpoint import CheckpointError, cast_floats, layout_meta, load_checkpoint
 from mjsim.checks import choice
 from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
 
 #: The file a train.py run folder keeps its latest checkpoint in.
 CHECKPOINT = "checkpoint.pt"
+SHIPPED = "model.pt"
+"""The policy-only model scripts/export_policy.py writes (what assets/models/ ship)."""
 
 
 def make_random(env: FleetEnv, seed: int):
@@ -169,16 +172,7 @@ def federated_policy(agent, generator):
 
     fleet = fleet_policy(agent)
     replay = agent.replay
-
-    def sample(batch_size: int):
-        # FleetReplay.sample has no generator argument: lend it ours for this call.
-        own, replay._rng = replay._rng, generator
-        try:
-            return replay.sample(batch_size)
-        finally:
-            replay._rng = own
-
-    return dataclasses.replace(fleet, sample=sample)
+    return dataclasses.replace(fleet, sample=lambda batch_size: replay.sample(batch_size, generator=generator))
 
 
 def config_from_dict(algo: str, data: Mapping | None):
@@ -205,9 +199,12 @@ def fleet_expectation(env: FleetEnv) -> dict:
 
 
 def checkpoint_file(path: str | Path) -> Path:
-    """A checkpoint path, or a train.py run folder (its latest checkpoint)."""
+    """A checkpoint path, a train.py run folder (its latest checkpoint) or an
+    export_policy.py folder (its model.pt)."""
     path = Path(path)
-    return path / CHECKPOINT if path.is_dir() else path
+    if path.is_dir():
+        return path / SHIPPED if (path / SHIPPED).exists() and not (path / CHECKPOINT).exists() else path / CHECKPOINT
+    return path
 
 
 def read_agent_checkpoint(path: str | Path, expect: Mapping) -> tuple[dict, dict]:
@@ -217,8 +214,9 @@ def read_agent_checkpoint(path: str | Path, expect: Mapping) -> tuple[dict, dict
     if meta.get("algo") not in AGENTS:
         raise CheckpointError(f"checkpoint {path}: algorithm {meta.get('algo')!r} is not one this code "
                               f"can build (valid: {', '.join(AGENTS) or 'none'})")
-    if "agent" not in state:
-        raise CheckpointError(f"checkpoint {path}: holds no agent state (not written by train.py)")
+    if "agent" not in state and "policy" not in state:
+        raise CheckpointError(f"checkpoint {path}: holds no agent state (not written by train.py or "
+                              "export_policy.py)")
     return state, meta
 
 
@@ -227,7 +225,10 @@ def agent_from_checkpoint(state: dict, meta: dict, env: FleetEnv, skills_dir: Pa
     algo = meta["algo"]
     agent = AGENTS[algo].build(env, config_from_dict(algo, meta.get("config")), int(meta.get("seed", 0)),
                                skills_dir)
-    agent.load_state_dict(state["agent"])
+    if "policy" in state:  # a shipped model (scripts/export_policy.py): acting only, maybe float16
+        agent.load_policy_state(cast_floats(state["policy"], torch.float32))
+    else:
+        agent.load_state_dict(state["agent"])
     return agent
 
 

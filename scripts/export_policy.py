@@ -1,0 +1,79 @@
+"""Ship a trained fleet: the policy-only part of a train.py checkpoint.
+
+    python scripts/export_policy.py out/train/shdrln-s0 --out assets/models/shdrln-fleet20
+
+A resumable checkpoint holds replay buffers, critics and optimiser moments
+(hundreds of MB); acting greedily needs only the actors (and, for SHDRLN, the
+DSNs). This writes ``model.pt`` with those, as float16 by default (half the
+size; evaluation upcasts to float32, so what is evaluated is the rounded
+weights), and ``provenance.json`` with the run's command, seed, commit and
+episodes and this export's command. ``scripts/evaluate.py --policy DIR`` and
+``--policy DIR/model.pt`` read it.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import cli
+import torch
+import tyro
+
+from learning.checkpoint import cast_floats, load_checkpoint, save_checkpoint, versions
+from policies import SHIPPED as MODEL
+from policies import checkpoint_file
+
+OUTPUTS = (MODEL, "provenance.json")
+DTYPES = {"float16": torch.float16, "float32": torch.float32}
+
+
+@dataclass
+class Args:
+    checkpoint: Path
+    """A train.py checkpoint, or its run folder."""
+    out: Path = Path("out/model")
+    """Output folder for model.pt and provenance.json."""
+    dtype: str = "float16"
+    """Storage precision of the weights: float16 or float32."""
+    overwrite: bool = False
+    """Replace the files of an earlier export in --out (refused otherwise)."""
+
+
+def main(args: Args) -> Path:
+    with cli.arguments():
+        from mjsim.checks import choice
+
+        choice("--dtype", args.dtype, DTYPES)
+        source = checkpoint_file(args.checkpoint)
+        state, meta = load_checkpoint(source)
+        if "agent" not in state or "algo" not in meta:
+            raise ValueError(f"--checkpoint {source}: holds no train.py agent state")
+    run = cli.prepare_out(args, OUTPUTS, "export_policy.py")
+    import policies
+    from mjsim.env import FleetEnv
+    from mjsim.fleet import paper_fleet
+
+    env = FleetEnv(paper_fleet(int(meta["n_agents"])), backend="kinematic", seed=0, n_ues=1, horizon=1)
+    agent = policies.agent_from_checkpoint(state, meta, env)
+    policy = cast_floats(agent.policy_state(), DTYPES[args.dtype])
+    out_meta = {**meta, "kind": "policy", "dtype": args.dtype, "source": str(source)}
+    save_checkpoint(run.path(MODEL), {"policy": policy}, out_meta)
+    config_file = source.parent / "config.json"
+    provenance = {
+        "export_command": "python scripts/export_policy.py " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+        "source_checkpoint": str(source), "dtype": args.dtype, "algo": meta["algo"],
+        "n_uavs": int(meta["n_agents"]), "episodes": meta.get("episode"), "versions": versions(),
+        "training_run": json.loads(config_file.read_text()) if config_file.exists() else None,
+    }
+    run.write_json("provenance.json", provenance)
+    run.finish()
+    print(f"written: {args.out / MODEL} ({(args.out / MODEL).stat().st_size / 1e6:.1f} MB), provenance.json")
+    return args.out / MODEL
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

@@ -1,0 +1,51 @@
+"""export_policy.py ships the acting part of a run; evaluate.py reads it."""
+
+import json
+
+import pytest
+import test_train as tt
+import train
+from test_train import skills_dir  # noqa: F401  (the module-scoped fixture of tiny pretrained skills)
+
+
+@pytest.mark.parametrize("algo", ["sac", "d3qn"])
+def test_exported_float32_policy_evaluates_exactly_like_the_checkpoint(tmp_path, algo):
+    import evaluate
+    import export_policy
+
+    run = tt._flat_args(tmp_path / "run", algo, episodes=2)
+    train.main(run)
+    out = tmp_path / "model"
+    export_policy.main(export_policy.Args(checkpoint=run.run_dir, out=out, dtype="float32"))
+    shipped = out / "model.pt"
+    assert shipped.stat().st_size < (run.run_dir / "checkpoint.pt").stat().st_size / 2
+    prov = json.loads((out / "provenance.json").read_text())
+    assert prov["algo"] == algo and prov["training_run"]["seed"] == run.seed
+    labels = [str(run.run_dir / "checkpoint.pt"), str(out)]
+    summary = evaluate.main(evaluate.Args(policy=labels, n_uavs=2, horizon=6, episodes=2, seed=3,
+                                          out=tmp_path / "ev"))
+    assert summary[labels[0]] == summary[labels[1]]
+
+
+def test_float16_shdrln_export_loads_and_evaluates(tmp_path, skills_dir):  # noqa: F811
+    import evaluate
+    import export_policy
+
+    run = tt._shdrln_args(tmp_path / "run", skills_dir, episodes=1)
+    train.main(run)
+    out = tmp_path / "model"
+    export_policy.main(export_policy.Args(checkpoint=run.run_dir, out=out))
+    summary = evaluate.main(evaluate.Args(policy=[str(out / "model.pt")], n_uavs=2, horizon=6, episodes=1,
+                                          out=tmp_path / "ev"))
+    assert 0 <= summary[str(out / "model.pt")]["coverage"][0] <= 1
+
+
+def test_export_refuses_what_is_not_a_run(tmp_path, capsys):
+    import export_policy
+
+    bad = tmp_path / "x.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(SystemExit) as e:
+        export_policy.main(export_policy.Args(checkpoint=bad, out=tmp_path / "m"))
+    assert e.value.code == 2 and "x.pt" in capsys.readouterr().err
+    assert not (tmp_path / "m").exists()
