@@ -194,6 +194,29 @@ def _jsonable(d: dict) -> dict:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
 
 
+class SkillAlonePolicy:
+    """One skill's DSN flying the whole fleet on its own, greedily (the paper's
+    Table III rows of each skill alone); the skill restarts as soon as it ends.
+
+    Args:
+        skill: the :class:`~learning.skills.Skill`.
+        layout: the observation layout (name -> slice).
+        dsn_state: the DSN's weights (as :func:`dsn_from_state` takes them).
+    """
+
+    def __init__(self, skill: Skill, layout, dsn_state: Mapping[str, torch.Tensor]):
+        self.skill, self.layout = skill, layout
+        self.net = dsn_from_state(dsn_state).requires_grad_(False)
+
+    def reset(self) -> None:
+        pass
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        local = torch.as_tensor(self.skill.local_state(np.asarray(obs, np.float32), self.layout))
+        return self.net(local.unsqueeze(0))[0].argmax(-1).numpy()
+
+
 DEFAULT_SPN_CONFIG = SacConfig(warmup=128)
 """The SPN's SAC settings: the paper's, with a warm-up of 128 skill transitions
 per UAV (about 4 episodes; 1,000 would take some 30 episodes at ~4 slots a skill)."""

@@ -46,7 +46,30 @@ def make_manual(env: FleetEnv, seed: int):
                         env.sim.max_speed, env.sim.max_accel, env.sim.observe)
 
 
-POLICIES = {"random": make_random, "manual": make_manual}
+SKILLS_DIR = Path(__file__).resolve().parent.parent / "assets" / "models" / "skills"
+"""The shipped pretrained skill networks (scripts/pretrain_skills.py)."""
+
+
+def _make_skill_alone(name: str):
+    def make(env: FleetEnv, seed: int):
+        from learning.shdrln import SkillAlonePolicy
+        from learning.skills import SkillSet
+
+        skill = next(s for s in SkillSet() if s.name == name)
+        state, _ = load_checkpoint(skill_file(SKILLS_DIR, name), skill_expectation(skill, env.layout))
+        return SkillAlonePolicy(skill, env.layout.slices, state["dsn"])
+    return make
+
+
+def _skill_names() -> tuple[str, ...]:
+    from learning.skills import SKILL_NAMES
+
+    return tuple(SKILL_NAMES)
+
+
+POLICIES = {"random": make_random, "manual": make_manual,
+            **{f"skill:{n}": _make_skill_alone(n) for n in _skill_names()}}
+"""Baselines by name; ``skill:<name>`` flies one shipped skill's DSN alone (Table III)."""
 
 
 # ------------------------------------------------------------ learning agents

@@ -49,3 +49,27 @@ def test_export_refuses_what_is_not_a_run(tmp_path, capsys):
         export_policy.main(export_policy.Args(checkpoint=bad, out=tmp_path / "m"))
     assert e.value.code == 2 and "x.pt" in capsys.readouterr().err
     assert not (tmp_path / "m").exists()
+
+
+def test_each_shipped_skill_flies_alone_and_repeats():
+    """The skills in assets/models/skills load for the paper fleet and act greedily (Table III rows)."""
+    import policies
+    from mjsim.env import FleetEnv
+    from mjsim.fleet import paper_fleet
+
+    env = FleetEnv(paper_fleet(3), backend="kinematic", seed=0, horizon=4, n_ues=10)
+    names = [n for n in policies.POLICIES if n.startswith("skill:")]
+    assert len(names) == 6
+    for name in names:
+        runs = []
+        for _ in range(2):
+            pol = policies.make_policy(name, env, 0)
+            obs, _ = env.reset(seed=1)
+            acts = []
+            for _ in range(4):
+                a = pol.act(obs)
+                assert a.shape == (3,) and ((0 <= a) & (a < 17)).all()
+                acts.append(a)
+                obs, *_ = env.step(a)
+            runs.append(acts)
+        assert all((x == y).all() for x, y in zip(*runs))
