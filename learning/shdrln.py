@@ -36,7 +36,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import torch
 
-from learning.batched import FleetMLP
+from learning.batched import FleetMLP, keep_freed_memory
 from learning.replay import FleetReplay, SkillReplay
 from learning.sac import FleetDiscreteSAC, SacConfig
 from learning.skills import Skill, SkillContext, SkillSet
@@ -252,6 +252,7 @@ class ShdrlnAgent:
             raise ValueError(f"n_uavs must be >= 1, got {n_uavs!r}")
         self.n_uavs, self.layout = int(n_uavs), getattr(layout, "slices", layout)
         # A copy: SacConfig is mutable, and the default is shared.
+        keep_freed_memory()  # the SPN's fleet update re-faults its freed blocks otherwise
         self.sac_config = dataclasses.replace(config or DEFAULT_SPN_CONFIG)
         self.skills = skills if skills is not None else SkillSet()
         self.context = context or SkillContext()
