@@ -1,0 +1,129 @@
+"""Learning curves of several training runs, grouped by label (the paper's Fig. 4 / Fig. 7).
+
+    python scripts/plot_curves.py --run SHDRLN=out/c/shdrln-s0,out/c/shdrln-s1 --run SAC=out/c/sac-s0 \\
+        --level manual=out/eval/manual/summary.json --out out/curves
+
+Each label's runs (one per seed) are averaged episode by episode; the plot
+shows their mean, a band of +- one standard deviation over the seeds, and
+the mean of every block of ``--block`` episodes (10, as the paper's points).
+A level is a horizontal line: a number, or an evaluate.py summary.json whose
+row of that name gives the mean. Writes curves.png and curves.csv.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cli
+import numpy as np
+import tyro
+
+from mjsim.checks import integer
+
+OUTPUTS = ("curves.png", "curves.csv")
+METRICS = {"eta": "eta (KB/J)", "waiting_time": "W_T (s)", "coverage": "c_T"}
+
+
+@dataclass
+class Args:
+    run: list[str] = field(default_factory=list)
+    """LABEL=DIR[,DIR...]: train.py run folders (one per seed) drawn as one curve."""
+    level: list[str] = field(default_factory=list)
+    """NAME=VALUE or NAME=summary.json: a horizontal line (evaluate.py's row NAME)."""
+    out: Path = Path("out/curves")
+    """Output folder."""
+    block: int = 10
+    """Episodes per averaged point."""
+    overwrite: bool = False
+    """Replace the files of an earlier plot in --out."""
+
+
+def _read(run_dir: Path) -> dict[str, np.ndarray]:
+    if not (run_dir / "metrics.csv").is_file():
+        raise ValueError(f"--run {run_dir}: no metrics.csv (not a train.py run folder)")
+    with open(run_dir / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"--run {run_dir}: metrics.csv has no episodes")
+    return {k: np.array([float(r[k]) for r in rows]) for k in METRICS}
+
+
+def _level(spec: str) -> tuple[str, dict[str, float]]:
+    name, _, value = spec.partition("=")
+    if not name or not value:
+        raise ValueError(f"--level {spec!r}: give NAME=VALUE or NAME=summary.json")
+    if value.endswith(".json"):
+        row = json.loads(Path(value).read_text()).get(name)
+        if row is None:
+            raise ValueError(f"--level {spec!r}: {value} has no row {name!r}")
+        return name, {k: float(row[k][0]) for k in METRICS}
+    return name, {"eta": float(value)}
+
+
+def load(args: Args) -> tuple[dict, dict]:
+    """label -> metric -> (seeds, episodes) array, and the levels; ValueError naming the flag."""
+    integer("--block", args.block, minimum=1)
+    if not args.run:
+        raise ValueError("--run needs at least one LABEL=DIR[,DIR...]")
+    curves = {}
+    for spec in args.run:
+        label, _, dirs = spec.partition("=")
+        if not label or not dirs:
+            raise ValueError(f"--run {spec!r}: give LABEL=DIR[,DIR...]")
+        runs = [_read(Path(d)) for d in dirs.split(",")]
+        n = min(len(r["eta"]) for r in runs)  # seeds cut to the shortest run
+        curves[label] = {k: np.stack([r[k][:n] for r in runs]) for k in METRICS}
+    return curves, dict(_level(s) for s in args.level)
+
+
+def main(args: Args) -> dict:
+    with cli.arguments():
+        curves, levels = load(args)
+    run = cli.prepare_out(args, OUTPUTS, "plot_curves.py")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(15, 4))
+    rows = []
+    for i, (label, data) in enumerate(curves.items()):
+        colour = f"C{i}"
+        for ax, (k, name) in zip(axes, METRICS.items()):
+            y = data[k]
+            ep = np.arange(1, y.shape[1] + 1)
+            mean, std = y.mean(axis=0), y.std(axis=0)
+            ax.plot(ep, mean, color=colour, lw=0.8, alpha=0.5)
+            ax.fill_between(ep, mean - std, mean + std, color=colour, alpha=0.12, lw=0)
+            nb = len(ep) // args.block
+            if nb:
+                blocks = mean[: nb * args.block].reshape(nb, args.block).mean(axis=1)
+                centres = (np.arange(nb) + 0.5) * args.block + 0.5
+                ax.plot(centres, blocks, "o-", color=colour, ms=4, label=f"{label} ({y.shape[0]} seeds)")
+            else:
+                ax.plot([], [], color=colour, label=f"{label} ({y.shape[0]} seeds)")
+            ax.set(xlabel="episode", ylabel=name)
+        for e in range(data["eta"].shape[1]):
+            rows.append([label, e + 1] + [f"{data[k][:, e].mean():.6g}" for k in METRICS]
+                        + [f"{data[k][:, e].std():.6g}" for k in METRICS])
+    for j, (name, vals) in enumerate(levels.items()):
+        for ax, k in zip(axes, METRICS):
+            if k in vals:
+                ax.axhline(vals[k], color="k", ls=["--", ":", "-."][j % 3], lw=1, label=name)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"learning curves: mean over seeds (line), +- std (band), {args.block}-episode means (dots)")
+    fig.tight_layout()
+    fig.savefig(run.path("curves.png"), dpi=110)
+    plt.close(fig)
+    run.write_csv("curves.csv", ["label", "episode"] + [f"{k}_mean" for k in METRICS] + [f"{k}_std" for k in METRICS],
+                  rows)
+    run.finish()
+    print(f"written: {args.out}/curves.png, curves.csv")
+    return curves
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
