@@ -15,11 +15,14 @@ $(BIN)/.installed: pyproject.toml constraints.txt skyfed-gymnasium.pth
 	$(BIN)/python -c "import shutil, sysconfig; shutil.copy('skyfed-gymnasium.pth', sysconfig.get_paths()['purelib'])"
 	touch $@
 
-# The main job: random and manual policies on the 20-UAV paper fleet, both backends.
+# The main job: a short SHDRLN training of the 20-UAV paper fleet, then an evaluation of it,
+# the shipped 50-episode fleet, random and manual on unseen cities and episodes, both backends.
 EPISODES ?= 3
+DEMO_EPISODES ?= 8
 demo: $(BIN)/.installed
-	$(BIN)/python scripts/evaluate.py --policy random manual --backend kinematic --episodes $(EPISODES) --out $(OUT)/eval/kinematic --overwrite
-	$(BIN)/python scripts/evaluate.py --policy random manual --backend mujoco --episodes $(EPISODES) --out $(OUT)/eval/mujoco --overwrite
+	$(BIN)/python scripts/train.py --algo shdrln --backend kinematic --n-uavs 20 --episodes $(DEMO_EPISODES) --seed 1 --run-dir $(OUT)/demo/shdrln --skills-dir assets/models/skills --shdrln.target-entropy 0.896 --overwrite
+	$(BIN)/python scripts/evaluate.py --policy random manual $(OUT)/demo/shdrln assets/models/shdrln-fleet20 --backend kinematic --episodes $(EPISODES) --seed 1000 --out $(OUT)/eval/kinematic --overwrite
+	$(BIN)/python scripts/evaluate.py --policy random manual $(OUT)/demo/shdrln assets/models/shdrln-fleet20 --backend mujoco --episodes $(EPISODES) --seed 1000 --out $(OUT)/eval/mujoco --overwrite
 
 fly: $(BIN)/.installed
 	$(BIN)/python scripts/fly.py --out $(OUT)/fly --overwrite
@@ -31,6 +34,10 @@ bench: $(BIN)/.installed
 	$(BIN)/python scripts/bench.py physics --json
 	$(BIN)/python scripts/bench.py env --json
 	$(BIN)/python scripts/bench.py render --json
+	$(BIN)/python scripts/bench.py scaling --json
+	$(BIN)/python scripts/bench.py learn --json
+	$(BIN)/python scripts/bench.py federate --json
+	$(BIN)/python scripts/bench.py train --json
 
 validate: $(BIN)/.installed
 	$(BIN)/python scripts/validate_power.py --out $(OUT)/power --overwrite
