@@ -81,6 +81,15 @@ def _describe(node: NodeTrainer) -> tuple[dict, dict]:
             {"low": np.asarray(box.low, np.float32), "high": np.asarray(box.high, np.float32)})
 
 
+def _mark(context: Context, node: NodeTrainer, round_: int) -> None:
+    # A marker per started round in the node config's progress-dir, for
+    # tools that watch a deployment (scripts/flower_demo.py --kill-node).
+    d = context.node_config.get("progress-dir")
+    if d:
+        with open(os.path.join(str(d), f"node{node.node}_round{round_}.started"), "w") as f:
+            f.write(str(os.getpid()))
+
+
 def make_client_app(node_factory: NodeFactory) -> ClientApp:
     """A ClientApp whose nodes come from ``node_factory(node, n_nodes, config)``."""
     app = ClientApp()
@@ -91,6 +100,7 @@ def make_client_app(node_factory: NodeFactory) -> ClientApp:
         cfg, _ = unpack(msg.content)
         node = store.get(context, cfg)
         r = int(cfg["round"])
+        _mark(context, node, r)
         stats = node.train_round(r)
         up = [i for i, u in enumerate(node.uavs) if bool(cfg["upload"][u])]
         info, arrays = _describe(node)
