@@ -47,3 +47,9 @@ lint: $(BIN)/.installed
 
 clean:
 	rm -rf $(VENV) $(OUT)
+
+# Federation on a real Flower deployment on loopback (TLS, SuperNode authentication):
+# a SuperLink and 3 SuperNodes as separate processes, 2 rounds, compared with the in-process runtime.
+.PHONY: flower
+flower: $(BIN)/.installed
+	OMP_NUM_THREADS=1 $(BIN)/python scripts/flower_demo.py --nodes 3 --rounds 2 --out $(OUT)/flower --json

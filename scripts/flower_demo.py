@@ -284,8 +284,8 @@ def deploy(s: FlowerSettings, spec: NodeSpec, out: Path, kill: tuple[int, int] |
         f'root-certificates = "{tls["ca"]}"\n')
     progress = out / "progress"
     progress.mkdir(exist_ok=True)
-    for f in progress.glob("*.started"):
-        f.unlink()
+    for f in [*progress.glob("*.started"), *(out / "state").glob("node*_run*.pt")]:
+        f.unlink()  # a previous run's markers and node states would confuse this one
     (out / "flower_result.json").unlink(missing_ok=True)
     killed = None
     with Deployment(out, s.n_nodes, timeout) as d:
@@ -321,6 +321,21 @@ def deploy(s: FlowerSettings, spec: NodeSpec, out: Path, kill: tuple[int, int] |
     result["killed"] = killed
     result["wall_seconds"] = time.monotonic() - t0
     return result
+
+
+def _fill_from_state(final: np.ndarray, s: FlowerSettings, spec: NodeSpec, out: Path) -> None:
+    """Rows of nodes that did not answer the final query, from their last saved state on disk
+    (a killed node's parameters as it left them)."""
+    from learning.checkpoint import load_checkpoint
+
+    factory = make_factory(spec)
+    for k in range(s.n_nodes):
+        uavs = list(node_uavs(s.n_uavs, s.n_nodes, k))
+        saved = sorted((out / "state").glob(f"node{k}_run*.pt"))
+        if np.isnan(final[uavs]).any() and saved:
+            node = factory(k, s.n_nodes, s.node_config())
+            node.agent.load_state_dict(load_checkpoint(saved[-1])[0]["agent"])
+            final[uavs] = node.vectors()
 
 
 # -------------------------------------------------------------------- CLI
@@ -362,6 +377,8 @@ def main(argv=None) -> int:
                        round_timeout=a.round_timeout, join_timeout=min(120.0, a.timeout))
     res = deploy(s, spec, out, kill, a.timeout)
     dead = None if res["killed"] is None else {res["killed"]["node"]: res["killed"]["round"] - 1}
+    if dead:
+        _fill_from_state(res["final"], s, spec, out)
     ref, _, _ = inprocess_reference(s, spec, dead=dead)
     rounds = res["rounds"]
     summary = {"rounds_completed": len(rounds), "nodes": res["nodes"], "uavs": uavs, "strategy": a.strategy,

@@ -1,0 +1,142 @@
+"""Federation on Flower: the simulation engine gives the in-process runtime's parameters, the server half
+is the runtime's own code, certificates verify, and (slow) a real loopback deployment with a killed node."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from federation.flower.bridge import ServerCore
+from federation.flower.certs import make_node_key, make_tls
+from federation.flower.node import node_uavs
+from federation.flower.records import content_bytes, pack, unpack
+from federation.flower.server_app import FlowerSettings
+from federation.link import Link
+from federation.strategy import FederationRuntime, FleetPolicy, make_strategy
+from federation.virtual_states import BoxSampler
+from learning.batched import FleetMLP
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "scripts"))
+import flower_demo  # noqa: E402
+
+TINY = flower_demo.NodeSpec(horizon=6, n_ues=10, hidden=(8,), buffer_size=64, warmup=4, batch_size=8)
+
+
+def tiny(strategy="dfrl", **kw):
+    base = dict(n_uavs=4, n_nodes=2, rounds=2, strategy=strategy, G=2, M=16, epochs=1, batches=2, batch_size=8,
+                link_success=0.75, link_seed=3, seed=5)
+    return FlowerSettings(**{**base, **kw})
+
+
+@pytest.mark.parametrize("strategy", ["dfrl", "fedavg"])
+def test_simulation_engine_gives_the_in_process_parameters(strategy):
+    torch.set_num_threads(1)
+    s = tiny(strategy)
+    result, _ = flower_demo.simulate_run(s, TINY)
+    ref, stats, _ = flower_demo.inprocess_reference(s, TINY)
+    assert result.final.shape == ref.shape and not np.isnan(result.final).any()
+    np.testing.assert_allclose(result.final, ref, rtol=0, atol=1e-6)
+    # The same rounds: same uploads accepted, same targets sent, same KL.
+    assert [r["uploads"] for r in result.rounds] == [st["uploads"] for st in stats]
+    assert [r["exchanged"] for r in result.rounds] == [st["exchanged"] for st in stats]
+    np.testing.assert_allclose([r["mean_kl"] for r in result.rounds], [st["mean_kl"] for st in stats], rtol=1e-9)
+    # Federation did something: without it the parameters differ (the check is not vacuous).
+    alone, _, _ = flower_demo.inprocess_reference(tiny("none"), TINY)
+    assert np.abs(alone - ref).max() > 1e-4
+    assert all(r["bytes"] > 4 * ref.shape[1] for r in result.rounds)  # at least one vector each way
+
+
+def test_server_core_is_the_runtime_server_half():
+    """ServerCore's targets are the in-process runtime's, applied by FedAvg's replacement."""
+    U = 5
+    g = torch.Generator().manual_seed(0)
+    actor = FleetMLP(U, 3, 4, (6,), generator=g)
+    P = actor.n_params
+    vecs = actor.vectors().numpy()
+    low, high = -np.ones(3), np.ones(3)
+    upload = np.array([1, 1, 0, 1, 1], bool)
+    download = np.array([1, 0, 1, 1, 1], bool)
+    uploads = {j: vecs[j].copy() for j in np.flatnonzero(upload)}
+    uploads[4] = np.full(P, np.nan, np.float32)  # rejected: UAV 4 gets nothing and is in nobody's aggregate
+    for name in ("dfrl", "fedavg"):
+        core = ServerCore(make_strategy(name, G=2), U, n_states=8, seed=1, sampler="box")
+        targets, st = core.serve(uploads, download, actor.dims, low, high)
+        rt = FederationRuntime(make_strategy(name, G=2), Link(U), BoxSampler(low, high), 8, seed=1)
+        ref_actor = FleetMLP(U, 3, 4, (6,))
+        ref_actor.load_vectors(torch.as_tensor(vecs))
+        if name == "fedavg":
+            rt.exchange(FleetPolicy(actor=ref_actor), uploads, download)
+            after = ref_actor.vectors().numpy()
+            assert sorted(targets) == [0, 3]
+            for j in targets:
+                np.testing.assert_array_equal(targets[j], after[j])
+            np.testing.assert_allclose(targets[0], vecs[[0, 1, 3]].mean(axis=0), atol=1e-6)
+        else:
+            assert sorted(targets) == [0, 3] and st["rejected"] == 1
+            kl = core.last_kl
+            for j in targets:  # top-2 of column j among the valid copies, j itself first
+                others = [p for p in (0, 1, 3) if p != j]
+                best = min(others, key=lambda p: (kl[p, j], p))
+                np.testing.assert_allclose(targets[j], (vecs[j] + vecs[best]) / 2, atol=1e-6)
+
+
+def test_records_round_trip_and_count_the_array_bytes():
+    v = np.arange(12, dtype=np.float32).reshape(3, 4)
+    rd = pack({"round": 2, "upload": [1, 0]}, {"vectors": v})
+    cfg, arr = unpack(rd)
+    assert cfg["round"] == 2 and list(cfg["upload"]) == [1, 0]
+    np.testing.assert_array_equal(arr["vectors"], v)
+    assert v.nbytes < content_bytes(rd) < v.nbytes + 2000
+
+
+def test_node_uavs_partition_the_fleet():
+    groups = [node_uavs(7, 3, k) for k in range(3)]
+    assert groups == [(0, 1, 2), (3, 4), (5, 6)]
+    with pytest.raises(ValueError):
+        node_uavs(2, 3, 0)
+
+
+def test_settings_travel_through_a_run_config():
+    s = tiny(upload_states=False, link_success=0.5)
+    back = FlowerSettings.from_run_config({k: str(v) if isinstance(v, bool) else v
+                                           for k, v in s.to_run_config().items()})
+    assert back == s
+
+
+def test_certificates_verify_and_node_keys_load(tmp_path):
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+
+    paths = make_tls(tmp_path)
+    ca = x509.load_pem_x509_certificate(paths["ca"].read_bytes())
+    cert = x509.load_pem_x509_certificate(paths["cert"].read_bytes())
+    cert.verify_directly_issued_by(ca)
+    san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert "localhost" in san.get_values_for_type(x509.DNSName)
+    assert [str(ip) for ip in san.get_values_for_type(x509.IPAddress)] == ["127.0.0.1"]
+    keys = make_node_key(tmp_path, "n0")
+    priv = serialization.load_ssh_private_key(keys["private"].read_bytes(), None)
+    pub = serialization.load_ssh_public_key(keys["public"].read_bytes())
+    assert priv.public_key().public_numbers() == pub.public_numbers()
+    assert (paths["key"].stat().st_mode & 0o077) == 0
+
+
+@pytest.mark.slow
+def test_loopback_deployment_with_a_killed_node(tmp_path):
+    out = tmp_path / "flower"
+    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "flower_demo.py"), "--nodes", "3", "--rounds", "2",
+                        "--out", str(out), "--json", "--kill-node", "2", "--kill-round", "2", "--timeout", "400",
+                        "--round-timeout", "90"], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    summary = json.loads(p.stdout)
+    assert summary["rounds_completed"] == 2 and summary["nodes"] == 3
+    assert summary["replies_per_round"] == [3, 2]
+    assert summary["killed"]["node"] == 2
+    assert summary["max_abs_diff_vs_inprocess"] < 1e-5
+    left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True).stdout.split()
+    assert not left, f"processes left running: {left}"
