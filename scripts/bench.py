@@ -1,7 +1,7 @@
 """Speed benchmarks. Each reports ratios against a baseline measured in the
 same run, since the machine is shared and noisy.
 
-    python scripts/bench.py {physics,env,render,scaling,learn,federate,train} [--quick] [--json]
+    python scripts/bench.py {physics,env,render,scaling,learn,federate,train,flower} [--quick] [--json]
 
 Method: after a warm-up (numba kernels compiled, caches and GL context warm),
 candidate and baseline alternate slot by slot (frame by frame) over the same
@@ -517,6 +517,33 @@ def train(args: Train) -> dict:
     return run(args.episodes, args.json_out, args.n_uavs, threads=args.threads, bf16=args.bf16)
 
 
+@dataclass(frozen=True)
+class Flower:
+    """DFRL rounds of one-UAV nodes through Flower's simulation engine: round latency,
+    bytes per round, and the compute overhead against the in-process runtime on the same
+    rounds, in the same run (scripts/flower_demo.py:flower_bench)."""
+
+    nodes: int = 20
+    """Nodes, one UAV each."""
+    rounds: int = 3
+    """Federation rounds."""
+    json_out: JsonFlag = False
+    """Print only the JSON result."""
+
+    def check(self) -> None:
+        checks.integer("--nodes", self.nodes, 2)
+        checks.integer("--rounds", self.rounds, 1)
+
+
+def flower(args: Flower) -> dict:
+    """Run the Flower benchmark."""
+    from flower_demo import flower_bench
+
+    result = {"benchmark": "flower", **flower_bench(nodes=args.nodes, rounds=args.rounds)}
+    _report(result, args.json_out)
+    return result
+
+
 def _report(result: dict, json_out: bool) -> None:
     if json_out:
         print(json.dumps(result))
@@ -527,7 +554,7 @@ def _report(result: dict, json_out: bool) -> None:
 
 BENCHMARKS = {"physics": (Physics, physics), "env": (Env, env), "render": (Render, render),
               "scaling": (Scaling, scaling), "learn": (Learn, learn), "federate": (Federate, federate),
-              "train": (Train, train)}
+              "train": (Train, train), "flower": (Flower, flower)}
 
 
 def main(argv: Sequence[str] | None = None) -> dict:

@@ -114,7 +114,7 @@ def test_subcommand_help_exits_zero(command, no_work, capsys):
 
 
 @pytest.mark.parametrize("command, option", [("learn", "--n-agents"), ("federate", "--episode-seconds"),
-                                             ("train", "--episodes")])
+                                             ("train", "--episodes"), ("flower", "--nodes")])
 def test_learning_benchmarks_have_help(command, option, capsys):
     with pytest.raises(SystemExit) as exc:
         bench.main([command, "--help"])

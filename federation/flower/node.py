@@ -87,12 +87,7 @@ class NodeTrainer:
             # from the replay's own (which the SAC updates draw from): a node
             # that gets no target this round then draws the same later
             # batches as in a run where the whole fleet is stepped together.
-            own = replay._rng
-            replay._rng = self._gen
-            try:
-                return replay.sample(batch_size)
-            finally:
-                replay._rng = own
+            return replay.sample(batch_size, generator=self._gen)
 
         return FleetPolicy(actor=base.actor, q_values=base.q_values, alpha=base.alpha, sample=sample,
                            sizes=base.sizes)
