@@ -10,16 +10,6 @@ from learning.d3qn import D3qnConfig
 from learning.sac import SacConfig
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small tensors gain nothing from threads, and on a shared 2-core machine
-    a second OpenMP thread waiting for a busy core slows each op 10-20 x."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 class ToyChain:
     """Two states, three actions, U UAVs. In state 0 action BEST[j][0] pays 1,
     in state 1 action BEST[j][1] pays 1 and every other action pays 0; action

@@ -6,16 +6,6 @@ import torch
 
 from learning.d3qn import D3qnConfig, DuelingFleetQ, FleetD3QN, double_q_target
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small tensors gain nothing from threads, and on a shared 2-core machine
-    a second OpenMP thread waiting for a busy core slows each op 10-20 x."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 T = torch.tensor
 
 

@@ -5,19 +5,10 @@ import numpy as np
 import pytest
 import test_agents as ta
 import test_shdrln as ts
-import torch
 
 from learning.agents import D3qnAgent, SacAgent
 from learning.d3qn import D3qnConfig
 from learning.sac import SacConfig
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 @pytest.mark.parametrize("make", [

@@ -10,16 +10,6 @@ import torch
 
 from learning.sac import FleetDiscreteSAC, SacConfig, actor_loss, alpha_loss, critic_loss, soft_target
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small tensors gain nothing from threads, and on a shared 2-core machine
-    a second OpenMP thread waiting for a busy core slows each op 10-20 x."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 T = torch.tensor
 # One agent, a batch of two states, two actions.
 PROBS = T([[0.5, 0.5], [0.25, 0.75]], dtype=torch.float64)
