@@ -59,6 +59,19 @@ def distinct(flag: str, values: Sequence, valid: Sequence) -> list:
     return values
 
 
+def check_power_model(backend: str, power_model: str | None) -> None:
+    """``--power-model``: one of the power models, and only "physical" (or none) on the MuJoCo
+    backend, which measures its power from the simulated airframes."""
+    from mjsim.checks import choice
+    from mjsim.sim import POWER_MODELS
+
+    if power_model is not None:
+        choice("--power-model", power_model, POWER_MODELS)
+    if backend == "mujoco" and power_model not in (None, "physical"):
+        raise ValueError(f"--power-model {power_model} applies to the kinematic backend; "
+                         "with --backend mujoco (which measures its power) only physical is valid")
+
+
 def prepare_out(args, names: Sequence[str], script: str) -> OutputDir:
     """Check ``args.out`` (honouring ``args.overwrite``) before any work; exit 2 when it cannot be used."""
     with arguments():

@@ -39,7 +39,7 @@ from mjsim.checks import choice, integer
 from mjsim.env import FleetEnv
 from mjsim.fleet import UavSpec, paper_fleet
 from mjsim.observation import ObservationLayout
-from mjsim.sim import BACKENDS, POWER_MODELS
+from mjsim.sim import BACKENDS
 from policies import POLICIES, GreedyAgentPolicy, check_policy, is_checkpoint_label, make_policy, read_agent_checkpoint
 
 METRICS = ("eta", "waiting_time", "coverage")
@@ -147,11 +147,7 @@ def check_args(args: Args) -> tuple[list[UavSpec], dict]:
         integer("--seed", args.seed, minimum=0)
         integer("--horizon", args.horizon, minimum=1)
         integer("--n-uavs", args.n_uavs, minimum=1)
-        if args.power_model is not None:
-            choice("--power-model", args.power_model, POWER_MODELS)
-        if args.backend == "mujoco" and args.power_model not in (None, "physical"):
-            raise ValueError(f"--power-model {args.power_model} applies to the kinematic backend; "
-                             "with --backend mujoco (which measures its power) only physical is valid")
+        cli.check_power_model(args.backend, args.power_model)
     fleet = cli.checked("--n-uavs", paper_fleet, args.n_uavs)
     expect = {"n_agents": len(fleet), "obs_dim": ObservationLayout().size, "n_actions": N_ACTIONS,
               "layout": layout_meta(ObservationLayout().slices)}

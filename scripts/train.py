@@ -92,7 +92,7 @@ from mjsim.checks import choice, in_range, integer, positive
 from mjsim.city import random_cities
 from mjsim.env import FleetEnv
 from mjsim.fleet import UavSpec, paper_fleet
-from mjsim.sim import BACKENDS, POWER_MODELS
+from mjsim.sim import BACKENDS
 from policies import AGENTS, CHECKPOINT, check_algo, config_to_dict, federated_policy, fleet_expectation
 
 METRICS = ("eta", "waiting_time", "coverage", "reward")
@@ -190,11 +190,7 @@ def check_args(args) -> list[UavSpec]:
         integer("--checkpoint-every", args.checkpoint_every, minimum=1)
         integer("--horizon", args.horizon, minimum=1)
         integer("--torch-threads", args.torch_threads, minimum=1)
-        if args.power_model is not None:
-            choice("--power-model", args.power_model, POWER_MODELS)
-        if args.backend == "mujoco" and args.power_model not in (None, "physical"):
-            raise ValueError(f"--power-model {args.power_model} applies to the kinematic backend; "
-                             "with --backend mujoco (which measures its power) only physical is valid")
+        cli.check_power_model(args.backend, args.power_model)
         if args.resume and args.overwrite:
             raise ValueError("--resume and --overwrite exclude each other (continue the run, or start again)")
         check_federation(args)
