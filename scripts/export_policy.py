@@ -33,7 +33,7 @@ DTYPES = {"float16": torch.float16, "float32": torch.float32}
 
 @dataclass
 class Args:
-    checkpoint: Path
+    checkpoint: tyro.conf.Positional[Path]
     """A train.py checkpoint, or its run folder."""
     out: Path = Path("out/model")
     """Output folder for model.pt and provenance.json."""
