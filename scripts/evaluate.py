@@ -69,6 +69,9 @@ class Args:
     """Slots per episode (T)."""
     overwrite: bool = False
     """Replace the files of an earlier run in --out (refused otherwise)."""
+    sample_actions: bool = False
+    """Trained agents draw their actions from their policies (seeded) instead of taking the
+    most likely one; SHDRLN's skills are trained to be executed that way."""
 
 
 def run_policy(name: str, env: FleetEnv, args: Args, bar, loaded=None) -> dict:
@@ -76,7 +79,7 @@ def run_policy(name: str, env: FleetEnv, args: Args, bar, loaded=None) -> dict:
 
     ``loaded``: checkpoints read by :func:`check_args` (label -> (state, meta)).
     """
-    policy = make_policy(name, env, args.seed, loaded)
+    policy = make_policy(name, env, args.seed, loaded, sample=args.sample_actions)
     # A trained agent sees every slot (SHDRLN advances its skills in observe); baselines do not.
     observe = policy.observe if isinstance(policy, GreedyAgentPolicy) else None
     fleet = {m: [] for m in METRICS}

@@ -256,7 +256,8 @@ def agent_from_checkpoint(state: dict, meta: dict, env: FleetEnv, skills_dir: Pa
 
 
 class GreedyAgentPolicy:
-    """A trained agent as an evaluation policy: greedy actions, learning nothing.
+    """A trained agent as an evaluation policy: greedy actions (or sampled ones,
+    ``greedy=False``), learning nothing.
 
     ``reset()`` like the baselines' (the agent's own reset needs the first
     observation, so it comes with the first ``act``). Agents that must see
@@ -265,8 +266,8 @@ class GreedyAgentPolicy:
     (their ``observe`` would store and learn).
     """
 
-    def __init__(self, agent):
-        self.agent = agent
+    def __init__(self, agent, greedy: bool = True):
+        self.agent, self.greedy = agent, bool(greedy)
         self._fresh = True
         self.feeds = hasattr(agent, "training")
         if self.feeds:
@@ -279,7 +280,7 @@ class GreedyAgentPolicy:
         if self._fresh:
             self.agent.reset(obs)
             self._fresh = False
-        return self.agent.act(obs, greedy=True)
+        return self.agent.act(obs, greedy=self.greedy)
 
     def observe(self, obs, action, reward, next_obs, terminated, truncated, info) -> None:
         if self.feeds:
@@ -301,8 +302,10 @@ def check_policy(name: str) -> str:
     return name
 
 
-def make_policy(name: str, env: FleetEnv, seed: int, loaded: Mapping[str, tuple[dict, dict]] | None = None):
-    """Build policy ``name`` for ``env``: a baseline, or the greedy agent of a checkpoint path.
+def make_policy(name: str, env: FleetEnv, seed: int, loaded: Mapping[str, tuple[dict, dict]] | None = None,
+                sample: bool = False):
+    """Build policy ``name`` for ``env``: a baseline, or the agent of a checkpoint path,
+    acting greedily (or, with ``sample``, drawing from its policy).
 
     ``loaded`` maps checkpoint labels to ``(state, meta)`` read earlier (so a
     checkpoint is read once); others are read now, checked against ``env``.
@@ -311,4 +314,4 @@ def make_policy(name: str, env: FleetEnv, seed: int, loaded: Mapping[str, tuple[
     if name in POLICIES:
         return POLICIES[name](env, seed)
     state, meta = (loaded or {}).get(name) or read_agent_checkpoint(name, fleet_expectation(env))
-    return GreedyAgentPolicy(agent_from_checkpoint(state, meta, env))
+    return GreedyAgentPolicy(agent_from_checkpoint(state, meta, env), greedy=not sample)

@@ -73,3 +73,15 @@ def test_each_shipped_skill_flies_alone_and_repeats():
                 obs, *_ = env.step(a)
             runs.append(acts)
         assert all((x == y).all() for x, y in zip(*runs))
+
+
+def test_sampled_evaluation_repeats_and_differs_from_greedy(tmp_path):
+    import evaluate
+
+    run = tt._flat_args(tmp_path / "run", "sac", episodes=1)
+    train.main(run)
+    base = dict(policy=[str(run.run_dir)], n_uavs=2, horizon=8, episodes=2, seed=4)
+    greedy = evaluate.main(evaluate.Args(out=tmp_path / "g", **base))
+    sampled = [evaluate.main(evaluate.Args(out=tmp_path / f"s{k}", sample_actions=True, **base)) for k in range(2)]
+    assert sampled[0] == sampled[1]
+    assert sampled[0] != greedy  # a barely trained policy is far from deterministic
