@@ -79,6 +79,10 @@ def load(args: Args) -> tuple[dict, dict]:
     return curves, dict(_level(s) for s in args.level)
 
 
+def _legend(label: str, seeds: int) -> str:
+    return f"{label} ({seeds} seed{'s' if seeds > 1 else ''})"
+
+
 def main(args: Args) -> dict:
     with cli.arguments():
         curves, levels = load(args)
@@ -102,9 +106,9 @@ def main(args: Args) -> dict:
             if nb:
                 blocks = mean[: nb * args.block].reshape(nb, args.block).mean(axis=1)
                 centres = (np.arange(nb) + 0.5) * args.block + 0.5
-                ax.plot(centres, blocks, "o-", color=colour, ms=4, label=f"{label} ({y.shape[0]} seeds)")
+                ax.plot(centres, blocks, "o-", color=colour, ms=4, label=_legend(label, y.shape[0]))
             else:
-                ax.plot([], [], color=colour, label=f"{label} ({y.shape[0]} seeds)")
+                ax.plot([], [], color=colour, label=_legend(label, y.shape[0]))
             ax.set(xlabel="episode", ylabel=name)
         for e in range(data["eta"].shape[1]):
             rows.append([label, e + 1] + [f"{data[k][:, e].mean():.6g}" for k in METRICS]
@@ -113,7 +117,7 @@ def main(args: Args) -> dict:
         for ax, k in zip(axes, METRICS):
             if k in vals:
                 ax.axhline(vals[k], color="k", ls=["--", ":", "-."][j % 3], lw=1, label=name)
-    axes[0].legend(fontsize=8)
+    axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.suptitle(f"learning curves: mean over seeds (line), +- std (band), {args.block}-episode means (dots)")
     fig.tight_layout()
     fig.savefig(run.path("curves.png"), dpi=110)
