@@ -514,7 +514,9 @@ def train(args: Train) -> dict:
     """Run the training-speed benchmark."""
     from bench_train import train as run
 
-    return run(args.episodes, args.json_out, args.n_uavs, threads=args.threads, bf16=args.bf16)
+    result = run(args.episodes, args.n_uavs, threads=args.threads, bf16=args.bf16)
+    _report(result, args.json_out)
+    return result
 
 
 @dataclass(frozen=True)

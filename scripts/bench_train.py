@@ -1,6 +1,6 @@
 """Training speed: seconds per SHDRLN episode of a 20-UAV fleet, one SPN update per slot.
 
-    python scripts/bench_train.py --episodes 2 --json
+    python scripts/bench.py train --episodes 2 --json
 
 The SPN's warm-up is set to one skill transition, so updates run from the
 first slots on, as they do for the rest of a long run; the DSNs keep their
@@ -11,9 +11,7 @@ the median of the timed episodes, on each backend.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import time
 
 import numpy as np
@@ -38,8 +36,8 @@ def _episode(env: FleetEnv, agent: ShdrlnAgent, seed: int) -> float:
     return time.perf_counter() - t0
 
 
-def train(episodes: int = 2, json_out: bool = False, n_uavs: int = 20, backends=("mujoco", "kinematic"),
-          threads: int = 1, bf16: bool = False) -> dict:
+def train(episodes: int = 2, n_uavs: int = 20, backends=("mujoco", "kinematic"), threads: int = 1,
+          bf16: bool = False) -> dict:
     """Seconds per SHDRLN training episode (wall clock, the figure a user waits for)."""
     if int(episodes) < 1 or int(n_uavs) < 1 or int(threads) < 1:
         raise ValueError(f"episodes, n_uavs and threads must be positive, got {episodes!r}, {n_uavs!r}, {threads!r}")
@@ -56,26 +54,5 @@ def train(episodes: int = 2, json_out: bool = False, n_uavs: int = 20, backends=
         key = "" if backend == "mujoco" else f"{backend}_"
         result[f"{key}seconds_per_episode"] = float(np.median(times))
         result[f"{key}updates_per_episode"] = env.horizon
-    if json_out:
-        print(json.dumps(result))
-    else:
-        for k, v in result.items():
-            print(f"{k:>32}: {v:.4g}" if isinstance(v, float) else f"{k:>32}: {v}")
     return result
 
-
-def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--episodes", type=int, default=2, help="timed episodes per backend, after one warm-up")
-    p.add_argument("--json", dest="json_out", action="store_true", help="print one JSON line")
-    p.add_argument("--n-uavs", type=int, default=20)
-    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-    p.add_argument("--bf16", action="store_true", help="bf16 autocast in the SPN update")
-    a = p.parse_args(argv)
-    if a.episodes < 1 or a.n_uavs < 1 or a.threads < 1:
-        p.error("--episodes, --n-uavs and --threads must be positive")
-    return train(a.episodes, a.json_out, a.n_uavs, threads=a.threads, bf16=a.bf16)
-
-
-if __name__ == "__main__":
-    main()
