@@ -1,27 +1,20 @@
 """The lossy link: reproducible draws, V = 0 is no federation, V = 1 always exchanges."""
 
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import tiny_fleet
 import torch
 
 from federation.link import Link
 from federation.strategy import FederationRuntime, make_strategy
 from federation.virtual_states import BoxSampler
-from learning.replay import FleetReplay
-from learning.sac import FleetDiscreteSAC, SacConfig
 
 U, D, A = 4, 5, 3
 
 
 def tiny_agent(seed=0):
-    sac = FleetDiscreteSAC(U, D, A, SacConfig(hidden=(8,)), seed=seed)
-    replay = FleetReplay(U, 64, D, seed=seed)
-    g = np.random.default_rng(seed)
-    for _ in range(20):
-        replay.add(g.random((U, D)), g.integers(0, A, U), g.random(U), g.random((U, D)), np.zeros(U))
-    return SimpleNamespace(learner=sac, replay=replay)
+    return tiny_fleet.tiny_agent(U, D, A, seed)
 
 
 def runtime(name, success, seed=0):

@@ -5,24 +5,19 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import tiny_fleet
 import torch
 
 from federation.link import Link
 from federation.strategy import Dfrl, FedAvg, FederationRuntime, check_upload, fleet_policy, make_strategy
 from federation.virtual_states import BoxSampler, RecentSampler
-from learning.replay import FleetReplay
-from learning.sac import FleetDiscreteSAC, SacConfig
+from learning.sac import SacConfig
 
 U, D, A = 5, 5, 3
 
 
 def tiny_agent(seed=0):
-    sac = FleetDiscreteSAC(U, D, A, SacConfig(hidden=(8,)), seed=seed)
-    replay = FleetReplay(U, 64, D, seed=seed)
-    g = np.random.default_rng(seed)
-    for _ in range(20):
-        replay.add(g.random((U, D)), g.integers(0, A, U), g.random(U), g.random((U, D)), np.zeros(U))
-    return SimpleNamespace(learner=sac, replay=replay)
+    return tiny_fleet.tiny_agent(U, D, A, seed)
 
 
 def runtime(strategy, success=1.0, sampler=None, seed=0):
