@@ -71,6 +71,11 @@ def kl_heatmap(path, A, title: str = "", vmax: float = KL_VMAX) -> Path:
     ax.set_yticks(ticks, [str(t + 1) for t in ticks])
     ax.set(xlabel="UAV j (reference policy)", ylabel="UAV p", title=title or f"KL(pi_p || pi_j), mean {mean_kl(a):.3g}")
     fig.colorbar(im, ax=ax, label="KL divergence (nats), clipped")
+    return _save(plt, fig, path)
+
+
+def _save(plt, fig, path) -> Path:
+    """Lay out, write atomically and close a figure."""
     fig.tight_layout()
     path = Path(path)
     with _atomic(path) as tmp:
@@ -93,12 +98,7 @@ def mean_kl_curve(path, curves: Mapping[str, tuple[Sequence, Sequence]], title: 
     ax.set(xlabel="episode", ylabel="mean KL divergence (nats)", title=title or "policy similarity over training")
     if len(curves) > 1:
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    with _atomic(path) as tmp:
-        fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def write_kl_npz(path, episodes: Sequence[int], matrices: Sequence) -> Path:
