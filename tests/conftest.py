@@ -23,3 +23,17 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="session")
+def skills_dir(tmp_path_factory):
+    """Six tiny pretrained skills (2 episodes, 2 UAVs, 6 slots, seed 3, 8 x 8 DSNs), built once
+    for every test that trains or evaluates SHDRLN."""
+    import pretrain_skills
+
+    from learning.sac import SacConfig
+
+    out = tmp_path_factory.mktemp("skills") / "skills"
+    pretrain_skills.main(pretrain_skills.Args(episodes=2, n_uavs=2, horizon=6, out=out, seed=3,
+                                              sac=SacConfig(hidden=(8, 8), warmup=2, batch_size=4, buffer_size=64)))
+    return out

@@ -5,7 +5,6 @@ import json
 import pytest
 import test_train as tt
 import train
-from test_train import skills_dir  # noqa: F401  (the module-scoped fixture of tiny pretrained skills)
 
 
 @pytest.mark.parametrize("algo", ["sac", "d3qn"])
@@ -27,7 +26,7 @@ def test_exported_float32_policy_evaluates_exactly_like_the_checkpoint(tmp_path,
     assert summary[labels[0]] == summary[labels[1]]
 
 
-def test_float16_shdrln_export_loads_and_evaluates(tmp_path, skills_dir):  # noqa: F811
+def test_float16_shdrln_export_loads_and_evaluates(tmp_path, skills_dir):
     import evaluate
     import export_policy
 

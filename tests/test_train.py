@@ -261,18 +261,6 @@ def test_evaluate_refuses_a_checkpoint_of_another_fleet_before_any_work(tmp_path
 TINY_SAC = dict(hidden=(8, 8), warmup=2, batch_size=4, buffer_size=64)
 
 
-@pytest.fixture(scope="module")
-def skills_dir(tmp_path_factory):
-    import pretrain_skills
-
-    from learning.sac import SacConfig
-
-    out = tmp_path_factory.mktemp("skills") / "skills"
-    pretrain_skills.main(pretrain_skills.Args(episodes=2, n_uavs=2, horizon=6, out=out, seed=3,
-                                              sac=SacConfig(**TINY_SAC)))
-    return out
-
-
 def test_pretrain_skills_writes_loadable_dsns_and_provenance(skills_dir):
     import json
 

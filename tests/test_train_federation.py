@@ -174,16 +174,6 @@ def test_recorded_command_repeats_the_federation_flags(tmp_path):
 
 
 # ------------------------------------------------------------ SHDRLN: the SPN is federated
-@pytest.fixture(scope="module")
-def skills_dir(tmp_path_factory):
-    import pretrain_skills
-
-    out = tmp_path_factory.mktemp("skills") / "skills"
-    pretrain_skills.main(pretrain_skills.Args(episodes=1, n_uavs=2, horizon=4, out=out, seed=3,
-                                              sac=SacConfig(**TINY_SAC)))
-    return out
-
-
 def test_shdrln_dfrl_resumes_exactly_and_moves_the_spn(tmp_path, skills_dir):
     def shdrln(run_dir, **kw):
         return _args(run_dir, algo="shdrln", skills_dir=skills_dir, shdrln=SacConfig(**TINY_SAC),
