@@ -569,6 +569,20 @@ class MecModel:
         self._in_cov = self._dist < self._cover_r[:, None]
         self._observed = self._dist < self._observe_r[:, None]
 
+    def _move_ues(self, xy: np.ndarray) -> None:
+        """Eq. (9)'s walk of every UE and the new links to the UAVs at ``xy`` (checked)."""
+        # A stride is drawn every slot (even with stride 0) so the random
+        # stream does not depend on the stride. (The kernel's libm cos, sin
+        # and hypot give numpy's numbers; log1p stays numpy's, which differs
+        # from libm's in the last bit on some CPUs.)
+        theta = self._rng.uniform(0.0, 2.0 * np.pi, size=(self.n_uavs, self.n_ues))
+        self._ue_xy, self._dist, rate, self._in_cov, self._observed = _walk_kernel(
+            self._ue_xy, theta, self.stride, self._size, self._grid, self._box_c, self._box_half, xy,
+            self._radii, (self._snr0, self._h2))
+        self._uav_xy = xy.copy()
+        # The same numbers as _link(): bandwidth / ln 2 * log1p(SNR).
+        self._rate = np.multiply(np.log1p(rate, out=rate), self._bw_over_ln2, out=rate)
+
     def _check_xy(self, uav_xy: np.ndarray) -> np.ndarray:
         xy = np.asarray(uav_xy, dtype=float)
         if xy.shape != (self.n_uavs, 2):
@@ -677,21 +691,11 @@ class MecModel:
             raise ValueError(f"energy must have shape ({self.n_uavs},), got {e.shape}")
         if not np.all(np.isfinite(e)) or np.any(e < 0):
             raise ValueError("energy must be finite and non-negative (joules spent this slot)")
-        u, k = self.n_uavs, self.n_ues
+        k = self.n_ues
         t0 = self.t * self.dt
         t1 = t0 + self.dt
 
-        # Eq. (9): a stride is drawn every slot (even with stride 0) so the
-        # random stream does not depend on the stride. (The kernel's libm cos,
-        # sin and hypot give numpy's numbers; log1p stays numpy's, which
-        # differs from libm's in the last bit on some CPUs.)
-        theta = self._rng.uniform(0.0, 2.0 * np.pi, size=(u, k))
-        self._ue_xy, self._dist, rate, self._in_cov, self._observed = _walk_kernel(
-            self._ue_xy, theta, self.stride, self._size, self._grid, self._box_c, self._box_half, xy,
-            self._radii, (self._snr0, self._h2))
-        self._uav_xy = xy.copy()
-        # The same numbers as _link(): bandwidth / ln 2 * log1p(SNR).
-        self._rate = np.multiply(np.log1p(rate, out=rate), self._bw_over_ln2, out=rate)
+        self._move_ues(xy)
 
         p = self._pool
         p.reserve(k)

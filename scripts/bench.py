@@ -279,6 +279,14 @@ class Env(_Options):
         _check_common(self.n_uavs, self.seed, self.rounds, self.slots, "--slots", self.clock)
 
 
+def _time_ue_walk(fleet_env, clock: Callable[[], float]) -> float:
+    """Seconds of one slot's UE walk (MecModel's eq. 9 step) of ``fleet_env``, UAVs where they are."""
+    mec, xy = fleet_env.mec, fleet_env.state.position
+    t0 = clock()
+    mec._move_ues(xy)  # a probe: only the env's own steps are timed after it
+    return clock() - t0
+
+
 def env(args: Env) -> dict:
     """Run the environment benchmark; returns (and prints) its result."""
     from mjsim.env import FleetEnv
@@ -315,6 +323,15 @@ def env(args: Env) -> dict:
         result[f"{key}uav_slots_per_s"] = _median(n * m / t_env)
         _put_ratio(result, f"{key}mec_overhead", (t_env - t_phys) / t_phys)
         result[f"{key}mec_ms_per_slot"] = _median(1e3 * (t_env - t_phys) / m)
+        if backend == "kinematic":
+            # The floor under kinematic_mec_overhead: eq. (9)'s walk of the U K
+            # UEs alone (random directions, building test, links), in rounds
+            # against the same physics slots.
+            t_walk, t_phys = interleave(
+                rounds * m, lambda i, e=fleet_env: _time_ue_walk(e, clock),
+                lambda i, sim=physics_only, a=actions: _time_slots(sim, a[WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1],
+                                                                   clock))
+            _put_ratio(result, "kinematic_ue_walk_floor", round_sums(t_walk, rounds) / round_sums(t_phys, rounds))
     _report(result, args.json_out)
     return result
 
