@@ -27,8 +27,9 @@ demo: $(BIN)/.installed
 fly: $(BIN)/.installed
 	$(BIN)/python scripts/fly.py --out $(OUT)/fly --overwrite
 
+# Two worker processes, one per core here; plain `pytest` runs the same tests in one.
 test: $(BIN)/.installed
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2
 
 bench: $(BIN)/.installed
 	$(BIN)/python scripts/bench.py physics --json
