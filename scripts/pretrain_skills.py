@@ -38,7 +38,7 @@ import numpy as np
 import torch
 import tyro
 from tqdm import tqdm
-from train import cell, command_line, episode_seed, git_commit
+from train import cell, command_line, episode_cities, episode_seed, git_commit
 
 from learning.checkpoint import layout_meta, save_checkpoint, versions
 from learning.sac import SacConfig
@@ -71,6 +71,8 @@ class Args:
     """UAVs j = 1..n of the paper fleet feeding every skill's experience."""
     horizon: int = 150
     """Slots per episode (T)."""
+    new_cities_every_episode: bool = False
+    """Draw new cities at every episode (train.py's streams), so the skills meet many cities."""
     sac: SacConfig = field(default_factory=SacConfig)
     """Discrete SAC settings of every skill's learner."""
     torch_threads: int = 1
@@ -95,13 +97,22 @@ def check_args(args: Args) -> None:
     cli.checked("--n-uavs", paper_fleet, args.n_uavs)
 
 
+def make_env(args: Args, episode: int | None) -> FleetEnv:
+    """The fleet's env: the cities of --seed, or with ``episode`` given, that episode's own."""
+    fleet = paper_fleet(args.n_uavs)
+    cities = None if episode is None else episode_cities(args.seed, episode, len(fleet))
+    return FleetEnv(fleet, backend=args.backend, seed=args.seed, cities=cities, horizon=args.horizon)
+
+
 def train_skill(skill, index: int, env: FleetEnv, args: Args, bar) -> tuple[SkillLearner, list[dict]]:
     """``args.episodes`` episodes of one skill; returns the learner and one row per episode."""
     learner = SkillLearner(skill, env.layout.slices, env.num_envs, args.sac, seed=args.seed + 1000 * (index + 1))
-    context = skill_context(env)
+    context = skill_context(env)  # the fleet's, whatever the cities
     rows = []
     for ep in range(args.episodes):
         t0 = time.perf_counter()
+        if args.new_cities_every_episode and ep > 0:
+            env = make_env(args, ep)
         obs, _ = env.reset(seed=episode_seed(args.seed, ep))
         learner.reset(obs)
         stats: dict[str, list[float]] = {}
@@ -128,7 +139,7 @@ def main(args: Args) -> dict:
     run = cli.prepare_out(args, outputs_of(args), "pretrain_skills.py")
     torch.set_num_threads(args.torch_threads)
     t_start = time.perf_counter()
-    env = FleetEnv(paper_fleet(args.n_uavs), backend=args.backend, seed=args.seed, horizon=args.horizon)
+    env = make_env(args, 0 if args.new_cities_every_episode else None)
     skills = SkillSet()
     rows, wall = [], {}
     with tqdm(total=len(args.skills) * args.episodes * args.horizon, unit="slot", desc="pretrain skills") as bar:
@@ -141,7 +152,7 @@ def main(args: Args) -> dict:
             meta = {**skill_expectation(skills[index], env.layout), "layout": layout_meta(env.layout.slices),
                     "max_slots": skills[index].max_slots, "episodes": args.episodes, "seed": args.seed,
                     "backend": args.backend, "n_uavs": args.n_uavs, "horizon": args.horizon,
-                    "sac": learner.config()["sac"], "commit": git_commit()}
+                    "new_cities_every_episode": args.new_cities_every_episode, "sac": learner.config()["sac"], "commit": git_commit()}
             save_checkpoint(run.path(f"skill_{name}.pt"), {"dsn": learner.dsn_state()}, meta)
     extra = []
     for r in rows:
@@ -152,7 +163,8 @@ def main(args: Args) -> dict:
         "command": command_line("pretrain_skills.py", args), "argv": sys.argv, "seed": args.seed,
         "commit": git_commit(),
         "episodes": args.episodes, "skills": args.skills, "backend": args.backend, "n_uavs": args.n_uavs,
-        "horizon": args.horizon, "sac": dataclasses.asdict(args.sac),
+        "horizon": args.horizon, "new_cities_every_episode": args.new_cities_every_episode,
+        "sac": dataclasses.asdict(args.sac),
         "wall_time_s": {"total": time.perf_counter() - t_start, **wall},
         "versions": versions(), "machine": {"platform": platform.platform(), "torch_threads": args.torch_threads}})
     run.finish()
