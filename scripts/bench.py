@@ -287,6 +287,13 @@ def _time_ue_walk(fleet_env, clock: Callable[[], float]) -> float:
     return clock() - t0
 
 
+def _time_mec_step(mec, xy: np.ndarray, energy: np.ndarray, clock: Callable[[], float]) -> float:
+    """Seconds of one ``MecModel.step`` (UE walk, uploads, compute schedule, metrics)."""
+    t0 = clock()
+    mec.step(xy, energy)
+    return clock() - t0
+
+
 def env(args: Env) -> dict:
     """Run the environment benchmark; returns (and prints) its result."""
     from mjsim.env import FleetEnv
@@ -332,6 +339,17 @@ def env(args: Env) -> dict:
                 lambda i, sim=physics_only, a=actions: _time_slots(sim, a[WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1],
                                                                    clock))
             _put_ratio(result, "kinematic_ue_walk_floor", round_sums(t_walk, rounds) / round_sums(t_phys, rounds))
+            # And the whole MEC model of eqs. (9)-(16) on its own, UAVs held where the env's episode left them.
+            from mjsim.mec import MecModel
+
+            mec = MecModel(specs, cities, horizon=rounds * m + 1)
+            xy, energy = fleet_env.state.position.copy(), fleet_env.state.energy.copy()
+            mec.reset(np.random.default_rng(seed), xy)
+            t_mec, t_phys = interleave(
+                rounds * m, lambda i: _time_mec_step(mec, xy, energy, clock),
+                lambda i, sim=physics_only, a=actions: _time_slots(sim, a[WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1],
+                                                                   clock))
+            _put_ratio(result, "kinematic_mec_step_floor", round_sums(t_mec, rounds) / round_sums(t_phys, rounds))
     _report(result, args.json_out)
     return result
 

@@ -204,7 +204,8 @@ def test_json_flag_and_subcommand_dispatch(monkeypatch):
                  "kinematic_uav_slots_per_s", "mj_step_us", "rotors_uav_slots_per_s", "rotors_overhead_ratio",
                  "rotors_mj_step_us"]),
     ("env", ["uav_slots_per_s", "mec_overhead", "mec_overhead_iqr", "mec_ms_per_slot",
-             "kinematic_mec_overhead", "kinematic_uav_slots_per_s"]),
+             "kinematic_mec_overhead", "kinematic_uav_slots_per_s", "kinematic_ue_walk_floor",
+             "kinematic_mec_step_floor"]),
     ("scaling", ["uav_slots_per_s_1", "uav_slots_per_s_3", "per_uav_slot_ratio_3", "per_uav_slot_ratio_3_max"]),
 ])
 def test_tiny_run_reports_every_key(command, keys):
