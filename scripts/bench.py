@@ -346,7 +346,7 @@ def env(args: Env) -> dict:
             xy, energy = fleet_env.state.position.copy(), fleet_env.state.energy.copy()
             mec.reset(np.random.default_rng(seed), xy)
             t_mec, t_phys = interleave(
-                rounds * m, lambda i: _time_mec_step(mec, xy, energy, clock),
+                rounds * m, lambda i, mec=mec, xy=xy, e=energy: _time_mec_step(mec, xy, e, clock),
                 lambda i, sim=physics_only, a=actions: _time_slots(sim, a[WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1],
                                                                    clock))
             _put_ratio(result, "kinematic_mec_step_floor", round_sums(t_mec, rounds) / round_sums(t_phys, rounds))
