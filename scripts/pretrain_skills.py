@@ -152,7 +152,8 @@ def main(args: Args) -> dict:
             meta = {**skill_expectation(skills[index], env.layout), "layout": layout_meta(env.layout.slices),
                     "max_slots": skills[index].max_slots, "episodes": args.episodes, "seed": args.seed,
                     "backend": args.backend, "n_uavs": args.n_uavs, "horizon": args.horizon,
-                    "new_cities_every_episode": args.new_cities_every_episode, "sac": learner.config()["sac"], "commit": git_commit()}
+                    "new_cities_every_episode": args.new_cities_every_episode, "sac": learner.config()["sac"],
+                    "commit": git_commit()}
             save_checkpoint(run.path(f"skill_{name}.pt"), {"dsn": learner.dsn_state()}, meta)
     extra = []
     for r in rows:
