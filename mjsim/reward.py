@@ -37,9 +37,13 @@ class RewardWeights:
     (the signs belong to eq. 20, see :data:`SIGNS`)."""
 
     coverage: float = 0.003
+    """phi_1: weight of the slot's change of covered / observed UEs."""
     efficiency: float = 3.7
+    """phi_2: weight of the slot's KB processed per J (eq. 19)."""
     waiting: float = 0.001
+    """phi_3: weight of the waiting (s) added by full, unserved UEs."""
     penalty: float = 1.2
+    """phi_4: weight of a constraint violation (rolled-back slot)."""
 
     def __post_init__(self) -> None:
         for name in REWARD_TERMS:

@@ -92,6 +92,7 @@ from mjsim.checks import choice, in_range, integer, positive
 from mjsim.city import random_cities
 from mjsim.env import FleetEnv
 from mjsim.fleet import UavSpec, paper_fleet
+from mjsim.reward import RewardWeights
 from mjsim.sim import BACKENDS
 from policies import AGENTS, CHECKPOINT, check_algo, config_to_dict, federated_policy, fleet_expectation
 
@@ -171,6 +172,8 @@ class _Args:
     """Virtual states: box (uniform in the observation box) or recent (the UAVs' latest episode's states)."""
     upload_max_norm: float = 1e3
     """The server rejects an upload whose parameter vector's norm exceeds this."""
+    reward: RewardWeights = field(default_factory=RewardWeights)
+    """phi_1..phi_4 of eq. (20), the reward the agents learn from (default: Table II's)."""
 
 
 # The hyperparameters of every registered algorithm, as nested flags (--sac.actor-lr, ...).
@@ -237,6 +240,7 @@ def identity(args) -> dict:
     out["config"] = config_to_dict(algo_config(args))
     # None without federation: a checkpoint written before federation existed matches it.
     out["federation"] = federation_settings(args)
+    out["reward"] = args.reward.as_dict()
     return json.loads(json.dumps(out))
 
 
@@ -244,6 +248,8 @@ def _flag_of(key: str, have, want, algo: str) -> tuple[str, object, object]:
     """The flag behind a mismatched identity entry, and the two values to show."""
     if key == "config":
         return f"--{algo}.*", have, want
+    if key == "reward":
+        return "--reward.*", have, want
     if key == "federation":
         have, want = have or {"federation": "none"}, want or {"federation": "none"}
         for k in ("federation", *FEDERATION_FLAGS):
@@ -272,9 +278,12 @@ def read_resume_checkpoint(args, run_dir: Path, env: FleetEnv) -> tuple[dict, di
     want = identity(args)
     try:
         state, meta = load_checkpoint(path, {"algo": args.algo, **fleet_expectation(env)})
+        run = dict(meta.get("run", {}))
+        # Checkpoints from before the weights were a flag were made with Table II's.
+        run.setdefault("reward", RewardWeights().as_dict())
         for key, value in want.items():
-            if meta.get("run", {}).get(key) != value:
-                flag, have, value = _flag_of(key, meta.get("run", {}).get(key), value, args.algo)
+            if run.get(key) != value:
+                flag, have, value = _flag_of(key, run.get(key), value, args.algo)
                 raise CheckpointError(f"checkpoint {path}: was made with {flag} {have!r}, this run has {value!r}")
     except CheckpointError as e:
         cli.fail(str(e))
@@ -298,7 +307,7 @@ def make_env(fleet, args, episode: int | None) -> FleetEnv:
     """The run's env; with ``episode`` given (new cities per episode), that episode's cities."""
     cities = None if episode is None else episode_cities(args.seed, episode, len(fleet))
     return FleetEnv(fleet, backend=args.backend, seed=args.seed, cities=cities, horizon=args.horizon,
-                    power_model=args.power_model)
+                    power_model=args.power_model, weights=args.reward)
 
 
 def run_episode(env: FleetEnv, agent, seed: int, bar, states: list | None = None) -> tuple[dict, dict, dict]:
@@ -537,8 +546,19 @@ def checkpoint(run_dir: Path, args, env: FleetEnv, agent, episode: int, rows, ua
     save_checkpoint(run_dir / CHECKPOINT, state, meta)
 
 
-def main(args) -> dict:
-    fleet = check_args(args)
+def main(args, fleet: list[UavSpec] | None = None) -> dict:
+    """Train as ``args`` says; returns the metrics rows, their block averages and the run folder.
+
+    ``fleet``: the UAVs to fly instead of paper_fleet(--n-uavs), as many as
+    --n-uavs (scripts/experiments.py's fig10; no flag sets it). It is recorded
+    in config.json but not in the checkpoint's identity: a resume must be
+    given the same fleet.
+    """
+    paper = check_args(args)
+    custom = fleet is not None
+    if custom and len(fleet) != args.n_uavs:
+        cli.fail(f"--n-uavs {args.n_uavs}: the fleet given has {len(fleet)} UAVs")
+    fleet = list(fleet) if custom else paper
     run_dir = prepare_run_dir(args)
     torch.set_num_threads(args.torch_threads)
     random.seed(args.seed)
@@ -565,7 +585,10 @@ def main(args) -> dict:
             fed.load_state_dict(state["federation"])
         start, rows, uav_rows = int(state["episode"]), list(state["metrics"]), list(state["per_uav"])
         resumes = [*state.get("resumes", []), start]
-    outputs.write_json(run_dir / "config.json", run_config(args, agent, resumes, fed))
+    config = run_config(args, agent, resumes, fed)
+    if custom:  # the recorded command cannot repeat it: the specs themselves
+        config["fleet"] = [dataclasses.asdict(s) for s in fleet]
+    outputs.write_json(run_dir / "config.json", config)
     plotted = time.perf_counter()
     title = f"{args.algo}, {args.backend} backend, {args.n_uavs} UAVs, seed {args.seed}"
     fed_title = None if fed is None else f"{args.algo} + {args.federation}, {args.n_uavs} UAVs"

@@ -1,6 +1,7 @@
 """train.py end to end on tiny runs: the files it promises, exact resume, usage errors, refused checkpoints."""
 
 import csv
+import json
 
 import numpy as np
 import pytest
@@ -9,6 +10,7 @@ import train
 
 import policies
 from learning.checkpoint import load_checkpoint, save_checkpoint
+from mjsim.reward import RewardWeights
 
 
 class ToyAgent:
@@ -188,7 +190,8 @@ def test_run_dir_rules(tmp_path, capsys):
 
 @pytest.mark.parametrize("change, words", [({"n_uavs": 3}, "n_agents=2, this run needs n_agents=3"),
                                            ({"seed": 6}, "--seed 5, this run has 6"),
-                                           ({"horizon": 9}, "--horizon 8, this run has 9")])
+                                           ({"horizon": 9}, "--horizon 8, this run has 9"),
+                                           ({"reward": RewardWeights(penalty=5.0)}, "--reward.*")])
 def test_mismatched_checkpoint_on_resume_is_the_one_line_error(tmp_path, capsys, change, words):
     train.main(_args(tmp_path / "r", episodes=1))
     capsys.readouterr()
@@ -196,6 +199,17 @@ def test_mismatched_checkpoint_on_resume_is_the_one_line_error(tmp_path, capsys,
         train.main(_args(tmp_path / "r", episodes=2, resume=True, **change))
     err = capsys.readouterr().err
     assert e.value.code == 2 and words in err and "checkpoint.pt" in err and err.count("\n") == 1
+
+
+def test_reward_weights_are_what_the_agents_learn_from(tmp_path):
+    # All four weights 0: every return is 0; Table II's give a nonzero one.
+    zero = RewardWeights(coverage=0.0, efficiency=0.0, waiting=0.0, penalty=0.0)
+    train.main(_args(tmp_path / "zero", episodes=1, reward=zero))
+    train.main(_args(tmp_path / "paper", episodes=1))
+    assert float(_rows(tmp_path / "zero" / "metrics.csv")[0]["reward"]) == 0.0
+    assert float(_rows(tmp_path / "paper" / "metrics.csv")[0]["reward"]) != 0.0
+    config = json.loads((tmp_path / "zero" / "config.json").read_text())
+    assert "--reward.efficiency 0.0" in config["command"]
 
 
 def test_damaged_or_foreign_checkpoint_on_resume_is_refused(tmp_path, capsys):
@@ -285,6 +299,26 @@ def _shdrln_args(run_dir, skills_dir, **kw):
     from learning.sac import SacConfig
 
     return _args(run_dir, algo="shdrln", skills_dir=skills_dir, shdrln=SacConfig(**TINY_SAC), **kw)
+
+
+def test_pretrain_skills_on_new_cities_every_episode(tmp_path):
+    import pretrain_skills
+
+    from learning.sac import SacConfig
+
+    def run(name, new):
+        out = tmp_path / name
+        pretrain_skills.main(pretrain_skills.Args(skills=["cover_blocks"], episodes=2, n_uavs=2, horizon=4, out=out,
+                                                  seed=3, new_cities_every_episode=new, sac=SacConfig(**TINY_SAC)))
+        rows = _rows(out / "skills.csv")
+        return [(r["eta"], r["coverage"]) for r in rows], json.loads((out / "provenance.json").read_text())
+
+    fixed, prov_fixed = run("fixed", False)
+    new, prov_new = run("new", True)
+    again, _ = run("again", True)
+    assert new == again and new != fixed
+    assert prov_new["new_cities_every_episode"] and not prov_fixed["new_cities_every_episode"]
+    assert "--new-cities-every-episode" in prov_new["command"]
 
 
 def test_shdrln_kill_and_resume_gives_the_metrics_of_a_straight_run(tmp_path, skills_dir):
