@@ -139,6 +139,8 @@ def main(args: Args) -> dict:
     run = cli.prepare_out(args, outputs_of(args), "pretrain_skills.py")
     torch.set_num_threads(args.torch_threads)
     t_start = time.perf_counter()
+    # The code that runs is the code at the start (the tree may change during a long run).
+    commit = git_commit()
     env = make_env(args, 0 if args.new_cities_every_episode else None)
     skills = SkillSet()
     rows, wall = [], {}
@@ -153,7 +155,7 @@ def main(args: Args) -> dict:
                     "max_slots": skills[index].max_slots, "episodes": args.episodes, "seed": args.seed,
                     "backend": args.backend, "n_uavs": args.n_uavs, "horizon": args.horizon,
                     "new_cities_every_episode": args.new_cities_every_episode, "sac": learner.config()["sac"],
-                    "commit": git_commit()}
+                    "commit": commit}
             save_checkpoint(run.path(f"skill_{name}.pt"), {"dsn": learner.dsn_state()}, meta)
     extra = []
     for r in rows:
@@ -162,7 +164,7 @@ def main(args: Args) -> dict:
     run.write_csv("skills.csv", header, [[cell(r.get(k)) for k in header] for r in rows])
     run.write_json("provenance.json", {
         "command": command_line("pretrain_skills.py", args), "argv": sys.argv, "seed": args.seed,
-        "commit": git_commit(),
+        "commit": commit,
         "episodes": args.episodes, "skills": args.skills, "backend": args.backend, "n_uavs": args.n_uavs,
         "horizon": args.horizon, "new_cities_every_episode": args.new_cities_every_episode,
         "sac": dataclasses.asdict(args.sac),
