@@ -30,6 +30,7 @@ from pathlib import Path
 
 import cli
 import numpy as np
+import plot_curves
 import tyro
 from tqdm import tqdm
 
@@ -44,7 +45,11 @@ from policies import POLICIES, GreedyAgentPolicy, check_policy, is_checkpoint_la
 
 METRICS = ("eta", "waiting_time", "coverage")
 UNITS = {"eta": "KB/J", "waiting_time": "s", "coverage": ""}
-PAPER_TABLE_III = {"random": (1.92, 59.5, 0.50), "manual": (2.51, 40.4, 0.89)}
+#: The paper's Table III rows of the baselines: (mean, std) of eta, W_T and c_T.
+PAPER_TABLE_III_STATS = {"random": ((1.92, 0.135), (59.46, 0.494), (0.50, 0.007)),
+                         "manual": ((2.51, 0.133), (40.38, 2.085), (0.89, 0.029))}
+#: Their means as the printed table shows them (W_T to 0.1 s).
+PAPER_TABLE_III = {name: (eta[0], round(w[0], 1), c[0]) for name, (eta, w, c) in PAPER_TABLE_III_STATS.items()}
 #: Every file a run writes in --out (besides manifest.json).
 OUTPUTS = ("summary.json", "table.csv", "per_uav.csv", "per_uav.png")
 
@@ -105,11 +110,7 @@ def run_policy(name: str, env: FleetEnv, args: Args, bar, loaded=None) -> dict:
 
 
 def plot(path: Path, summary: dict, backend: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = plot_curves.pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
     names = list(summary)
     width = 0.8 / len(names)
@@ -129,7 +130,9 @@ def plot(path: Path, summary: dict, backend: str) -> None:
 
 
 def cell(x) -> str:
-    """A CSV cell: 6 significant digits, empty when undefined (None or NaN)."""
+    """A CSV cell: 6 significant digits, empty when undefined (None or NaN); text as it is."""
+    if isinstance(x, str):
+        return x
     return "" if x is None or not math.isfinite(x) else f"{x:.6g}"
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import csv
 import json
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,14 +42,35 @@ class Args:
     """Replace the files of an earlier plot in --out."""
 
 
+def pyplot():
+    """matplotlib.pyplot on the Agg backend: the scripts write figure files and never need a display."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def read_columns(path: Path, keys: Iterable[str]) -> dict[str, np.ndarray]:
+    """The columns ``keys`` of a CSV as float arrays, an empty cell (train.py's undefined value) as NaN.
+
+    Keys the file lacks are left out; a file without rows gives {}.
+    """
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return {}
+    return {k: np.array([float(r[k]) if r[k] != "" else np.nan for r in rows]) for k in keys if k in rows[0]}
+
+
 def _read(run_dir: Path) -> dict[str, np.ndarray]:
     if not (run_dir / "metrics.csv").is_file():
         raise ValueError(f"--run {run_dir}: no metrics.csv (not a train.py run folder)")
-    with open(run_dir / "metrics.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
+    columns = read_columns(run_dir / "metrics.csv", METRICS)
+    if not columns:
         raise ValueError(f"--run {run_dir}: metrics.csv has no episodes")
-    return {k: np.array([float(r[k]) for r in rows]) for k in METRICS}
+    return {k: columns[k] for k in METRICS}
 
 
 def _level(spec: str) -> tuple[str, dict[str, float]]:
@@ -87,11 +109,7 @@ def main(args: Args) -> dict:
     with cli.arguments():
         curves, levels = load(args)
     run = cli.prepare_out(args, OUTPUTS, "plot_curves.py")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(METRICS), figsize=(15, 4))
     rows = []
     for i, (label, data) in enumerate(curves.items()):

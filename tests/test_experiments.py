@@ -1,20 +1,29 @@
 """scripts/experiments.py: one experiment end to end at the smoke preset, resume after a crash, usage
-errors, the presets and cells of every experiment, the policy-swapping wrapper; all ten at smoke (slow)."""
+errors, the presets and cells of every experiment, when a cell reruns, the policy-swapping wrapper and
+the KL of visited states; all ten at smoke, with their contents checked (slow)."""
 
 import csv
 import dataclasses
 import json
+import math
+import shutil
 import time
 
+import evaluate
 import experiment_policies as ep
+import experiment_reports
 import experiments
 import numpy as np
 import pytest
 import torch
 
+import policies
 from federation.aggregate import kl_matrix
 from learning.sac import FleetDiscreteSAC, SacConfig
+from learning.shdrln import ShdrlnAgent
+from mjsim import outputs
 from mjsim.fleet import paper_spec
+from mjsim.observation import ObservationLayout
 from mjsim.outputs import MANIFEST
 
 
@@ -68,6 +77,10 @@ def _cells_csv(out):
         return {r["cell"]: r["status"] for r in csv.DictReader(f)}
 
 
+def _ctx(tmp_path, name="fig6", preset="smoke"):
+    return experiments.Context(name, preset, experiments.PRESETS[preset], "kinematic", tmp_path)
+
+
 def test_table3_end_to_end_and_resume_after_a_crash(tmp_path, monkeypatch, capsys):
     straight = tmp_path / "straight"
     experiments.main(_args(straight))
@@ -76,6 +89,9 @@ def test_table3_end_to_end_and_resume_after_a_crash(tmp_path, monkeypatch, capsy
     assert list(rows) == [label for label, _ in experiments.TABLE3_POLICIES]
     assert all(np.isfinite(rows[label][k]).all() for label in rows for k in experiments.METRICS)
     assert len(summary["cells"]) == 8 and set(_cells_csv(straight).values()) == {"ran"}
+    # The baselines' paper rows are evaluate.py's, at the paper's precision.
+    assert summary["results"]["paper"]["Random policy"] == [list(x) for x in evaluate.PAPER_TABLE_III_STATS["random"]]
+    assert evaluate.PAPER_TABLE_III["random"] == (1.92, 59.5, 0.5)
 
     # Without --resume an earlier run is refused; another experiment cannot resume it.
     assert "--resume" in _usage_error(capsys, _args(straight))
@@ -98,6 +114,7 @@ def test_table3_end_to_end_and_resume_after_a_crash(tmp_path, monkeypatch, capsy
     assert not (part / MANIFEST).exists() and not (part / "summary.json").exists()
     finished = [c for c in calls[:3] if (part / "cells" / c / experiments.MARKER).is_file()]
     assert finished == calls[:3] and not (part / "cells" / calls[3] / experiments.MARKER).exists()
+    assert (part / "cells" / calls[3] / experiments.STARTED).is_file()
 
     # --resume runs only the five cells left and ends with the uninterrupted run's summary.
     calls.clear()
@@ -142,27 +159,58 @@ def test_help_lists_every_experiment():
 def test_every_experiment_has_distinct_cells_at_every_preset(preset, tmp_path):
     p = experiments.PRESETS[preset]
     experiments.check_preset(preset, p)
+    digest = ep.skills_digest()
     for name, exp in experiments.EXPERIMENTS.items():
-        ctx = experiments.Context(name, preset, p, "kinematic", tmp_path)
-        cells = exp.cells(ctx)
+        cells = exp.cells(_ctx(tmp_path, name, preset))
         ids = [c.id for c in cells]
         assert len(ids) == len(set(ids)), name
-        json.dumps(cells[0].settings, allow_nan=False)
-        # Evaluations only fly models of cells that come before them.
+        by_id = {c.id: c for c in cells}
         for i, c in enumerate(cells):
-            if c.kind == "evaluate":
-                for _, source in c.spec.policies:
-                    if "model" in source:
-                        assert source["model"] in ids[:i], (name, c.id)
+            json.dumps(c.settings, allow_nan=False)  # every cell's settings are strict JSON
+            if c.kind == "train":
+                assert ("skills" in c.settings) == (c.spec.algo == "shdrln"), (name, c.id)
+                if c.settings["federation"] and c.settings["federation"]["federation"] == "dfrl":
+                    assert c.settings["federation"]["G"] >= 2, (name, c.id)  # G = 1 would share nothing
+                continue
+            # Evaluations read only cells before them, models and KL matrices alike, and hold their settings.
+            reads = {dep for _, source in c.spec.policies for dep in experiments._reads(source)}
+            assert reads <= set(ids[:i]), (name, c.id)
+            assert c.settings["reads"] == {dep: by_id[dep].settings for dep in reads}, (name, c.id)
+            assert ("kl_states" in c.settings) == c.spec.kl
+            skills = any(s.get("baseline", "").startswith("skill:") for _, s in c.spec.policies)
+            assert (c.settings.get("skills", {}).get("sha256") == digest) == skills, (name, c.id)
+    # Table IV's swaps rank by the normal evaluation's KL matrix.
+    swap = next(c for c in experiments.table4_cells(_ctx(tmp_path, "table4", preset)) if c.id == "eval-swap")
+    assert set(swap.settings["reads"]) == {"train-shdrln-s0", "train-sac-s0", "eval-normal"}
+    # The warm-up of Table V is lowered only where a few timed episodes would be all warm-up.
+    table5 = experiments.table5_cells(_ctx(tmp_path, "table5", preset))
+    warmup = {c.settings["algo"]: c.settings["hyperparameters"]["warmup"] for c in table5 if c.kind == "train"}
+    default = {a: policies.AGENTS[a].make_default().warmup for a in warmup}
+    assert warmup == ({a: experiments.TIMING_OVERRIDES[a]["warmup"] for a in warmup}
+                      if p.episodes.timing < 50 else default)
+
+
+def test_an_evaluation_reads_a_cell_that_comes_before_it(tmp_path):
+    spec = experiments.EvalSpec((("x", {"model": "train-sac-s0"}),), 0, 1, 2)
+    with pytest.raises(ValueError, match="reads cell train-sac-s0, which does not come before it"):
+        experiments.eval_cell(_ctx(tmp_path), "eval-x", spec)
 
 
 def test_paper_preset_is_the_papers_scale():
     p = experiments.PRESETS["paper"]
-    assert (p.n_uavs, p.episodes, p.horizon, p.eval_episodes) == (20, 500, 150, 100)
-    assert p.fig8_G == (20, 15, 10, 5) and p.fig9_V == (0.0, 0.1, 0.25, 0.5, 1.0) and p.table5_L == (6, 7, 8)
-    assert p.fig10_coverage == (60.0, 70.0, 80.0, 90.0, 100.0) and p.fig10_group_sizes == (4, 9, 14, 19, 24)
-    assert p.fig10_speed == (10.0, 15.0, 20.0, 25.0, 30.0) and p.fig10_compute_ghz == (6.0, 7.0, 8.0, 9.0, 10.0)
-    assert (p.fig10_group, p.fig10_group_G, p.dfrl_G) == (19, 5, 10)
+    assert (p.n_uavs, p.episodes.train, p.horizon, p.episodes.test, p.episodes.timing) == (20, 500, 150, 100, 50)
+    assert p.sweeps.fig8_G == (20, 15, 10, 5) and p.sweeps.fig9_V == (0.0, 0.1, 0.25, 0.5, 1.0)
+    assert p.sweeps.table5_L == (6, 7, 8)
+    assert p.fig10.coverage == (60.0, 70.0, 80.0, 90.0, 100.0) and p.fig10.group_sizes == (4, 9, 14, 19, 24)
+    assert p.fig10.speed == (10.0, 15.0, 20.0, 25.0, 30.0) and p.fig10.compute_ghz == (6.0, 7.0, 8.0, 9.0, 10.0)
+    assert (p.fig10.group, p.fig10.group_G, p.dfrl_G) == (19, 5, 10)
+
+
+def test_a_dfrl_group_of_one_is_refused():
+    smoke = experiments.PRESETS["smoke"]
+    bad = dataclasses.replace(smoke, sweeps=dataclasses.replace(smoke.sweeps, fig8_G=(2, 1)))
+    with pytest.raises(ValueError, match="sweeps.fig8_G must be an integer in \\[2, 2\\], got 1"):
+        experiments.check_preset("smoke", bad)
 
 
 def test_fig10_fleets_differ_from_the_standard_uav_in_one_parameter():
@@ -170,18 +218,147 @@ def test_fig10_fleets_differ_from_the_standard_uav_in_one_parameter():
     for sweep, field, value in [("speed", "max_speed", 30.0), ("compute", "cpu_hz", 8e9)]:
         fleet = experiments.fig10_fleet(sweep, value if sweep == "speed" else 8.0, 3)
         assert fleet[0] == su and len(fleet) == 4
-        assert all(getattr(h, field) == value for h in fleet[1:])
         assert all(h == dataclasses.replace(su, **{field: value}) for h in fleet[1:])
+    # R* up to the standard R = 75.75 m changes R* alone; beyond it R follows R* (R* may not exceed R).
+    assert su.observe_radius == 75.75
+    small = experiments.fig10_fleet("coverage", 60.0, 2)
+    assert small[1:] == (dataclasses.replace(su, coverage_radius=60.0),) * 2
     cover = experiments.fig10_fleet("coverage", 90.0, 2)
     assert [h.coverage_radius for h in cover] == [su.coverage_radius, 90.0, 90.0]
-    assert cover[1].observe_radius == pytest.approx(135.0)  # R / R* = 1.5, as Table II's
+    assert cover[1] == dataclasses.replace(su, coverage_radius=90.0, observe_radius=90.0)
     group = experiments.fig10_fleet("group", 5, 99)
-    assert len(group) == 6 and group[1].coverage_radius == experiments.GROUP_SWEEP_COVERAGE
+    assert len(group) == 6 and group[1].coverage_radius == group[1].observe_radius == 100.0
+
+
+# ------------------------------------------------------------ when a cell runs
+def _fake_runners(monkeypatch, seen=None):
+    """Runners that do no work; each notes which files its cell folder held when it began."""
+    ran = []
+
+    def fake(ctx, cell, cell_dir, results):
+        ran.append(cell.id)
+        if seen is not None:
+            seen[cell.id] = sorted(str(p.relative_to(cell_dir)) for p in cell_dir.rglob("*") if p.is_file())
+        return {"machine": experiment_reports.machine()}
+
+    monkeypatch.setitem(experiments.RUNNERS, "train", fake)
+    monkeypatch.setitem(experiments.RUNNERS, "evaluate", fake)
+    return ran
+
+
+def _run_all(ctx, cells):
+    results, ran = {}, []
+    for c in cells:
+        record, status = experiments.run_cell(ctx, c, results)
+        results[c.id] = record["result"]
+        if status == "ran":
+            ran.append(c.id)
+    return ran
+
+
+def test_an_evaluation_reruns_after_a_model_or_kl_matrix_it_reads_reruns(tmp_path, monkeypatch):
+    _fake_runners(monkeypatch)
+    ctx = _ctx(tmp_path, "table4")
+    ids = [c.id for c in experiments.table4_cells(ctx)]
+    assert _run_all(ctx, experiments.table4_cells(ctx)) == ids
+    assert _run_all(ctx, experiments.table4_cells(ctx)) == []
+    # SAC retrained: its evaluations rerun (eval-swap also through eval-normal's KL matrix), SHDRLN stays.
+    monkeypatch.setitem(experiments.OVERRIDES, "sac", {"target_entropy": 1.0})
+    assert _run_all(ctx, experiments.table4_cells(ctx)) == ["train-sac-s0", "eval-normal", "eval-swap"]
+    monkeypatch.setattr(experiments, "KL_STATES", 7)
+    assert _run_all(ctx, experiments.table4_cells(ctx)) == ["eval-normal", "eval-swap"]
+
+
+def test_re_pretrained_skills_rerun_every_cell_that_flies_them(tmp_path, monkeypatch):
+    # The digest covers the skill files' bytes and names, not where they are.
+    copy = tmp_path / "skills"
+    shutil.copytree(policies.SKILLS_DIR, copy)
+    assert ep.skills_digest(copy) == ep.skills_digest()
+    target = policies.skill_file(copy, "save_energy")
+    data = bytearray(target.read_bytes())
+    data[-1] ^= 1
+    target.write_bytes(bytes(data))
+    assert ep.skills_digest(copy) != ep.skills_digest()
+
+    _fake_runners(monkeypatch)
+    ctx = _ctx(tmp_path / "out", "table3")
+    shdrln = _ctx(tmp_path / "out6", "fig6")
+    _run_all(ctx, experiments.table3_cells(ctx))
+    _run_all(shdrln, experiments.fig6_cells(shdrln))
+    monkeypatch.setattr(experiments, "skills_digest", lambda: "re-pretrained")
+    assert _run_all(ctx, experiments.table3_cells(ctx)) == [f"eval-skill-{n}" for n in
+                                                             ("cover_ues", "cover_backlog", "save_energy",
+                                                              "balance_dwell", "connect_uncovered", "cover_blocks")]
+    assert _run_all(shdrln, experiments.fig6_cells(shdrln)) == ["train-shdrln-s0", "eval-kl"]
+
+
+def test_a_cell_keeps_its_files_only_when_it_began_with_these_settings(tmp_path, monkeypatch):
+    seen = {}
+    _fake_runners(monkeypatch, seen)
+    ctx = _ctx(tmp_path)
+    cell = experiments.method_cell(ctx, "sac", 0, 2)
+    cell_dir = ctx.cells_dir / cell.id
+    checkpoint = f"run/{policies.CHECKPOINT}"
+
+    def killed(started):
+        shutil.rmtree(cell_dir, ignore_errors=True)
+        (cell_dir / "run").mkdir(parents=True)
+        (cell_dir / checkpoint).write_text("checkpoint")
+        if started is not None:
+            outputs.write_json(cell_dir / experiments.STARTED, started)
+
+    # Killed after a checkpoint, resumed with the same settings: train.py continues it.
+    killed(cell.settings)
+    assert experiments.run_cell(ctx, cell, {})[1] == "ran" and checkpoint in seen[cell.id]
+    assert _strict_json(cell_dir / experiments.STARTED) == cell.settings
+    # Begun with other settings (e.g. a train.py default changed since), or by a version that did not
+    # record them: started again, so train.py never continues (or refuses) another run's checkpoint.
+    for started in ({**cell.settings, "hyperparameters": {"lr": 0}}, None):
+        killed(started)
+        experiments.run_cell(ctx, cell, {})
+        assert seen[cell.id] == [experiments.STARTED]
+    # Finished with other settings: reset, rerun.
+    (cell_dir / "leftover.txt").write_text("x")
+    record = _strict_json(cell_dir / experiments.MARKER)
+    outputs.write_json(cell_dir / experiments.MARKER, {**record, "settings": {"old": True}})
+    assert experiments.run_cell(ctx, cell, {})[1] == "ran" and seen[cell.id] == [experiments.STARTED]
+    assert experiments.run_cell(ctx, cell, {})[1] == "skipped"
+
+
+def test_table5_refuses_cells_timed_on_another_machine_or_thread_count(tmp_path, monkeypatch, capsys):
+    _fake_runners(monkeypatch)
+    ctx = _ctx(tmp_path, "table5")
+    cells = experiments.table5_cells(ctx)
+    _run_all(ctx, cells)
+    experiments.check_timing_machine(ctx, cells)  # all here
+    marker = ctx.cells_dir / cells[0].id / experiments.MARKER
+    record = _strict_json(marker)
+    record["result"]["machine"]["torch_threads"] += 1
+    outputs.write_json(marker, record)
+    with pytest.raises(ValueError, match=f"cell {cells[0].id} was timed on .* torch thread"):
+        experiments.check_timing_machine(ctx, cells)
+    # The report refuses a mixture too (a machine no longer matters once the cell reruns).
+    results = {c.id: _strict_json(ctx.cells_dir / c.id / experiments.MARKER)["result"] for c in cells}
+    with pytest.raises(RuntimeError, match="2 machines"):
+        experiment_reports.table5_report(ctx, cells, results, None)
 
 
 # ------------------------------------------------------------ the policy-swapping wrapper
 def _fleet_net(U=3, D=5, A=4):
     return FleetDiscreteSAC(U, D, A, SacConfig(hidden=(8,)), seed=1)
+
+
+class FixedNets:
+    """Networks whose distributions ignore the state: network p gives TABLE[p] to every UAV."""
+
+    TABLE = torch.tensor([[0.1, 0.2, 0.3, 0.4], [0.7, 0.0, 0.1, 0.2]])
+
+    def __init__(self, n):
+        self.n_agents = n
+
+    def probs(self, obs):
+        nets, uavs, _ = obs.shape
+        return self.TABLE[torch.arange(nets) % 2][:, None, :].expand(nets, uavs, -1)
 
 
 def test_swapped_actor_with_its_own_network_acts_as_the_fleet():
@@ -199,6 +376,40 @@ def test_swapped_actor_with_its_own_network_acts_as_the_fleet():
     assert (a == b).all() and ((0 <= a) & (a < 4)).all()
 
 
+def test_swapped_actor_draws_follow_the_chosen_networks_probabilities():
+    n, calls = 1000, 20
+    obs = np.zeros((n, 3), np.float32)
+    table = FixedNets.TABLE.numpy()
+    # Network 1 alone, and networks 0 and 1 drawn uniformly (their mean distribution).
+    for choices, want in (([[1]] * n, table[1]), ([[0, 1]] * n, table.mean(axis=0))):
+        actor = ep.SwappedActor(FixedNets(n), choices, seed=3)
+        draws = np.concatenate([actor.act(obs) for _ in range(calls)])
+        freq = np.bincount(draws, minlength=4) / draws.size
+        # 20,000 draws: the frequencies' standard error is at most 0.0035.
+        assert freq == pytest.approx(want, abs=0.015)
+
+
+def test_a_swapped_shdrln_agent_chooses_its_skills_by_the_drawn_spn():
+    U = 3
+    layout = ObservationLayout().slices
+    agent = ShdrlnAgent(U, layout, SacConfig(hidden=(8,)), dsn_hidden=(8,), seed=0)
+    spn = agent.spn
+    with torch.no_grad():  # SPN p picks skill p + 1 whatever the state
+        spn.actor.weights[-1].zero_()
+        spn.actor.biases[-1].copy_(50.0 * torch.nn.functional.one_hot(torch.arange(1, U + 1), 6).float())
+    ep.swap_decisions(agent, [[2], [0], [1]], seed=0)
+    assert isinstance(agent.spn, ep.SwappedActor) and agent.spn.net is spn
+    policy = ep.RecordingPolicy(agent, keep_states=True)
+    obs = np.random.default_rng(2).random((U, agent.obs_dim)).astype(np.float32)
+    policy.reset()
+    policy.act(obs)
+    assert agent.skill.tolist() == [3, 1, 2]  # UAV j's skill is SPN choices[j]'s
+    # The recording notes who decided: everyone at the first slot, then only UAVs whose skill ended.
+    agent.active[:] = [True, False, True]
+    policy.act(obs)
+    assert [d.tolist() for d in policy.decided] == [[True] * U, [False, True, False]]
+
+
 def test_swap_decisions_replaces_only_the_deciding_network():
     class Flat:
         learner = _fleet_net()
@@ -209,6 +420,39 @@ def test_swap_decisions_replaces_only_the_deciding_network():
     assert isinstance(agent.learner, ep.SwappedActor) and agent.learner.net is net
     with pytest.raises(ValueError):
         ep.swap_decisions(Flat(), [[0]], seed=0)
+
+
+class StateNets:
+    """Two networks over two actions: network 0 gives (0.5, 0.5) everywhere, network 1 gives
+    (0.9, 0.1) on states whose first feature is 0 and (0.2, 0.8) elsewhere."""
+
+    def probs(self, obs):
+        first = obs[1, :, 0] == 0
+        p1 = torch.where(first[:, None], torch.tensor([0.9, 0.1]), torch.tensor([0.2, 0.8]))
+        return torch.stack([torch.full_like(p1, 0.5), p1])
+
+
+def _kl(p, q):
+    return sum(a * math.log(a / b) for a, b in zip(p, q))
+
+
+def test_visited_kl_on_hand_made_distributions():
+    class Flat:
+        learner = StateNets()
+
+    # UAV 0 flies states with first feature 0, 1, 1, 1, 0; UAV 1 always 1.
+    states = [np.array([[x, 0.0], [1.0, 0.0]], np.float32) for x in (0, 1, 1, 1, 0)]
+    M = ep.visited_kl(Flat(), states)
+    near, far = _kl([0.5, 0.5], [0.9, 0.1]), _kl([0.5, 0.5], [0.2, 0.8])
+    assert M[0, 1] == pytest.approx((2 * near + 3 * far) / 5)
+    assert M[1, 0] == pytest.approx(_kl([0.2, 0.8], [0.5, 0.5])) and M[0, 0] == M[1, 1] == 0
+    # At most 2 evenly spaced states: the first and the last, both 0.
+    assert ep.visited_kl(Flat(), states, max_states=2)[0, 1] == pytest.approx(near)
+    # Only the states at which UAV 0 decided count (slots 1 and 2 here), and a UAV that never decided
+    # has no row.
+    decided = [np.array([a, False]) for a in (False, True, True, False, False)]
+    M = ep.visited_kl(Flat(), states, decided=decided)
+    assert M[0, 1] == pytest.approx(far) and np.isnan(M[1, 0]) and M[1, 1] == 0
 
 
 def test_visited_kl_and_similarity_halves():
@@ -226,7 +470,52 @@ def test_visited_kl_and_similarity_halves():
     assert top == [[0, 2], [1, 3], [2, 0], [3, 1]] and bottom == [[3, 1], [0, 2], [1, 3], [0, 2]]
 
 
+def test_decision_net_does_not_depend_on_the_networks_truth_value():
+    class Falsy:
+        probs = None
+
+        def __len__(self):
+            return 0
+
+    class Agent:
+        spn, learner = Falsy(), "not this"
+
+    assert ep.decision_net(Agent()) is Agent.spn
+
+
 # ------------------------------------------------------------ all ten (slow)
+def _per_uav_mean(run_dir, uav):
+    with open(run_dir / "per_uav.csv", newline="") as f:
+        return np.mean([float(r["eta"]) for r in csv.DictReader(f) if int(r["uav"]) == uav])
+
+
+def check_contents(out, name, summary):
+    """What a few experiments' results must say about their own cells."""
+    results, cells = summary["results"], summary["cells"]
+    if name == "fig10":
+        for sweep, values in results["sweeps"].items():
+            for v, methods in values.items():
+                for label, entry in methods.items():
+                    m = next(k for k, lab in experiment_reports.LABELS.items() if lab == label)
+                    run_dir = out / "cells" / f"train-{m}-{sweep}{v}-s0" / "run"
+                    assert entry["su_eta_mean"] == pytest.approx(_per_uav_mean(run_dir, 1), rel=1e-12)
+    elif name == "table5":
+        for L in experiments.PRESETS["smoke"].sweeps.table5_L:
+            for m in experiment_reports.TABLE5_METHODS:
+                hidden = cells[f"train-{m}-L{L}-s0"]["hyperparameters"]["hidden"]
+                assert len(hidden) == L - ep.dsn_depth(), (m, L)
+        assert results["machine"] == _strict_json(out / "provenance.json")["machine"]
+    elif name == "table4":
+        U = experiments.PRESETS["smoke"].n_uavs
+        choices = results["choices"]
+        assert all(len(c) == U for label in ("SHDRLN (1)", "SAC (1)") for c in choices[label])
+        assert [len(c) for c in choices["SAC (2)"]] == [math.ceil(U / 2)] * U
+        assert [len(c) for c in choices["SAC (3)"]] == [U // 2] * U
+        assert [c[0] for c in choices["SAC (2)"]] == list(range(U))  # each UAV's own network first
+    elif name == "fig8":
+        assert all(cells[c]["federation"]["G"] >= 2 for c in cells)
+
+
 @pytest.mark.slow
 def test_every_experiment_at_the_smoke_preset(tmp_path, monkeypatch):
     seconds = {}
@@ -234,7 +523,7 @@ def test_every_experiment_at_the_smoke_preset(tmp_path, monkeypatch):
         t0 = time.perf_counter()
         experiments.main(_args(tmp_path / name, name))
         seconds[name] = time.perf_counter() - t0
-        check_files(tmp_path / name, name)
+        check_contents(tmp_path / name, name, check_files(tmp_path / name, name))
     print("smoke seconds:", {k: round(v, 1) for k, v in seconds.items()})
     # A training cell killed after its last checkpoint continues with train.py's --resume.
     import export_policy
