@@ -84,11 +84,14 @@ SKILLS_DIR = policies.SKILLS_DIR
 
 # ------------------------------------------------------------------ settings
 #: Learning hyperparameters that differ from train.py's defaults, per algorithm: the
-#: README's runs (SAC's target entropy 0.5 ln 17, SHDRLN's 0.5 ln 6: with the paper's
-#: -1 the temperature only falls). Change them here; every cell records what it used.
+#: README's temperature setting. Target entropy 0.5 ln 17 (SAC) or 0.5 ln 6 (the SPN),
+#: since with the paper's -1 the temperature only falls; and alpha starting at 1 with
+#: a 10 x faster learning rate, since from the paper's 0.01 at 3e-4 alpha needs some
+#: 50 episodes to reach a level that matters against Q values in the hundreds, and
+#: the policy collapses first. Change them here; every cell records what it used.
 OVERRIDES: dict[str, dict] = {
-    "sac": {"target_entropy": 1.417},
-    "shdrln": {"target_entropy": 0.896},
+    "sac": {"target_entropy": 1.417, "init_alpha": 1.0, "alpha_lr": 3e-3},
+    "shdrln": {"target_entropy": 0.896, "init_alpha": 1.0, "alpha_lr": 3e-3},
     "d3qn": {},
 }
 #: Table V's cells only, on top of OVERRIDES: learn from the first slots on, so
