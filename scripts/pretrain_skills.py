@@ -1,6 +1,7 @@
 """Pretrain the six SHDRLN skill networks (DSNs) by discrete SAC, each on its own reward.
 
-    python scripts/pretrain_skills.py --episodes 30 --seed 0 --out assets/models/skills
+    python scripts/pretrain_skills.py --episodes 100 --seed 0 --new-cities-every-episode \
+        --sac.target-entropy 1.417 --sac.alpha-lr 0.003 --out assets/models/skills
 
 For each skill (section V-C; rewards, local states and termination rules in
 learning/skills.py) one network shared by the whole fleet learns from every
