@@ -9,6 +9,7 @@ one, never a truncated one (``mjsim.outputs`` does the same for the CLIs, but
 from __future__ import annotations
 
 import os
+import textwrap
 from collections.abc import Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -69,7 +70,9 @@ def kl_heatmap(path, A, title: str = "", vmax: float = KL_VMAX) -> Path:
     ticks = np.arange(0, U, max(1, U // 10))
     ax.set_xticks(ticks, [str(t + 1) for t in ticks])
     ax.set_yticks(ticks, [str(t + 1) for t in ticks])
-    ax.set(xlabel="UAV j (reference policy)", ylabel="UAV p", title=title or f"KL(pi_p || pi_j), mean {mean_kl(a):.3g}")
+    ax.set(xlabel="UAV j (reference policy)", ylabel="UAV p")
+    # Wrapped: a long caller's title would otherwise run off the figure's left edge.
+    ax.set_title(textwrap.fill(title or f"KL(pi_p || pi_j), mean {mean_kl(a):.3g}", 48), fontsize="medium")
     fig.colorbar(im, ax=ax, label="KL divergence (nats), clipped")
     return _save(plt, fig, path)
 
