@@ -27,9 +27,10 @@ demo: $(BIN)/.installed
 fly: $(BIN)/.installed
 	$(BIN)/python scripts/fly.py --out $(OUT)/fly --overwrite
 
-# Two worker processes, one per core here; plain `pytest` runs the same tests in one.
+# Two worker processes, one per core here, stealing work from each other at the end;
+# plain `pytest` runs the same tests in one.
 test: $(BIN)/.installed
-	$(BIN)/python -m pytest -n 2
+	$(BIN)/python -m pytest -n 2 --dist worksteal
 
 bench: $(BIN)/.installed
 	$(BIN)/python scripts/bench.py physics --json

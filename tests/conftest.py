@@ -1,6 +1,10 @@
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# One thread per process, subprocesses included: `make test` runs two pytest
+# workers on two cores, and a test's second OpenMP thread would wait for a
+# core the other worker holds.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import sys
 from pathlib import Path
