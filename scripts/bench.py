@@ -318,38 +318,36 @@ def env(args: Env) -> dict:
             fleet_env.step(actions[WARMUP_SLOTS + i])
             return clock() - t0
 
+        def run_physics(i, sim=physics_only, a=actions):
+            return _time_slots(sim, a[WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1], clock)
+
         # Warm-up on the episode's first slots; both then go on with the same slots.
         for i in range(-WARMUP_SLOTS, 0):
             run_env(i)
         _time_slots(physics_only, actions[:WARMUP_SLOTS], clock)
-        t_env, t_phys = interleave(
-            rounds * m, run_env,
-            lambda i, sim=physics_only, a=actions: _time_slots(sim, a[WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1], clock))
+        t_env, t_phys = interleave(rounds * m, run_env, run_physics)
         t_env, t_phys = round_sums(t_env, rounds), round_sums(t_phys, rounds)
         key = "" if backend == "mujoco" else "kinematic_"
         result[f"{key}uav_slots_per_s"] = _median(n * m / t_env)
         _put_ratio(result, f"{key}mec_overhead", (t_env - t_phys) / t_phys)
         result[f"{key}mec_ms_per_slot"] = _median(1e3 * (t_env - t_phys) / m)
         if backend == "kinematic":
-            # The floor under kinematic_mec_overhead: eq. (9)'s walk of the U K
-            # UEs alone (random directions, building test, links), in rounds
-            # against the same physics slots.
-            t_walk, t_phys = interleave(
-                rounds * m, lambda i, e=fleet_env: _time_ue_walk(e, clock),
-                lambda i, sim=physics_only, a=actions: _time_slots(sim, a[WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1],
-                                                                   clock))
-            _put_ratio(result, "kinematic_ue_walk_floor", round_sums(t_walk, rounds) / round_sums(t_phys, rounds))
-            # And the whole MEC model of eqs. (9)-(16) on its own, UAVs held where the env's episode left them.
             from mjsim.mec import MecModel
 
+            # The floors under kinematic_mec_overhead, each in rounds against
+            # the same physics slots: eq. (9)'s walk of the U K UEs alone
+            # (random directions, building test, links), then the whole MEC
+            # model of eqs. (9)-(16) on its own, UAVs held where the env's
+            # episode left them.
             mec = MecModel(specs, cities, horizon=rounds * m + 1)
             xy, energy = fleet_env.state.position.copy(), fleet_env.state.energy.copy()
             mec.reset(np.random.default_rng(seed), xy)
-            t_mec, t_phys = interleave(
-                rounds * m, lambda i, mec=mec, xy=xy, e=energy: _time_mec_step(mec, xy, e, clock),
-                lambda i, sim=physics_only, a=actions: _time_slots(sim, a[WARMUP_SLOTS + i:WARMUP_SLOTS + i + 1],
-                                                                   clock))
-            _put_ratio(result, "kinematic_mec_step_floor", round_sums(t_mec, rounds) / round_sums(t_phys, rounds))
+            floors = {"kinematic_ue_walk_floor": lambda i, e=fleet_env: _time_ue_walk(e, clock),
+                      "kinematic_mec_step_floor": lambda i, mec=mec, xy=xy, e=energy: _time_mec_step(mec, xy, e,
+                                                                                                     clock)}
+            for name, probe in floors.items():
+                t_probe, t_phys = interleave(rounds * m, probe, run_physics)
+                _put_ratio(result, name, round_sums(t_probe, rounds) / round_sums(t_phys, rounds))
     _report(result, args.json_out)
     return result
 
