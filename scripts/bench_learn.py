@@ -17,6 +17,18 @@ round, so all see the same machine load):
 ``fleet_update_ms`` and ``separate_update_ms`` are medians over the rounds
 of the mean update time; ``batched_speedup`` is the median of the per-round
 ratios separate / fleet (``*_bf16`` for the bf16 fleet).
+
+Two floors under any fleet update of this math, timed in the same rounds:
+
+- ``matmul_floor_ms`` (``matmul_bf16_floor_ms``): only the update's matrix
+  products, forward and backward, on preallocated float32 (bf16) tensors:
+  no bias, activation, softmax, loss, cast or allocation;
+- ``optimizer_floor_ms``: only the fused Adam step over the fleet's actor,
+  critics and temperatures plus the soft target update, on fixed gradients.
+
+``batched_speedup_ceiling`` (``_bf16``) is the median of the per-round ratios
+separate / (matmul floor + optimizer floor): no fleet update of this math
+can beat the separate agents by more on this machine.
 """
 
 from __future__ import annotations
@@ -36,7 +48,7 @@ import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
 from torch import nn  # noqa: E402
 
-from learning.batched import keep_freed_memory  # noqa: E402
+from learning.batched import keep_freed_memory, polyak_update  # noqa: E402
 from learning.sac import FleetDiscreteSAC, SacConfig, actor_loss, alpha_loss, critic_loss, soft_target  # noqa: E402
 
 OBS_DIM, N_ACTIONS, BATCH = 129, 17, 128
@@ -91,6 +103,55 @@ class SeparateSAC:
                 torch._foreach_lerp_(list(tgt.parameters()), list(src.parameters()), cfg.tau)
 
 
+class MatmulFloor:
+    """The matrix products of one fleet update, and nothing else, on preallocated tensors.
+
+    Forward: the actor on s and s' (U nets each), the critics on s and the
+    target critics on s' (2U nets each). Backward, for the actor and the
+    critics: every layer's weight gradient, and the input gradient of every
+    layer but the first (the states need none).
+    """
+
+    def __init__(self, fleet: FleetDiscreteSAC, dtype: torch.dtype):
+        U, B, dims = fleet.n_agents, fleet.config.batch_size, fleet.actor.dims
+        g = torch.Generator().manual_seed(0)
+
+        def rand(*shape):
+            return torch.randn(*shape, generator=g).to(dtype)
+
+        self.forward = []  # (x, w, out): out = x @ w
+        self.backward = []
+        for n, trained in ((U, True), (U, False), (2 * U, True), (2 * U, False)):
+            for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
+                x, w, y = rand(n, B, a), rand(n, a, b), rand(n, B, b)
+                self.forward.append((x, w, y))
+                if trained:
+                    self.backward.append((x.transpose(1, 2), y, rand(n, a, b)))  # dW = x^T dy
+                    if i > 0:
+                        self.backward.append((y, w.transpose(1, 2), rand(n, B, a)))  # dx = dy W^T
+
+    def run(self) -> None:
+        for a, b, out in self.forward + self.backward:
+            torch.bmm(a, b, out=out)
+
+
+class OptimizerFloor:
+    """The fleet's fused Adam step and soft target update, on fixed gradients."""
+
+    def __init__(self, fleet: FleetDiscreteSAC, batch: dict[str, torch.Tensor]):
+        fleet.update(batch)  # creates the optimiser state
+        fleet.optimizer.zero_grad(set_to_none=False)
+        g = torch.Generator().manual_seed(0)
+        for group in fleet.optimizer.param_groups:
+            for p in group["params"]:
+                p.grad = torch.randn(p.shape, generator=g) * 1e-3
+        self.fleet = fleet
+
+    def run(self) -> None:
+        self.fleet.optimizer.step()
+        polyak_update(self.fleet.critic_target, self.fleet.critic, self.fleet.config.tau)
+
+
 def _batch(n_agents: int, seed: int) -> dict[str, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
     U, B = n_agents, BATCH
@@ -124,8 +185,12 @@ def learn(quick: bool = False, json_out: bool = False, n_agents: int = 20, threa
         for agent, row in zip(separate, rows):
             agent.update(row["obs"], row["action"], row["reward"], row["next_obs"], row["done"])
 
+    matmul = MatmulFloor(fleet, torch.float32)
+    matmul_bf16 = MatmulFloor(fleet, torch.bfloat16)
+    optimizer = OptimizerFloor(FleetDiscreteSAC(n_agents, OBS_DIM, N_ACTIONS, SacConfig(), seed=0), batch)
     candidates = {"fleet": lambda: fleet.update(batch), "fleet_bf16": lambda: fleet_bf16.update(batch),
-                  "separate": run_separate}
+                  "separate": run_separate, "matmul": matmul.run, "matmul_bf16": matmul_bf16.run,
+                  "optimizer": optimizer.run}
     for f in candidates.values():  # warm-up: allocator, optimiser states, kernels
         f()
         f()
@@ -140,6 +205,8 @@ def learn(quick: bool = False, json_out: bool = False, n_agents: int = 20, threa
     med = {k: float(np.median(v)) for k, v in ms.items()}
     ratio = np.asarray(ms["separate"]) / np.asarray(ms["fleet"])
     ratio_bf16 = np.asarray(ms["separate"]) / np.asarray(ms["fleet_bf16"])
+    ceiling = np.asarray(ms["separate"]) / (np.asarray(ms["matmul"]) + np.asarray(ms["optimizer"]))
+    ceiling_bf16 = np.asarray(ms["separate"]) / (np.asarray(ms["matmul_bf16"]) + np.asarray(ms["optimizer"]))
     result = {
         "n_agents": int(n_agents), "threads": int(threads), "batch": BATCH, "hidden": list(fleet.config.hidden),
         "obs_dim": OBS_DIM, "n_actions": N_ACTIONS, "clock": "cpu" if int(threads) == 1 else "wall",
@@ -150,6 +217,10 @@ def learn(quick: bool = False, json_out: bool = False, n_agents: int = 20, threa
         "batched_speedup_max": float(ratio.max()),
         "batched_speedup_bf16": float(np.median(ratio_bf16)), "batched_speedup_bf16_min": float(ratio_bf16.min()),
         "batched_speedup_bf16_max": float(ratio_bf16.max()),
+        "matmul_floor_ms": med["matmul"], "matmul_bf16_floor_ms": med["matmul_bf16"],
+        "optimizer_floor_ms": med["optimizer"],
+        "batched_speedup_ceiling": float(np.median(ceiling)),
+        "batched_speedup_ceiling_bf16": float(np.median(ceiling_bf16)),
     }
     if json_out:
         print(json.dumps(result))

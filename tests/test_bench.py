@@ -214,3 +214,41 @@ def test_tiny_run_reports_every_key(command, keys):
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout)
     assert all(math.isfinite(result[k]) and result[k] > 0 for k in keys), result
+
+
+def _bmm_flops(pairs) -> int:
+    return sum(2 * a.shape[0] * a.shape[1] * a.shape[2] * b.shape[2] for a, b, _ in pairs)
+
+
+def test_matmul_floor_holds_exactly_the_updates_products():
+    import torch
+    from bench_learn import MatmulFloor
+
+    from learning.sac import FleetDiscreteSAC, SacConfig
+
+    U, D, A, H, B = 2, 5, 3, (4, 6), 7
+    fleet = FleetDiscreteSAC(U, D, A, SacConfig(hidden=H, batch_size=B), seed=0)
+    floor = MatmulFloor(fleet, torch.float32)
+    # Forward: actor on s and s' (U nets each), critics on s and targets on s' (2U each).
+    per_net = B * (D * 4 + 4 * 6 + 6 * A)
+    assert _bmm_flops(floor.forward) == 2 * per_net * (U + U + 2 * U + 2 * U)
+    # Backward of the 3U trained nets: every weight gradient, input gradients of layers 2 and 3.
+    assert _bmm_flops(floor.backward) == 2 * 3 * U * (per_net + B * (4 * 6 + 6 * A))
+    for a, b, out in floor.forward + floor.backward:
+        assert out.shape == (a.shape[0], a.shape[1], b.shape[2])
+    floor.run()
+
+
+def test_optimizer_floor_steps_every_network_and_the_target():
+    import torch
+    from bench_learn import OptimizerFloor, _batch
+
+    from learning.sac import FleetDiscreteSAC, SacConfig
+
+    fleet = FleetDiscreteSAC(2, 129, 17, SacConfig(hidden=(8,), batch_size=128), seed=0)
+    floor = OptimizerFloor(fleet, _batch(2, seed=1))
+    before = [p.detach().clone() for p in (*fleet.actor.parameters(), *fleet.critic.parameters(),
+                                           *fleet.critic_target.parameters())]
+    floor.run()
+    after = [*fleet.actor.parameters(), *fleet.critic.parameters(), *fleet.critic_target.parameters()]
+    assert all(not torch.equal(a, b) for a, b in zip(before, after))
