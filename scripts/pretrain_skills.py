@@ -41,6 +41,7 @@ import tyro
 from tqdm import tqdm
 from train import cell, command_line, episode_cities, episode_seed, git_commit
 
+from learning.batched import keep_freed_memory
 from learning.checkpoint import layout_meta, save_checkpoint, versions
 from learning.sac import SacConfig
 from learning.shdrln import SkillLearner
@@ -139,6 +140,7 @@ def main(args: Args) -> dict:
     check_args(args)
     run = cli.prepare_out(args, outputs_of(args), "pretrain_skills.py")
     torch.set_num_threads(args.torch_threads)
+    keep_freed_memory()
     t_start = time.perf_counter()
     # The code that runs is the code at the start (the tree may change during a long run).
     commit = git_commit()

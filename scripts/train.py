@@ -86,6 +86,7 @@ from federation.link import Link
 from federation.strategy import FederationRuntime, make_strategy
 from federation.uav_update import UavUpdateConfig
 from federation.virtual_states import DEFAULT_M, DEFAULT_SAMPLER, BoxSampler, make_sampler
+from learning.batched import keep_freed_memory
 from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, versions
 from mjsim import outputs
 from mjsim.checks import choice, in_range, integer, positive
@@ -561,6 +562,7 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
     fleet = list(fleet) if custom else paper
     run_dir = prepare_run_dir(args)
     torch.set_num_threads(args.torch_threads)
+    keep_freed_memory()  # the updates' MiB-sized buffers would otherwise be page-faulted in afresh every slot
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
