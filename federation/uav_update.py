@@ -63,10 +63,20 @@ class UavUpdateConfig:
     """Batches of ``batch_size`` per epoch, drawn from the S-ER (see the module docstring)."""
     batch_size: int = 128
     """Z, the S-ER batch size (the paper's 128)."""
+    policy_rate: float | None = None
+    """Step size of the policy-difference term grad L_pi(theta_bar_j). None:
+    ``tau``, as eq. (28) is printed. That is a plain gradient step of 0.1 on
+    a loss whose scale is the critics' Q values (tens to hundreds here), so
+    a few steps drive the SPN's logits apart until its softmax saturates
+    (entropy 0, which no temperature can undo: a saturated softmax has no
+    entropy gradient). A rate of the actor's own order (e.g. 1e-4) keeps the
+    term a correction to the pull towards theta_bar_j."""
 
     def __post_init__(self):
         if not 0.0 <= float(self.tau) <= 1.0:
             raise ValueError(f"tau must be in [0, 1], got {self.tau!r}")
+        if self.policy_rate is not None and not float(self.policy_rate) >= 0.0:
+            raise ValueError(f"policy_rate must be >= 0 or None, got {self.policy_rate!r}")
         for name in ("epochs", "batches", "batch_size"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
@@ -79,7 +89,7 @@ def _row_mask(mask: Tensor | None, like: Tensor) -> Tensor | float:
 
 
 def eq28_step(actor: FleetMLP, bar: FleetMLP, obs: Tensor, q1: Tensor, q2: Tensor, alpha, tau: float,
-              mask: Tensor | None = None) -> Tensor:
+              mask: Tensor | None = None, policy_rate: float | None = None) -> Tensor:
     """One step of eq. (28) for every UAV in ``mask``, in place on ``actor``.
 
     Args:
@@ -91,6 +101,7 @@ def eq28_step(actor: FleetMLP, bar: FleetMLP, obs: Tensor, q1: Tensor, q2: Tenso
         alpha: (U,) or a scalar, each UAV's temperature.
         tau: the update rate.
         mask: (U,) bool, the UAVs that step (all when None).
+        policy_rate: the policy-difference term's step size (None: tau, as printed).
 
     Returns:
         (U,) L_pi(theta_bar_j) on the batch, detached.
@@ -99,10 +110,11 @@ def eq28_step(actor: FleetMLP, bar: FleetMLP, obs: Tensor, q1: Tensor, q2: Tenso
     log_probs = F.log_softmax(bar(obs), dim=-1)
     loss = actor_loss(log_probs.exp(), log_probs, q1.detach(), q2.detach(), alpha)
     loss.sum().backward()
+    rate = tau if policy_rate is None else float(policy_rate)
     with torch.no_grad():
         for theta, theta_bar in zip(actor.parameters(), bar.parameters()):
-            step = 2.0 * (theta - theta_bar) + theta_bar.grad
-            theta.sub_(tau * _row_mask(mask, theta) * step)
+            step = 2.0 * tau * (theta - theta_bar) + rate * theta_bar.grad
+            theta.sub_(_row_mask(mask, theta) * step)
     return loss.detach()
 
 
@@ -142,7 +154,7 @@ def uav_update(actor: FleetMLP, theta_bar, q_values: Callable[[Tensor], tuple[Te
         obs = sample(int(cfg.batch_size))["obs"]
         with torch.no_grad():
             q1, q2 = q_values(obs)
-        loss = eq28_step(actor, bar, obs, q1, q2, alpha, float(cfg.tau), m)
+        loss = eq28_step(actor, bar, obs, q1, q2, alpha, float(cfg.tau), m, cfg.policy_rate)
         losses.append(loss if m is None else loss[m])
     bar.zero_grad(set_to_none=True)
     return {"steps": len(losses), "policy_loss_at_bar": float(torch.cat(losses).mean())}

@@ -112,7 +112,7 @@ FEDERATION_OUTPUTS = ("kl.npz", "kl_heatmap.png", "mean_kl.png")
 FEDERATIONS = ("none", "fedavg", "dfrl")
 VIRTUAL_STATES = ("box", "recent")
 #: The federation settings a resume must repeat, after --federation itself.
-FEDERATION_FLAGS = ("G", "M", "epochs", "tau", "link_success", "virtual_states", "upload_max_norm")
+FEDERATION_FLAGS = ("G", "M", "epochs", "tau", "policy_rate", "link_success", "virtual_states", "upload_max_norm")
 #: The paper's group size (Table II), capped at the fleet size when --G is not given.
 DEFAULT_G = 10
 #: Least wall time between two redraws of learning_curves.png during a run (s).
@@ -167,6 +167,8 @@ class _Args:
     """E, epochs of DFRL's UAV-side update (eq. 28), each of a few replay batches."""
     tau: float = UavUpdateConfig.tau
     """Update rate of eq. (28), in (0, 1]."""
+    policy_rate: float | None = None
+    """Step size of eq. (28)'s policy-difference term (default: --tau, as printed; see docs/federation.md)."""
     link_success: float = 1.0
     """V: the probability that one upload or one download succeeds, per UAV and round."""
     virtual_states: str = DEFAULT_SAMPLER
@@ -212,6 +214,8 @@ def check_federation(args) -> None:
     integer("--M", args.M, minimum=1)
     integer("--epochs", args.epochs, minimum=1)
     in_range("--tau", args.tau, 0.0, 1.0, low_open=True)
+    if args.policy_rate is not None:
+        in_range("--policy-rate", args.policy_rate, 0.0, 1.0)
     in_range("--link-success", args.link_success, 0.0, 1.0)
     choice("--virtual-states", args.virtual_states, VIRTUAL_STATES)
     positive("--upload-max-norm", args.upload_max_norm)
@@ -225,9 +229,12 @@ def federation_settings(args) -> dict | None:
     if args.federation == "none":
         return None
     G = args.G if args.G is not None else min(DEFAULT_G, args.n_uavs)
-    return {"federation": args.federation, "G": int(G), "M": int(args.M), "epochs": int(args.epochs),
-            "tau": float(args.tau), "link_success": float(args.link_success),
-            "virtual_states": args.virtual_states, "upload_max_norm": float(args.upload_max_norm)}
+    settings = {"federation": args.federation, "G": int(G), "M": int(args.M), "epochs": int(args.epochs),
+                "tau": float(args.tau), "link_success": float(args.link_success),
+                "virtual_states": args.virtual_states, "upload_max_norm": float(args.upload_max_norm)}
+    if args.policy_rate is not None:  # absent when as printed, so earlier runs' settings still match
+        settings["policy_rate"] = float(args.policy_rate)
+    return settings
 
 
 def algo_config(args):
@@ -363,7 +370,8 @@ class FederatedTraining:
         link_seed, server_seed, batch_seed = _seeds(seed)
         box = env.single_observation_space
         sampler = make_sampler(settings["virtual_states"], box.low, box.high)
-        update = UavUpdateConfig(tau=settings["tau"], epochs=settings["epochs"])
+        update = UavUpdateConfig(tau=settings["tau"], epochs=settings["epochs"],
+                                 policy_rate=settings.get("policy_rate"))
         strategy = make_strategy(settings["federation"], settings["G"], update)
         self.runtime = FederationRuntime(strategy, Link(env.num_envs, settings["link_success"], seed=link_seed),
                                          sampler, n_states=settings["M"], max_norm=settings["upload_max_norm"],

@@ -98,6 +98,17 @@ def test_a_round_draws_nothing_from_the_agents_or_the_global_generators(tmp_path
     assert all(np.array_equal(a, b) for a, b in zip(np.random.get_state(), np_rng))
 
 
+@pytest.mark.parametrize("rate", [None, 1e-4])
+def test_policy_rate_reaches_eq28_and_is_recorded_only_when_given(tmp_path, rate):
+    args = _args(tmp_path / "r", federation="dfrl", policy_rate=rate)
+    env = train.make_env(train.check_args(args), args, None)
+    agent = policies.AGENTS["sac"].build(env, args.sac, 0, None)
+    settings = train.federation_settings(args)
+    assert ("policy_rate" in settings) == (rate is not None)
+    fed = train.FederatedTraining(settings, env, agent, args.seed)
+    assert fed.runtime.strategy.update.policy_rate == rate
+
+
 def test_link_success_one_exchanges_every_round_and_writes_the_files(tmp_path):
     args = _args(tmp_path / "r", federation="fedavg", link_success=1.0, checkpoint_every=5)
     train.main(args)
@@ -123,7 +134,8 @@ def test_link_success_one_exchanges_every_round_and_writes_the_files(tmp_path):
 @pytest.mark.parametrize("flag, value", [("federation", "fedprox"), ("G", 0), ("G", U + 1), ("M", 0),
                                          ("epochs", 0), ("tau", 0.0), ("tau", float("inf")), ("tau", 1.5),
                                          ("link_success", 1.5), ("link_success", -0.1),
-                                         ("virtual_states", "grid"), ("upload_max_norm", 0.0)])
+                                         ("virtual_states", "grid"), ("upload_max_norm", 0.0),
+                                         ("policy_rate", -1e-4), ("policy_rate", 2.0)])
 def test_bad_federation_flags_exit_2_naming_the_flag(tmp_path, capsys, flag, value):
     with pytest.raises(SystemExit) as e:
         train.main(_args(tmp_path / "r", **{"federation": "dfrl", flag: value}))
@@ -145,7 +157,8 @@ def test_d3qn_refuses_federation(tmp_path, capsys):
 @pytest.mark.parametrize("change, words", [({"link_success": 0.5}, "--link-success 1.0, this run has 0.5"),
                                            ({"federation": "none"}, "--federation 'dfrl', this run has 'none'"),
                                            ({"federation": "fedavg"}, "--federation 'dfrl', this run has 'fedavg'"),
-                                           ({"G": 2}, "--G 3, this run has 2")])
+                                           ({"G": 2}, "--G 3, this run has 2"),
+                                           ({"policy_rate": 1e-4}, "--policy-rate None, this run has 0.0001")])
 def test_resume_with_other_federation_flags_is_refused(tmp_path, capsys, change, words):
     train.main(_args(tmp_path / "r", episodes=1, federation="dfrl"))
     capsys.readouterr()
@@ -167,9 +180,9 @@ def test_recorded_command_repeats_the_federation_flags(tmp_path):
     import tyro
 
     args = _args(tmp_path / "r", federation="dfrl", G=2, M=7, epochs=3, tau=0.25, link_success=0.75,
-                 virtual_states="box", upload_max_norm=50.0)
+                 virtual_states="box", upload_max_norm=50.0, policy_rate=1e-4)
     words = train.command_line("train.py", args).split()
-    assert "--G" in words and "--link-success" in words
+    assert "--G" in words and "--link-success" in words and "--policy-rate" in words
     assert tyro.cli(train.Args, args=words[2:]) == args
 
 

@@ -21,8 +21,9 @@ def plain(net: FleetMLP, j: int) -> nn.Sequential:
     return seq
 
 
-def expected_step(theta: FleetMLP, bar: FleetMLP, obs, q1, q2, alpha, tau, j):
-    """theta_j - tau (2 (theta_j - bar_j) + grad L_pi(bar_j)), L_pi written out here in float64."""
+def expected_step(theta: FleetMLP, bar: FleetMLP, obs, q1, q2, alpha, tau, j, rate=None):
+    """theta_j - tau 2 (theta_j - bar_j) - rate grad L_pi(bar_j) (rate: tau unless given), L_pi written out
+    here in float64."""
     net = plain(bar, j)
     logits = net(obs[j].double())
     p = torch.softmax(logits, -1)
@@ -31,7 +32,8 @@ def expected_step(theta: FleetMLP, bar: FleetMLP, obs, q1, q2, alpha, tau, j):
     grads = torch.autograd.grad(loss, list(net.parameters()))
     g = torch.cat([x.reshape(-1) for x in grads])  # Linear order: weight (out, in), bias: agent_vector's order
     th, tb = theta.agent_vector(j).double(), bar.agent_vector(j).double()
-    return th - tau * (2 * (th - tb) + g), float(loss.detach())
+    rate = tau if rate is None else rate
+    return th - tau * 2 * (th - tb) - rate * g, float(loss.detach())
 
 
 def test_one_step_equals_the_hand_computed_step():
@@ -45,6 +47,27 @@ def test_one_step_equals_the_hand_computed_step():
     for j in range(U):
         np.testing.assert_allclose(theta.agent_vector(j).double(), want[j][0], rtol=1e-5, atol=1e-6)
         assert float(loss[j]) == pytest.approx(want[j][1], rel=1e-5)
+
+
+@pytest.mark.parametrize("rate", [0.0, 1e-4, 0.5])
+def test_policy_rate_scales_only_the_policy_difference_term(rate):
+    theta, bar = tiny(0), tiny(1)
+    gen = torch.Generator().manual_seed(3)
+    obs = torch.randn(U, B, IN, generator=gen)
+    q1, q2 = 50 * torch.randn(U, B, OUT, generator=gen), 50 * torch.randn(U, B, OUT, generator=gen)
+    alpha = torch.tensor([0.01, 0.2, 1.0])
+    want = [expected_step(theta, bar, obs, q1, q2, alpha, 0.1, j, rate)[0] for j in range(U)]
+    eq28_step(theta, bar, obs, q1, q2, alpha, 0.1, policy_rate=rate)
+    for j in range(U):
+        np.testing.assert_allclose(theta.agent_vector(j).double(), want[j], rtol=1e-5, atol=1e-6)
+    if rate == 0.0:  # the pull alone: theta - bar shrinks by exactly 1 - 2 tau
+        np.testing.assert_allclose(theta.vectors() - bar.vectors(), 0.8 * (tiny(0).vectors() - bar.vectors()),
+                                   rtol=1e-5, atol=1e-6)
+
+
+def test_policy_rate_must_not_be_negative():
+    with pytest.raises(ValueError, match="policy_rate"):
+        UavUpdateConfig(policy_rate=-1e-4)
 
 
 def test_mask_leaves_other_uavs_untouched_and_bar_unchanged():
