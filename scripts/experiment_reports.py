@@ -79,6 +79,9 @@ episodes 0.5-2 s, 4-UAV ones 0.1-0.5 s. The MuJoCo backend adds about
     fig10    36 runs x 8 episodes (12 fleets x 3 methods)       ~22 min
     all ten                                                     ~95 min
 
+Measured (docs/results.md, "How long each experiment took"): all ten in 66
+minutes on the kinematic backend and 68 on MuJoCo.
+
 fig4 keeps 3 seeds (its curves are the paper's main learning result); the
 sweeps fig7-fig9 use one seed in quick, since three would triple their ~30
 minutes and break the 2-hour budget: read their curves as single runs. The
