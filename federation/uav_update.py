@@ -110,10 +110,12 @@ def eq28_step(actor: FleetMLP, bar: FleetMLP, obs: Tensor, q1: Tensor, q2: Tenso
     log_probs = F.log_softmax(bar(obs), dim=-1)
     loss = actor_loss(log_probs.exp(), log_probs, q1.detach(), q2.detach(), alpha)
     loss.sum().backward()
-    rate = tau if policy_rate is None else float(policy_rate)
     with torch.no_grad():
         for theta, theta_bar in zip(actor.parameters(), bar.parameters()):
-            step = 2.0 * tau * (theta - theta_bar) + rate * theta_bar.grad
+            if policy_rate is None:  # as printed; this order of operations keeps earlier runs bit-identical
+                step = tau * (2.0 * (theta - theta_bar) + theta_bar.grad)
+            else:
+                step = 2.0 * tau * (theta - theta_bar) + float(policy_rate) * theta_bar.grad
             theta.sub_(_row_mask(mask, theta) * step)
     return loss.detach()
 
