@@ -55,8 +55,8 @@ INFO_KEYS: dict[str, str] = {
     "slot_ues_covered": "UEs strictly within R*_j at the slot end (count)",
     "slot_ues_observed": "UEs strictly within R_j at the slot end (count)",
     "slot_covered_over_observed": "slot_ues_covered / slot_ues_observed, 0 when none observed (1)",
-    "slot_backlog_covered_bytes": "backlog of the covered UEs at the slot end, after its uploads (bytes)",
-    "slot_backlog_observed_bytes": "backlog of the observed UEs at the slot end, after its uploads (bytes)",
+    "slot_backlog_covered_bytes": "backlog of the UEs covered at the slot end, before the slot's uploads (bytes)",
+    "slot_backlog_observed_bytes": "backlog of the UEs observed at the slot end, before the slot's uploads (bytes)",
     "episode_slots": "slots flown this episode (count)",
     "episode_energy_j": "energy spent this episode (J)",
     "episode_processed_kb": "tasks completed this episode (KB)",
@@ -175,7 +175,9 @@ class FleetEnv(VectorEnv):
     # -------------------------------------------------------------- internals
     def _info(self, state, mec: dict, processed_kb: np.ndarray, reward) -> dict[str, Any]:
         m = self.mec
-        backlog = m.backlog_bytes
+        # Before the slot's uploads: a covered UE uploads its whole backlog in its first slot
+        # (about 1.5 MB/s against the 1 MB cap), so after them the covered backlog is almost always 0.
+        backlog = m.backlog_bytes + mec["ue_uploaded_bytes"]
         covered_backlog = (backlog * m.in_coverage).sum(axis=1)
         observed_backlog = (backlog * m.observed).sum(axis=1)
         # The per-UAV metrics of MecModel.metrics(), from what the slot already computed.

@@ -671,7 +671,8 @@ class MecModel:
     def step(self, uav_xy: np.ndarray, energy: np.ndarray) -> dict:
         """Advance one slot; returns per-slot quantities, arrays shaped ``(U,)``.
 
-        Keys: processed_bytes, uploaded_bytes, generated_bytes, in_flight_bytes,
+        Keys: processed_bytes, uploaded_bytes (and ue_uploaded_bytes, ``(U, K)``
+        per UE), generated_bytes, in_flight_bytes,
         n_in_coverage, n_observed, new_covered, delta_coverage (change of the
         UAV's c_T), observed_coverage (covered / observed UEs, the paper's
         reward c_t^j) and its delta_observed_coverage, delta_eta (eq. 19, KB/J,
@@ -712,6 +713,7 @@ class MecModel:
         info.update(
             t=self.t,
             uploaded_bytes=uploaded,
+            ue_uploaded_bytes=up,
             generated_bytes=gen.sum(axis=1),
             in_flight_bytes=p.in_flight_bytes(),
             n_in_coverage=slot_i[0],

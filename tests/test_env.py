@@ -90,8 +90,10 @@ def test_reward_terms_hand_computed_on_a_slot_with_coverage_and_a_violation():
         assert VIOLATIONS[info["slot_violation"][0]] == "building"
     assert info["slot_ues_covered"][0] == covered and info["slot_ues_observed"][0] == observed
     assert info["slot_covered_over_observed"][0] == pytest.approx(covered / observed)
-    assert info["slot_backlog_covered_bytes"][0] == 0.0  # every covered UE was emptied
-    assert info["slot_backlog_observed_bytes"][0] == pytest.approx(10e3 * (n_ring - ring_in))
+    # Before the slot's uploads: what the covered UEs held is what the slot processed.
+    assert info["slot_backlog_covered_bytes"][0] == pytest.approx(processed * 1e3)
+    assert env.mec.backlog_bytes[0][d < 50.5].sum() == 0.0  # every covered UE was emptied
+    assert info["slot_backlog_observed_bytes"][0] == pytest.approx(processed * 1e3 + 10e3 * (n_ring - ring_in))
     assert info["episode_slots"][0] == 3
     assert info["episode_blocks_covered"][0] == 1  # only the centre block's centre came within 50.5 m
     expected_dwell = np.zeros(25)

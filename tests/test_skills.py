@@ -185,3 +185,24 @@ def test_skill_rewards_on_a_real_episode_add_up_to_the_envs_block_counts():
                 total += r + ctx.penalty_weight * info["slot_violated"]
         obs = nxt
     np.testing.assert_array_equal(total, info["episode_blocks_covered"])
+
+
+def test_cover_backlog_on_the_env_reads_the_backlog_before_the_slots_uploads():
+    """A hovering UAV covers one UE holding 400 KB and observes another, 65 m away, holding
+    200 KB. The covered UE uploads all 410 KB (with the slot's 10 KB) in the slot; the reward
+    is what both held before the uploads: 410 / (410 + 210)."""
+    from mjsim.env import FleetEnv
+    from mjsim.fleet import paper_fleet
+
+    env = FleetEnv(paper_fleet(1), backend="kinematic", seed=0, n_ues=3, horizon=5)
+    env.reset(seed=0)
+    uav = env.state.position[0].copy()
+    xy = np.stack([uav, uav + [65.0, 0.0], [5.0, 5.0]])  # R*_1 = 50.5 m, R_1 = 75.75 m
+    env.mec.set_ue_state(xy=xy[None], backlog_bytes=np.array([[400e3, 200e3, 0.0]]))
+    obs = env._observe()
+    next_obs, _, _, _, info = env.step(np.array([0]))
+    assert info["slot_ues_covered"][0] == 1 and info["slot_ues_observed"][0] == 2
+    assert env.mec.backlog_bytes[0, 0] == 0.0  # emptied by its upload
+    ctx = SkillContext(hover_energy_j=np.array([171.0]))
+    np.testing.assert_allclose(SKILLS[1].reward(obs, next_obs, info, LAYOUT, ctx), [410.0 / 620.0])
+    assert not SKILLS[1].done(np.array([1]), next_obs, info, LAYOUT, ctx)[0]  # 66 % < 75 %
