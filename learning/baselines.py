@@ -303,7 +303,8 @@ class ManualConfig:
     """Tuning of :class:`ManualPolicy` (distances in m, speeds in m/s, times in slots)."""
 
     cruise_speed: float = 10.0
-    """Speed in the open, near the power-minimising 8-10 m/s."""
+    """Speed in the open when the policy is given no per-UAV speeds; scripts give each UAV
+    its speed of least energy per metre (eq. 7), which is what a route of fixed length should fly."""
     arrive_radius: float = 20.0
     """A waypoint closer than this is reached."""
     cell: float = 2.5
@@ -370,6 +371,7 @@ class ManualPolicy:
         observe_radius: np.ndarray,
         config: ManualConfig | None = None,
         route: np.ndarray | None = None,
+        cruise_speed: np.ndarray | float | None = None,
     ):
         """
         Args:
@@ -382,6 +384,8 @@ class ManualPolicy:
             observe_radius: (U,) R_j, m (rangefinder readings are normalised by it).
             config: tuning (default :class:`ManualConfig`).
             route: (W, 2) waypoints in m (default: :func:`lawnmower_route` of the area).
+            cruise_speed: (U,) or one speed in the open, m/s, at most each V_max
+                (default: ``config.cruise_speed``).
         """
         for name in ("position", "velocity", "obstacles"):
             if name not in layout:
@@ -404,6 +408,11 @@ class ManualPolicy:
         if k < 3 or not np.allclose(spacing, 2 * np.pi / k):
             raise ValueError("ray_directions must be K >= 3 unit vectors evenly spaced counter-clockwise")
         self.cfg = ManualConfig() if config is None else config
+        cruise = self.cfg.cruise_speed if cruise_speed is None else cruise_speed
+        self.cruise = np.broadcast_to(np.asarray(cruise, float), (n,)).copy()
+        if not np.all(np.isfinite(self.cruise)) or np.any(self.cruise <= 0):
+            raise ValueError(f"cruise_speed must be positive and finite, got {cruise_speed!r}")
+        self.cruise = np.minimum(self.cruise, self.vmax)
         self.route = lawnmower_route(self.size) if route is None else np.asarray(route, float)
         if self.route.ndim != 2 or self.route.shape[1] != 2 or len(self.route) == 0 or \
                 np.any((self.route < 0) | (self.route > self.size)):
@@ -545,8 +554,8 @@ class ManualPolicy:
         n_ahead = np.linalg.norm(ahead, axis=1)
         turning = (n_ahead > 1.0) & ((heading * ahead).sum(1) < np.cos(np.pi / 4) * n_ahead)
         clear = self.grid.clearance(rows, pos)
-        speed = np.clip(clear - cfg.min_clearance, 3.0, cfg.cruise_speed)
-        speed = np.where(turning, np.minimum(speed, 0.6 * cfg.cruise_speed), speed)
+        speed = np.clip(clear - cfg.min_clearance, np.minimum(3.0, self.cruise), self.cruise)
+        speed = np.where(turning, np.minimum(speed, 0.6 * self.cruise), speed)
         return heading * speed[:, None]
 
     def _choose(self, pos, vel, v_des) -> np.ndarray:

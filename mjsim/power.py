@@ -101,3 +101,27 @@ def propulsion_power(speed, disc_area=None, params: PowerParams | None = None):
     induced = params.induced_power * np.sqrt(np.sqrt(1 + ratio**2) - ratio)
     parasite = 0.5 * params.drag_ratio * params.air_density * params.solidity * np.asarray(params.disc_area) * v**3
     return blade + induced + parasite
+
+
+def least_energy_speed(params: PowerParams, comm_power=0.0, max_speed=20.0, step: float = 0.01) -> np.ndarray:
+    """Speed (m/s) of least energy per metre, (P(V) + P_c) / V by eq. (7), per UAV, at most ``max_speed``.
+
+    A route of fixed length costs least at this speed, not at the power-minimising
+    one: near 15-18 m/s for Table II's airframes against 8-10 m/s for least power.
+    Searched on a grid of ``step`` m/s.
+    """
+    vmax = np.atleast_1d(np.asarray(max_speed, float))
+    if not np.all(np.isfinite(vmax)) or np.any(vmax <= 0):
+        raise ValueError(f"max_speed must be positive and finite, got {max_speed!r}")
+    if not step > 0:
+        raise ValueError(f"step must be positive, got {step!r}")
+    area = np.atleast_1d(np.asarray(params.disc_area, float))
+    n = np.broadcast_shapes(area.shape, vmax.shape, np.shape(comm_power))
+    v = np.arange(step, float(vmax.max()) + step / 2, step)
+    grid = {name: np.broadcast_to(np.asarray(getattr(params, name), float), n)[:, None]
+            for name in ("induced_power", "profile_power", "induced_velocity", "disc_area")}
+    per_uav = PowerParams(**grid, tip_speed=params.tip_speed, drag_ratio=params.drag_ratio,
+                          solidity=params.solidity, air_density=params.air_density)
+    per_metre = (propulsion_power(v[None], params=per_uav) + np.broadcast_to(comm_power, n)[:, None]) / v
+    per_metre = np.where(v[None] <= np.broadcast_to(vmax, n)[:, None] + 1e-9, per_metre, np.inf)
+    return v[np.argmin(per_metre, axis=1)]

@@ -12,6 +12,7 @@ the environment's spaces, layout and fleet parameters tell them.
   agent (the network it shares, its critics and replay).
 * :func:`load_agent`: a checkpoint written by ``train.py`` -> the agent in it,
   refused (one line naming the file) when made for another fleet or layout.
+* :func:`fly_episode`: one episode of a policy, driven as evaluate.py drives it.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from learning.checkpoint import CheckpointError, cast_floats, layout_meta, load_
 from mjsim.checks import choice
 from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
+from mjsim.power import least_energy_speed
 
 #: The file a train.py run folder keeps its latest checkpoint in.
 CHECKPOINT = "checkpoint.pt"
@@ -41,9 +43,15 @@ def make_random(env: FleetEnv, seed: int):
     return RandomPolicy(env.num_envs, seed=seed)
 
 
+def manual_cruise_speed(env: FleetEnv) -> np.ndarray:
+    """(U,) each UAV's speed of least energy per metre by eq. (7) with its backend's constants
+    (MuJoCo: the physical ones), P_c included: the lawnmower flies a fixed route, so this is its best."""
+    return least_energy_speed(env.sim.power_params, env.sim.comm_power, env.sim.max_speed)
+
+
 def make_manual(env: FleetEnv, seed: int):
     return ManualPolicy(env.layout.slices, env.action_table, RAY_DIRECTIONS, env.size,
-                        env.sim.max_speed, env.sim.max_accel, env.sim.observe)
+                        env.sim.max_speed, env.sim.max_accel, env.sim.observe, cruise_speed=manual_cruise_speed(env))
 
 
 SKILLS_DIR = Path(__file__).resolve().parent.parent / "assets" / "models" / "skills"
@@ -285,6 +293,30 @@ class GreedyAgentPolicy:
     def observe(self, obs, action, reward, next_obs, terminated, truncated, info) -> None:
         if self.feeds:
             self.agent.observe(obs, action, reward, next_obs, terminated, truncated, info)
+
+
+def fly_episode(policy, env: FleetEnv, seed: int, slots: int | None = None):
+    """One episode as evaluate.py flies it, slot by slot: reset with ``seed``, then
+    act, step and (trained agents only) observe; yields ``(action, reward,
+    terminated, truncated, info)`` after each slot, ``slots`` of them (default
+    the whole horizon).
+
+    This is the loop of evaluate.py's ``run_policy``, here so that
+    render_rollout.py drives a policy exactly as the evaluation does: SHDRLN
+    ends its skills only in ``observe``, and a loop that forgot to call it
+    flew each UAV's first skill for the whole episode.
+    """
+    obs, _ = env.reset(seed=seed)
+    policy.reset()
+    # Baselines are not fed (they learn nothing, and some have no observe).
+    observe = policy.observe if isinstance(policy, GreedyAgentPolicy) else None
+    for _ in range(env.horizon if slots is None else slots):
+        action = policy.act(obs)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        if observe is not None:
+            observe(obs, action, reward, next_obs, terminated, truncated, info)
+        obs = next_obs
+        yield action, reward, terminated, truncated, info
 
 
 def is_checkpoint_label(name: str) -> bool:

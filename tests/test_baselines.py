@@ -202,3 +202,22 @@ def test_policy_checks_its_inputs():
     pol = ManualPolicy(*args)
     with pytest.raises(ValueError, match="observations for 1"):
         pol.act(np.zeros((2, env.layout.size)))
+
+
+def test_scripts_fly_the_manual_route_at_each_airframes_least_energy_speed():
+    from policies import make_manual
+
+    from mjsim.power import least_energy_speed
+
+    env = FleetEnv(paper_fleet(4), backend="kinematic", seed=0, n_ues=10, horizon=5)
+    pol = make_manual(env, 0)
+    np.testing.assert_allclose(pol.cruise, least_energy_speed(env.sim.power_params, env.sim.comm_power, 20.0))
+    assert np.all(pol.cruise > 15) and np.all(np.diff(pol.cruise) < 0)
+    # Given no speeds the policy keeps its config's; a speed above V_max is capped.
+    args = (env.layout.slices, env.action_table, RAY_DIRECTIONS, env.size, env.sim.max_speed, env.sim.max_accel,
+            env.sim.observe)
+    np.testing.assert_array_equal(ManualPolicy(*args).cruise, 10.0)
+    np.testing.assert_array_equal(ManualPolicy(*args, cruise_speed=[12.0, 30.0, 5.0, 20.0]).cruise,
+                                  [12.0, 20.0, 5.0, 20.0])
+    with pytest.raises(ValueError, match="cruise_speed"):
+        ManualPolicy(*args, cruise_speed=-1.0)

@@ -71,3 +71,27 @@ def test_induced_velocity_solves_momentum_theory():
     v0, speed = np.sqrt(c), 10.0
     closed = v0 * np.sqrt(np.sqrt(1 + speed**4 / (4 * v0**4)) - speed**2 / (2 * v0**2))
     assert induced_velocity(c, speed**2, 0.0) == pytest.approx(closed, rel=1e-8)
+
+
+def test_least_energy_speed_against_the_closed_form_of_drag_plus_a_constant():
+    # With no rotor terms, (P_c + k V^3) / V is least at V = (P_c / 2k)^(1/3).
+    drag_only = power.PowerParams(0.0, 0.0, 4.05, np.array([0.5, 1.0]))
+    k = 0.5 * 0.6 * 1.225 * 0.05 * np.array([0.5, 1.0])
+    np.testing.assert_allclose(power.least_energy_speed(drag_only, 3.0, 20.0, step=0.001),
+                               (3.0 / (2 * k)) ** (1 / 3), atol=1e-3)
+    # Capped by each UAV's own V_max.
+    np.testing.assert_allclose(power.least_energy_speed(drag_only, 3.0, np.array([5.0, 20.0]), step=0.001),
+                               [5.0, (3.0 / (2 * k[1])) ** (1 / 3)], atol=1e-3)
+
+
+def test_least_energy_speed_of_the_paper_fleet_is_a_minimum_above_the_least_power_speed():
+    areas = np.array([0.53, 1.1])
+    v = power.least_energy_speed(power.PowerParams.paper(areas), 3.0, 20.0)
+    per_metre = lambda s: (power.propulsion_power(s, disc_area=areas) + 3.0) / s  # noqa: E731
+    assert np.all(per_metre(v) <= per_metre(v - 0.05)) and np.all(per_metre(v) <= per_metre(v + 0.05))
+    assert 17.5 < v[0] < 19 and 14 < v[1] < 15.5 and v[0] > v[1]  # a bigger disc drags more
+    least_power = np.arange(0.5, 20, 0.01)[np.argmin(power.propulsion_power(np.arange(0.5, 20, 0.01)[:, None],
+                                                                            disc_area=areas), axis=0)]
+    assert np.all(least_power < 11) and np.all(v > least_power + 4)
+    with pytest.raises(ValueError, match="max_speed"):
+        power.least_energy_speed(power.PowerParams.paper(0.5), 3.0, 0.0)
