@@ -3,7 +3,8 @@
     python scripts/render_rollout.py --policy manual --uav 0 --backend mujoco --seed 0 \\
         --width 640 --height 480 --fps 10 --rerun --out out/render
 
-The whole fleet flies (the same episode ``evaluate.py`` runs with that seed);
+The whole fleet flies the first episode ``evaluate.py`` runs with that seed,
+driven by the same loop (scripts/policies.py's ``fly_episode``);
 UAV ``--uav``'s area is drawn, one frame per 1 s slot, so ``--fps 10`` plays
 ten times faster than real time. ``--rerun`` also writes ``rollout.rrd``:
 buildings as 3-D boxes, the UAV's trajectory, UEs coloured by backlog, the
@@ -35,7 +36,7 @@ from mjsim.fleet import ALTITUDE, UavSpec, paper_fleet
 from mjsim.outputs import dumps_json
 from mjsim.render import CAMERAS, MAX_FPS, FleetRenderer, RenderFrame, backlog_rgba, check_video_side, render_video
 from mjsim.sim import BACKENDS
-from policies import check_policy, make_policy
+from policies import check_policy, fly_episode, make_policy
 
 #: Slots per episode: the episode evaluate.py flies by default.
 HORIZON = 150
@@ -46,7 +47,7 @@ OUTPUTS = ("rollout.mp4", "rollout.rrd", "still.png", "render.json")
 @dataclass
 class Args:
     policy: str = "manual"
-    """Policy to fly (see scripts/policies.py: random, manual)."""
+    """Policy to fly: random, manual, skill:<name>, or a train.py checkpoint (a .pt file or a run folder)."""
     uav: int = 0
     """Index of the UAV whose area is drawn (0-based)."""
     backend: str = "mujoco"
@@ -73,6 +74,8 @@ class Args:
     """UAVs j = 1..n of the paper fleet."""
     overwrite: bool = False
     """Replace the files of an earlier run in --out (refused otherwise)."""
+    sample_actions: bool = False
+    """Trained agents draw their actions from their policies (seeded), as evaluate.py --sample-actions."""
 
 
 def action_label(a: int) -> str:
@@ -152,16 +155,16 @@ def main(args: Args) -> dict:
     run = cli.prepare_out(args, OUTPUTS, "render_rollout.py")
     env = FleetEnv(fleet, backend=args.backend, seed=args.seed, horizon=HORIZON)
     renderer = FleetRenderer(env.specs, env.cities, args.width, args.height)
-    policy = make_policy(args.policy, env, args.seed)
-    obs, _ = env.reset(seed=args.seed)
-    policy.reset()
+    policy = make_policy(args.policy, env, args.seed, sample=args.sample_actions)
     log = RerunLog(run.path("rollout.rrd"), env, args.uav) if args.rerun else None
     frames = []
     j = args.uav
     energy = 0.0
-    for t in tqdm(range(1, args.slots + 1), desc=f"render {args.policy}", unit="slot"):
-        actions = policy.act(obs)
-        obs, reward, _, _, info = env.step(actions)
+    # evaluate.py's loop (reset with --seed, act, step, observe), shared rather than copied: a copy
+    # here once left out observe, where SHDRLN ends its skills, so each UAV flew its first one throughout.
+    slots = fly_episode(policy, env, args.seed, args.slots)
+    for t, (actions, reward, *_) in enumerate(tqdm(slots, total=args.slots, desc=f"render {args.policy}",
+                                                   unit="slot"), start=1):
         state = env.state
         energy += float(state.energy[j])
         m = env.metrics()
