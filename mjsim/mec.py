@@ -617,6 +617,7 @@ class MecModel:
         self._task_parts = self._acc[_PART_TW:].T  # sums of T_w, T_r, T_q, T_c
         self._uploaded = np.zeros(u)
         self._n_tasks = np.zeros(u, dtype=np.int64)
+        self._min_task_hz = np.full(u, np.inf)
         if uav_xy is None:
             uav_xy = np.array([c.start for c in self.cities], dtype=float)
         self._link(self._check_xy(uav_xy))
@@ -708,6 +709,11 @@ class MecModel:
         uploaded = up.sum(axis=1)
         self._uploaded += uploaded
         self._n_tasks += slot_i[3]
+        # (17g) is on the CPU share a task gets; its mean over execution is F / T_c.
+        t_c = done_f[_TASK_FIELDS.index("t_c")]
+        ran = t_c > 0
+        np.minimum.at(self._min_task_hz, done_i[0][ran],
+                      done_f[_TASK_FIELDS.index("bytes")][ran] * self.cycles_per_byte / t_c[ran])
         info = dict(zip(_SLOT_FIELDS, slot_f))
         done = {"uav": done_i[0], "ue": done_i[1], **dict(zip(_TASK_FIELDS, done_f))}
         info.update(
@@ -737,6 +743,10 @@ class MecModel:
 
         eta in KB/J (0 while no energy was spent); waiting_time in s, with
         uncovered UEs counting the episode length; coverage a fraction.
+        waiting_time_covered: eq. (14)'s task time over the covered UEs only
+        (NaN while none was covered), since eq. (14) alone is at least
+        (1 - c_T) T. min_task_cpu_hz: the least mean CPU rate F / T_c of a
+        completed task, for (17g) (inf while none completed).
         """
         self._require_reset()
         kb = self._processed / KB
@@ -745,17 +755,22 @@ class MecModel:
         cov = self._covered_ever.sum(axis=1)
         n = self.n_uavs * self.n_ues
         horizon_s = self.horizon * self.dt
+        task_time = self._task_time
         return {
             "eta": float(kb.sum()) / total_e if total_e > 0 else 0.0,
-            "waiting_time": (float(self._task_time.sum()) + horizon_s * (n - int(cov.sum()))) / n,
+            "waiting_time": (float(task_time.sum()) + horizon_s * (n - int(cov.sum()))) / n,
+            "waiting_time_covered": float(task_time.sum()) / int(cov.sum()) if cov.sum() > 0 else math.nan,
             "coverage": float(cov.sum()) / n,
+            "min_task_cpu_hz": float(self._min_task_hz.min()),
             "processed_kb": float(kb.sum()),
             "energy_j": total_e,
             "tasks_completed": int(self._n_tasks.sum()),
             "per_uav": {
                 "eta": np.where(e > 0, kb / np.where(e > 0, e, 1.0), 0.0),
                 "waiting_time": self._waiting_per_uav(),
+                "waiting_time_covered": np.where(cov > 0, task_time / np.maximum(cov, 1), np.nan),
                 "coverage": cov / self.n_ues,
+                "min_task_cpu_hz": self._min_task_hz.copy(),
                 "processed_kb": kb,
                 "energy_j": e.copy(),
                 "tasks_completed": self._n_tasks.copy(),
@@ -764,6 +779,11 @@ class MecModel:
         }
 
     # -------------------------------------------------------------- read-only
+    @property
+    def min_cpu_hz(self) -> np.ndarray:
+        """(U,) f_min of (17g): Table II gives none, so the share of one of W_j parallel tasks, f_max / W_j."""
+        return self._cpu_hz / self._parallel
+
     @property
     def ue_xy(self) -> np.ndarray:
         return _readonly(self._ue_xy)

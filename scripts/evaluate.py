@@ -10,7 +10,9 @@ learns nothing; one made for another fleet size or observation layout is
 refused with one line naming the file, before any work.
 
 Writes DIR/summary.json ({policy: {"eta": [mean, std], "waiting_time": [...],
-"coverage": [...], "per_uav": {...}}}), DIR/table.csv, DIR/per_uav.csv and
+"coverage": [...], "waiting_time_covered": [...], "constraints_met": {"cpu_min":
+fraction of episodes, "waiting_max": ..., "coverage_min": ...}, "per_uav": {...}}}),
+DIR/table.csv, DIR/per_uav.csv and
 DIR/per_uav.png, and prints the table. Means and standard deviations are over
 episodes of the whole fleet. summary.json is strict JSON: a metric that is
 undefined (NaN) is null, and an empty cell in the CSVs.
@@ -41,10 +43,20 @@ from mjsim.env import FleetEnv
 from mjsim.fleet import UavSpec, paper_fleet
 from mjsim.observation import ObservationLayout
 from mjsim.sim import BACKENDS
-from policies import POLICIES, GreedyAgentPolicy, check_policy, is_checkpoint_label, make_policy, read_agent_checkpoint
+from policies import POLICIES, check_policy, fly_episode, is_checkpoint_label, make_policy, read_agent_checkpoint
 
 METRICS = ("eta", "waiting_time", "coverage")
 UNITS = {"eta": "KB/J", "waiting_time": "s", "coverage": ""}
+COVERED_WAITING = "waiting_time_covered"
+"""Eq. (14)'s task time averaged over the covered UEs only, reported beside W_T: eq. (14) counts
+every never-covered UE with the whole horizon, so W_T >= (1 - c_T) T, below which most of the
+paper's Tables III-IV lie."""
+WAITING_MAX_S = 50.0
+"""W_T^max of (17h), Table II."""
+COVERAGE_MIN = 0.6
+"""c_T^min of (17i), Table II."""
+CONSTRAINTS = ("cpu_min", "waiting_max", "coverage_min")
+"""(17g) f_min <= f_t (f_min = f_max / W_j, Table II gives none), (17h) W_T <= 50 s, (17i) c_T >= 0.6."""
 #: The paper's Table III rows of the baselines: (mean, std) of eta, W_T and c_T.
 PAPER_TABLE_III_STATS = {"random": ((1.92, 0.135), (59.46, 0.494), (0.50, 0.007)),
                          "manual": ((2.51, 0.133), (40.38, 2.085), (0.89, 0.029))}
@@ -85,28 +97,38 @@ def run_policy(name: str, env: FleetEnv, args: Args, bar, loaded=None) -> dict:
     ``loaded``: checkpoints read by :func:`check_args` (label -> (state, meta)).
     """
     policy = make_policy(name, env, args.seed, loaded, sample=args.sample_actions)
-    # A trained agent sees every slot (SHDRLN advances its skills in observe); baselines do not.
-    observe = policy.observe if isinstance(policy, GreedyAgentPolicy) else None
     fleet = {m: [] for m in METRICS}
     per_uav = {m: [] for m in METRICS}
+    covered_waiting, met = [], {c: [] for c in CONSTRAINTS}
     for ep in range(args.episodes):
-        obs, _ = env.reset(seed=args.seed + ep)
-        policy.reset()
-        for _ in range(env.horizon):
-            action = policy.act(obs)
-            next_obs, reward, terminated, truncated, info = env.step(action)
-            if observe is not None:
-                observe(obs, action, reward, next_obs, terminated, truncated, info)
-            obs = next_obs
+        for _ in fly_episode(policy, env, args.seed + ep):
             bar.update(1)
         m = env.metrics()
         for k in METRICS:
             fleet[k].append(m[k])
             per_uav[k].append(m["per_uav"][k])
+        covered_waiting.append(m[COVERED_WAITING])
+        for c, ok in constraints_met(m, env.mec.min_cpu_hz).items():
+            met[c].append(ok)
     out = {k: [float(np.mean(v)), float(np.std(v))] for k, v in fleet.items()}
+    w = np.array(covered_waiting)
+    w = w[np.isfinite(w)]  # an episode that covered no UE has no covered waiting time
+    out[COVERED_WAITING] = [float(np.mean(w)), float(np.std(w))] if len(w) else [math.nan, math.nan]
+    out["constraints_met"] = {c: float(np.mean(v)) for c, v in met.items()}
     out["per_uav"] = {k: np.mean(v, axis=0).round(5).tolist() for k, v in per_uav.items()}
     out["per_uav_std"] = {k: np.std(v, axis=0).round(5).tolist() for k, v in per_uav.items()}
     return out
+
+
+def constraints_met(metrics: dict, min_cpu_hz: np.ndarray) -> dict[str, bool]:
+    """Whether one episode's fleet meets each of (17g)-(17i) (see :data:`CONSTRAINTS`).
+
+    (17g) holds when no completed task's mean CPU rate F / T_c fell below its UAV's f_min.
+    """
+    cpu = np.asarray(metrics["per_uav"]["min_task_cpu_hz"])
+    return {"cpu_min": bool(np.all(cpu >= np.asarray(min_cpu_hz) * (1 - 1e-9))),
+            "waiting_max": bool(metrics["waiting_time"] <= WAITING_MAX_S),
+            "coverage_min": bool(metrics["coverage"] >= COVERAGE_MIN)}
 
 
 def plot(path: Path, summary: dict, backend: str) -> None:
@@ -179,8 +201,11 @@ def main(args: Args) -> dict:
             summary[name] = run_policy(name, env, args, bar, loaded)
             # Rewritten after every policy, so a crash keeps what was measured (in the staging folder).
             run.write_json("summary.json", summary)
-    run.write_csv("table.csv", ["policy"] + [f"{m}_{s}" for m in METRICS for s in ("mean", "std")],
-                  [[name] + [cell(x) for m in METRICS for x in r[m]] for name, r in summary.items()])
+    columns = METRICS + (COVERED_WAITING,)
+    run.write_csv("table.csv", ["policy"] + [f"{m}_{s}" for m in columns for s in ("mean", "std")]
+                  + [f"met_{c}" for c in CONSTRAINTS],
+                  [[name] + [cell(x) for m in columns for x in r[m]]
+                   + [cell(r["constraints_met"][c]) for c in CONSTRAINTS] for name, r in summary.items()])
     run.write_csv("per_uav.csv", ["policy", "uav"] + list(METRICS),
                   [[name, j + 1] + [cell(r["per_uav"][m][j]) for m in METRICS]
                    for name, r in summary.items() for j in range(args.n_uavs)])
@@ -190,14 +215,17 @@ def main(args: Args) -> dict:
     print(f"\n{args.backend} backend{constants}, {args.n_uavs} UAVs, {args.episodes} episodes "
           "(paper's Table III in brackets)")
     w = max(8, *map(len, summary))
-    print(f"{'policy':>{w}} | {'eta (KB/J)':>18} | {'W_T (s)':>18} | {'c_T':>16}")
+    print(f"{'policy':>{w}} | {'eta (KB/J)':>18} | {'W_T (s)':>18} | {'c_T':>16} | {'W_T covered':>14} | "
+          f"{'met f_min, W_T<=50, c_T>=0.6':>28}")
     for name, r in summary.items():
         paper = PAPER_TABLE_III.get(name)
         cells = []
         for i, m in enumerate(METRICS):
             ref = f" [{paper[i]:g}]" if paper else ""
             cells.append(f"{r[m][0]:.3g} +- {r[m][1]:.2g}{ref}")
-        print(f"{name:>{w}} | {cells[0]:>18} | {cells[1]:>18} | {cells[2]:>16}")
+        covered = f"{r[COVERED_WAITING][0]:.3g} +- {r[COVERED_WAITING][1]:.2g}"
+        met = ", ".join(f"{r['constraints_met'][c]:.0%}" for c in CONSTRAINTS)
+        print(f"{name:>{w}} | {cells[0]:>18} | {cells[1]:>18} | {cells[2]:>16} | {covered:>14} | {met:>28}")
     print(f"written: {args.out}/{', '.join(OUTPUTS)}, manifest.json")
     return summary
 

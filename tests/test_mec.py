@@ -177,6 +177,9 @@ def test_offloading_processor_sharing_by_hand():
     assert t[1]["t_q"] == pytest.approx(0.0, abs=1e-12)
     assert t[1]["t_c"] == pytest.approx(0.25, abs=1e-12)
     assert t[1]["t_done"] == pytest.approx(0.55, abs=1e-12)
+    # Mean CPU rates F / T_c: UE0 2e8 / 0.3, UE1 1.5e8 / 0.25 = 6e8; both above f_max / W = 5e8.
+    assert m.metrics()["min_task_cpu_hz"] == pytest.approx(6e8)
+    assert m.min_cpu_hz == pytest.approx([5e8])
 
 
 def test_offloading_across_slots_by_hand():
@@ -247,6 +250,13 @@ def test_metrics_tiny_hand_case():
     assert met["per_uav"]["eta"] == pytest.approx([2.0, 0.0])
     assert met["per_uav"]["coverage"] == pytest.approx([0.5, 0.0])
     assert met["per_uav"]["waiting_time"] == pytest.approx([5.2, 10.0])
+    # Over the covered UEs only: the one covered UE's 0.4 s; area 1 covered none.
+    assert met["waiting_time_covered"] == pytest.approx(0.4)
+    np.testing.assert_allclose(met["per_uav"]["waiting_time_covered"], [0.4, np.nan])
+    # (17g): the one task ran alone at 1e9 cycles/s (2e8 cycles in T_c = 0.2 s).
+    assert met["min_task_cpu_hz"] == pytest.approx(1e9)
+    np.testing.assert_allclose(met["per_uav"]["min_task_cpu_hz"], [1e9, np.inf])
+    np.testing.assert_allclose(m.min_cpu_hz, [1e9, 1e9])  # f_max / W with W = 1
     assert info["delta_eta"] == pytest.approx([2.0, 0.0])
     assert info["delta_coverage"] == pytest.approx([0.5, 0.0])
     assert info["delta_waiting"] == pytest.approx([5.2 - 10.0, 0.0])

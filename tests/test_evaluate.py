@@ -1,0 +1,50 @@
+"""evaluate.py's constraint report (17g)-(17i) and its covered-only waiting time."""
+
+import json
+
+import numpy as np
+import pytest
+
+import evaluate
+from mjsim.env import FleetEnv
+from mjsim.fleet import paper_fleet
+
+
+def _metrics(waiting, coverage, cpu):
+    return {"waiting_time": waiting, "coverage": coverage, "per_uav": {"min_task_cpu_hz": np.asarray(cpu)}}
+
+
+def test_constraints_at_their_bounds():
+    f_min = np.array([5e8, 5e8])
+    assert evaluate.constraints_met(_metrics(50.0, 0.6, [5e8, np.inf]), f_min) == \
+        {"cpu_min": True, "waiting_max": True, "coverage_min": True}
+    assert evaluate.constraints_met(_metrics(50.01, 0.5999, [4.9e8, 6e8]), f_min) == \
+        {"cpu_min": False, "waiting_max": False, "coverage_min": False}
+
+
+def test_summary_reports_each_constraint_and_the_covered_waiting_time_as_measured(tmp_path):
+    args = evaluate.Args(policy=["random", "manual"], n_uavs=2, horizon=60, episodes=3, seed=4, out=tmp_path / "ev")
+    summary = evaluate.main(args)
+    assert json.loads((tmp_path / "ev" / "summary.json").read_text())["manual"]["constraints_met"] == \
+        summary["manual"]["constraints_met"]
+    header = (tmp_path / "ev" / "table.csv").read_text().splitlines()[0].split(",")
+    assert header[-4:] == ["waiting_time_covered_std", "met_cpu_min", "met_waiting_max", "met_coverage_min"]
+    # The manual episodes again by hand.
+    import policies
+
+    env = FleetEnv(paper_fleet(2), backend="kinematic", seed=4, horizon=60)
+    pol = policies.make_manual(env, 4)
+    covered, met = [], []
+    for ep in range(3):
+        for _ in policies.fly_episode(pol, env, 4 + ep):
+            pass
+        m = env.metrics()
+        n_cov = m["coverage"] * 2 * env.mec.n_ues
+        covered.append((m["waiting_time"] * 2 * env.mec.n_ues - 60.0 * (2 * env.mec.n_ues - n_cov)) / n_cov)
+        met.append((m["waiting_time"] <= 50.0, m["coverage"] >= 0.6))
+    assert summary["manual"]["waiting_time_covered"] == pytest.approx([np.mean(covered), np.std(covered)])
+    assert summary["manual"]["waiting_time_covered"][0] < summary["manual"]["waiting_time"][0]
+    got = summary["manual"]["constraints_met"]
+    assert got["waiting_max"] == pytest.approx(np.mean([w for w, _ in met]))
+    assert got["coverage_min"] == pytest.approx(np.mean([c for _, c in met]))
+    assert got["cpu_min"] == 1.0  # W_j tasks share f_max, so none gets less than f_max / W_j
