@@ -2,10 +2,10 @@
 
 import json
 
+import evaluate
 import numpy as np
 import pytest
 
-import evaluate
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
 
