@@ -118,6 +118,10 @@ LABELS = {"shdrln": "SHDRLN", "sac": "SAC", "d3qn": "D3QN", "shdrln-dfrl": "SHDR
 #: Table IV's swapped fleets: label, the fleet's method, which networks each UAV draws among.
 TABLE4_SWAPS = (("SHDRLN (1)", "shdrln", "all"), ("SAC (1)", "sac", "all"), ("SAC (2)", "sac", "top"),
                 ("SAC (3)", "sac", "bottom"))
+#: Table IV's evaluation modes: cell-id suffix -> whether the fleets sample their actions. A
+#: swapped fleet draws a network at every decision, so a greedy normal fleet beside it would
+#: differ in randomness as well as in policies; each mode flies both the same way.
+TABLE4_MODES = {"": False, "-sampled": True}
 TABLE5_METHODS = ("sac", "shdrln", "shdrln-dfrl")
 FIG10_SWEEPS = {"coverage": "HuG coverage radius R* (m)", "group": "HuG size (UAVs besides the standard one)",
                 "speed": "HuG V_max (m/s)", "compute": "HuG f_max (GHz)"}
@@ -380,18 +384,24 @@ def fig6_report(ctx, cells: list, results: dict, run: outputs.OutputDir) -> dict
 
 
 def table4_report(ctx, cells: list, results: dict, run: outputs.OutputDir) -> dict:
-    """Table IV: the swapped fleets beside the normal ones (and their change against them) and the paper's."""
-    metrics = {**results["eval-swap"]["metrics"], **results["eval-normal"]["metrics"]}
-    rows = {label: {k: metrics[label][k] for k in METRICS} for label in PAPER_TABLE4}
-    change = {}
-    for label, algo, _ in TABLE4_SWAPS:
-        base = rows[f"Normal {LABELS[algo]}"]
-        change[label] = {k: 100.0 * (rows[label][k][0] / base[k][0] - 1.0) if base[k][0] else None for k in METRICS}
-    header, body = table_rows(rows, PAPER_TABLE4)
+    """Table IV: the swapped fleets beside the normal ones (and their change against the normal fleet
+    flown in the same mode) and the paper's; greedy rows as labelled, sampled ones with ", sampled"."""
+    rows, change, paper = {}, {}, {}
+    for suffix, sample in TABLE4_MODES.items():
+        mode = ", sampled" if sample else ""
+        metrics = {**results[f"eval-swap{suffix}"]["metrics"], **results[f"eval-normal{suffix}"]["metrics"]}
+        for label in PAPER_TABLE4:
+            rows[label + mode] = {k: metrics[label][k] for k in METRICS}
+            paper[label + mode] = PAPER_TABLE4[label]
+        for label, algo, _ in TABLE4_SWAPS:
+            base = rows[f"Normal {LABELS[algo]}{mode}"]
+            change[label + mode] = {k: 100.0 * (rows[label + mode][k][0] / base[k][0] - 1.0) if base[k][0] else None
+                                    for k in METRICS}
+    header, body = table_rows(rows, paper)
     run.write_csv("table4.csv", header + [f"change_{k}_percent" for k in METRICS],
                   [r + [cell(change.get(r[0], {}).get(k)) for k in METRICS] for r in body])
     bar_chart(run.path("table4.png"), rows, f"Table IV: policy swapping, {ctx.preset.n_uavs} UAVs, {ctx.backend}, "
-              f"{ctx.preset.episodes.test} test episodes", PAPER_TABLE4)
+              f"{ctx.preset.episodes.test} test episodes", paper)
     return {"rows": rows, "change_vs_normal_percent": change, "choices": results["eval-swap"]["choices"],
             "kl": results["eval-normal"]["kl"], "kl_definition": KL_DEFINITION, "paper": PAPER_TABLE4}
 

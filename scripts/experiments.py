@@ -43,7 +43,9 @@ Learning hyperparameters are train.py's defaults except :data:`OVERRIDES`
 (the README's runs: target entropies, the shipped skills). Trained fleets
 are evaluated on their training cities (the paper's fixed task areas:
 evaluate.py --seed = the training seed) in episodes they never flew, acting
-greedily as evaluate.py does (:data:`EVALUATION`).
+greedily as evaluate.py does (:data:`EVALUATION`); Table IV flies its normal and
+swapped fleets both greedily and sampled. ``--policy-rate`` sets eq. (28)'s
+policy step of every DFRL cell (train.py's flag).
 """
 
 from __future__ import annotations
@@ -285,6 +287,8 @@ class EvalSpec:
     n_uavs: int
     kl: bool = False
     """Record the visited states and measure each trained fleet's KL matrix (:func:`visited_kl`)."""
+    sample_actions: bool = EVALUATION["sample_actions"]
+    """Trained fleets draw their actions instead of taking the most likely (evaluate.py --sample-actions)."""
 
 
 @dataclass(frozen=True)
@@ -312,6 +316,8 @@ class Context:
     out: Path
     torch_threads: int = 1
     keep_checkpoints: bool = False
+    policy_rate: float | None = None
+    """train.py --policy-rate of every DFRL cell (None: eq. (28) as printed)."""
 
     @property
     def cells_dir(self) -> Path:
@@ -339,6 +345,8 @@ def train_args(ctx: Context, spec: TrainSpec, run_dir: Path, resume: bool = Fals
               resume=resume, overwrite=not resume, skills_dir=Path(skills_dir), horizon=ctx.preset.horizon,
               torch_threads=ctx.torch_threads, federation=spec.federation, G=spec.G,
               link_success=float(spec.link_success))
+    if spec.federation == "dfrl":
+        kw["policy_rate"] = ctx.policy_rate
     config = hyperparameters(spec.algo, dict(spec.config))
     if config is not None:
         kw[spec.algo] = config
@@ -386,7 +394,7 @@ def eval_cell(ctx: Context, cell_id: str, spec: EvalSpec, earlier: Sequence[Cell
             reads[dep] = before[dep].settings
     settings = {"kind": "evaluate", "policies": dict(spec.policies), "backend": ctx.backend,
                 "n_uavs": spec.n_uavs, "horizon": ctx.preset.horizon, "episodes": spec.episodes,
-                "seed": spec.seed, "kl": spec.kl, **EVALUATION, "reads": reads}
+                "seed": spec.seed, "kl": spec.kl, "sample_actions": spec.sample_actions, "reads": reads}
     if spec.kl:
         settings["kl_states"] = KL_STATES
     if any(source.get("baseline", "").startswith("skill:") for _, source in spec.policies):
@@ -489,11 +497,11 @@ def run_eval(ctx: Context, cell: Cell, cell_dir: Path, results: dict) -> dict:
             choices[label] = swap_choices(source, results, spec.n_uavs)
         seed = int(np.random.SeedSequence([spec.seed, SWAP_SEED_WORD, i]).generate_state(1)[0])
         factories[label] = model_factory(ctx.cells_dir / source["model"] / "model", choices.get(label), seed,
-                                         not EVALUATION["sample_actions"], spec.kl, built, label)
+                                         not spec.sample_actions, spec.kl, built, label)
         names.append(label)
     args = evaluate.Args(policy=names, backend=ctx.backend, episodes=spec.episodes, seed=spec.seed,
                          out=cell_dir / "eval", n_uavs=spec.n_uavs, horizon=ctx.preset.horizon, overwrite=True,
-                         sample_actions=EVALUATION["sample_actions"])
+                         sample_actions=spec.sample_actions)
     with registered(factories), cell_log(cell_dir):
         summary = evaluate.main(args)
     out = {"metrics": {label: summary[name] for (label, _), name in zip(spec.policies, names)},
@@ -597,15 +605,21 @@ def fig6_cells(ctx: Context) -> list[Cell]:
 
 
 def table4_cells(ctx: Context) -> list[Cell]:
-    """Table IV: the two fleets, their normal evaluation (with KL matrices), then the four swapped fleets."""
+    """Table IV: the two fleets, their normal evaluation (with KL matrices), then the four swapped fleets,
+    normal and swapped flown in the same mode, greedy and then sampled (reports.TABLE4_MODES)."""
     p, seed = ctx.preset, ctx.preset.seeds[0]
     cells = [method_cell(ctx, m, seed, p.episodes.train) for m in ("shdrln", "sac")]
     normal = tuple((f"Normal {LABELS[m]}", {"model": f"train-{m}-s{seed}"}) for m in ("shdrln", "sac"))
-    cells.append(eval_cell(ctx, "eval-normal", EvalSpec(normal, seed, p.episodes.test, p.n_uavs, kl=True), cells))
+    # Both modes swap by the greedy fleet's KL halves, so the two modes choose among the same networks.
     swaps = tuple((label, {"model": f"train-{m}-s{seed}", "swap": how, "kl": ["eval-normal", f"Normal {LABELS[m]}"]})
                   for label, m, how in TABLE4_SWAPS)
-    # Their own cell: the random network choices must not depend on the normal evaluation.
-    return cells + [eval_cell(ctx, "eval-swap", EvalSpec(swaps, seed, p.episodes.test, p.n_uavs), cells)]
+    for suffix, sample in reports.TABLE4_MODES.items():
+        cells.append(eval_cell(ctx, f"eval-normal{suffix}", EvalSpec(normal, seed, p.episodes.test, p.n_uavs,
+                                                                     kl=not sample, sample_actions=sample), cells))
+        # Their own cell: the random network choices must not depend on the normal evaluation.
+        cells.append(eval_cell(ctx, f"eval-swap{suffix}", EvalSpec(swaps, seed, p.episodes.test, p.n_uavs,
+                                                                   sample_actions=sample), cells))
+    return cells
 
 
 def fig7_cells(ctx: Context) -> list[Cell]:
@@ -751,7 +765,7 @@ class Args:
     backend: str = "kinematic"
     """Physics backend of every cell: kinematic or mujoco."""
     out: Path | None = None
-    """Output folder (default: out/experiments/NAME-PRESET-BACKEND)."""
+    """Output folder (default: out/experiments/NAME-PRESET-BACKEND, with -rateR for a --policy-rate)."""
     resume: bool = False
     """Continue the experiment in --out: finished cells are skipped, an unfinished one rerun."""
     overwrite: bool = False
@@ -760,13 +774,17 @@ class Args:
     """Keep each finished training cell's checkpoint.pt (by default deleted once its model is exported)."""
     torch_threads: int = 1
     """torch intra-op threads of every cell."""
+    policy_rate: float | None = None
+    """Step size of eq. (28)'s policy term in every DFRL cell (train.py --policy-rate; default: tau, as
+    printed, which saturates the SPN's softmax within a round)."""
 
 
 def out_dir(args: Args) -> Path:
     """--out, or its default out/experiments/NAME-PRESET-BACKEND."""
     if args.out is not None:
         return Path(args.out)
-    return Path("out/experiments") / f"{args.name}-{args.preset}-{args.backend}"
+    rate = "" if args.policy_rate is None else f"-rate{args.policy_rate:g}"
+    return Path("out/experiments") / f"{args.name}-{args.preset}-{args.backend}{rate}"
 
 
 def check_args(args: Args) -> tuple[Experiment, Context]:
@@ -776,6 +794,8 @@ def check_args(args: Args) -> tuple[Experiment, Context]:
         choice("--preset", args.preset, PRESETS)
         choice("--backend", args.backend, BACKENDS)
         integer("--torch-threads", args.torch_threads, minimum=1)
+        if args.policy_rate is not None:
+            in_range("--policy-rate", args.policy_rate, 0.0, 1.0)
         if args.resume and args.overwrite:
             raise ValueError("--resume and --overwrite exclude each other (continue the run, or start again)")
         out = out_dir(args)
@@ -794,7 +814,8 @@ def check_args(args: Args) -> tuple[Experiment, Context]:
         if args.name == "table5" and min(preset.sweeps.table5_L) <= depth:
             raise ValueError(f"--preset {args.preset}: sweeps.table5_L {preset.sweeps.table5_L} must exceed the "
                              f"DSNs' {depth} hidden layers")
-    return exp, Context(args.name, args.preset, preset, args.backend, out, args.torch_threads, args.keep_checkpoints)
+    return exp, Context(args.name, args.preset, preset, args.backend, out, args.torch_threads, args.keep_checkpoints,
+                        args.policy_rate)
 
 
 def identity(ctx: Context) -> dict:
@@ -802,7 +823,9 @@ def identity(ctx: Context) -> dict:
     return _jsonable({"experiment": ctx.name, "preset": ctx.preset_name, "backend": ctx.backend,
                       "preset_values": dataclasses.asdict(ctx.preset), "overrides": OVERRIDES,
                       "timing_overrides": TIMING_OVERRIDES, "timing_overrides_below": TIMING_OVERRIDES_BELOW,
-                      "evaluation": EVALUATION})
+                      "evaluation": EVALUATION,
+                      # Only when set, so that runs made before the flag existed still match.
+                      **({} if ctx.policy_rate is None else {"policy_rate": ctx.policy_rate})})
 
 
 def prepare(args: Args, exp: Experiment, ctx: Context) -> outputs.OutputDir:

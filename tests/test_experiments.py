@@ -190,6 +190,30 @@ def test_every_experiment_has_distinct_cells_at_every_preset(preset, tmp_path):
                       if p.episodes.timing < 50 else default)
 
 
+def test_table4_flies_normal_and_swapped_fleets_in_the_same_mode_both_greedy_and_sampled(tmp_path):
+    cells = {c.id: c for c in experiments.table4_cells(_ctx(tmp_path, "table4", "quick"))}
+    for suffix, sample in experiment_reports.TABLE4_MODES.items():
+        assert cells[f"eval-normal{suffix}"].settings["sample_actions"] is sample
+        assert cells[f"eval-swap{suffix}"].settings["sample_actions"] is sample
+        # Both modes swap among the same KL halves, the greedy normal fleet's.
+        assert "eval-normal" in cells[f"eval-swap{suffix}"].settings["reads"]
+    assert set(experiment_reports.TABLE4_MODES.values()) == {False, True}
+
+
+def test_policy_rate_reaches_every_dfrl_cell_and_only_those(tmp_path):
+    ctx = dataclasses.replace(_ctx(tmp_path, "fig7", "quick"), policy_rate=1e-3)
+    trained = [c for c in experiments.fig7_cells(ctx) if c.kind == "train"]
+    dfrl = [c for c in trained if (c.settings["federation"] or {}).get("federation") == "dfrl"]
+    assert dfrl and all(c.settings["federation"]["policy_rate"] == 1e-3 for c in dfrl)
+    assert all("--policy-rate 0.001" in c.settings["command"] for c in dfrl)
+    assert all("policy_rate" not in (c.settings["federation"] or {}) for c in trained if c not in dfrl)
+    # As printed by default: the DFRL cells' settings are those of runs made before the flag.
+    printed = [c for c in experiments.fig7_cells(_ctx(tmp_path, "fig7", "quick")) if c.id == dfrl[0].id]
+    assert "policy_rate" not in printed[0].settings["federation"]
+    args = experiments.Args("fig7", policy_rate=1e-3)
+    assert experiments.out_dir(args).name == "fig7-quick-kinematic-rate0.001"
+
+
 def test_an_evaluation_reads_a_cell_that_comes_before_it(tmp_path):
     spec = experiments.EvalSpec((("x", {"model": "train-sac-s0"}),), 0, 1, 2)
     with pytest.raises(ValueError, match="reads cell train-sac-s0, which does not come before it"):
@@ -264,9 +288,11 @@ def test_an_evaluation_reruns_after_a_model_or_kl_matrix_it_reads_reruns(tmp_pat
     assert _run_all(ctx, experiments.table4_cells(ctx)) == []
     # SAC retrained: its evaluations rerun (eval-swap also through eval-normal's KL matrix), SHDRLN stays.
     monkeypatch.setitem(experiments.OVERRIDES, "sac", {"target_entropy": 1.0})
-    assert _run_all(ctx, experiments.table4_cells(ctx)) == ["train-sac-s0", "eval-normal", "eval-swap"]
+    assert _run_all(ctx, experiments.table4_cells(ctx)) == ["train-sac-s0", "eval-normal", "eval-swap",
+                                                           "eval-normal-sampled", "eval-swap-sampled"]
     monkeypatch.setattr(experiments, "KL_STATES", 7)
-    assert _run_all(ctx, experiments.table4_cells(ctx)) == ["eval-normal", "eval-swap"]
+    # Both swapped evaluations rank by the greedy normal one's KL matrix.
+    assert _run_all(ctx, experiments.table4_cells(ctx)) == ["eval-normal", "eval-swap", "eval-swap-sampled"]
 
 
 def test_re_pretrained_skills_rerun_every_cell_that_flies_them(tmp_path, monkeypatch):
