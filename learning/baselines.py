@@ -417,7 +417,10 @@ class ManualPolicy:
         if self.route.ndim != 2 or self.route.shape[1] != 2 or len(self.route) == 0 or \
                 np.any((self.route < 0) | (self.route > self.size)):
             raise ValueError("route must be (W, 2) waypoints inside the area")
-        self.grid = OccupancyGrid(n, self.size, self.cfg.cell, self.cfg.soft_radius + self.cfg.cell)
+        # The speed in the open is capped at the sensed clearance less min_clearance, and clearance
+        # reads at most the grid's reach: a reach short of the cruise speed would cap it below cruise.
+        reach = max(self.cfg.soft_radius, float(self.cruise.max()) + self.cfg.min_clearance) + self.cfg.cell
+        self.grid = OccupancyGrid(n, self.size, self.cfg.cell, reach)
         self.view = RangeView(self.rays, n, self.cfg.ray_band)
         self.reset_stats()
         self._active = False

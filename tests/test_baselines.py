@@ -220,3 +220,18 @@ def test_scripts_fly_the_manual_route_at_each_airframes_least_energy_speed():
                                   [12.0, 20.0, 5.0, 20.0])
     with pytest.raises(ValueError, match="cruise_speed"):
         ManualPolicy(*args, cruise_speed=-1.0)
+
+
+def test_the_route_reaches_its_cruise_speed_in_the_open():
+    # The commanded speed is capped by the sensed clearance, which reads at most the grid's
+    # reach; a reach shorter than the cruise speed needs capped it at 10.7 m/s.
+    env = FleetEnv(paper_fleet(1), backend="kinematic", seed=0, cities=[City()], n_ues=4, horizon=20)
+    args = (env.layout.slices, env.action_table, RAY_DIRECTIONS, env.size, env.sim.max_speed, env.sim.max_accel,
+            env.sim.observe)
+    pol = ManualPolicy(*args, cruise_speed=18.0)
+    obs, _ = env.reset(seed=0)
+    speeds = []
+    for _ in range(12):  # towards the first waypoint (50, 50), 283 m away
+        obs, *_ = env.step(pol.act(obs))
+        speeds.append(float(np.linalg.norm(env.state.velocity[0])))
+    assert max(speeds) >= 17.0
