@@ -2,8 +2,10 @@
 
 One round (Algorithm 1, line 29; Algorithm 2) for a fleet of U UAVs:
 
-1. The link (:class:`~federation.link.Link`) draws which uploads and which
-   downloads succeed this round.
+1. The link (:class:`~federation.link.Link`) draws which UAVs exchange this
+   round: by default one draw per UAV decides its upload and its download
+   together (probability V); in the link's ``separate`` mode they are drawn
+   independently.
 2. Each UAV whose upload succeeds sends its actor's flat parameters (the
    SAC actor, or the SHDRLN SPN) and, optionally, its recent states. The
    server checks every upload (:func:`check_upload`: shape, dtype, finite

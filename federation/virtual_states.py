@@ -1,7 +1,7 @@
 """The M virtual states on which the server compares policies (eq. 26).
 
-The paper says only that the server "randomly generates" M virtual states.
-Two samplers are offered:
+The paper says only that the server "randomly generates a set of M virtual
+states". Two samplers are offered:
 
 - :class:`BoxSampler` (``"box"``): uniform inside the observation Box
   (per-feature low/high, e.g. ``env.single_observation_space``).
@@ -21,9 +21,11 @@ its own group's UAVs under ``recent`` (precision 1.000) against 0.993 under
 the ratios are 701 and 289. Uniform Box states are mostly unlike any
 state a UAV visits (all 75 dwell, covered and processed entries independent,
 UE offsets everywhere), so there the networks' outputs are dominated by
-what the policies did not learn. ``recent`` is the default
-(:data:`DEFAULT_SAMPLER`, :data:`DEFAULT_M` states); it falls back to the
-Box until the first states arrive.
+what the policies did not learn. That measurement is why ``recent``
+exists; the default (:data:`DEFAULT_SAMPLER`) is nevertheless ``box``, the
+paper's reading (states the server generates, not ones the UAVs send), with
+:data:`DEFAULT_M` states. ``recent`` falls back to the Box until the first
+states arrive.
 
 Both draw from a numpy Generator handed in by the caller (the server's, so
 a resumed run draws the same states).
@@ -39,7 +41,8 @@ from federation.aggregate import as_numpy
 
 __all__ = ["BoxSampler", "RecentSampler", "make_sampler", "DEFAULT_SAMPLER", "DEFAULT_M"]
 
-DEFAULT_SAMPLER = "recent"
+#: The paper's server generates its virtual states itself: uniform in the Box.
+DEFAULT_SAMPLER = "box"
 #: M: 128 states keep the server's 20-policy forward pass at about 15 ms on
 #: one core, and the KL ranking's noise below the gaps it has to resolve.
 DEFAULT_M = 128
@@ -121,7 +124,7 @@ class RecentSampler(BoxSampler):
 
 
 def make_sampler(kind: str, low, high) -> BoxSampler:
-    """``"box"`` or ``"recent"`` on the Box [low, high]."""
+    """``"box"`` (:data:`DEFAULT_SAMPLER`) or ``"recent"`` on the Box [low, high]."""
     if kind == "box":
         return BoxSampler(low, high)
     if kind == "recent":

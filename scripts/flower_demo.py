@@ -50,9 +50,8 @@ from federation.flower.certs import make_node_key, make_tls
 from federation.flower.client_app import make_client_app
 from federation.flower.node import NodeTrainer, node_uavs, run_inprocess
 from federation.flower.server_app import FlowerResult, FlowerSettings, make_server_app
-from federation.link import Link
-from federation.strategy import FederationRuntime, make_strategy
-from federation.uav_update import UavUpdateConfig
+from federation.link import DEFAULT_LINK_MODE, LINK_MODES, Link
+from federation.strategy import FederationRuntime
 from federation.virtual_states import make_sampler
 from learning.agents import SacAgent
 from learning.sac import SacConfig
@@ -101,9 +100,7 @@ def inprocess_reference(s: FlowerSettings, spec: NodeSpec, dead=None) -> tuple[n
     factory = make_factory(spec)
     nodes = [factory(k, s.n_nodes, s.node_config()) for k in range(s.n_nodes)]
     box = nodes[0].env.single_observation_space
-    runtime = FederationRuntime(make_strategy(s.strategy, s.G, UavUpdateConfig(s.tau, s.epochs, s.batches,
-                                                                               s.batch_size)),
-                                Link(s.n_uavs, s.link_success, s.link_seed),
+    runtime = FederationRuntime(s.make_strategy(), Link(s.n_uavs, s.link_success, s.link_seed, mode=s.link_mode),
                                 make_sampler(s.sampler, box.low, box.high), s.M, s.max_norm, s.seed)
     t0 = time.perf_counter()
     stats = run_inprocess(nodes, runtime, s.rounds, upload_states=s.upload_states, dead=dead)
@@ -347,7 +344,13 @@ def main(argv=None) -> int:
     p.add_argument("--strategy", choices=["dfrl", "fedavg", "none"], default="dfrl")
     p.add_argument("--G", type=int, default=2, help="DFRL group size")
     p.add_argument("--M", type=int, default=32, help="virtual states per round")
-    p.add_argument("--link-success", type=float, default=1.0, help="V, the link model's success probability")
+    p.add_argument("--link-success", type=float, default=1.0,
+                   help="V, the probability that a UAV's exchange (upload and download) happens in a round")
+    p.add_argument("--link-mode", choices=LINK_MODES, default=DEFAULT_LINK_MODE,
+                   help="exchange: one draw per UAV and round for its upload and download; separate: two "
+                        "independent draws (a UAV exchanges with probability V^2)")
+    p.add_argument("--policy-rate", type=float, default=None,
+                   help="step size of eq. (28)'s policy-difference term (default: tau, as printed)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--kill-node", type=int, default=None, help="kill this SuperNode during --kill-round")
     p.add_argument("--kill-round", type=int, default=None, help="1-based round (default: the last)")
@@ -361,6 +364,8 @@ def main(argv=None) -> int:
         p.error(f"--nodes must be in [1, {uavs}] (at least one UAV per node), got {a.nodes}")
     if a.rounds < 1 or not 1 <= a.G <= uavs or a.M < 1 or not 0 <= a.link_success <= 1:
         p.error("--rounds, --M must be positive, --G in [1, UAVs], --link-success in [0, 1]")
+    if a.policy_rate is not None and not 0 <= a.policy_rate <= 1:
+        p.error(f"--policy-rate must be in [0, 1], got {a.policy_rate}")
     kill = None
     if a.kill_node is not None:
         if not 0 <= a.kill_node < a.nodes:
@@ -373,7 +378,8 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     spec = NodeSpec()
     s = FlowerSettings(n_uavs=uavs, n_nodes=a.nodes, rounds=a.rounds, strategy=a.strategy, G=a.G, M=a.M,
-                       link_success=a.link_success, seed=a.seed, batch_size=spec.batch_size,
+                       link_success=a.link_success, link_mode=a.link_mode, policy_rate=a.policy_rate,
+                       seed=a.seed, batch_size=spec.batch_size,
                        round_timeout=a.round_timeout, join_timeout=min(120.0, a.timeout))
     res = deploy(s, spec, out, kill, a.timeout)
     dead = None if res["killed"] is None else {res["killed"]["node"]: res["killed"]["round"] - 1}

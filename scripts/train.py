@@ -38,11 +38,12 @@ backend, seed, horizon, hyperparameters) is refused with one line.
 ``--federation fedavg|dfrl`` runs one federation round after every episode
 (Algorithm 1, line 29; :mod:`federation`) on the network :data:`AGENTS`
 names (the SAC actor, the SHDRLN SPN; D3QN has none and is refused), over a
-link whose uploads and downloads each succeed with probability
---link-success. The round's mean KL, exchanges, rejected uploads and
-seconds go into metrics.csv (``fed_*`` columns, after the base ones), every
-episode's KL matrix into ``kl.npz``, the last one as ``kl_heatmap.png``
-(Fig. 6) and the mean KL per episode as ``mean_kl.png`` (Fig. 8b/8d). The
+link on which each UAV's exchange (its upload and its download) happens with
+probability --link-success per round (--link-mode separate: its upload and
+its download each, independently). The round's mean KL, exchanges, rejected
+uploads and seconds go into metrics.csv (``fed_*`` columns, after the base
+ones), every episode's KL matrix into ``kl.npz``, the last one as
+``kl_heatmap.png`` (Fig. 6) and the mean KL per episode as ``mean_kl.png`` (Fig. 8b/8d). The
 runtime draws only from its own generators (link, virtual states, eq. (28)'s
 batches), so with --link-success 0 a run has exactly the metrics of
 ``--federation none`` (no runtime at all, and none of these columns or
@@ -82,7 +83,7 @@ import tyro
 from tqdm import tqdm
 
 from federation import plots as fed_plots
-from federation.link import Link
+from federation.link import DEFAULT_LINK_MODE, LINK_MODES, Link
 from federation.strategy import FederationRuntime, make_strategy
 from federation.uav_update import UavUpdateConfig
 from federation.virtual_states import DEFAULT_M, DEFAULT_SAMPLER, BoxSampler, make_sampler
@@ -112,7 +113,11 @@ FEDERATION_OUTPUTS = ("kl.npz", "kl_heatmap.png", "mean_kl.png")
 FEDERATIONS = ("none", "fedavg", "dfrl")
 VIRTUAL_STATES = ("box", "recent")
 #: The federation settings a resume must repeat, after --federation itself.
-FEDERATION_FLAGS = ("G", "M", "epochs", "tau", "policy_rate", "link_success", "virtual_states", "upload_max_norm")
+FEDERATION_FLAGS = ("G", "M", "epochs", "tau", "policy_rate", "link_success", "link_mode", "virtual_states",
+                    "upload_max_norm")
+#: What a federation setting missing from a checkpoint's identity was: runs from before --link-mode
+#: drew uploads and downloads separately (see :func:`federation_settings`).
+IMPLIED_SETTINGS = {"link_mode": "separate"}
 #: The paper's group size (Table II), capped at the fleet size when --G is not given.
 DEFAULT_G = 10
 #: Least wall time between two redraws of learning_curves.png during a run (s).
@@ -170,9 +175,13 @@ class _Args:
     policy_rate: float | None = None
     """Step size of eq. (28)'s policy-difference term (default: --tau, as printed; see docs/federation.md)."""
     link_success: float = 1.0
-    """V: the probability that one upload or one download succeeds, per UAV and round."""
+    """V: the probability that a UAV's exchange (upload and download) happens, per UAV and round."""
+    link_mode: str = DEFAULT_LINK_MODE
+    """exchange: one draw per UAV and round decides its upload and download; separate: independent upload and
+    download draws, each with probability V (a UAV then exchanges with probability V^2)."""
     virtual_states: str = DEFAULT_SAMPLER
-    """Virtual states: box (uniform in the observation box) or recent (the UAVs' latest episode's states)."""
+    """Virtual states: box (uniform in the observation box, as the paper's server generates them) or recent (the
+    UAVs' latest episode's states)."""
     upload_max_norm: float = 1e3
     """The server rejects an upload whose parameter vector's norm exceeds this."""
     reward: RewardWeights = field(default_factory=RewardWeights)
@@ -217,6 +226,7 @@ def check_federation(args) -> None:
     if args.policy_rate is not None:
         in_range("--policy-rate", args.policy_rate, 0.0, 1.0)
     in_range("--link-success", args.link_success, 0.0, 1.0)
+    choice("--link-mode", args.link_mode, LINK_MODES)
     choice("--virtual-states", args.virtual_states, VIRTUAL_STATES)
     positive("--upload-max-norm", args.upload_max_norm)
     if args.federation != "none" and AGENTS[args.algo].federates is None:
@@ -234,7 +244,19 @@ def federation_settings(args) -> dict | None:
                 "virtual_states": args.virtual_states, "upload_max_norm": float(args.upload_max_norm)}
     if args.policy_rate is not None:  # absent when as printed, so earlier runs' settings still match
         settings["policy_rate"] = float(args.policy_rate)
+    # Recorded only where it changes the exchanges (0 < V < 1, one draw per exchange): absent, the
+    # exchanges are those of separate upload and download draws, which earlier runs made (at V = 0
+    # and 1 every mode gives the same ones), so those runs' settings still match.
+    if args.link_mode != "separate" and 0.0 < float(args.link_success) < 1.0:
+        settings["link_mode"] = args.link_mode
     return settings
+
+
+def link_mode(settings: dict) -> str:
+    """The link mode of resolved federation settings (the recorded one, else the one giving the same exchanges)."""
+    if "link_mode" in settings:
+        return settings["link_mode"]
+    return "separate" if 0.0 < settings["link_success"] < 1.0 else DEFAULT_LINK_MODE
 
 
 def algo_config(args):
@@ -262,7 +284,8 @@ def _flag_of(key: str, have, want, algo: str) -> tuple[str, object, object]:
         have, want = have or {"federation": "none"}, want or {"federation": "none"}
         for k in ("federation", *FEDERATION_FLAGS):
             if have.get(k) != want.get(k):
-                return "--" + k.replace("_", "-"), have.get(k), want.get(k)
+                implied = IMPLIED_SETTINGS.get(k)
+                return "--" + k.replace("_", "-"), have.get(k, implied), want.get(k, implied)
     return "--" + key.replace("_", "-"), have, want
 
 
@@ -373,9 +396,9 @@ class FederatedTraining:
         update = UavUpdateConfig(tau=settings["tau"], epochs=settings["epochs"],
                                  policy_rate=settings.get("policy_rate"))
         strategy = make_strategy(settings["federation"], settings["G"], update)
-        self.runtime = FederationRuntime(strategy, Link(env.num_envs, settings["link_success"], seed=link_seed),
-                                         sampler, n_states=settings["M"], max_norm=settings["upload_max_norm"],
-                                         seed=server_seed)
+        link = Link(env.num_envs, settings["link_success"], seed=link_seed, mode=link_mode(settings))
+        self.runtime = FederationRuntime(strategy, link, sampler, n_states=settings["M"],
+                                         max_norm=settings["upload_max_norm"], seed=server_seed)
         self.batches = torch.Generator().manual_seed(batch_seed)
         self.policy = federated_policy(agent, self.batches)
         # A Box sampler ignores uploaded states: the episode's are not collected for it.
@@ -397,7 +420,7 @@ class FederatedTraining:
 
     def config(self) -> dict:
         """config.json's ``federation``: the flags and the strategy's resolved settings."""
-        return {**self.settings, "strategy": self.runtime.strategy.config(),
+        return {**self.settings, "strategy": self.runtime.strategy.config(), "link_mode": self.runtime.link.mode,
                 "sampler": type(self.runtime.sampler).__name__, "seeds": "SeedSequence([seed, 10]) (train.py _seeds)"}
 
     def write(self, run_dir: Path, title: str, figures: bool) -> None:

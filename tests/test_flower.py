@@ -14,15 +14,17 @@ from federation.flower.bridge import ServerCore
 from federation.flower.certs import make_node_key, make_tls
 from federation.flower.node import node_uavs
 from federation.flower.records import content_bytes, pack, unpack
-from federation.flower.server_app import FlowerSettings
+from federation.flower.server_app import FlowerSettings, node_strategy
 from federation.link import Link
-from federation.strategy import FederationRuntime, FleetPolicy, make_strategy
+from federation.strategy import FederationRuntime, FleetPolicy, fleet_policy, make_strategy
+from federation.uav_update import UavUpdateConfig
 from federation.virtual_states import BoxSampler
 from learning.batched import FleetMLP
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
 import flower_demo  # noqa: E402
+import tiny_fleet  # noqa: E402
 
 TINY = flower_demo.NodeSpec(horizon=6, n_ues=10, hidden=(8,), buffer_size=64, warmup=4, batch_size=8)
 
@@ -33,10 +35,10 @@ def tiny(strategy="dfrl", **kw):
     return FlowerSettings(**{**base, **kw})
 
 
-@pytest.mark.parametrize("strategy", ["dfrl", "fedavg"])
-def test_simulation_engine_gives_the_in_process_parameters(strategy):
+@pytest.mark.parametrize("strategy, link_mode", [("dfrl", "exchange"), ("fedavg", "exchange"), ("dfrl", "separate")])
+def test_simulation_engine_gives_the_in_process_parameters(strategy, link_mode):
     torch.set_num_threads(1)
-    s = tiny(strategy)
+    s = tiny(strategy, link_mode=link_mode)
     result, _ = flower_demo.simulate_run(s, TINY)
     ref, stats, _ = flower_demo.inprocess_reference(s, TINY)
     assert result.final.shape == ref.shape and not np.isnan(result.final).any()
@@ -49,6 +51,46 @@ def test_simulation_engine_gives_the_in_process_parameters(strategy):
     alone, _, _ = flower_demo.inprocess_reference(tiny("none"), TINY)
     assert np.abs(alone - ref).max() > 1e-4
     assert all(r["bytes"] > 4 * ref.shape[1] for r in result.rounds)  # at least one vector each way
+
+
+def test_a_policy_rate_reaches_the_nodes_eq28():
+    torch.set_num_threads(1)
+    s = tiny("dfrl", policy_rate=1e-4)
+    result, _ = flower_demo.simulate_run(s, TINY)
+    ref, _, _ = flower_demo.inprocess_reference(s, TINY)
+    np.testing.assert_allclose(result.final, ref, rtol=0, atol=1e-6)
+    printed, _, _ = flower_demo.inprocess_reference(tiny("dfrl"), TINY)  # eq. (28) as printed: step tau
+    assert np.abs(printed - ref).max() > 1e-6
+
+
+@pytest.mark.parametrize("rate", [None, 1e-4])
+def test_a_node_steps_eq28_as_the_in_process_dfrl_built_like_train_py(rate):
+    s = tiny("dfrl", policy_rate=rate)
+    cfg, _ = unpack(pack(s.node_config()))  # what a node reads from its message
+    node = node_strategy(cfg)
+    assert node.update == s.update_config() and node.update.policy_rate == rate
+    # train.py: UavUpdateConfig(tau, epochs, policy_rate) into make_strategy (batches as these settings').
+    inproc = make_strategy("dfrl", s.G, UavUpdateConfig(tau=s.tau, epochs=s.epochs, batches=s.batches,
+                                                         batch_size=s.batch_size, policy_rate=rate))
+    printed = make_strategy("dfrl", s.G, UavUpdateConfig(s.tau, s.epochs, s.batches, s.batch_size))
+    out = []
+    for strategy in (node, inproc, printed):
+        agent = tiny_fleet.tiny_agent(3, 5, 4, seed=2)
+        fleet = fleet_policy(agent)
+        target = fleet.actor.vectors()[1].numpy() + 0.05
+        strategy.apply(fleet, {0: target, 2: target})
+        out.append(fleet.actor.vectors().clone())
+    assert torch.equal(out[0], out[1])
+    assert torch.equal(out[0], out[2]) == (rate is None)  # a rate other than tau steps otherwise
+
+
+def test_server_core_draws_one_exchange_per_uav_by_default_and_uses_the_box():
+    core = ServerCore(make_strategy("fedavg"), 6, link_success=0.5, link_seed=1)
+    draws = [core.draw() for _ in range(40)]
+    assert all(np.array_equal(d.upload, d.download) for d in draws) and 0 < sum(d.upload.sum() for d in draws) < 240
+    sep = ServerCore(make_strategy("fedavg"), 6, link_success=0.5, link_seed=1, link_mode="separate")
+    assert not all(np.array_equal(d.upload, d.download) for d in (sep.draw() for _ in range(40)))
+    assert core.sampler_name == FlowerSettings().sampler == "box" and FlowerSettings().link_mode == "exchange"
 
 
 def test_server_core_is_the_runtime_server_half():
@@ -101,11 +143,14 @@ def test_node_uavs_partition_the_fleet():
         node_uavs(2, 3, 0)
 
 
-def test_settings_travel_through_a_run_config():
-    s = tiny(upload_states=False, link_success=0.5)
-    back = FlowerSettings.from_run_config({k: str(v) if isinstance(v, bool) else v
-                                           for k, v in s.to_run_config().items()})
+@pytest.mark.parametrize("extra", [{}, {"policy_rate": 1e-4, "link_mode": "separate", "sampler": "recent"}])
+def test_settings_travel_through_a_run_config(extra):
+    s = tiny(upload_states=False, link_success=0.5, **extra)
+    cfg = s.to_run_config()
+    assert None not in cfg.values()  # a Flower run config holds no None
+    back = FlowerSettings.from_run_config({k: str(v) if isinstance(v, bool) else v for k, v in cfg.items()})
     assert back == s
+    assert FlowerSettings.from_run_config({"policy-rate": ""}).policy_rate is None
 
 
 def test_certificates_verify_and_node_keys_load(tmp_path):

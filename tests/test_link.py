@@ -1,4 +1,5 @@
-"""The lossy link: reproducible draws, V = 0 is no federation, V = 1 always exchanges."""
+"""The lossy link: a UAV exchanges with probability V, reproducible draws, V = 0 is no federation, V = 1 always
+exchanges."""
 
 
 import numpy as np
@@ -37,15 +38,69 @@ def test_draws_are_reproducible_from_the_seed_and_the_state_dict():
     assert not all(np.array_equal(w.upload, other.draw().upload) for w in want)
 
 
-def test_success_rate_is_v_and_uploads_and_downloads_are_independent():
-    link = Link(1000, 0.25, seed=0)
-    draws = [link.draw() for _ in range(4)]
+def _within_999(successes: int, trials: int, p: float) -> bool:
+    """``successes`` in the central 99.9 % interval of Binomial(trials, p)."""
+    from scipy.stats import binom
+
+    low, high = binom.interval(0.999, trials, p)
+    return low <= successes <= high
+
+
+@pytest.mark.parametrize("V", [0.1, 0.25, 0.5])
+def test_a_uav_exchanges_with_probability_v(V):
+    # The paper's V is the probability that DFRL runs in an episode: one draw per UAV and round,
+    # upload and download together (not V for each, which would make it V^2).
+    link = Link(20, V, seed=11)
+    draws = [link.draw() for _ in range(2000)]
+    exchanged = np.stack([d.upload & d.download for d in draws])
+    assert _within_999(int(exchanged.sum()), exchanged.size, V)
+    assert not _within_999(int(exchanged.sum()), exchanged.size, V * V)
+    assert all(np.array_equal(d.upload, d.download) for d in draws)
+
+
+@pytest.mark.parametrize("V", [0.1, 0.25, 0.5])
+def test_separate_mode_draws_upload_and_download_independently(V):
+    link = Link(20, V, seed=11, mode="separate")
+    draws = [link.draw() for _ in range(2000)]
     up = np.stack([d.upload for d in draws])
     down = np.stack([d.download for d in draws])
-    assert up.mean() == pytest.approx(0.25, abs=0.02) and down.mean() == pytest.approx(0.25, abs=0.02)
-    assert (up & down).mean() == pytest.approx(0.0625, abs=0.01)
+    exchanged = np.stack([d.exchanged for d in draws])
+    assert _within_999(int(up.sum()), up.size, V) and _within_999(int(down.sum()), down.size, V)
+    assert _within_999(int(exchanged.sum()), exchanged.size, V * V)
+    assert not _within_999(int(exchanged.sum()), exchanged.size, V)
+
+
+@pytest.mark.parametrize("mode", ["exchange", "separate"])
+def test_each_mode_resumes_its_stream_and_refuses_the_others_state(mode):
+    a = Link(5, 0.5, seed=3, mode=mode)
+    a.draw()
+    saved = a.state_dict()
+    assert saved["mode"] == mode
+    want = [a.draw() for _ in range(5)]
+    b = Link(5, 0.5, seed=99, mode=mode)
+    b.load_state_dict(saved)
+    for w, g in zip(want, [b.draw() for _ in range(5)]):
+        assert np.array_equal(w.upload, g.upload) and np.array_equal(w.download, g.download)
+    other = Link(5, 0.5, mode="separate" if mode == "exchange" else "exchange")
+    with pytest.raises(ValueError, match="mode"):
+        other.load_state_dict(saved)
+    legacy = {k: v for k, v in saved.items() if k != "mode"}  # saved before the modes existed
+    Link(5, 0.5, mode=mode).load_state_dict(legacy)
+
+
+def test_bad_arguments_are_refused():
     with pytest.raises(ValueError):
         Link(3, 1.5)
+    with pytest.raises(ValueError, match="mode"):
+        Link(3, 0.5, mode="both")
+
+
+def test_in_exchange_mode_every_accepted_upload_gets_its_target():
+    # V = 0.5 over 20 rounds: with separate draws about half the uploaders would miss their download.
+    agent, rt = tiny_agent(), runtime("fedavg", 0.5, seed=1)
+    stats = [rt.round(agent) for _ in range(20)]
+    assert [s["exchanged"] for s in stats] == [s["uploads"] for s in stats]
+    assert 0 < sum(s["uploads"] for s in stats) < 20 * U
 
 
 @pytest.mark.parametrize("name", ["fedavg", "dfrl"])

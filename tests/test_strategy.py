@@ -10,7 +10,7 @@ import torch
 
 from federation.link import Link
 from federation.strategy import Dfrl, FedAvg, FederationRuntime, check_upload, fleet_policy, make_strategy
-from federation.virtual_states import BoxSampler, RecentSampler
+from federation.virtual_states import DEFAULT_SAMPLER, BoxSampler, RecentSampler, make_sampler
 from learning.sac import SacConfig
 
 U, D, A = 5, 5, 3
@@ -20,9 +20,9 @@ def tiny_agent(seed=0):
     return tiny_fleet.tiny_agent(U, D, A, seed)
 
 
-def runtime(strategy, success=1.0, sampler=None, seed=0):
+def runtime(strategy, success=1.0, sampler=None, seed=0, mode="exchange"):
     sampler = sampler if sampler is not None else BoxSampler(np.zeros(D), np.ones(D))
-    return FederationRuntime(strategy, Link(U, success, seed=seed), sampler, n_states=16, seed=seed)
+    return FederationRuntime(strategy, Link(U, success, seed=seed, mode=mode), sampler, n_states=16, seed=seed)
 
 
 def test_fedavg_of_identical_agents_changes_nothing():
@@ -124,13 +124,14 @@ def _run(agent, rt, rounds, states):
     return out
 
 
-def test_state_dict_round_trip_reproduces_the_next_rounds_exactly():
+@pytest.mark.parametrize("mode", ["exchange", "separate"])
+def test_state_dict_round_trip_reproduces_the_next_rounds_exactly(mode):
     g = np.random.default_rng(1)
     states = g.random((6, U, 10, D)).astype(np.float32)
 
     def fresh():
         return tiny_agent(), runtime(Dfrl(G=3), success=0.6, sampler=RecentSampler(np.zeros(D), np.ones(D)),
-                                     seed=4)
+                                     seed=4, mode=mode)
 
     agent, rt = fresh()
     _run(agent, rt, 3, states[:3])
@@ -147,6 +148,18 @@ def test_state_dict_round_trip_reproduces_the_next_rounds_exactly():
         assert ws == pytest.approx(gs, nan_ok=True)
         assert torch.equal(wv, gv)
         np.testing.assert_array_equal(wk, gk)
+
+
+def test_the_default_virtual_states_are_uniform_in_the_box():
+    # The paper's server "randomly generates" its M virtual states: it needs nothing from the UAVs.
+    assert DEFAULT_SAMPLER == "box"
+    low, high = np.zeros(D), np.ones(D)
+    sampler = make_sampler(DEFAULT_SAMPLER, low, high)
+    assert type(sampler) is BoxSampler
+    sampler.observe(0, np.full((4, D), 0.5, np.float32))  # uploaded states are not used
+    states = sampler.sample(256, np.random.default_rng(0))
+    assert states.shape == (256, D) and (states >= 0).all() and (states <= 1).all()
+    assert len(np.unique(states[:, 0])) == 256
 
 
 def test_fleet_policy_needs_a_sac_and_a_replay():

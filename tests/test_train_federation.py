@@ -46,8 +46,9 @@ def _actor_vectors(run_dir):
 
 
 def test_dfrl_kill_and_resume_gives_the_metrics_of_a_straight_run(tmp_path):
-    # V = 0.5: the link's draws, the server's copies and the sampler's pool all matter to the later rounds.
-    fed = dict(federation="dfrl", link_success=0.5, G=2)
+    # V = 0.5: the link's draws, the server's copies and the sampler's pool all matter to the later rounds
+    # (``recent``: the default Box sampler keeps no pool).
+    fed = dict(federation="dfrl", link_success=0.5, G=2, virtual_states="recent")
     straight = _args(tmp_path / "s", **fed)
     train.main(straight)
     train.main(_args(tmp_path / "p", episodes=2, **fed))
@@ -109,6 +110,31 @@ def test_policy_rate_reaches_eq28_and_is_recorded_only_when_given(tmp_path, rate
     assert fed.runtime.strategy.update.policy_rate == rate
 
 
+@pytest.mark.parametrize("V, mode, recorded", [(0.5, "exchange", "exchange"), (0.5, "separate", None),
+                                               (1.0, "exchange", None), (1.0, "separate", None),
+                                               (0.0, "exchange", None)])
+def test_link_mode_reaches_the_link_and_is_recorded_where_it_changes_the_exchanges(tmp_path, V, mode, recorded):
+    args = _args(tmp_path / "r", federation="fedavg", link_success=V, link_mode=mode)
+    settings = train.federation_settings(args)
+    # Absent, the exchanges are those of separate draws (as runs before --link-mode made them).
+    assert settings.get("link_mode") == recorded
+    env = train.make_env(train.check_args(args), args, None)
+    fed = train.FederatedTraining(settings, env, policies.AGENTS["sac"].build(env, args.sac, 0, None), args.seed)
+    assert fed.runtime.link.mode == (mode if 0 < V < 1 else "exchange")
+    assert fed.config()["link_mode"] == fed.runtime.link.mode
+
+
+def test_the_defaults_are_one_draw_per_exchange_and_box_virtual_states(tmp_path):
+    args = _args(tmp_path / "r", federation="dfrl", link_success=0.5)
+    assert args.link_mode == "exchange" and args.virtual_states == "box"
+    env = train.make_env(train.check_args(args), args, None)
+    fed = train.FederatedTraining(train.federation_settings(args), env,
+                                  policies.AGENTS["sac"].build(env, args.sac, 0, None), args.seed)
+    assert type(fed.runtime.sampler).__name__ == "BoxSampler" and not fed.wants_states
+    draws = [fed.runtime.link.draw() for _ in range(50)]
+    assert all(np.array_equal(d.upload, d.download) for d in draws)
+
+
 def test_link_success_one_exchanges_every_round_and_writes_the_files(tmp_path):
     args = _args(tmp_path / "r", federation="fedavg", link_success=1.0, checkpoint_every=5)
     train.main(args)
@@ -127,6 +153,7 @@ def test_link_success_one_exchanges_every_round_and_writes_the_files(tmp_path):
     cfg = json.loads((args.run_dir / "config.json").read_text())
     assert cfg["federation"]["federation"] == "fedavg" and cfg["federation"]["G"] == U  # min(10, n_uavs)
     assert cfg["federation"]["link_success"] == 1.0 and cfg["federation"]["M"] == 16
+    assert cfg["federation"]["link_mode"] == "exchange" and cfg["federation"]["sampler"] == "BoxSampler"
     manifest = json.loads((args.run_dir / "manifest.json").read_text())
     assert set(train.FEDERATION_OUTPUTS) <= set(manifest["files"])
 
@@ -134,7 +161,7 @@ def test_link_success_one_exchanges_every_round_and_writes_the_files(tmp_path):
 @pytest.mark.parametrize("flag, value", [("federation", "fedprox"), ("G", 0), ("G", U + 1), ("M", 0),
                                          ("epochs", 0), ("tau", 0.0), ("tau", float("inf")), ("tau", 1.5),
                                          ("link_success", 1.5), ("link_success", -0.1),
-                                         ("virtual_states", "grid"), ("upload_max_norm", 0.0),
+                                         ("virtual_states", "grid"), ("upload_max_norm", 0.0), ("link_mode", "both"),
                                          ("policy_rate", -1e-4), ("policy_rate", 2.0)])
 def test_bad_federation_flags_exit_2_naming_the_flag(tmp_path, capsys, flag, value):
     with pytest.raises(SystemExit) as e:
@@ -168,6 +195,18 @@ def test_resume_with_other_federation_flags_is_refused(tmp_path, capsys, change,
     assert e.value.code == 2 and words in err and "checkpoint.pt" in err and err.count("\n") == 1
 
 
+@pytest.mark.parametrize("made, resumed", [("separate", "exchange"), ("exchange", "separate")])
+def test_resume_with_another_link_mode_is_refused(tmp_path, capsys, made, resumed):
+    # A run made with separate draws records no link mode, as runs from before --link-mode.
+    fed = dict(federation="fedavg", link_success=0.5)
+    train.main(_args(tmp_path / "r", episodes=1, link_mode=made, **fed))
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        train.main(_args(tmp_path / "r", episodes=2, resume=True, link_mode=resumed, **fed))
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and f"--link-mode {made!r}, this run has {resumed!r}" in err
+
+
 def test_a_run_without_federation_refuses_a_federated_resume(tmp_path, capsys):
     train.main(_args(tmp_path / "r", episodes=1))
     capsys.readouterr()
@@ -180,9 +219,9 @@ def test_recorded_command_repeats_the_federation_flags(tmp_path):
     import tyro
 
     args = _args(tmp_path / "r", federation="dfrl", G=2, M=7, epochs=3, tau=0.25, link_success=0.75,
-                 virtual_states="box", upload_max_norm=50.0, policy_rate=1e-4)
+                 virtual_states="recent", upload_max_norm=50.0, policy_rate=1e-4, link_mode="separate")
     words = train.command_line("train.py", args).split()
-    assert "--G" in words and "--link-success" in words and "--policy-rate" in words
+    assert "--G" in words and "--link-success" in words and "--policy-rate" in words and "--link-mode" in words
     assert tyro.cli(train.Args, args=words[2:]) == args
 
 

@@ -18,9 +18,9 @@ from collections.abc import Mapping
 import numpy as np
 import torch
 
-from federation.link import Link, LinkDraw
+from federation.link import DEFAULT_LINK_MODE, Link, LinkDraw
 from federation.strategy import FederationRuntime, FleetPolicy, Strategy
-from federation.virtual_states import DEFAULT_M, make_sampler
+from federation.virtual_states import DEFAULT_M, DEFAULT_SAMPLER, make_sampler
 from learning.batched import FleetMLP
 
 __all__ = ["Deferred", "ServerCore"]
@@ -53,19 +53,22 @@ class ServerCore:
         n_uavs: U.
         link_success: V, the link model's success probability (section V-F).
         link_seed: seeds the link's outcomes.
-        sampler: virtual-state sampler name (``recent`` or ``box``).
+        sampler: virtual-state sampler name (``box``, the default, or ``recent``).
         n_states: M.
         max_norm: the upload norm bound.
         seed: seeds the virtual states.
+        link_mode: ``exchange`` (one draw per UAV and round for its upload and
+            download) or ``separate`` (:class:`~federation.link.Link`).
 
     The runtime (and its sampler, which needs the observation box) is built
     at the first :meth:`serve`, when the nodes have said what they hold.
     """
 
     def __init__(self, strategy: Strategy, n_uavs: int, link_success: float = 1.0, link_seed: int = 0,
-                 sampler: str = "recent", n_states: int = DEFAULT_M, max_norm: float = 1e3, seed: int = 0):
+                 sampler: str = DEFAULT_SAMPLER, n_states: int = DEFAULT_M, max_norm: float = 1e3, seed: int = 0,
+                 link_mode: str = DEFAULT_LINK_MODE):
         self.deferred = Deferred(strategy)
-        self.link = Link(n_uavs, link_success, link_seed)
+        self.link = Link(n_uavs, link_success, link_seed, mode=link_mode)
         self.sampler_name, self.n_states, self.max_norm, self.seed = sampler, int(n_states), float(max_norm), seed
         self.n_uavs = int(n_uavs)
         self.runtime: FederationRuntime | None = None
@@ -86,7 +89,8 @@ class ServerCore:
 
         Args:
             uploads: UAV -> (P,) vector for every upload that arrived.
-            download: (U,) bool, the link's download outcomes.
+            download: (U,) bool, the link's download outcomes (in ``exchange`` mode
+                the upload outcomes themselves).
             dims: the federated network's layer sizes (in, hidden..., out).
             low, high: the observation box (virtual states).
             states: optional UAV -> (n, D) uploaded states.

@@ -2,8 +2,10 @@
 
 One federation round (one per local training phase of the nodes):
 
-1. The link model draws the round's upload and download outcomes
-   (:class:`~federation.link.Link`, the in-process runtime's stream).
+1. The link model draws which UAVs exchange this round: one draw per UAV
+   for its upload and its download together, or two independent ones with
+   ``link-mode = "separate"`` (:class:`~federation.link.Link`, the
+   in-process runtime's stream).
 2. ``train`` to every node: run the local episodes, then upload the
    vectors of the node's UAVs whose upload succeeds (and their recent
    states for the ``recent`` virtual-state sampler).
@@ -35,11 +37,12 @@ from flwr.serverapp import Grid, ServerApp
 
 from federation.flower.bridge import ServerCore
 from federation.flower.records import content_bytes, pack, unpack
+from federation.link import DEFAULT_LINK_MODE
 from federation.strategy import make_strategy
 from federation.uav_update import UavUpdateConfig
-from federation.virtual_states import DEFAULT_M
+from federation.virtual_states import DEFAULT_M, DEFAULT_SAMPLER
 
-__all__ = ["FlowerSettings", "FlowerResult", "run_federation", "make_server_app"]
+__all__ = ["FlowerSettings", "FlowerResult", "node_strategy", "run_federation", "make_server_app"]
 
 log = logging.getLogger("federation.flower")
 
@@ -60,10 +63,13 @@ class FlowerSettings:
     """DFRL group size (capped at the copies the server holds)."""
     M: int = DEFAULT_M
     """Virtual states per round (eq. 26)."""
-    sampler: str = "recent"
-    """Virtual-state sampler: ``recent`` (the uploaded states) or ``box``."""
+    sampler: str = DEFAULT_SAMPLER
+    """Virtual-state sampler: ``box`` (uniform in the observation box, the paper's) or ``recent`` (uploaded states)."""
     link_success: float = 1.0
-    """V, each upload's and download's success probability."""
+    """V, the probability that a UAV's exchange happens in a round (with ``link-mode`` separate: each upload's
+    and each download's)."""
+    link_mode: str = DEFAULT_LINK_MODE
+    """``exchange`` (one draw per UAV and round for its upload and download) or ``separate`` (two draws)."""
     link_seed: int = 0
     """Seeds the link model."""
     seed: int = 0
@@ -78,6 +84,9 @@ class FlowerSettings:
     """Eq. (28) batch size Z."""
     tau: float = 0.1
     """Eq. (28) update rate."""
+    policy_rate: float | None = None
+    """Step size of eq. (28)'s policy-difference term; None: ``tau``, as printed (train.py's --policy-rate).
+    A run config has no None: the key is left out, or given as ``""``."""
     episodes: int = 1
     """Local training episodes per node per round."""
     upload_states: bool = True
@@ -92,28 +101,45 @@ class FlowerSettings:
     @classmethod
     def from_run_config(cls, cfg) -> FlowerSettings:
         """Settings from a Flower run config (``link-success`` -> ``link_success``); missing keys keep defaults."""
-        kw = {}
+        kw, default = {}, cls()
         for f in fields(cls):
             key = f.name.replace("_", "-")
             if key in cfg:
-                kind, v = type(getattr(cls(), f.name)), cfg[key]
-                kw[f.name] = str(v).lower() in ("1", "true", "yes") if kind is bool else kind(v)
+                kind, v = type(getattr(default, f.name)), cfg[key]
+                if f.name == "policy_rate":  # the one optional setting: "" or "none" is None
+                    kw[f.name] = None if str(v).strip().lower() in ("", "none") else float(v)
+                else:
+                    kw[f.name] = str(v).lower() in ("1", "true", "yes") if kind is bool else kind(v)
         return cls(**kw)
 
     def to_run_config(self) -> dict:
-        return {k.replace("_", "-"): v for k, v in asdict(self).items()}
+        """The run config (Flower's values cannot be None: a None setting is left out)."""
+        return {k.replace("_", "-"): v for k, v in asdict(self).items() if v is not None}
+
+    def update_config(self) -> UavUpdateConfig:
+        """Eq. (28)'s settings, built as scripts/train.py builds them."""
+        return UavUpdateConfig(tau=float(self.tau), epochs=int(self.epochs), batches=int(self.batches),
+                               batch_size=int(self.batch_size), policy_rate=self.policy_rate)
+
+    def make_strategy(self):
+        """The run's strategy (:func:`~federation.strategy.make_strategy` with :meth:`update_config`)."""
+        return make_strategy(self.strategy, self.G, self.update_config())
 
     def node_config(self) -> dict:
         """What every message tells the nodes (they need no run config of their own)."""
-        return {"n-uavs": self.n_uavs, "seed": self.seed, "strategy": self.strategy, "G": self.G,
-                "epochs": self.epochs, "batches": self.batches, "batch-size": self.batch_size, "tau": self.tau,
-                "episodes": self.episodes, "upload-states": self.upload_states}
+        cfg = {"n-uavs": self.n_uavs, "seed": self.seed, "strategy": self.strategy, "G": self.G,
+               "epochs": self.epochs, "batches": self.batches, "batch-size": self.batch_size, "tau": self.tau,
+               "episodes": self.episodes, "upload-states": self.upload_states}
+        if self.policy_rate is not None:  # a ConfigRecord holds no None: absent means as printed
+            cfg["policy-rate"] = float(self.policy_rate)
+        return cfg
 
 
 def node_strategy(cfg):
-    """The strategy a node applies targets with, from a message's config."""
+    """The strategy a node applies targets with, from a message's config (:meth:`FlowerSettings.node_config`)."""
+    rate = cfg.get("policy-rate")
     update = UavUpdateConfig(tau=float(cfg["tau"]), epochs=int(cfg["epochs"]), batches=int(cfg["batches"]),
-                             batch_size=int(cfg["batch-size"]))
+                             batch_size=int(cfg["batch-size"]), policy_rate=None if rate is None else float(rate))
     return make_strategy(str(cfg["strategy"]), int(cfg["G"]), update)
 
 
@@ -173,8 +199,8 @@ def _wait_for_nodes(grid: Grid, n: int, timeout: float) -> list[int]:
 def run_federation(grid: Grid, s: FlowerSettings, result: FlowerResult | None = None) -> FlowerResult:
     """The ServerApp's main loop (module docstring) on ``grid``."""
     result = result if result is not None else FlowerResult()
-    core = ServerCore(make_strategy(s.strategy, s.G, UavUpdateConfig(s.tau, s.epochs, s.batches, s.batch_size)),
-                      s.n_uavs, s.link_success, s.link_seed, s.sampler, s.M, s.max_norm, s.seed)
+    core = ServerCore(s.make_strategy(), s.n_uavs, s.link_success, s.link_seed, s.sampler, s.M, s.max_norm, s.seed,
+                      link_mode=s.link_mode)
     nodes = _wait_for_nodes(grid, s.n_nodes, s.join_timeout)
     result.nodes = len(nodes)
     owner: dict[int, list[int]] = {}   # node id -> its UAVs (from its replies)
