@@ -776,7 +776,8 @@ class Args:
     """torch intra-op threads of every cell."""
     policy_rate: float | None = None
     """Step size of eq. (28)'s policy term in every DFRL cell (train.py --policy-rate; default: tau, as
-    printed, which saturates the SPN's softmax within a round)."""
+    printed, which saturates the SPN's softmax within a round). Only the DFRL cells depend on it, so
+    a copy of an as-printed run resumed with a rate reruns those alone."""
 
 
 def out_dir(args: Args) -> Path:
@@ -823,9 +824,7 @@ def identity(ctx: Context) -> dict:
     return _jsonable({"experiment": ctx.name, "preset": ctx.preset_name, "backend": ctx.backend,
                       "preset_values": dataclasses.asdict(ctx.preset), "overrides": OVERRIDES,
                       "timing_overrides": TIMING_OVERRIDES, "timing_overrides_below": TIMING_OVERRIDES_BELOW,
-                      "evaluation": EVALUATION,
-                      # Only when set, so that runs made before the flag existed still match.
-                      **({} if ctx.policy_rate is None else {"policy_rate": ctx.policy_rate})})
+                      "evaluation": EVALUATION})
 
 
 def prepare(args: Args, exp: Experiment, ctx: Context) -> outputs.OutputDir:
@@ -863,6 +862,8 @@ def command(args: Args, ctx: Context) -> str:
                               ("--keep-checkpoints", args.keep_checkpoints)) if on]
     if args.torch_threads != 1:
         flags.append(f"--torch-threads {args.torch_threads}")
+    if args.policy_rate is not None:
+        flags.append(f"--policy-rate {args.policy_rate:g}")
     return " ".join(["python scripts/experiments.py", ctx.name, *flags])
 
 
@@ -890,7 +891,7 @@ def main(args: Args) -> dict:
             bar.update(1)
     summary = {"experiment": ctx.name, "description": exp.description, "preset": ctx.preset_name,
                "backend": ctx.backend, "preset_values": dataclasses.asdict(ctx.preset), "overrides": OVERRIDES,
-               "evaluation": EVALUATION, "cells": {c.id: c.settings for c in cells},
+               "evaluation": EVALUATION, "policy_rate": ctx.policy_rate, "cells": {c.id: c.settings for c in cells},
                "results": exp.report(ctx, cells, results, run)}
     run.write_json("summary.json", summary)
     run.write_csv("cells.csv", ["cell", "kind", "status", "seconds"], log)
