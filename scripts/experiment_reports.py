@@ -112,6 +112,8 @@ from mjsim import outputs
 from mjsim.fleet import paper_spec
 
 METRICS = evaluate.METRICS
+#: Tables III and IV also give eq. (14)'s waiting time over the covered UEs alone (evaluate.py's).
+COVERED_WAITING = evaluate.COVERED_WAITING
 #: Method key (experiments.METHODS) -> its label in tables and plots.
 LABELS = {"shdrln": "SHDRLN", "sac": "SAC", "d3qn": "D3QN", "shdrln-dfrl": "SHDRLN (DFRL)",
           "shdrln-fedavg": "SHDRLN (FedAvg)", "sac-dfrl": "SAC (DFRL)", "sac-fedavg": "SAC (FedAvg)"}
@@ -306,19 +308,22 @@ def bar_chart(path: Path, rows: dict[str, dict], title: str, paper: dict | None 
 def table_rows(rows: dict[str, dict], paper: dict) -> tuple[list[str], list[list[str]]]:
     """CSV header and rows: mean and std of each metric, then the paper's."""
     header = ["label"] + [f"{k}_{s}" for k in METRICS for s in ("mean", "std")] \
-        + [f"paper_{k}_{s}" for k in METRICS for s in ("mean", "std")]
+        + [f"paper_{k}_{s}" for k in METRICS for s in ("mean", "std")] \
+        + [f"{COVERED_WAITING}_{s}" for s in ("mean", "std")]
     out = []
     for label, r in rows.items():
         ref = paper.get(label)
         out.append([label] + [cell(_nan(x)) for k in METRICS for x in r[k]]
-                   + [cell(x) if ref else "" for i in range(3) for x in (ref[i] if ref else (None, None))])
+                   + [cell(x) if ref else "" for i in range(3) for x in (ref[i] if ref else (None, None))]
+                   + [cell(_nan(x)) for x in r.get(COVERED_WAITING, (None, None))])
     return header, out
 
 
 # ------------------------------------------------------------------ the experiments
 def table3_report(ctx, cells: list, results: dict, run: outputs.OutputDir) -> dict:
     """Table III: each policy's fleet mean +- std beside the paper's; table3.csv and table3.png."""
-    rows = {label: {k: m[k] for k in METRICS} for c in cells for label, m in results[c.id]["metrics"].items()}
+    rows = {label: {k: m[k] for k in (*METRICS, COVERED_WAITING) if k in m}
+            for c in cells for label, m in results[c.id]["metrics"].items()}
     run.write_csv("table3.csv", *table_rows(rows, PAPER_TABLE3))
     bar_chart(run.path("table3.png"), rows, f"Table III: {ctx.preset.baseline_uavs} UAVs, {ctx.backend}, "
               f"{ctx.preset.episodes.test} test episodes", PAPER_TABLE3)
@@ -391,7 +396,7 @@ def table4_report(ctx, cells: list, results: dict, run: outputs.OutputDir) -> di
         mode = ", sampled" if sample else ""
         metrics = {**results[f"eval-swap{suffix}"]["metrics"], **results[f"eval-normal{suffix}"]["metrics"]}
         for label in PAPER_TABLE4:
-            rows[label + mode] = {k: metrics[label][k] for k in METRICS}
+            rows[label + mode] = {k: metrics[label][k] for k in (*METRICS, COVERED_WAITING) if k in metrics[label]}
             paper[label + mode] = PAPER_TABLE4[label]
         for label, algo, _ in TABLE4_SWAPS:
             base = rows[f"Normal {LABELS[algo]}{mode}"]
