@@ -8,10 +8,13 @@ One round (Algorithm 1, line 29; Algorithm 2) for a fleet of U UAVs:
    independently.
 2. Each UAV whose upload succeeds sends its actor's flat parameters (the
    SAC actor, or the SHDRLN SPN) and, optionally, its recent states. The
-   server checks every upload (:func:`check_upload`: shape, dtype, finite
-   values, norm bound); a bad one is rejected with a logged reason, and the
-   server also drops its stored copy of that UAV, so it is in no aggregate
-   until it sends a good one. A good one replaces the server's copy; a
+   server checks every upload (:func:`check_uav`: the id names one of the
+   U UAVs; :func:`check_upload`: shape, dtype, finite values, norm bound;
+   :func:`check_states`: the states' shape and type); a bad one is rejected
+   with a logged reason and the round goes on with the others. For a bad
+   vector or bad states the server also drops its stored copy of that UAV,
+   so it is in no aggregate until it sends a good one (an id outside the
+   fleet names no UAV, so no copy is touched). A good one replaces the server's copy; a
    failed upload leaves the server's latest copy (the paper's server "keeps
    the latest copies of SPN parameters for all UAVs").
 3. The server evaluates every stored copy on M virtual states
@@ -47,8 +50,8 @@ from federation.link import Link, generator_state, set_generator_state
 from federation.uav_update import UavUpdateConfig, uav_update
 from federation.virtual_states import DEFAULT_M, BoxSampler
 
-__all__ = ["FleetPolicy", "fleet_policy", "check_upload", "Strategy", "NoSharing", "FedAvg", "Dfrl",
-           "make_strategy", "FederationRuntime"]
+__all__ = ["FleetPolicy", "fleet_policy", "check_uav", "check_upload", "check_states", "Strategy", "NoSharing",
+           "FedAvg", "Dfrl", "make_strategy", "FederationRuntime"]
 
 log = logging.getLogger("federation")
 
@@ -84,6 +87,34 @@ def fleet_policy(agent) -> FleetPolicy:
                        sample=replay.sample, sizes=replay.sizes)
 
 
+def check_uav(j, n_agents: int) -> str | None:
+    """Why an upload's UAV id is refused (not an integer in [0, n_agents)), or None."""
+    # bool is an int subclass; True as a UAV id is a caller's mistake, not UAV 1.
+    if isinstance(j, (bool, np.bool_)) or not isinstance(j, (int, np.integer)):
+        return f"UAV id {j!r} is not an integer"
+    if not 0 <= int(j) < int(n_agents):
+        return f"UAV id {int(j)} is outside the fleet [0, {int(n_agents)})"
+    return None
+
+
+def check_states(states, obs_dim: int | None) -> str | None:
+    """Why one UAV's uploaded states are refused (not a real (n, obs_dim) array), or None.
+
+    None (no states sent) is acceptable; non-finite rows are the sampler's to drop.
+    """
+    if states is None:
+        return None
+    try:
+        arr = states.detach().cpu().numpy() if hasattr(states, "detach") else np.asarray(states)
+    except (TypeError, ValueError) as e:  # ragged nesting, unconvertible objects
+        return f"states are not an array ({type(states).__name__}: {e})"
+    if arr.dtype.kind not in "fiu":
+        return f"states of dtype {arr.dtype}, expected real numbers"
+    if arr.ndim != 2 or (obs_dim is not None and arr.shape[1] != int(obs_dim)):
+        return f"states of shape {arr.shape}, expected (n, {obs_dim if obs_dim is not None else 'D'})"
+    return None
+
+
 def check_upload(vec, n_params: int, dtype=np.float32, max_norm: float = 1e3) -> str | None:
     """Why an upload is refused, or None when it is acceptable."""
     if not isinstance(vec, np.ndarray):
@@ -98,6 +129,26 @@ def check_upload(vec, n_params: int, dtype=np.float32, max_norm: float = 1e3) ->
     if norm > max_norm:
         return f"norm {norm:.4g} above the bound {max_norm:.4g}"
     return None
+
+
+def _id_order(key):
+    # Integer ids in numeric order (as before), anything else after them: a bad
+    # key must not make the sort itself raise.
+    if isinstance(key, (int, np.integer)) and not isinstance(key, (bool, np.bool_)):
+        return (0, int(key), "")
+    return (1, 0, repr(key))
+
+
+def _states_of(states, j: int):
+    """(UAV j's uploaded states or None, None) or (None, why they cannot be read)."""
+    if states is None:
+        return None, None
+    if isinstance(states, Mapping):
+        return states.get(j), None
+    try:
+        return states[j], None
+    except (IndexError, KeyError, TypeError) as e:
+        return None, f"no states for this UAV in the upload ({type(e).__name__})"
 
 
 class Strategy:
@@ -231,25 +282,40 @@ class FederationRuntime:
         self.has = np.zeros(self.n_agents, bool)    # which rows hold a copy
         self.last_kl = np.full((self.n_agents, self.n_agents), np.nan)
         self.last_rejections: list[tuple[int, str]] = []
+        self.last_accepted: list[int] = []
         self._net = None  # the server's evaluation copy of the actor
         self.clock = time.perf_counter  # benchmarks on a shared machine use time.process_time
 
     # ------------------------------------------------------------- server
     def receive(self, uploads: Mapping[int, np.ndarray], n_params: int, states=None) -> list[tuple[int, str]]:
-        """Check and store uploads (UAV -> (P,) vector); returns the rejections (UAV, reason)."""
+        """Check and store uploads (UAV -> (P,) vector); returns the rejections (UAV id as sent, reason).
+
+        ``states``: None, or per UAV (a mapping or an (U, n, D) array) its (n, D) states.
+        The accepted UAVs, in order, are left in :attr:`last_accepted`.
+        """
         if self.copies is None:
             self.copies = np.zeros((self.n_agents, n_params), np.float32)
-        rejections = []
-        for j in sorted(uploads):
-            reason = check_upload(uploads[j], n_params, self.copies.dtype, self.max_norm)
+        rejections, accepted = [], []
+        for key in sorted(uploads, key=_id_order):
+            reason = check_uav(key, self.n_agents)
+            known = reason is None
+            j = int(key) if known else key
+            if reason is None:
+                reason = check_upload(uploads[key], n_params, self.copies.dtype, self.max_norm)
+            if reason is None:
+                mine, reason = _states_of(states, j)
+                reason = reason or check_states(mine, getattr(self.sampler, "obs_dim", None))
             if reason is not None:
-                log.warning("round %d: rejected the upload of UAV %d: %s", self.rounds, j, reason)
-                rejections.append((int(j), reason))
-                self.has[j] = False
+                log.warning("round %d: rejected the upload of UAV %s: %s", self.rounds, j, reason)
+                rejections.append((j, reason))
+                if known:  # a real UAV sent something bad: its stale copy goes too
+                    self.has[j] = False
                 continue
-            self.copies[j], self.has[j] = uploads[j], True
-            if states is not None and states[j] is not None:
-                self.sampler.observe(int(j), states[j])
+            self.copies[j], self.has[j] = uploads[key], True
+            accepted.append(j)
+            if mine is not None:
+                self.sampler.observe(j, mine)
+        self.last_accepted = accepted
         return rejections
 
     def kl(self, actor: torch.nn.Module) -> np.ndarray:
@@ -277,8 +343,7 @@ class FederationRuntime:
         t1 = self.clock()
         self.last_kl = kl = self.kl(fleet.actor)
         t2 = self.clock()
-        bad = {j for j, _ in rejections}
-        receivers = [int(j) for j in sorted(uploads) if j not in bad and bool(download[j])]
+        receivers = [j for j in self.last_accepted if bool(download[j])]
         copies = {int(k): self.copies[k] for k in np.flatnonzero(self.has)}
         targets = self.strategy.aggregate(copies, receivers, kl)
         t3 = self.clock()

@@ -2,6 +2,7 @@
 is the runtime's own code, certificates verify, and (slow) a real loopback deployment with a killed node."""
 
 import json
+import logging
 import subprocess
 import sys
 from pathlib import Path
@@ -12,9 +13,17 @@ import torch
 
 from federation.flower.bridge import ServerCore
 from federation.flower.certs import make_node_key, make_tls
+from federation.flower.client_app import make_client_app
 from federation.flower.node import node_uavs
 from federation.flower.records import content_bytes, pack, unpack
-from federation.flower.server_app import FlowerSettings, node_strategy
+from federation.flower.server_app import (
+    FlowerResult,
+    FlowerSettings,
+    Owners,
+    make_server_app,
+    node_strategy,
+    take_reply,
+)
 from federation.link import Link
 from federation.strategy import FederationRuntime, FleetPolicy, fleet_policy, make_strategy
 from federation.uav_update import UavUpdateConfig
@@ -51,6 +60,158 @@ def test_simulation_engine_gives_the_in_process_parameters(strategy, link_mode):
     alone, _, _ = flower_demo.inprocess_reference(tiny("none"), TINY)
     assert np.abs(alone - ref).max() > 1e-4
     assert all(r["bytes"] > 4 * ref.shape[1] for r in result.rounds)  # at least one vector each way
+
+
+# ------------------------------------------------- a server that trusts no node
+BAD_NODE, BAD_UAVS = 1, (2, 3)  # tiny(): 4 UAVs on 2 nodes, node 1 hosts UAVs 2 and 3
+
+
+def tampered_run(s, change):
+    """The run on the simulation engine with node BAD_NODE's ``train`` replies passed through
+    ``change(config, arrays)`` (a Flower client mod: what a compromised SuperNode could send)."""
+    from federation.flower.simulation import simulate
+
+    def mod(msg, context, call_next):
+        reply = call_next(msg, context)
+        if msg.metadata.message_type == "train" and int(context.node_config["partition-id"]) == BAD_NODE:
+            c, a = unpack(reply.content)
+            change(c, a)
+            reply.content = pack(c, a)
+        return reply
+
+    result = FlowerResult()
+    simulate(make_server_app(s, result), make_client_app(flower_demo.make_factory(TINY), mods=[mod]), s.n_nodes)
+    return result
+
+
+def reference_with(s, monkeypatch, edit):
+    """The in-process reference with every round's uploads and states passed through ``edit``."""
+    class Edited(FederationRuntime):
+        def exchange(self, agent, uploads, download, states=None):
+            uploads, states = edit(dict(uploads), dict(states or {}))
+            return super().exchange(agent, uploads, download, states)
+
+    monkeypatch.setattr(flower_demo, "FederationRuntime", Edited)
+    final, stats, _ = flower_demo.inprocess_reference(s, TINY)
+    monkeypatch.undo()
+    return final, stats
+
+
+def granted(s):
+    link = Link(s.n_uavs, s.link_success, s.link_seed, mode=s.link_mode)
+    return [link.draw().upload for _ in range(s.rounds)]
+
+
+@pytest.mark.parametrize("strategy", ["dfrl", "fedavg"])
+def test_a_node_cannot_upload_for_uavs_it_does_not_host(strategy, caplog):
+    """Node 1 adds uploads for node 0's UAV 0 and for ids -1, U and 10**6: refused, logged, and every
+    UAV ends as in the honest in-process run (nobody's policy rewritten, the rounds went on)."""
+    torch.set_num_threads(1)
+    s = tiny(strategy, rounds=3)
+    forged = [0, -1, s.n_uavs, 10**6]
+
+    def forge(c, a):
+        dims = c["dims"]
+        n_params = sum(i * o + o for i, o in zip(dims[:-1], dims[1:]))
+        fake = np.full((len(forged), n_params), 0.05, np.float32)  # finite, in the norm bound: only the ids are wrong
+        a["uploaded"] = np.concatenate([a["uploaded"], np.asarray(forged, np.int64)])
+        a["vectors"] = np.concatenate([a["vectors"], fake]) if "vectors" in a else fake
+        if "states" in a:
+            a["states"] = np.concatenate([a["states"], np.repeat(a["states"][:1], len(forged), 0)])
+
+    with caplog.at_level(logging.WARNING, logger="federation.flower"):
+        result = tampered_run(s, forge)
+    ref, stats, _ = flower_demo.inprocess_reference(s, TINY)
+    np.testing.assert_allclose(result.final, ref, rtol=0, atol=1e-6)
+    assert [r["rejected"] for r in result.rounds] == [len(forged)] * s.rounds
+    assert [r["uploads"] for r in result.rounds] == [st["uploads"] for st in stats]
+    for u in forged:
+        assert f"uploaded UAV {u}, which it does not host" in caplog.text
+
+
+def test_malformed_states_leave_that_nodes_uavs_out_and_the_round_goes_on(monkeypatch, caplog):
+    """Node 1's states have one feature too many: its UAVs' uploads are rejected in every round, as the
+    in-process runtime rejects the same states, and node 0's UAVs end as in a run without node 1's uploads."""
+    torch.set_num_threads(1)
+    s = tiny("dfrl", rounds=3, link_success=1.0)
+
+    def widen(st):
+        return np.concatenate([st, np.zeros((*st.shape[:-1], 1), st.dtype)], axis=-1)
+
+    def bad_states(c, a):
+        a["states"] = widen(a["states"])
+
+    with caplog.at_level(logging.WARNING, logger="federation"):
+        result = tampered_run(s, bad_states)
+    same_bad, _ = reference_with(s, monkeypatch, lambda up, st: (up, {**st, **{u: widen(st[u]) for u in BAD_UAVS}}))
+    without, stats = reference_with(s, monkeypatch,
+                                    lambda up, st: ({u: v for u, v in up.items() if u not in BAD_UAVS},
+                                                    {u: v for u, v in st.items() if u not in BAD_UAVS}))
+    np.testing.assert_array_equal(same_bad, without)
+    np.testing.assert_allclose(result.final, without, rtol=0, atol=1e-6)
+    assert [r["rejected"] for r in result.rounds] == [len(BAD_UAVS)] * s.rounds
+    assert [r["exchanged"] for r in result.rounds] == [st["exchanged"] for st in stats] == [2, 2, 2]
+    assert "rejected the upload of UAV 2: states of shape" in caplog.text
+    alone, _, _ = flower_demo.inprocess_reference(tiny("none", rounds=3, link_success=1.0), TINY)
+    assert np.abs(alone[:2] - without[:2]).max() > 1e-4  # node 0's UAVs were federated all the same
+
+
+def test_a_node_that_changes_its_claim_is_refused_in_that_round_only(monkeypatch, caplog):
+    """In round 2 node 1 claims node 0's UAVs: its reply is refused (no uploads, no targets for it),
+    the others go on, and in round 3 its honest reply counts again."""
+    torch.set_num_threads(1)
+    s = tiny("fedavg", rounds=3, link_success=1.0)
+
+    def impersonate(c, a):  # node 1 answers one train message per round
+        if impersonate.calls == 1:
+            c["uavs"] = [0, 1]
+        impersonate.calls += 1
+
+    impersonate.calls = 0
+    with caplog.at_level(logging.WARNING, logger="federation.flower"):
+        result = tampered_run(s, impersonate)
+    rounds = iter(range(10))
+
+    def drop_round_2(up, st):
+        if next(rounds) != 1:
+            return up, st
+        return {u: v for u, v in up.items() if u not in BAD_UAVS}, {u: v for u, v in st.items() if u not in BAD_UAVS}
+
+    ref, _ = reference_with(s, monkeypatch, drop_round_2)
+    np.testing.assert_allclose(result.final, ref, rtol=0, atol=1e-6)
+    assert [r["rejected"] for r in result.rounds] == [0, 1, 0]
+    assert [r["uploads"] for r in result.rounds] == [4, 2, 4]
+    assert "claims UAVs [0, 1], bound to [2, 3]" in caplog.text
+
+
+def test_owners_bind_each_node_to_one_share_once():
+    owners = Owners(5, 2)  # shares (0, 1, 2) and (3, 4)
+    assert owners.claim(11, [3, 4]) is None and owners.of == {11: (3, 4)}
+    assert "already bound to node 11" in owners.claim(12, [3, 4])
+    assert "not one node's share" in owners.claim(12, [0, 1])
+    assert "not one node's share" in owners.claim(12, [0, 1, 2, 3])
+    assert "outside the fleet" in owners.claim(12, [0, 1, 5])
+    assert "not an integer" in owners.claim(12, ["0", 1, 2])
+    assert "no list" in owners.claim(12, None)
+    assert owners.claim(12, [0, 1, 2]) is None
+    assert "bound to [3, 4]" in owners.claim(11, [0, 1, 2]) and owners.of[11] == (3, 4)
+
+
+def test_take_reply_keeps_only_the_granted_uploads_of_the_senders_own_uavs():
+    owners = Owners(4, 2)
+    v = np.arange(12, dtype=np.float32).reshape(4, 3)
+    st = np.zeros((4, 2, 5), np.float32)
+    ups, sts, why = take_reply(7, {"uavs": [2, 3]}, {"uploaded": np.array([2, 3, 0, 2]), "vectors": v, "states": st},
+                               owners, np.array([1, 1, 1, 0], bool))
+    assert sorted(ups) == [2] and np.array_equal(ups[2], v[0]) and sorted(sts) == [2]
+    assert len(why) == 3 and "UAV 3, whose upload the link did not grant" in why[0]
+    assert "UAV 0, which it does not host" in why[1] and "UAV 2 twice" in why[2]
+    for arrays in ({"uploaded": np.array([2, 3]), "vectors": v},                      # 2 ids, 4 vectors
+                   {"uploaded": np.array([2]), "vectors": v[:1], "states": st},       # 1 id, 4 states
+                   {"uploaded": np.array([[2]]), "vectors": v[:1]},                   # ids not a list
+                   {"uploaded": np.array([2.0]), "vectors": v[:1]}):                  # ids not integers
+        assert take_reply(7, {"uavs": [2, 3]}, arrays, owners, np.ones(4, bool))[:2] == ({}, {})
+    assert take_reply(8, {"uavs": [2, 3]}, {}, owners, np.ones(4, bool))[2][0].endswith("already bound to node 7")
 
 
 def test_a_policy_rate_reaches_the_nodes_eq28():

@@ -105,6 +105,81 @@ def test_bad_uploads_are_rejected_and_the_others_aggregates_are_unchanged(name, 
     assert np.isnan(rt.last_kl[3:]).all() and np.isnan(rt.last_kl[:, 3:]).all()
 
 
+def _same_round(rt, rt_ref, agent, reference):
+    """The two runtimes and fleets ended the round alike: parameters, copies held, KL, sampler pool."""
+    assert torch.equal(agent.learner.actor.vectors(), reference.learner.actor.vectors())
+    np.testing.assert_array_equal(rt.has, rt_ref.has)
+    np.testing.assert_array_equal(rt.copies, rt_ref.copies)
+    np.testing.assert_array_equal(rt.last_kl, rt_ref.last_kl)
+    pool, ref_pool = getattr(rt.sampler, "pool", {}), getattr(rt_ref.sampler, "pool", {})
+    assert sorted(pool) == sorted(ref_pool) and all(np.array_equal(pool[k], ref_pool[k]) for k in pool)
+
+
+@pytest.mark.parametrize("name", ["fedavg", "dfrl"])
+@pytest.mark.parametrize("bad", [-1, U, 10**6, np.int64(-1), 2.5, "1"])
+def test_an_upload_for_an_id_outside_the_fleet_is_rejected_and_the_round_goes_on(name, bad, caplog):
+    # UAV U-1 does not upload: a key of -1 must not become its copy (nor its target).
+    good, reference = tiny_agent(), tiny_agent()
+    vecs = good.learner.actor.vectors().numpy().copy()
+    rt_ref = runtime(make_strategy(name, G=2))
+    rt_ref.exchange(reference, {j: vecs[j].copy() for j in range(U - 1)}, np.ones(U, bool))
+
+    uploads = {j: vecs[j].copy() for j in range(U - 1)}
+    uploads[bad] = vecs[0] + 0.5  # a plausible vector: only its id is wrong
+    rt = runtime(make_strategy(name, G=2))
+    with caplog.at_level(logging.WARNING, logger="federation"):
+        stats = rt.exchange(good, uploads, np.ones(U, bool))
+    assert stats["rejected"] == 1 and stats["exchanged"] == U - 1
+    [(key, reason)] = rt.last_rejections
+    assert key is bad and ("outside the fleet" in reason or "not an integer" in reason)
+    assert repr(bad) in caplog.text or str(int(bad)) in caplog.text
+    assert not rt.has[U - 1] and rt.last_accepted == list(range(U - 1))
+    _same_round(rt, rt_ref, good, reference)
+
+
+BAD_STATES = {
+    "one column too many": np.zeros((10, D + 1), np.float32),
+    "one state, not a list of them": np.zeros(D, np.float32),
+    "three dimensions": np.zeros((2, 10, D), np.float32),
+    "strings": np.full((10, D), "0.5"),
+    "objects": np.full((10, D), 0.5, dtype=object),
+    "complex": np.zeros((10, D), np.complex64),
+    "a string": "states",
+    "ragged": [[0.5] * D, [0.5] * (D - 1)],
+}
+
+
+@pytest.mark.parametrize("sampler", ["box", "recent"])
+@pytest.mark.parametrize("bad", sorted(BAD_STATES))
+def test_malformed_states_reject_that_uav_only_and_the_round_goes_on(sampler, bad, caplog):
+    good, reference = tiny_agent(), tiny_agent()
+    vecs = good.learner.actor.vectors().numpy().copy()
+    states = {j: np.random.default_rng(j).random((10, D)).astype(np.float32) for j in range(U)}
+    kept = [0, 1, 2, 4]  # the run without UAV 3's upload
+    rt_ref = runtime(make_strategy("dfrl", G=2), sampler=make_sampler(sampler, np.zeros(D), np.ones(D)))
+    rt_ref.exchange(reference, {j: vecs[j].copy() for j in kept}, np.ones(U, bool), {j: states[j] for j in kept})
+
+    rt = runtime(make_strategy("dfrl", G=2), sampler=make_sampler(sampler, np.zeros(D), np.ones(D)))
+    with caplog.at_level(logging.WARNING, logger="federation"):
+        stats = rt.exchange(good, {j: vecs[j].copy() for j in range(U)}, np.ones(U, bool),
+                            {**states, 3: BAD_STATES[bad]})
+    assert stats["rejected"] == 1 and stats["exchanged"] == U - 1
+    [(key, reason)] = rt.last_rejections
+    assert key == 3 and "states" in reason and "UAV 3" in caplog.text
+    _same_round(rt, rt_ref, good, reference)
+    assert torch.equal(good.learner.actor.vectors()[3], torch.as_tensor(vecs[3]))  # the sender keeps its own
+
+
+def test_an_array_of_states_too_short_for_the_fleet_rejects_the_uavs_it_lacks():
+    agent = tiny_agent()
+    vecs = agent.learner.actor.vectors().numpy().copy()
+    rt = runtime(FedAvg(), sampler=RecentSampler(np.zeros(D), np.ones(D)))
+    stats = rt.exchange(agent, {j: vecs[j].copy() for j in range(U)}, np.ones(U, bool),
+                        np.full((U - 2, 10, D), 0.5, np.float32))
+    assert [j for j, _ in rt.last_rejections] == [U - 2, U - 1] and stats["exchanged"] == U - 2
+    assert sorted(rt.sampler.pool) == list(range(U - 2))
+
+
 def test_a_rejected_uav_also_loses_its_stale_copy():
     agent = tiny_agent()
     vecs = agent.learner.actor.vectors().numpy().copy()

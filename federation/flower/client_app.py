@@ -90,9 +90,10 @@ def _mark(context: Context, node: NodeTrainer, round_: int) -> None:
             f.write(str(os.getpid()))
 
 
-def make_client_app(node_factory: NodeFactory) -> ClientApp:
-    """A ClientApp whose nodes come from ``node_factory(node, n_nodes, config)``."""
-    app = ClientApp()
+def make_client_app(node_factory: NodeFactory, mods: list | None = None) -> ClientApp:
+    """A ClientApp whose nodes come from ``node_factory(node, n_nodes, config)``; ``mods``: Flower
+    client mods wrapped around every message handler (e.g. a test's misbehaving node)."""
+    app = ClientApp(mods=mods)
     store = NodeStore(node_factory)
 
     @app.train()

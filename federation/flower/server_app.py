@@ -19,6 +19,16 @@ A node that does not answer in time (or that Flower no longer lists: a
 killed SuperNode) counts as a failed link for all its UAVs: the round
 completes with the others and the server keeps its latest copies.
 
+No node's word about which UAVs it hosts is taken twice (:class:`Owners`):
+at its first reply a node id (Flower's, authenticated by the node's key in a
+deployment) is bound to the share of the fleet it claims, which must be one
+of the :func:`~federation.flower.node.node_uavs` shares that no other node
+holds; the binding never changes. An upload for a UAV the sender is not
+bound to (another node's, or an id outside the fleet), one the link did not
+grant this round, or a reply that cannot be read is refused with a logged
+reason and left out; the round goes on with the rest (``rejected`` in the
+round record counts these refusals and the runtime's own rejections).
+
 After the last round a ``query`` collects every node's final vectors
 (:attr:`FlowerResult.final`), outside the per-round byte counts.
 """
@@ -36,13 +46,15 @@ from flwr.app import Context, Message
 from flwr.serverapp import Grid, ServerApp
 
 from federation.flower.bridge import ServerCore
+from federation.flower.node import node_uavs
 from federation.flower.records import content_bytes, pack, unpack
 from federation.link import DEFAULT_LINK_MODE
-from federation.strategy import make_strategy
+from federation.strategy import check_uav, make_strategy
 from federation.uav_update import UavUpdateConfig
 from federation.virtual_states import DEFAULT_M, DEFAULT_SAMPLER
 
-__all__ = ["FlowerSettings", "FlowerResult", "node_strategy", "run_federation", "make_server_app"]
+__all__ = ["FlowerSettings", "FlowerResult", "Owners", "take_reply", "node_strategy", "run_federation",
+           "make_server_app"]
 
 log = logging.getLogger("federation.flower")
 
@@ -152,6 +164,81 @@ class FlowerResult:
     nodes: int = 0
 
 
+class Owners:
+    """Which node id hosts which UAVs: each node is bound at its first claim, for the whole run.
+
+    Args:
+        n_uavs, n_nodes: the fleet and the nodes it is split over; a claim must be one
+            of the ``n_nodes`` shares of :func:`~federation.flower.node.node_uavs`.
+    """
+
+    def __init__(self, n_uavs: int, n_nodes: int):
+        self.n_uavs = int(n_uavs)
+        self.shares = {node_uavs(n_uavs, n_nodes, k) for k in range(int(n_nodes))}
+        self.of: dict[int, tuple[int, ...]] = {}
+
+    def claim(self, node: int, uavs) -> str | None:
+        """Bind ``node`` to ``uavs`` (its first claim) or check it against its binding; why it is refused, or None."""
+        try:
+            ids = list(uavs)
+        except TypeError:
+            return f"node {node} sent no list of UAVs ({type(uavs).__name__})"
+        bad = [r for r in (check_uav(u, self.n_uavs) for u in ids) if r is not None]
+        if bad:
+            return f"node {node} claims {bad[0]}"
+        share = tuple(int(u) for u in ids)
+        if node in self.of:
+            if share != self.of[node]:
+                return f"node {node} claims UAVs {list(share)}, bound to {list(self.of[node])}"
+            return None
+        if share not in self.shares:
+            return f"node {node} claims UAVs {list(share)}, which are not one node's share of the fleet"
+        holder = next((n for n, held in self.of.items() if held == share), None)
+        if holder is not None:
+            return f"node {node} claims UAVs {list(share)}, already bound to node {holder}"
+        self.of[node] = share
+        return None
+
+
+def take_reply(node: int, config: dict, arrays: dict, owners: Owners, granted) -> tuple[dict, dict, list[str]]:
+    """What the server keeps of node ``node``'s ``train`` reply.
+
+    Args:
+        config, arrays: the reply's (:func:`~federation.flower.records.unpack`).
+        owners: the run's :class:`Owners` (the node is bound here at its first reply).
+        granted: (U,) bool, the link's upload outcomes this round.
+
+    Returns:
+        (UAV -> vector, UAV -> states, the reasons of what was refused).
+    """
+    reason = owners.claim(node, config.get("uavs"))
+    if reason is not None:
+        return {}, {}, [reason]
+    uploaded = np.asarray(arrays.get("uploaded", np.zeros(0, np.int64)))
+    vectors, states = arrays.get("vectors"), arrays.get("states")
+    if uploaded.ndim != 1 or (uploaded.size and uploaded.dtype.kind not in "iu"):
+        return {}, {}, [f"node {node} sent uploaded ids of shape {uploaded.shape} and dtype {uploaded.dtype}"]
+    n = len(uploaded)
+    if n and (vectors is None or vectors.ndim != 2 or len(vectors) != n):
+        return {}, {}, [f"node {node} sent {n} uploaded ids and vectors of shape "
+                        f"{None if vectors is None else vectors.shape}"]
+    if n and states is not None and (states.ndim < 1 or len(states) != n):
+        return {}, {}, [f"node {node} sent {n} uploaded ids and states of shape {states.shape}"]
+    mine, ups, sts, refused = set(owners.of[node]), {}, {}, []
+    for i, u in enumerate(int(u) for u in uploaded):
+        if u not in mine:
+            refused.append(f"node {node} uploaded UAV {u}, which it does not host (its UAVs: {sorted(mine)})")
+        elif not bool(granted[u]):
+            refused.append(f"node {node} uploaded UAV {u}, whose upload the link did not grant this round")
+        elif u in ups:
+            refused.append(f"node {node} uploaded UAV {u} twice")
+        else:
+            ups[u] = vectors[i]
+            if states is not None:
+                sts[u] = states[i]
+    return ups, sts, refused
+
+
 def _exchange(grid: Grid, messages: list[Message], timeout: float) -> tuple[list[Message], int]:
     """Push ``messages``, pull their replies until all are in, ``timeout`` passes, or the
     remaining destinations are no longer connected. Returns (good replies, bytes both ways)."""
@@ -203,7 +290,7 @@ def run_federation(grid: Grid, s: FlowerSettings, result: FlowerResult | None = 
                       link_mode=s.link_mode)
     nodes = _wait_for_nodes(grid, s.n_nodes, s.join_timeout)
     result.nodes = len(nodes)
-    owner: dict[int, list[int]] = {}   # node id -> its UAVs (from its replies)
+    owners = Owners(s.n_uavs, s.n_nodes)  # node id -> its UAVs, bound at its first reply
     meta: dict = {}                    # network dims and observation box (from the first reply)
     base = s.node_config()
     for r in range(s.rounds):
@@ -213,17 +300,21 @@ def run_federation(grid: Grid, s: FlowerSettings, result: FlowerResult | None = 
         msgs = [Message(pack(cfg), dst_node_id=n, message_type="train") for n in nodes]
         replies, nbytes = _exchange(grid, msgs, s.round_timeout)
         t1 = time.perf_counter()
-        uploads, states = {}, {}
+        uploads, states, refused = {}, {}, []
         for m in replies:
-            c, a = unpack(m.content)
-            owner[m.metadata.src_node_id] = [int(u) for u in c["uavs"]]
-            meta.setdefault("dims", list(c["dims"]))
-            meta.setdefault("low", a["low"])
-            meta.setdefault("high", a["high"])
-            for i, u in enumerate(int(u) for u in a["uploaded"]):
-                uploads[u] = a["vectors"][i]
-                if "states" in a:
-                    states[u] = a["states"][i]
+            node = m.metadata.src_node_id
+            try:
+                c, a = unpack(m.content)
+                ups, sts, why = take_reply(node, c, a, owners, draw.upload)
+                if node in owners.of and not meta:
+                    meta.update(dims=list(c["dims"]), low=a["low"], high=a["high"])
+            except (KeyError, TypeError, ValueError) as e:  # a reply that is not what a node sends
+                ups, sts, why = {}, {}, [f"node {node} sent a reply that cannot be read ({type(e).__name__}: {e})"]
+            for reason in why:
+                log.warning("round %d: refused: %s", r + 1, reason)
+            refused += why
+            uploads.update(ups)
+            states.update(sts)
         if meta:
             targets, stats = core.serve(uploads, draw.download, meta["dims"], meta["low"], meta["high"],
                                         states if s.upload_states else None)
@@ -231,8 +322,8 @@ def run_federation(grid: Grid, s: FlowerSettings, result: FlowerResult | None = 
             targets, stats = {}, {}
         t2 = time.perf_counter()
         down = []
-        for n in sorted(owner):
-            mine = [u for u in owner[n] if u in targets]
+        for n in sorted(owners.of):
+            mine = [u for u in owners.of[n] if u in targets]
             if mine:
                 arr = {"targets": np.stack([targets[u] for u in mine]), "uavs": np.asarray(mine, np.int64)}
                 down.append(Message(pack(cfg, arr), dst_node_id=n,
@@ -243,15 +334,25 @@ def run_federation(grid: Grid, s: FlowerSettings, result: FlowerResult | None = 
                               "exchanged": len(targets), "applied_nodes": len(applied), "bytes": nbytes + nb,
                               "seconds": t3 - t0, "train_seconds": t1 - t0, "server_seconds": t2 - t1,
                               "apply_seconds": t3 - t2, "mean_kl": stats.get("mean_kl", float("nan")),
-                              "rejected": stats.get("rejected", 0)})
+                              "rejected": stats.get("rejected", 0) + len(refused)})
         log.info("round %d: %s", r + 1, result.rounds[-1])
     final_replies, _ = _exchange(grid, [Message(pack(base), dst_node_id=n, message_type="query") for n in nodes],
                                  s.round_timeout)
     for m in final_replies:
+        node = m.metadata.src_node_id
         c, a = unpack(m.content)
+        reason = owners.claim(node, c.get("uavs"))
+        vectors = a.get("vectors")
+        width = None if result.final is None else result.final.shape[1]
+        if reason is None and (vectors is None or vectors.ndim != 2 or len(vectors) != len(owners.of[node])
+                               or width not in (None, vectors.shape[1])):
+            reason = f"node {node} sent final vectors of shape {None if vectors is None else vectors.shape}"
+        if reason is not None:
+            log.warning("final query: refused: %s", reason)
+            continue
         if result.final is None:
-            result.final = np.full((s.n_uavs, a["vectors"].shape[1]), np.nan, np.float32)
-        result.final[[int(u) for u in c["uavs"]]] = a["vectors"]
+            result.final = np.full((s.n_uavs, vectors.shape[1]), np.nan, np.float32)
+        result.final[list(owners.of[node])] = vectors
     if s.out_dir:
         _write(s.out_dir, result)
     return result
