@@ -16,7 +16,11 @@ The digest covers every byte of every tensor and every other leaf, because
 ``torch.load`` alone accepts a file whose tensor data has been altered (a
 flipped byte loads as a different number). ``meta`` is JSON (algorithm, fleet
 size, observation layout, versions, episode) so a mismatch is reported
-before the state is touched.
+before the state is touched. A digest proves only that nothing changed since
+the file was written, not that its writer was this code: the meta's schema
+(:data:`META_SCHEMA`: a JSON object whose known keys hold values of their
+kind) is checked too, so a well-formed file with, say, ``"n_agents": "20"``
+is refused in one line instead of failing later inside the run.
 
 The file is written to a temporary file in the target's folder, fsynced and
 ``os.replace``\\ d onto the target (``mjsim.outputs`` does the same for the
@@ -44,6 +48,62 @@ VERSION = 1
 _NDARRAY = "__ndarray__"
 #: Marks a numpy scalar (a 0-d array with this flag).
 _SCALAR = "__npscalar__"
+
+
+def _count(minimum: int):
+    def check(v):
+        if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+            return f"an integer >= {minimum}"
+    return check
+
+
+def _of(*kinds, what: str):
+    def check(v):
+        if isinstance(v, bool) != (bool in kinds) or not isinstance(v, kinds):
+            return what
+    return check
+
+
+def _layout(v):
+    ok = isinstance(v, list) and all(
+        isinstance(p, list) and len(p) == 3 and isinstance(p[0], str)
+        and all(isinstance(x, int) and not isinstance(x, bool) for x in p[1:]) and 0 <= p[1] <= p[2] for p in v)
+    return None if ok else "a list of [name, start, stop] with 0 <= start <= stop"
+
+
+def _strings(v):
+    return None if isinstance(v, list) and all(isinstance(x, str) for x in v) else "a list of strings"
+
+
+def _indices(v):
+    ok = isinstance(v, list) and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in v)
+    return None if ok else "a list of integers >= 0"
+
+
+_TEXT, _OBJECT = _of(str, what="a string"), _of(dict, what="a JSON object")
+#: What each meta key the writers of this code record must hold (JSON's types); other keys may hold any JSON.
+META_SCHEMA = {
+    "algo": _TEXT, "kind": _TEXT, "skill": _TEXT, "dtype": _TEXT, "source": _TEXT, "backend": _TEXT,
+    "commit": _of(str, type(None), what="a string or null"),
+    "n_agents": _count(1), "obs_dim": _count(1), "n_actions": _count(1), "local_dim": _count(1),
+    "n_uavs": _count(1), "horizon": _count(1), "max_slots": _count(1),
+    "episode": _count(0), "episodes": _count(0), "seed": _count(0), "node": _count(0),
+    "new_cities_every_episode": _of(bool, what="true or false"),
+    "layout": _layout, "parts": _strings, "uavs": _indices,
+    "config": _OBJECT, "run": _OBJECT, "agent": _OBJECT, "sac": _OBJECT, "versions": _OBJECT,
+}
+
+
+def meta_problem(meta) -> str | None:
+    """What is wrong with a checkpoint's meta by :data:`META_SCHEMA` (the first problem), or None."""
+    if not isinstance(meta, dict):
+        return f"meta is {type(meta).__name__}, not a JSON object"
+    for key, check in META_SCHEMA.items():
+        if key in meta:
+            want = check(meta[key])
+            if want is not None:
+                return f"meta {key!r} is {_one_line(json.dumps(meta[key]))[:60]}, expected {want}"
+    return None
 
 
 class CheckpointError(ValueError):
@@ -243,6 +303,9 @@ def load_checkpoint(path: str | os.PathLike, expect: Mapping | None = None) -> t
         meta = json.loads(meta_text)
     except ValueError:
         fail("corrupted (meta is not JSON)")
+    problem = meta_problem(meta)
+    if problem is not None:
+        fail(f"malformed ({problem})")
     for key, want in (expect or {}).items():
         if key not in meta:
             fail(f"records no {key!r}; expected {key}={_json_value(want)!r}")

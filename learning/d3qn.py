@@ -67,6 +67,8 @@ class D3qnConfig:
         self.hidden = tuple(int(h) for h in self.hidden)
         if len(self.hidden) < 1:
             raise ValueError("hidden needs at least one layer (the streams' hidden layer)")
+        if min(self.hidden) < 1:
+            raise ValueError(f"hidden widths must be positive integers, got {self.hidden!r}")
 
     def epsilon(self, slot: int) -> float:
         """Exploration rate at slot ``slot`` (0-based) of the linear schedule."""

@@ -93,6 +93,8 @@ class SacConfig:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
         self.hidden = tuple(int(h) for h in self.hidden)
+        if not self.hidden or min(self.hidden) < 1:  # a zero width gives a network that cannot learn
+            raise ValueError(f"hidden widths must be positive integers, one layer at least; got {self.hidden!r}")
 
 
 # --------------------------------------------------------------- the losses

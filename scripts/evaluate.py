@@ -36,14 +36,20 @@ import plot_curves
 import tyro
 from tqdm import tqdm
 
-from learning.checkpoint import CheckpointError, layout_meta
-from mjsim.actions import N_ACTIONS
+from learning.checkpoint import CheckpointError
 from mjsim.checks import choice, integer
 from mjsim.env import FleetEnv
 from mjsim.fleet import UavSpec, paper_fleet
-from mjsim.observation import ObservationLayout
 from mjsim.sim import BACKENDS
-from policies import POLICIES, check_policy, fly_episode, is_checkpoint_label, make_policy, read_agent_checkpoint
+from policies import (
+    POLICIES,
+    check_policy,
+    default_expectation,
+    fly_episode,
+    is_checkpoint_label,
+    make_policy,
+    read_agent_checkpoint,
+)
 
 METRICS = ("eta", "waiting_time", "coverage")
 UNITS = {"eta": "KB/J", "waiting_time": "s", "coverage": ""}
@@ -177,8 +183,7 @@ def check_args(args: Args) -> tuple[list[UavSpec], dict]:
         integer("--n-uavs", args.n_uavs, minimum=1)
         cli.check_power_model(args.backend, args.power_model)
     fleet = cli.checked("--n-uavs", paper_fleet, args.n_uavs)
-    expect = {"n_agents": len(fleet), "obs_dim": ObservationLayout().size, "n_actions": N_ACTIONS,
-              "layout": layout_meta(ObservationLayout().slices)}
+    expect = default_expectation(len(fleet))
     loaded = {}
     for name in args.policy:
         if is_checkpoint_label(name):

@@ -23,6 +23,7 @@ import cli
 import torch
 import tyro
 
+import policies
 from learning.checkpoint import cast_floats, load_checkpoint, save_checkpoint, versions
 from policies import SHIPPED as MODEL
 from policies import checkpoint_file
@@ -43,6 +44,18 @@ class Args:
     """Replace the files of an earlier export in --out (refused otherwise)."""
 
 
+def read_run_config(source: Path):
+    """The training run's config.json beside ``source`` (None when there is none); ValueError when damaged."""
+    config_file = source.parent / "config.json"
+    if not config_file.exists():
+        return None
+    try:
+        return json.loads(config_file.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise ValueError(f"--checkpoint {source}: its run's {config_file} cannot be read "
+                         f"({type(e).__name__}: {e})") from None
+
+
 def main(args: Args) -> Path:
     with cli.arguments():
         from mjsim.checks import choice
@@ -52,8 +65,11 @@ def main(args: Args) -> Path:
         state, meta = load_checkpoint(source)
         if "agent" not in state or "algo" not in meta:
             raise ValueError(f"--checkpoint {source}: holds no train.py agent state")
+        if meta["algo"] not in policies.AGENTS:
+            raise ValueError(f"--checkpoint {source}: algorithm {meta['algo']!r} is not one this code can build")
+        policies.check_agent_config(source, meta)
+        training_run = read_run_config(source)
     run = cli.prepare_out(args, OUTPUTS, "export_policy.py")
-    import policies
     from mjsim.env import FleetEnv
     from mjsim.fleet import paper_fleet
 
@@ -62,12 +78,11 @@ def main(args: Args) -> Path:
     policy = cast_floats(agent.policy_state(), DTYPES[args.dtype])
     out_meta = {**meta, "kind": "policy", "dtype": args.dtype, "source": str(source)}
     save_checkpoint(run.path(MODEL), {"policy": policy}, out_meta)
-    config_file = source.parent / "config.json"
     provenance = {
         "export_command": "python scripts/export_policy.py " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
         "source_checkpoint": str(source), "dtype": args.dtype, "algo": meta["algo"],
         "n_uavs": int(meta["n_agents"]), "episodes": meta.get("episode"), "versions": versions(),
-        "training_run": json.loads(config_file.read_text()) if config_file.exists() else None,
+        "training_run": training_run,
     }
     run.write_json("provenance.json", provenance)
     run.finish()

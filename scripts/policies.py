@@ -206,15 +206,47 @@ def federated_policy(agent, generator):
     return dataclasses.replace(fleet, sample=lambda batch_size: replay.sample(batch_size, generator=generator))
 
 
+def _json_kind_problem(default, value) -> str | None:
+    """What ``value`` should have been to stand for a field whose default is ``default``, or None."""
+    def number(v, kinds):
+        return isinstance(v, kinds) and not isinstance(v, bool)
+
+    if default is None:
+        return None
+    if isinstance(default, bool):
+        return None if isinstance(value, bool) else "true or false"
+    if isinstance(default, int):
+        return None if number(value, int) else "an integer"
+    if isinstance(default, float):
+        return None if number(value, (int, float)) else "a number"
+    if isinstance(default, str):
+        return None if isinstance(value, str) else "a string"
+    if isinstance(default, tuple):
+        return None if isinstance(value, (list, tuple)) and all(number(v, int) for v in value) else \
+            "a list of integers"
+    return None
+
+
 def config_from_dict(algo: str, data: Mapping | None):
-    """The hyperparameter dataclass of ``algo`` from its JSON form (lists back to tuples)."""
+    """The hyperparameter dataclass of ``algo`` from its JSON form (lists back to tuples).
+
+    ValueError for a field it does not have, a value of another kind than the
+    field's default (a string for a learning rate), or one its own checks refuse.
+    """
     kind = AGENTS[algo].config_type
     if kind is None:
         return None
-    fields = {f.name for f in dataclasses.fields(kind)}
-    unknown = sorted(set(data or {}) - fields)
+    if data is not None and not isinstance(data, Mapping):
+        raise ValueError(f"{algo} config is {type(data).__name__}, not a mapping of fields")
+    fields = {f.name: f for f in dataclasses.fields(kind)}
+    unknown = sorted(set(data or {}) - set(fields))
     if unknown:
         raise ValueError(f"{algo} config has no field(s) {', '.join(unknown)}")
+    defaults = AGENTS[algo].make_default()
+    for k, v in (data or {}).items():
+        want = _json_kind_problem(getattr(defaults, k), v)
+        if want is not None:
+            raise ValueError(f"{algo} config field {k!r} is {v!r}, expected {want}")
     return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in (data or {}).items()})
 
 
@@ -227,6 +259,17 @@ def fleet_expectation(env: FleetEnv) -> dict:
     """What a checkpoint must have been made for to act in ``env``."""
     return {"n_agents": env.num_envs, "obs_dim": int(env.single_observation_space.shape[0]),
             "n_actions": int(env.single_action_space.n), "layout": layout_meta(env.layout.slices)}
+
+
+def default_expectation(n_agents: int) -> dict:
+    """:func:`fleet_expectation` of an env of ``n_agents`` UAVs with the default observation layout,
+    without building one (the CLIs check a checkpoint before any work)."""
+    from mjsim.actions import N_ACTIONS
+    from mjsim.observation import ObservationLayout
+
+    layout = ObservationLayout()
+    return {"n_agents": int(n_agents), "obs_dim": layout.size, "n_actions": N_ACTIONS,
+            "layout": layout_meta(layout.slices)}
 
 
 def checkpoint_file(path: str | Path) -> Path:
@@ -248,7 +291,16 @@ def read_agent_checkpoint(path: str | Path, expect: Mapping) -> tuple[dict, dict
     if "agent" not in state and "policy" not in state:
         raise CheckpointError(f"checkpoint {path}: holds no agent state (not written by train.py or "
                               "export_policy.py)")
+    check_agent_config(path, meta)
     return state, meta
+
+
+def check_agent_config(path, meta: Mapping) -> None:
+    """CheckpointError (one line) when a checkpoint's recorded hyperparameters cannot build its agent."""
+    try:
+        config_from_dict(meta["algo"], meta.get("config"))
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"checkpoint {path}: malformed config ({' '.join(str(e).split())})") from None
 
 
 def agent_from_checkpoint(state: dict, meta: dict, env: FleetEnv, skills_dir: Path | None = None):

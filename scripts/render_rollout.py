@@ -29,6 +29,7 @@ import numpy as np
 import tyro
 from tqdm import tqdm
 
+from learning.checkpoint import CheckpointError
 from mjsim.checks import choice, in_range, integer
 from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
@@ -36,7 +37,14 @@ from mjsim.fleet import ALTITUDE, UavSpec, paper_fleet
 from mjsim.outputs import dumps_json
 from mjsim.render import CAMERAS, MAX_FPS, FleetRenderer, RenderFrame, backlog_rgba, check_video_side, render_video
 from mjsim.sim import BACKENDS
-from policies import check_policy, fly_episode, make_policy
+from policies import (
+    check_policy,
+    default_expectation,
+    fly_episode,
+    is_checkpoint_label,
+    make_policy,
+    read_agent_checkpoint,
+)
 
 #: Slots per episode: the episode evaluate.py flies by default.
 HORIZON = 150
@@ -132,8 +140,12 @@ class RerunLog:
         del self.rec
 
 
-def check_args(args: Args) -> list[UavSpec]:
-    """Every argument, before any work: a bad one exits 2 naming its flag. Returns the fleet."""
+def check_args(args: Args) -> tuple[list[UavSpec], dict]:
+    """Every argument, before any work: a bad one exits 2 naming its flag.
+
+    Returns the fleet and, when --policy is a checkpoint, {label: (state, meta)}: read once and
+    checked against this fleet and layout (as evaluate.py checks its checkpoints).
+    """
     with cli.arguments():
         check_policy(args.policy)
         choice("--backend", args.backend, BACKENDS)
@@ -147,15 +159,22 @@ def check_args(args: Args) -> list[UavSpec]:
         in_range("--fps", args.fps, 0.0, MAX_FPS, low_open=True)
         if args.still is not None:
             integer("--still", args.still, minimum=1, maximum=args.slots)
-    return cli.checked("--n-uavs", paper_fleet, args.n_uavs)
+    fleet = cli.checked("--n-uavs", paper_fleet, args.n_uavs)
+    loaded = {}
+    if is_checkpoint_label(args.policy):
+        try:
+            loaded[args.policy] = read_agent_checkpoint(args.policy, default_expectation(len(fleet)))
+        except CheckpointError as e:
+            cli.fail(f"--policy {args.policy}: {e}")
+    return fleet, loaded
 
 
 def main(args: Args) -> dict:
-    fleet = check_args(args)
+    fleet, loaded = check_args(args)
     run = cli.prepare_out(args, OUTPUTS, "render_rollout.py")
     env = FleetEnv(fleet, backend=args.backend, seed=args.seed, horizon=HORIZON)
     renderer = FleetRenderer(env.specs, env.cities, args.width, args.height)
-    policy = make_policy(args.policy, env, args.seed, sample=args.sample_actions)
+    policy = make_policy(args.policy, env, args.seed, loaded, sample=args.sample_actions)
     log = RerunLog(run.path("rollout.rrd"), env, args.uav) if args.rerun else None
     frames = []
     j = args.uav

@@ -137,3 +137,38 @@ def test_other_layout_names_the_differing_part(tmp_path):
     msg = _one_line_error(path, {"layout": layout_meta(other)})
     assert "another observation layout" in msg and "'energy'" in msg
     assert "records no 'skills'" in _one_line_error(path, {"skills": ["a"]})
+
+
+@pytest.mark.parametrize("meta, words", [
+    (["sac", 2], "meta is list, not a JSON object"),
+    ({**META, "n_agents": "2"}, "meta 'n_agents' is \"2\", expected an integer >= 1"),
+    ({**META, "n_agents": True}, "meta 'n_agents' is true, expected an integer >= 1"),
+    ({**META, "obs_dim": 0}, "meta 'obs_dim' is 0, expected an integer >= 1"),
+    ({**META, "layout": 5}, "meta 'layout' is 5, expected a list of [name, start, stop]"),
+    ({**META, "layout": [["position", 2, 0]]}, "meta 'layout'"),
+    ({**META, "algo": None}, "meta 'algo' is null, expected a string"),
+    ({**META, "parts": ["ue_info", 3]}, "meta 'parts'"),
+    ({**META, "new_cities_every_episode": 1}, "expected true or false"),
+])
+def test_a_well_formed_file_with_a_malformed_meta_is_refused(tmp_path, meta, words):
+    """The digest matches (the file is as its writer left it), but its meta is not what this code writes."""
+    import json
+
+    from learning.checkpoint import FORMAT, VERSION, _digest, _encode
+
+    path = tmp_path / "crafted.pt"
+    text, state = json.dumps(meta), _encode(_state(), "state")
+    torch.save({"format": FORMAT, "version": VERSION, "meta": text, "digest": _digest(text, state),
+                "state": state}, path)
+    msg = _one_line_error(path)
+    assert "malformed" in msg and words in msg
+
+
+def test_every_shipped_checkpoint_meets_the_meta_schema():
+    from pathlib import Path
+
+    from learning.checkpoint import meta_problem, read_checkpoint
+
+    shipped = sorted((Path(__file__).resolve().parent.parent / "assets" / "models").rglob("*.pt"))
+    assert len(shipped) >= 7
+    assert [meta_problem(read_checkpoint(p)[1]) for p in shipped] == [None] * len(shipped)
