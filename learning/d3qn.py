@@ -56,9 +56,11 @@ class D3qnConfig:
     """Hidden widths: the trunk has all but the last; each stream has one hidden layer of the last width."""
 
     def __post_init__(self):
-        if not float(self.lr) > 0 or not 0.0 <= self.gamma <= 1.0 or not self.huber_delta > 0:
-            raise ValueError(f"lr and huber_delta must be positive and gamma in [0, 1], got "
-                             f"{self.lr!r}, {self.huber_delta!r}, {self.gamma!r}")
+        for name in ("lr", "huber_delta"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {self.gamma!r}")
         if not 0.0 <= self.eps_end <= self.eps_start <= 1.0:
             raise ValueError(f"need 0 <= eps_end <= eps_start <= 1, got {self.eps_end!r}, {self.eps_start!r}")
         for name in ("batch_size", "buffer_size", "warmup", "target_sync", "eps_decay_slots"):
@@ -68,7 +70,7 @@ class D3qnConfig:
         if len(self.hidden) < 1:
             raise ValueError("hidden needs at least one layer (the streams' hidden layer)")
         if min(self.hidden) < 1:
-            raise ValueError(f"hidden widths must be positive integers, got {self.hidden!r}")
+            raise ValueError(f"hidden must hold positive widths, got {self.hidden!r}")
 
     def epsilon(self, slot: int) -> float:
         """Exploration rate at slot ``slot`` (0-based) of the linear schedule."""

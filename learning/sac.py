@@ -87,14 +87,16 @@ class SacConfig:
         for name in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
-        if not 0.0 <= self.gamma <= 1.0 or not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"gamma must be in [0, 1] and tau in (0, 1], got {self.gamma!r}, {self.tau!r}")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {self.gamma!r}")
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau!r}")
         for name in ("batch_size", "buffer_size", "warmup"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
         self.hidden = tuple(int(h) for h in self.hidden)
         if not self.hidden or min(self.hidden) < 1:  # a zero width gives a network that cannot learn
-            raise ValueError(f"hidden widths must be positive integers, one layer at least; got {self.hidden!r}")
+            raise ValueError(f"hidden must hold positive widths, one layer at least; got {self.hidden!r}")
 
 
 # --------------------------------------------------------------- the losses

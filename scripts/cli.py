@@ -1,7 +1,10 @@
 """What the CLIs share: usage errors (one line naming the flag, exit status 2) and --out.
 
-Arguments are checked with :mod:`mjsim.checks` under flag names, inside
-:func:`arguments`, before any work::
+The command line is parsed by :func:`parse` (tyro, with its parse errors, a
+wrong type, an unknown flag, a missing value, a hyperparameter its dataclass
+refuses, as one line naming the flag as typed). Arguments are then checked
+with :mod:`mjsim.checks` under flag names, inside :func:`arguments`, before
+any work::
 
     with cli.arguments():
         checks.integer("--n-uavs", args.n_uavs, minimum=1)
@@ -10,16 +13,19 @@ Arguments are checked with :mod:`mjsim.checks` under flag names, inside
 
 from __future__ import annotations
 
+import re
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from typing import NoReturn
+from typing import NoReturn, TypeVar
 
 from mjsim.outputs import OutputDir
 from mjsim.outputs import prepare_out as _prepare_out
 
 #: argparse's (and tyro's) exit status for a usage error.
 USAGE_ERROR = 2
+
+T = TypeVar("T")
 
 
 def fail(message: str) -> NoReturn:
@@ -34,6 +40,100 @@ def arguments() -> Iterator[None]:
     try:
         yield
     except ValueError as e:
+        fail(str(e))
+
+
+class _UsageError(Exception):
+    """Carries a tyro parse failure, as one line, out of tyro's error path."""
+
+
+def _typed_flags(argv: Sequence[str]) -> list[str]:
+    """The nested flags (``--sac.actor-lr``) in ``argv``, as typed, ``=value`` cut off."""
+    return [t.split("=", 1)[0] for t in argv if t.startswith("--") and "." in t.split("=", 1)[0]]
+
+
+def _name_fields(message: str, argv: Sequence[str]) -> str | None:
+    """A nested dataclass's refusal (``actor_lr must be positive, got -1.0``) with each field it names
+    replaced by the flag typed for it (``--sac.actor-lr ...``); None when no typed flag matches."""
+    words = set(re.findall(r"[A-Za-z_]\w*", message))
+    typed = {}
+    for flag in _typed_flags(argv):
+        field = flag.rsplit(".", 1)[-1].replace("-", "_")
+        # RewardWeights names its terms "<term>_weight" (the env API's wording).
+        for word in (field, f"{field}_weight"):
+            if word in words and word not in typed:
+                typed[word] = flag
+    if not typed:
+        return None
+    return re.sub(r"[A-Za-z_]\w*", lambda m: typed.get(m.group(0), m.group(0)), message)
+
+
+def _value_problem(flag: str, message: str) -> str:
+    for pattern, kind in ((r"invalid literal for int\(\) with base 10: (.*)", "an integer"),
+                          (r"could not convert string to float: (.*)", "a number"),
+                          (r"Could not find valid parse for arguments: (.*)", "of the type --help shows")):
+        m = re.fullmatch(pattern, message.strip())
+        if m:
+            return f"{flag} must be {kind}, got {m.group(1)}"
+    return f"{flag}: {message}"
+
+
+def _one_line(event, argv: Sequence[str]) -> str | None:
+    """The one-line usage error of a tyro parse-error event (None: an event this code does not know)."""
+    from tyro import _errors as te
+
+    def flag(arg) -> str:
+        return arg.display_name()
+
+    if isinstance(event, te.UnrecognizedArgs):
+        flags = [t for t in event.tokens if t.startswith("-")]
+        if not flags:  # a value after a flag that takes none (a switch), or a stray word
+            return f"unexpected argument {' '.join(event.tokens)}; see --help"
+        rest = [t for t in event.tokens if t != flags[0]]
+        also = f" (with {' '.join(rest)})" if rest else ""
+        return f"unknown flag {flags[0]}{also}; see --help for the valid ones"
+    if isinstance(event, te.BadValue):
+        if event.reason == "fixed":
+            return f"{flag(event.argument)} takes no value, got {event.offending_value!r}"
+        return f"{flag(event.argument)} needs a value"
+    if isinstance(event, te.InvalidChoice):
+        return f"unknown {flag(event.argument)} {event.value!r}; valid: {', '.join(map(str, event.choices))}"
+    if isinstance(event, te.MissingArgs):
+        return f"missing {', '.join(flag(a.arg) for a in event.missing_arguments)}; see --help"
+    if isinstance(event, te.MutexConflict):
+        return f"{event.first_token} and {event.second_token} exclude each other"
+    if isinstance(event, te.InstantiationFailure):
+        if event.argument is not None:
+            return _value_problem(flag(event.argument), event.message)
+        named = _name_fields(event.message, argv)
+        return named if named is not None else f"invalid arguments: {event.message}"
+    return None
+
+
+def parse(kind: type[T], argv: Sequence[str] | None = None, **kwargs) -> T:
+    """``tyro.cli(kind, ...)``, with every usage error one line naming the flag and exit status 2 (:func:`fail`).
+
+    tyro draws its errors as multi-line boxes; its parse-error hook (``tyro._errors``, tyro
+    1.0's; tests/test_cli.py fails if it moves) hands each over here first. Without
+    the hook tyro's own errors are printed.
+    """
+    import tyro
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        from tyro._errors import on_parse_error
+    except ImportError:  # a tyro without the hook: its own (boxed) errors
+        return tyro.cli(kind, args=argv, **kwargs)
+
+    def hook(event) -> None:
+        line = _one_line(event, argv)
+        if line is not None:
+            raise _UsageError(line)
+
+    try:
+        with on_parse_error(hook):
+            return tyro.cli(kind, args=argv, **kwargs)
+    except _UsageError as e:
         fail(str(e))
 
 

@@ -33,7 +33,6 @@ from pathlib import Path
 import cli
 import numpy as np
 import plot_curves
-import tyro
 from tqdm import tqdm
 
 from learning.checkpoint import CheckpointError
@@ -236,4 +235,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(cli.parse(Args))

@@ -908,4 +908,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args, description=_description()))
+    main(cli.parse(Args, description=_description()))

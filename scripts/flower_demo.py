@@ -43,6 +43,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import cli
 import numpy as np
 import torch
 
@@ -55,9 +56,10 @@ from federation.strategy import FederationRuntime
 from federation.virtual_states import make_sampler
 from learning.agents import SacAgent
 from learning.sac import SacConfig
+from mjsim.checks import in_range, integer, positive
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
-from mjsim.outputs import write_json
+from mjsim.outputs import prepare_out, write_json
 
 SCRIPTS = Path(__file__).resolve().parent
 BIN = Path(sys.executable).parent
@@ -336,8 +338,39 @@ def _fill_from_state(final: np.ndarray, s: FlowerSettings, spec: NodeSpec, out: 
 
 
 # -------------------------------------------------------------------- CLI
+class _Parser(argparse.ArgumentParser):
+    """argparse whose usage errors are scripts/cli.py's: one ``error:`` line, exit status 2 (no usage line)."""
+
+    def error(self, message):
+        cli.fail(message)
+
+
+def check_args(a) -> tuple[int, tuple[int, int] | None]:
+    """Each flag on its own, before anything starts (ValueError naming it). Returns (UAVs, the kill)."""
+    nodes = integer("--nodes", a.nodes, minimum=1)
+    uavs = nodes if a.uavs is None else integer("--uavs", a.uavs, minimum=1)
+    if nodes > uavs:
+        raise ValueError(f"--nodes must be at most --uavs ({uavs}: one UAV at least per node), got {nodes}")
+    rounds = integer("--rounds", a.rounds, minimum=1)
+    integer("--G", a.G, minimum=1, maximum=uavs)
+    integer("--M", a.M, minimum=1)
+    in_range("--link-success", a.link_success, 0.0, 1.0)
+    if a.policy_rate is not None:
+        in_range("--policy-rate", a.policy_rate, 0.0, 1.0)
+    integer("--seed", a.seed, minimum=0)
+    positive("--round-timeout", a.round_timeout)
+    positive("--timeout", a.timeout)
+    if a.kill_node is None:
+        if a.kill_round is not None:
+            raise ValueError("--kill-round needs --kill-node")
+        return uavs, None
+    integer("--kill-node", a.kill_node, minimum=0, maximum=nodes - 1)
+    r = rounds if a.kill_round is None else integer("--kill-round", a.kill_round, minimum=1, maximum=rounds)
+    return uavs, (a.kill_node, r - 1)
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
+    p = _Parser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--nodes", type=int, default=3, help="SuperNodes (each hosts --uavs / --nodes UAVs)")
     p.add_argument("--uavs", type=int, default=None, help="UAVs in the fleet (default: one per node)")
     p.add_argument("--rounds", type=int, default=2)
@@ -359,23 +392,11 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, help="output folder (certificates, logs, state, summary.json)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     a = p.parse_args(argv)
-    uavs = a.uavs if a.uavs is not None else a.nodes
-    if not 1 <= a.nodes <= uavs:
-        p.error(f"--nodes must be in [1, {uavs}] (at least one UAV per node), got {a.nodes}")
-    if a.rounds < 1 or not 1 <= a.G <= uavs or a.M < 1 or not 0 <= a.link_success <= 1:
-        p.error("--rounds, --M must be positive, --G in [1, UAVs], --link-success in [0, 1]")
-    if a.policy_rate is not None and not 0 <= a.policy_rate <= 1:
-        p.error(f"--policy-rate must be in [0, 1], got {a.policy_rate}")
-    kill = None
-    if a.kill_node is not None:
-        if not 0 <= a.kill_node < a.nodes:
-            p.error(f"--kill-node must be in [0, {a.nodes})")
-        r = a.kill_round if a.kill_round is not None else a.rounds
-        if not 1 <= r <= a.rounds:
-            p.error(f"--kill-round must be in [1, {a.rounds}]")
-        kill = (a.kill_node, r - 1)
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
+    with cli.arguments():
+        uavs, kill = check_args(a)
+        out = Path(a.out)
+        # A file, an uncreatable or read-only folder or a full disk fail here, before any process starts.
+        prepare_out(out, True, (), script="flower_demo.py", flag="--out")
     spec = NodeSpec()
     s = FlowerSettings(n_uavs=uavs, n_nodes=a.nodes, rounds=a.rounds, strategy=a.strategy, G=a.G, M=a.M,
                        link_success=a.link_success, link_mode=a.link_mode, policy_rate=a.policy_rate,

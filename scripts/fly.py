@@ -17,7 +17,6 @@ from pathlib import Path
 
 import cli
 import numpy as np
-import tyro
 from tqdm import tqdm
 
 from mjsim.checks import integer
@@ -102,4 +101,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(cli.parse(Args))

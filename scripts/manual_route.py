@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 
 import cli
 import numpy as np
-import tyro
 
 from learning.baselines import ManualPolicy, lawnmower_route
 from mjsim.checks import choice, integer
@@ -148,4 +147,4 @@ def main(args: Args) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(cli.parse(Args))

@@ -20,7 +20,6 @@ from pathlib import Path
 
 import cli
 import numpy as np
-import tyro
 
 from mjsim.checks import integer
 
@@ -148,4 +147,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(cli.parse(Args))

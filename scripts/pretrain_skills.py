@@ -37,7 +37,6 @@ from pathlib import Path
 import cli
 import numpy as np
 import torch
-import tyro
 from tqdm import tqdm
 from train import cell, command_line, episode_cities, episode_seed, git_commit
 
@@ -184,4 +183,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(cli.parse(Args))

@@ -26,7 +26,6 @@ from pathlib import Path
 
 import cli
 import numpy as np
-import tyro
 from tqdm import tqdm
 
 from learning.checkpoint import CheckpointError
@@ -218,4 +217,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(cli.parse(Args))

@@ -79,7 +79,6 @@ from pathlib import Path
 import cli
 import numpy as np
 import torch
-import tyro
 from tqdm import tqdm
 
 from federation import plots as fed_plots
@@ -673,4 +672,4 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(cli.parse(Args))

@@ -32,7 +32,6 @@ from pathlib import Path
 
 import cli
 import numpy as np
-import tyro
 from tqdm import tqdm
 
 from mjsim import actions as act
@@ -255,4 +254,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(cli.parse(Args))

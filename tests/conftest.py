@@ -41,3 +41,38 @@ def skills_dir(tmp_path_factory):
     pretrain_skills.main(pretrain_skills.Args(episodes=2, n_uavs=2, horizon=6, out=out, seed=3,
                                               sac=SacConfig(hidden=(8, 8), warmup=2, batch_size=4, buffer_size=64)))
     return out
+
+
+def _mount_tmpfs(path, options: str) -> bool:
+    import subprocess
+
+    path.mkdir(parents=True, exist_ok=True)
+    p = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)], capture_output=True, timeout=30)
+    return p.returncode == 0
+
+
+def _unmount(path) -> None:
+    import subprocess
+
+    subprocess.run(["umount", "-l", str(path)], capture_output=True, timeout=30)
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A folder on its own 64 KiB tmpfs (root only; skipped where mounting is not allowed): a disk
+    that fills during a run. Unmounted afterwards."""
+    disk = tmp_path / "disk"
+    if not _mount_tmpfs(disk, "size=64k"):
+        pytest.skip("cannot mount a tmpfs here (needs root)")
+    yield disk
+    _unmount(disk)
+
+
+@pytest.fixture
+def read_only_dir(tmp_path):
+    """A folder on a read-only tmpfs (root only, where permission bits alone would not stop a write)."""
+    ro = tmp_path / "ro"
+    if not _mount_tmpfs(ro, "ro,size=16k"):
+        pytest.skip("cannot mount a tmpfs here (needs root)")
+    yield ro
+    _unmount(ro)

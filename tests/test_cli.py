@@ -144,3 +144,160 @@ def test_tyro_parsed_empty_policy_list_is_a_usage_error(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines()[-1].startswith("error: --policy needs at least one name")
     assert not out.exists()
+
+
+# ------------------------------------------------ the command line: one line per error
+def parse_error(capsys, kind, argv) -> str:
+    """``cli.parse(kind, argv)`` expecting a usage error; returns its one stderr line."""
+    import cli
+
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        cli.parse(kind, argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.startswith("error: ") and err.count("\n") == 1, err
+    return err
+
+
+def _train():
+    import train
+
+    return train.Args
+
+
+def _pretrain():
+    import pretrain_skills
+
+    return pretrain_skills.Args
+
+
+def _export():
+    import export_policy
+
+    return export_policy.Args
+
+
+PARSE_ERRORS = [
+    (_train, ["--n-uavs", "2.5"], "--n-uavs must be an integer, got '2.5'"),
+    (_train, ["--tau", "abc"], "--tau must be a number, got 'abc'"),
+    (_train, ["--bogus", "1"], "unknown flag --bogus (with 1)"),
+    (_train, ["--n-uavs"], "--n-uavs needs a value"),
+    (_train, ["--resume", "3"], "unexpected argument 3"),
+    (_train, ["--sac.actor-lr", "-1"], "--sac.actor-lr must be positive, got -1"),
+    (_train, ["--shdrln.critic_lr=0"], "--shdrln.critic_lr must be positive, got 0"),
+    (_train, ["--sac.gamma", "2"], "--sac.gamma must be in [0, 1], got 2"),
+    (_train, ["--sac.tau", "0"], "--sac.tau must be in (0, 1], got 0"),
+    (_train, ["--sac.hidden", "0", "64"], "--sac.hidden must hold positive widths, one layer at least; got (0, 64)"),
+    (_train, ["--sac.hidden"], "--sac.hidden must hold positive widths, one layer at least; got ()"),
+    (_train, ["--sac.hidden", "a", "b"], "--sac.hidden must be of the type --help shows"),
+    (_train, ["--d3qn.lr", "0"], "--d3qn.lr must be positive, got 0"),
+    (_train, ["--d3qn.eps-end", "0.9", "--d3qn.eps-start", "0.5"], "--d3qn.eps-end <= --d3qn.eps-start <= 1"),
+    (_train, ["--d3qn.hidden"], "--d3qn.hidden needs at least one layer"),
+    (_train, ["--reward.coverage", "-1"], "--reward.coverage must be >= 0 and finite, got -1"),
+    (_pretrain, ["--sac.warmup", "0"], "--sac.warmup must be a positive integer, got 0"),
+    (_pretrain, ["--sac.hidden", "8", "0"], "--sac.hidden must hold positive widths"),
+    (_export, [], "missing checkpoint"),
+    (lambda: evaluate.Args, ["--episodes", "x"], "--episodes must be an integer, got 'x'"),
+    (lambda: evaluate.Args, ["--sample-actions", "yes"], "unexpected argument yes"),
+]
+
+
+@pytest.mark.parametrize("kind, argv, message", PARSE_ERRORS, ids=[" ".join(a) or "none" for _, a, _ in PARSE_ERRORS])
+def test_every_parse_error_is_one_line_naming_the_flag_as_typed(capsys, kind, argv, message):
+    assert message in parse_error(capsys, kind(), argv)
+
+
+def test_valid_command_lines_parse_as_tyro_parses_them():
+    import cli
+    import tyro
+
+    argv = ["--algo", "sac", "--n-uavs", "3", "--sac.actor-lr", "0.01", "--sac.hidden", "16", "16",
+            "--reward.coverage", "0.5", "--d3qn.eps-end", "0.1"]
+    assert cli.parse(_train(), argv) == tyro.cli(_train(), args=argv)
+
+
+def test_every_tyro_cli_parses_through_cli_parse():
+    """No script calls tyro.cli itself (its boxed errors would come back)."""
+    scripts = sorted((ROOT / "scripts").glob("*.py"))
+    direct = [p.name for p in scripts if p.name != "cli.py" and "tyro.cli(" in p.read_text()]
+    assert direct == []
+    assert sum("cli.parse(Args" in p.read_text() for p in scripts) >= 10
+    # cli.parse needs tyro's (private) parse-error hook; without it the errors are boxes again.
+    from tyro import _errors
+
+    assert callable(_errors.on_parse_error)
+    assert {"UnrecognizedArgs", "BadValue", "InstantiationFailure", "MissingArgs"} <= set(dir(_errors))
+
+
+@pytest.mark.parametrize("script, argv, message", [
+    ("train.py", ["--n-uavs", "2.5"], "--n-uavs must be an integer, got '2.5'"),
+    ("train.py", ["--sac.hidden", "0", "64"], "--sac.hidden must hold positive widths"),
+    ("pretrain_skills.py", ["--sac.actor-lr", "-1"], "--sac.actor-lr must be positive, got -1"),
+])
+def test_a_bad_flag_on_the_real_command_line_is_one_line_and_makes_no_folder(tmp_path, script, argv, message):
+    out = tmp_path / "out"
+    flag = "--run-dir" if script == "train.py" else "--out"
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / script), *argv, flag, str(out)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and message in proc.stderr, proc.stderr
+    assert not out.exists()
+
+
+# ------------------------------------------------------------------- flower_demo.py
+FLOWER_BAD = [
+    (["--rounds", "0"], "--rounds must be an integer in [1, inf], got 0"),
+    (["--nodes", "0"], "--nodes must be an integer in [1, inf], got 0"),
+    (["--nodes", "3", "--uavs", "2"], "--nodes must be at most --uavs (2"),
+    (["--uavs", "0"], "--uavs must be an integer in [1, inf], got 0"),
+    (["--M", "0"], "--M must be an integer in [1, inf], got 0"),
+    (["--G", "0"], "--G must be an integer in [1, 3], got 0"),
+    (["--link-success", "1.5"], "--link-success must lie in [0, 1]"),
+    (["--policy-rate", "-0.1"], "--policy-rate must lie in [0, 1]"),
+    (["--timeout", "-1"], "--timeout must be positive and finite, got -1.0"),
+    (["--timeout", "inf"], "--timeout must be a finite number"),
+    (["--round-timeout", "0"], "--round-timeout must be positive and finite, got 0.0"),
+    (["--seed", "-1"], "--seed must be an integer in [0, inf], got -1"),
+    (["--kill-node", "3"], "--kill-node must be an integer in [0, 2], got 3"),
+    (["--kill-node", "0", "--kill-round", "3"], "--kill-round must be an integer in [1, 2], got 3"),
+    (["--kill-round", "1"], "--kill-round needs --kill-node"),
+    (["--rounds", "2.5"], "argument --rounds: invalid int value: '2.5'"),
+    (["--bogus"], "unrecognized arguments: --bogus"),
+]
+
+
+@pytest.fixture
+def no_deployment(monkeypatch):
+    import flower_demo
+
+    def started(*a, **k):
+        raise AssertionError("a deployment was started")
+
+    monkeypatch.setattr(flower_demo, "deploy", started)
+    monkeypatch.setattr(flower_demo, "make_tls", started)
+    return flower_demo
+
+
+@pytest.mark.parametrize("argv, message", FLOWER_BAD, ids=[" ".join(a) for a, _ in FLOWER_BAD])
+def test_flower_demo_checks_each_flag_on_its_own_before_starting_anything(tmp_path, capsys, no_deployment,
+                                                                         argv, message):
+    out = tmp_path / "flower"
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        no_deployment.main([*argv, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.startswith("error: ") and err.count("\n") == 1, err
+    assert message in err
+    assert not out.exists()
+
+
+def test_flower_demo_refuses_an_out_that_is_a_file_or_read_only(tmp_path, capsys, no_deployment, read_only_dir):
+    f = tmp_path / "taken"
+    f.write_text("keep")
+    for out, words in ((f, "exists and is not a folder"), (read_only_dir, "is not writable"),
+                       (read_only_dir / "sub", "cannot create the folder")):
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as e:
+            no_deployment.main(["--out", str(out)])
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and err.count("\n") == 1 and f"--out {out}" in err and words in err, err
+    assert f.read_text() == "keep"

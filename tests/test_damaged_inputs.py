@@ -93,7 +93,7 @@ MALFORMED = {
 }
 WORDS = {"a learning rate that is a word": "'actor_lr' is 'fast', expected a number",
          "hidden widths that are a word": "'hidden' is 'wide', expected a list of integers",
-         "a hidden width of zero": "hidden widths must be positive",
+         "a hidden width of zero": "hidden must hold positive widths",
          "a field SAC does not have": "no field(s) momentum",
          "a config that is a list": "meta 'config' is [1, 2], expected a JSON object",
          "an episode that is a word": "meta 'episode' is \"three\", expected an integer >= 0",
