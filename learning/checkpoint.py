@@ -240,22 +240,46 @@ def save_checkpoint(path: str | os.PathLike, state: dict, meta: dict) -> Path:
     payload = {"format": FORMAT, "version": VERSION, "meta": meta_text,
                "digest": _digest(meta_text, encoded), "state": encoded}
     tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+    sink = None
     try:
         with open(tmp, "xb") as f:
-            torch.save(payload, f)
+            sink = _Sink(f)
+            torch.save(payload, sink)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        with suppress(FileNotFoundError):
+        fd = os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except BaseException as e:
+        with suppress(OSError):  # a read-only or failing disk may refuse the unlink too
             os.unlink(tmp)
+        # torch's zip writer reports a failed write as a RuntimeError ("enforce fail"); the
+        # OSError underneath says why, and the target is the file the caller asked for.
+        cause = e if isinstance(e, OSError) else (sink.error if sink is not None else None)
+        if cause is not None and cause.errno is not None:
+            raise OSError(cause.errno, cause.strerror or os.strerror(cause.errno), str(path)) from e
         raise
-    fd = os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
     return path
+
+
+class _Sink:
+    """A binary file for ``torch.save`` that keeps the OSError a write raised (torch turns it into a RuntimeError)."""
+
+    def __init__(self, f):
+        self.f, self.error = f, None
+
+    def write(self, data) -> int:
+        try:
+            return self.f.write(data)
+        except OSError as e:
+            self.error = e
+            raise
+
+    def flush(self) -> None:
+        self.f.flush()
 
 
 def read_checkpoint(path: str | os.PathLike) -> tuple[dict, dict]:

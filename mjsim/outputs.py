@@ -24,6 +24,13 @@ Every file a script writes goes through this module:
   ``finish`` leaves the earlier run's files complete and untouched (its partial
   files stay in ``.partial-<pid>/`` for inspection); a folder without
   ``manifest.json`` holds no complete run.
+* A write that fails for want of room or a working disk (:data:`WRITE_FAILURES`:
+  ENOSPC, EDQUOT, EFBIG, EIO, EROFS) raises an ``OSError`` naming the target
+  file (not its temporary name), and its temporary file is removed.
+  :func:`write_failure` finds such an error in an exception's chain, and
+  :func:`discard_unfinished` removes the staging folders of this process's
+  unfinished runs: scripts/cli.py's ``run`` ends a CLI so, in one line,
+  leaving the earlier complete run (or nothing).
 
 Adopting it in a CLI::
 
@@ -37,6 +44,7 @@ Adopting it in a CLI::
 from __future__ import annotations
 
 import csv
+import errno
 import io
 import json
 import math
@@ -44,6 +52,7 @@ import os
 import secrets
 import shutil
 import time
+import weakref
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager, suppress
 from pathlib import Path
@@ -58,8 +67,48 @@ PARTIAL_PREFIX = ".partial-"
 PROBE_BYTES = 4096
 
 
+#: errno values of a write that failed for want of room or of a working, writable disk.
+WRITE_FAILURES = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO, errno.EROFS})
+#: Less free space than this beside a file a library failed to write (OpenCV reports no errno) is a full disk.
+FULL_DISK_BYTES = 1 << 20
+
+
 class OutputError(ValueError):
     """An output folder that cannot take this run; the message is one line naming the flag."""
+
+
+def write_failure(exc: BaseException | None) -> OSError | None:
+    """The first OSError of :data:`WRITE_FAILURES` in ``exc``'s chain (itself, its cause, its context), or None."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, OSError) and exc.errno in WRITE_FAILURES:
+            return exc
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
+def final_name(path: str | os.PathLike) -> Path:
+    """Where a file in a run's staging folder (``--out/.partial-PID/x``) would have landed (``--out/x``)."""
+    path = Path(path)
+    return path.parent.parent / path.name if path.parent.name.startswith(PARTIAL_PREFIX) else path
+
+
+def named(error: OSError, path: str | os.PathLike) -> OSError:
+    """``error`` (same errno, so the same OSError subclass) naming ``path``: the file the caller was writing."""
+    return OSError(error.errno, error.strerror or os.strerror(error.errno or 0), os.fspath(path))
+
+
+def full_disk_error(path: str | os.PathLike) -> OSError | None:
+    """ENOSPC naming ``path`` when its folder's disk has less than :data:`FULL_DISK_BYTES` free, else None:
+    for writers that fail without an errno (OpenCV's)."""
+    try:
+        st = os.statvfs(Path(path).parent)
+    except OSError:
+        return None
+    if st.f_bavail * st.f_frsize < FULL_DISK_BYTES:
+        return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), os.fspath(path))
+    return None
 
 
 # ----------------------------------------------------------------- atomic files
@@ -91,11 +140,18 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         yield tmp
         _fsync_path(tmp)
         os.replace(tmp, path)
-    except BaseException:
-        with suppress(FileNotFoundError):
+    except BaseException as e:
+        with suppress(OSError):  # on a read-only or failing disk the unlink may fail too
             os.unlink(tmp)
+        if isinstance(e, OSError) and e.errno in WRITE_FAILURES:
+            raise named(e, path) from e
         raise
-    _fsync_path(path.parent, directory=True)
+    try:
+        _fsync_path(path.parent, directory=True)
+    except OSError as e:
+        if e.errno in WRITE_FAILURES:
+            raise named(e, path) from e
+        raise
 
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
@@ -227,6 +283,23 @@ def prepare_out(out: str | os.PathLike, overwrite: bool = False, names: Sequence
     return OutputDir(out, names, sorted(earlier), script)
 
 
+#: This process's runs not yet finished (for :func:`discard_unfinished`).
+_UNFINISHED: weakref.WeakSet = weakref.WeakSet()
+
+
+def discard_unfinished() -> list[Path]:
+    """Remove the staging folders of every unfinished run of this process; returns those that existed.
+
+    For a run that cannot go on (a failed write): its earlier complete run stays as it was.
+    """
+    gone = []
+    for run in list(_UNFINISHED):
+        if run.staging.exists():
+            gone.append(run.staging)
+        run.discard()
+    return gone
+
+
 class OutputDir:
     """One run's files in an output folder; made by :func:`prepare_out`."""
 
@@ -238,6 +311,7 @@ class OutputDir:
         self.staging = self.out / f"{PARTIAL_PREFIX}{os.getpid()}"
         self.written: list[str] = []
         self.finished = False
+        _UNFINISHED.add(self)
 
     def _register(self, name: str) -> str:
         if self.finished:
@@ -280,8 +354,13 @@ class OutputDir:
         missing = [n for n in self.written if not (self.staging / n).is_file()]
         if missing:
             raise RuntimeError(f"outputs {missing} were never written to {self.staging}")
-        for n in self.written:
-            _fsync_path(self.staging / n)
+        for n in self.written:  # files other libraries wrote are flushed here: a failing disk shows now
+            try:
+                _fsync_path(self.staging / n)
+            except OSError as e:
+                if e.errno in WRITE_FAILURES:
+                    raise named(e, self.out / n) from e
+                raise
         # From here on the folder claims no complete run until the new manifest exists.
         with suppress(FileNotFoundError):
             os.unlink(self.out / MANIFEST)
@@ -297,12 +376,18 @@ class OutputDir:
         write_json(self.out / MANIFEST, manifest)
         shutil.rmtree(self.staging, ignore_errors=True)
         self.finished = True
+        _UNFINISHED.discard(self)
         return [self.out / n for n in self.written] + [self.out / MANIFEST]
 
     def abandon(self) -> None:
         """Drop a run that wrote nothing (its staging folder); a partial run's files are kept."""
         with suppress(OSError):
             self.staging.rmdir()
+
+    def discard(self) -> None:
+        """Drop this run's staging folder and what it holds (a run that cannot finish)."""
+        shutil.rmtree(self.staging, ignore_errors=True)
+        _UNFINISHED.discard(self)
 
     def __enter__(self) -> OutputDir:
         return self
@@ -311,5 +396,7 @@ class OutputDir:
         if exc_type is None:
             if not self.finished:
                 self.finish()
+        elif write_failure(exc) is not None:  # nothing to inspect in a run the disk stopped
+            self.discard()
         else:
             self.abandon()

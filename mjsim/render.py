@@ -25,7 +25,7 @@ from mjsim.constants import N_RANGEFINDERS, RAY_DIRECTIONS
 from mjsim.fleet import ALTITUDE, FleetParams, UavSpec
 from mjsim.mec import BACKLOG_CAP  # UE colours saturate to red at the cap
 from mjsim.model import HEAD_OFFSET, compile_fleet
-from mjsim.outputs import atomic_path
+from mjsim.outputs import atomic_path, full_disk_error
 
 #: Largest image side accepted; the off-screen buffer is raised up to this.
 MAX_SIDE = 4096
@@ -446,7 +446,7 @@ def render_video(path: str | os.PathLike, frames: Sequence[np.ndarray], fps: flo
     with atomic_path(path) as tmp:
         writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
         if not writer.isOpened():
-            raise RuntimeError(f"OpenCV could not open {path!r} for writing an mp4v video")
+            raise full_disk_error(path) or RuntimeError(f"OpenCV could not open {path!r} for writing an mp4v video")
         try:
             for i, f in enumerate(frames):
                 f = np.asarray(f)
@@ -459,6 +459,8 @@ def render_video(path: str | os.PathLike, frames: Sequence[np.ndarray], fps: flo
         ok, first = cap.read()
         cap.release()
         if not ok or first.shape != shape:
+            # OpenCV writes nothing, silently, on a full disk: say so rather than blame the codec.
             got = "nothing" if not ok else f"{first.shape[1]} x {first.shape[0]}"
-            raise RuntimeError(f"{path!r}: asked for {w} x {h} frames, the video decodes to {got}")
+            raise full_disk_error(path) or RuntimeError(f"{path!r}: asked for {w} x {h} frames, the video "
+                                                        f"decodes to {got}")
     return path

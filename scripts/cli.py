@@ -24,6 +24,8 @@ from mjsim.outputs import prepare_out as _prepare_out
 
 #: argparse's (and tyro's) exit status for a usage error.
 USAGE_ERROR = 2
+#: Exit status of a run stopped by a failed write (a full, failing or read-only disk).
+WRITE_ERROR = 1
 
 T = TypeVar("T")
 
@@ -135,6 +137,31 @@ def parse(kind: type[T], argv: Sequence[str] | None = None, **kwargs) -> T:
             return tyro.cli(kind, args=argv, **kwargs)
     except _UsageError as e:
         fail(str(e))
+
+
+def guard(work: Callable[[], T]) -> T:
+    """``work()``; a write that fails for want of room or a working disk (:data:`mjsim.outputs.WRITE_FAILURES`)
+    ends it with one ``error:`` line naming the file and exit status :data:`WRITE_ERROR`, after
+    removing the staging folders of its unfinished runs (the earlier complete run stays)."""
+    from mjsim import outputs
+
+    try:
+        return work()
+    except Exception as e:
+        failed = outputs.write_failure(e)
+        if failed is None:
+            raise
+        outputs.discard_unfinished()
+        where = outputs.final_name(failed.filename) if failed.filename is not None else "an output file"
+        print(f"error: cannot write {where}: {failed.strerror}; the run stopped and its temporary files are "
+              "removed", file=sys.stderr)
+        raise SystemExit(WRITE_ERROR) from None
+
+
+def run(main: Callable[[T], object], kind: type[T], argv: Sequence[str] | None = None, **kwargs) -> None:
+    """A CLI's entry point: ``main(parse(kind, argv))`` under :func:`guard`."""
+    args = parse(kind, argv, **kwargs)
+    guard(lambda: main(args))
 
 
 def checked(flag: str, build: Callable, value):

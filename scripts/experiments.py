@@ -908,4 +908,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    main(cli.parse(Args, description=_description()))
+    cli.run(main, Args, description=_description())

@@ -91,4 +91,4 @@ def main(args: Args) -> Path:
 
 
 if __name__ == "__main__":
-    main(cli.parse(Args))
+    cli.run(main, Args)

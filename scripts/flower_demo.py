@@ -59,7 +59,7 @@ from learning.sac import SacConfig
 from mjsim.checks import in_range, integer, positive
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
-from mjsim.outputs import prepare_out, write_json
+from mjsim.outputs import prepare_out, write_json, write_text
 
 SCRIPTS = Path(__file__).resolve().parent
 BIN = Path(sys.executable).parent
@@ -272,15 +272,16 @@ def deploy(s: FlowerSettings, spec: NodeSpec, out: Path, kill: tuple[int, int] |
     port = free_port()
     app = out / "app"
     app.mkdir(exist_ok=True)
-    (app / "skyfed_flower_app.py").write_text(APP_MODULE.format(scripts=str(SCRIPTS), spec=asdict(spec)))
+    # Atomic writes: a full disk leaves the earlier files whole (and no temporaries), not a truncated app.
+    write_text(app / "skyfed_flower_app.py", APP_MODULE.format(scripts=str(SCRIPTS), spec=asdict(spec)))
     cfg = {**s.to_run_config(), "out-dir": str(out)}
-    (app / "pyproject.toml").write_text(APP_TOML.format(
+    write_text(app / "pyproject.toml", APP_TOML.format(
         config="\n".join(f"{k} = {_toml_value(v)}" for k, v in cfg.items())))
     home = out / "flwr_home"
     home.mkdir(exist_ok=True)
-    (home / "config.toml").write_text(
-        f'[superlink]\ndefault = "skyfed"\n\n[superlink.skyfed]\naddress = "127.0.0.1:{port}"\n'
-        f'root-certificates = "{tls["ca"]}"\n')
+    write_text(home / "config.toml",
+               f'[superlink]\ndefault = "skyfed"\n\n[superlink.skyfed]\naddress = "127.0.0.1:{port}"\n'
+               f'root-certificates = "{tls["ca"]}"\n')
     progress = out / "progress"
     progress.mkdir(exist_ok=True)
     for f in [*progress.glob("*.started"), *(out / "state").glob("node*_run*.pt")]:
@@ -423,4 +424,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli.guard(main))

@@ -147,4 +147,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    main(cli.parse(Args))
+    cli.run(main, Args)

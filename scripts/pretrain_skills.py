@@ -183,4 +183,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    main(cli.parse(Args))
+    cli.run(main, Args)

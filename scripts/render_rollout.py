@@ -33,7 +33,7 @@ from mjsim.checks import choice, in_range, integer
 from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
 from mjsim.fleet import ALTITUDE, UavSpec, paper_fleet
-from mjsim.outputs import dumps_json
+from mjsim.outputs import dumps_json, full_disk_error
 from mjsim.render import CAMERAS, MAX_FPS, FleetRenderer, RenderFrame, backlog_rgba, check_video_side, render_video
 from mjsim.sim import BACKENDS
 from policies import (
@@ -197,7 +197,8 @@ def main(args: Args) -> dict:
             import cv2
 
             if not cv2.imwrite(str(run.path("still.png")), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
-                raise RuntimeError(f"OpenCV could not write {run.path('still.png')}")
+                raise (full_disk_error(run.target("still.png"))
+                       or RuntimeError(f"OpenCV could not write {run.path('still.png')}"))
         if log is not None:
             log.log(t, env, state, m, float(reward[j]))
     render_video(run.path("rollout.mp4"), frames, args.fps)  # decodes its first frame back: the real size
@@ -217,4 +218,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    main(cli.parse(Args))
+    cli.run(main, Args)

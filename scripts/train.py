@@ -672,4 +672,4 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main(cli.parse(Args))
+    cli.run(main, Args)

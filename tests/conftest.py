@@ -43,36 +43,32 @@ def skills_dir(tmp_path_factory):
     return out
 
 
-def _mount_tmpfs(path, options: str) -> bool:
+@pytest.fixture
+def tmpfs(tmp_path):
+    """``tmpfs(size, read_only=False)``: a new folder on its own tmpfs of ``size`` (``"64k"``), for a
+    disk that fills during a run or one that refuses every write (where root's permission bits would
+    not). Needs root to mount: skipped where mounting fails. Every mount is undone afterwards."""
     import subprocess
 
-    path.mkdir(parents=True, exist_ok=True)
-    p = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)], capture_output=True, timeout=30)
-    return p.returncode == 0
+    mounts = []
 
+    def mount(size: str = "64k", read_only: bool = False):
+        where = tmp_path / f"tmpfs{len(mounts)}"
+        where.mkdir()
+        options = f"size={size}" + (",ro" if read_only else "")
+        p = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(where)], capture_output=True,
+                           timeout=30)
+        if p.returncode != 0:
+            pytest.skip(f"cannot mount a tmpfs here (needs root): {p.stderr.decode().strip()[:100]}")
+        mounts.append(where)
+        return where
 
-def _unmount(path) -> None:
-    import subprocess
-
-    subprocess.run(["umount", "-l", str(path)], capture_output=True, timeout=30)
+    yield mount
+    for where in reversed(mounts):
+        subprocess.run(["umount", "-l", str(where)], capture_output=True, timeout=30)
 
 
 @pytest.fixture
-def small_disk(tmp_path):
-    """A folder on its own 64 KiB tmpfs (root only; skipped where mounting is not allowed): a disk
-    that fills during a run. Unmounted afterwards."""
-    disk = tmp_path / "disk"
-    if not _mount_tmpfs(disk, "size=64k"):
-        pytest.skip("cannot mount a tmpfs here (needs root)")
-    yield disk
-    _unmount(disk)
-
-
-@pytest.fixture
-def read_only_dir(tmp_path):
-    """A folder on a read-only tmpfs (root only, where permission bits alone would not stop a write)."""
-    ro = tmp_path / "ro"
-    if not _mount_tmpfs(ro, "ro,size=16k"):
-        pytest.skip("cannot mount a tmpfs here (needs root)")
-    yield ro
-    _unmount(ro)
+def read_only_dir(tmpfs):
+    """A folder on a read-only tmpfs (see :func:`tmpfs`)."""
+    return tmpfs("16k", read_only=True)

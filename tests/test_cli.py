@@ -216,12 +216,12 @@ def test_valid_command_lines_parse_as_tyro_parses_them():
     assert cli.parse(_train(), argv) == tyro.cli(_train(), args=argv)
 
 
-def test_every_tyro_cli_parses_through_cli_parse():
-    """No script calls tyro.cli itself (its boxed errors would come back)."""
+def test_every_tyro_cli_parses_through_cli_run():
+    """No script calls tyro.cli itself (its boxed errors would come back): cli.run parses and guards the run."""
     scripts = sorted((ROOT / "scripts").glob("*.py"))
     direct = [p.name for p in scripts if p.name != "cli.py" and "tyro.cli(" in p.read_text()]
     assert direct == []
-    assert sum("cli.parse(Args" in p.read_text() for p in scripts) >= 10
+    assert sum("cli.run(main, Args" in p.read_text() for p in scripts) >= 10
     # cli.parse needs tyro's (private) parse-error hook; without it the errors are boxes again.
     from tyro import _errors
 

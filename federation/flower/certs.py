@@ -19,6 +19,7 @@ import datetime
 import ipaddress
 import os
 from collections.abc import Sequence
+from contextlib import suppress
 from pathlib import Path
 
 from cryptography import x509
@@ -31,10 +32,17 @@ __all__ = ["make_tls", "make_node_key"]
 
 def _write(path: Path, data: bytes, private: bool = False) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    if private:
-        os.chmod(tmp, 0o600)
-    os.replace(tmp, path)
+    try:
+        tmp.write_bytes(data)
+        if private:
+            os.chmod(tmp, 0o600)
+        os.replace(tmp, path)
+    except OSError as e:
+        with suppress(OSError):  # no half-written key or certificate is left behind
+            tmp.unlink(missing_ok=True)
+        if e.errno is None:
+            raise
+        raise OSError(e.errno, e.strerror or os.strerror(e.errno), str(path)) from e
 
 
 def _pem_key(key) -> bytes:

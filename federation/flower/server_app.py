@@ -35,6 +35,7 @@ After the last round a ``query`` collects every node's final vectors
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -358,18 +359,30 @@ def run_federation(grid: Grid, s: FlowerSettings, result: FlowerResult | None = 
     return result
 
 
+def _replace(tmp: str, target: str, write) -> None:
+    """``write(tmp)`` then rename it onto ``target``; a failed write leaves no temporary file."""
+    try:
+        write(tmp)
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
 def _write(out_dir: str, result: FlowerResult) -> None:
     os.makedirs(out_dir, exist_ok=True)
-    for name, write in (("flower_result.json", lambda f: json.dump({"rounds": result.rounds, "nodes": result.nodes},
-                                                                     f, indent=2)),):
-        tmp = os.path.join(out_dir, name + ".tmp")
+
+    def write_json(tmp):
         with open(tmp, "w") as f:
-            write(f)
-        os.replace(tmp, os.path.join(out_dir, name))
+            json.dump({"rounds": result.rounds, "nodes": result.nodes}, f, indent=2)
+
+    # The parameters first: the demo waits for flower_result.json, then reads both.
     if result.final is not None:
-        tmp = os.path.join(out_dir, "flower_params.tmp.npz")
-        np.savez(tmp, final=result.final)
-        os.replace(tmp, os.path.join(out_dir, "flower_params.npz"))
+        _replace(os.path.join(out_dir, "flower_params.tmp.npz"), os.path.join(out_dir, "flower_params.npz"),
+                 lambda tmp: np.savez(tmp, final=result.final))
+    _replace(os.path.join(out_dir, "flower_result.json.tmp"), os.path.join(out_dir, "flower_result.json"),
+             write_json)
 
 
 def make_server_app(settings: FlowerSettings | None = None, result: FlowerResult | None = None) -> ServerApp:
