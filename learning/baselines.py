@@ -321,6 +321,8 @@ class ManualConfig:
     """A way that stays this close to one ray's line is judged by that ray alone."""
     lookahead: float = 15.0
     """The UAV steers at the path point this far ahead."""
+    turn_speed_ratio: float = 0.6
+    """Before a sharp turn (over 45 degrees) the UAV slows to this share of its cruise speed."""
     horizon: float = 60.0
     """A newly blocked path is replanned when the block is this close along it."""
     patience: int = 30
@@ -332,6 +334,8 @@ class ManualConfig:
         for name in ("cruise_speed", "arrive_radius", "cell", "block_radius", "soft_radius", "lookahead", "horizon"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        if not 0 < self.turn_speed_ratio <= 1:
+            raise ValueError(f"turn_speed_ratio must be in (0, 1], got {self.turn_speed_ratio!r}")
         for name in ("min_clearance", "margin", "ray_band"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
@@ -558,7 +562,7 @@ class ManualPolicy:
         turning = (n_ahead > 1.0) & ((heading * ahead).sum(1) < np.cos(np.pi / 4) * n_ahead)
         clear = self.grid.clearance(rows, pos)
         speed = np.clip(clear - cfg.min_clearance, np.minimum(3.0, self.cruise), self.cruise)
-        speed = np.where(turning, np.minimum(speed, 0.6 * self.cruise), speed)
+        speed = np.where(turning, np.minimum(speed, cfg.turn_speed_ratio * self.cruise), speed)
         return heading * speed[:, None]
 
     def _choose(self, pos, vel, v_des) -> np.ndarray:

@@ -9,7 +9,8 @@ airframe's speed of least energy per metre by eq. (7), what evaluate.py's
 per setting: eta, c_T, W_T, and how much of the route was flown (waypoints
 reached per UAV of 25, metres flown, mean speed, violating slots per UAV).
 
-``--cities empty`` removes the buildings; ``--start route`` starts each UAV
+``--cities empty`` removes the buildings; ``--turn-speed-ratio 1`` does not
+slow down for turns; ``--start route`` starts each UAV
 at the route's first waypoint (moved to the nearest point 10 m clear of a
 building where it lies inside one) instead of the area's centre. Nothing is
 written; arguments are checked before any flight (exit 2, one line).
@@ -23,7 +24,7 @@ from dataclasses import dataclass, field
 import cli
 import numpy as np
 
-from learning.baselines import ManualPolicy, lawnmower_route
+from learning.baselines import ManualConfig, ManualPolicy, lawnmower_route
 from mjsim.checks import choice, integer
 from mjsim.city import City, random_cities
 from mjsim.constants import RAY_DIRECTIONS
@@ -55,6 +56,8 @@ class Args:
     """centre (the area's centre, as every policy starts) or route (the route's first waypoint)."""
     horizon: int = 150
     """Slots per episode (T)."""
+    turn_speed_ratio: float = ManualConfig.turn_speed_ratio
+    """Share of the cruise speed flown before a sharp turn (1: no slowing for turns)."""
 
 
 def speeds(values: list[str]) -> list[float | None]:
@@ -96,11 +99,11 @@ def make_cities(args: Args) -> list[City]:
     return [City(size=c.size, boxes=c.boxes, heights=c.heights, start=start_point(c, first)) for c in base]
 
 
-def fly(env: FleetEnv, cruise: float | None, episode_seeds: list[int]) -> dict:
+def fly(env: FleetEnv, cruise: float | None, episode_seeds: list[int], config: ManualConfig) -> dict:
     """The route at one cruise setting over the episodes: the means of its metrics and flight."""
     speed = manual_cruise_speed(env) if cruise is None else cruise
     policy = ManualPolicy(env.layout.slices, env.action_table, RAY_DIRECTIONS, env.size, env.sim.max_speed,
-                          env.sim.max_accel, env.sim.observe, cruise_speed=speed)
+                          env.sim.max_accel, env.sim.observe, config=config, cruise_speed=speed)
     rows = []
     for seed in episode_seeds:
         obs, _ = env.reset(seed=seed)
@@ -135,12 +138,14 @@ def main(args: Args) -> list[dict]:
             raise ValueError("--episode-seeds needs at least one seed")
         for s in args.episode_seeds:
             integer("--episode-seeds", s, minimum=0)
+        config = cli.checked("--turn-speed-ratio", lambda r: ManualConfig(turn_speed_ratio=r), args.turn_speed_ratio)
     fleet = cli.checked("--n-uavs", paper_fleet, args.n_uavs)
     env = FleetEnv(fleet, backend=args.backend, seed=args.seed, cities=make_cities(args), horizon=args.horizon)
     out = []
     for label, speed in zip(args.cruise, cruise):
         row = {"cruise": label, "backend": args.backend, "cities": args.cities, "start": args.start,
-               "horizon": args.horizon, **fly(env, speed, args.episode_seeds)}
+               "horizon": args.horizon, "turn_speed_ratio": args.turn_speed_ratio,
+               **fly(env, speed, args.episode_seeds, config)}
         print(json.dumps(row), flush=True)
         out.append(row)
     return out

@@ -28,3 +28,19 @@ def test_cruise_flag_and_a_start_moved_off_a_building():
     assert not city.blocked(start, margin=manual_route.CLEAR_M)
     assert np.linalg.norm(start - 50.0) == pytest.approx(32.5)  # the nearest lattice point 10 m clear
     assert manual_route.start_point(City(), np.array([50.0, 50.0])) == (50.0, 50.0)
+
+
+def test_turn_speed_ratio_is_checked_and_reaches_the_policy(capsys):
+    from learning.baselines import ManualConfig
+
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match="turn_speed_ratio"):
+            ManualConfig(turn_speed_ratio=bad)
+    with pytest.raises(SystemExit) as e:
+        manual_route.main(manual_route.Args(turn_speed_ratio=1.5, n_uavs=1))
+    assert e.value.code == 2 and "--turn-speed-ratio" in capsys.readouterr().err
+    # Turns come with detours round buildings (a waypoint ends the planned path, so the corners
+    # between waypoints are not turns of the path): over a whole episode of four UAVs some occur.
+    slow, free = (manual_route.main(manual_route.Args(n_uavs=4, seed=3, episode_seeds=[3],
+                                                      turn_speed_ratio=r))[0] for r in (0.3, 1.0))
+    assert slow["turn_speed_ratio"] == 0.3 and free["mean_speed"] > slow["mean_speed"]
