@@ -203,3 +203,36 @@ def prepare_out(args, names: Sequence[str], script: str) -> OutputDir:
     """Check ``args.out`` (honouring ``args.overwrite``) before any work; exit 2 when it cannot be used."""
     with arguments():
         return _prepare_out(args.out, args.overwrite, names, script=script, flag="--out")
+
+
+#: Seconds between two progress lines when stderr is not a terminal (a log file, CI).
+LOG_PROGRESS_INTERVAL = 5.0
+
+
+class _LineStream:
+    """A text stream that takes tqdm's carriage-return redraws and writes each as one line."""
+
+    def __init__(self, stream):
+        self.stream = stream
+
+    def write(self, text: str) -> None:
+        line = text.replace("\r", "").strip()
+        if line:
+            self.stream.write(line + "\n")
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
+def progress(iterable=None, **kwargs):
+    """A tqdm bar: redrawn in place in a terminal; elsewhere (a log, a pipe) one line at most every
+    :data:`LOG_PROGRESS_INTERVAL` seconds, so a log holds lines, not thousands of redraws."""
+    from tqdm import tqdm
+
+    stream = sys.stderr
+    if not (hasattr(stream, "isatty") and stream.isatty()):
+        kwargs.setdefault("mininterval", LOG_PROGRESS_INTERVAL)
+        kwargs.setdefault("maxinterval", max(LOG_PROGRESS_INTERVAL, kwargs["mininterval"]))
+        kwargs["file"] = _LineStream(stream)
+        kwargs.setdefault("ncols", 100)
+    return tqdm(iterable, **kwargs)

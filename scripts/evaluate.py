@@ -33,7 +33,6 @@ from pathlib import Path
 import cli
 import numpy as np
 import plot_curves
-from tqdm import tqdm
 
 from learning.checkpoint import CheckpointError
 from mjsim.checks import choice, integer
@@ -200,7 +199,7 @@ def main(args: Args) -> dict:
     env = FleetEnv(fleet, backend=args.backend, seed=args.seed, power_model=args.power_model,
                    horizon=args.horizon)
     summary = {}
-    with tqdm(total=total, desc=f"evaluate ({args.backend})", unit="slot") as bar:
+    with cli.progress(total=total, desc=f"evaluate ({args.backend})", unit="slot") as bar:
         for name in args.policy:
             summary[name] = run_policy(name, env, args, bar, loaded)
             # Rewritten after every policy, so a crash keeps what was measured (in the staging folder).

@@ -72,7 +72,6 @@ import train
 import tyro
 from experiment_policies import dsn_depth, model_factory, registered, similarity_halves, skills_digest, visited_kl
 from experiment_reports import LABELS, TABLE4_SWAPS, TABLE5_METHODS, fig10_values, machine
-from tqdm import tqdm
 
 import policies
 from learning.checkpoint import versions
@@ -881,7 +880,7 @@ def main(args: Args) -> dict:
         with cli.arguments():
             check_timing_machine(ctx, cells)
     results, log = {}, []
-    with tqdm(total=len(cells), desc=f"{ctx.name} ({ctx.preset_name}, {ctx.backend})", unit="cell",
+    with cli.progress(total=len(cells), desc=f"{ctx.name} ({ctx.preset_name}, {ctx.backend})", unit="cell",
               dynamic_ncols=True) as bar:
         for cell in cells:
             bar.set_postfix_str(cell.id)

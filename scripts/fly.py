@@ -17,7 +17,6 @@ from pathlib import Path
 
 import cli
 import numpy as np
-from tqdm import tqdm
 
 from mjsim.checks import integer
 from mjsim.city import City
@@ -63,7 +62,7 @@ def fly(backend: str, args: Args, specs: list[UavSpec]) -> dict:
     speed = []
     prev = state.position.copy()
     t0 = time.perf_counter()
-    for a in tqdm(actions, desc=f"{backend:>9}", unit="slot"):
+    for a in cli.progress(actions, desc=f"{backend:>9}", unit="slot"):
         state = sim.step(a)
         energy += state.energy
         distance += np.linalg.norm(state.position - prev, axis=1)

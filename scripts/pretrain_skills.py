@@ -37,7 +37,6 @@ from pathlib import Path
 import cli
 import numpy as np
 import torch
-from tqdm import tqdm
 from train import cell, command_line, episode_cities, episode_seed, git_commit
 
 from learning.batched import keep_freed_memory
@@ -146,7 +145,8 @@ def main(args: Args) -> dict:
     env = make_env(args, 0 if args.new_cities_every_episode else None)
     skills = SkillSet()
     rows, wall = [], {}
-    with tqdm(total=len(args.skills) * args.episodes * args.horizon, unit="slot", desc="pretrain skills") as bar:
+    total = len(args.skills) * args.episodes * args.horizon
+    with cli.progress(total=total, unit="slot", desc="pretrain skills") as bar:
         for name in args.skills:
             t0 = time.perf_counter()
             index = skills.index(name)

@@ -26,7 +26,6 @@ from pathlib import Path
 
 import cli
 import numpy as np
-from tqdm import tqdm
 
 from learning.checkpoint import CheckpointError
 from mjsim.checks import choice, in_range, integer
@@ -181,7 +180,7 @@ def main(args: Args) -> dict:
     # evaluate.py's loop (reset with --seed, act, step, observe), shared rather than copied: a copy
     # here once left out observe, where SHDRLN ends its skills, so each UAV flew its first one throughout.
     slots = fly_episode(policy, env, args.seed, args.slots)
-    for t, (actions, reward, *_) in enumerate(tqdm(slots, total=args.slots, desc=f"render {args.policy}",
+    for t, (actions, reward, *_) in enumerate(cli.progress(slots, total=args.slots, desc=f"render {args.policy}",
                                                    unit="slot"), start=1):
         state = env.state
         energy += float(state.energy[j])

@@ -79,7 +79,6 @@ from pathlib import Path
 import cli
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from federation import plots as fed_plots
 from federation.link import DEFAULT_LINK_MODE, LINK_MODES, Link
@@ -624,7 +623,7 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
     plotted = time.perf_counter()
     title = f"{args.algo}, {args.backend} backend, {args.n_uavs} UAVs, seed {args.seed}"
     fed_title = None if fed is None else f"{args.algo} + {args.federation}, {args.n_uavs} UAVs"
-    with tqdm(total=args.episodes * args.horizon, initial=start * args.horizon, unit="slot",
+    with cli.progress(total=args.episodes * args.horizon, initial=start * args.horizon, unit="slot",
               desc=f"train {args.algo} ({args.backend})", dynamic_ncols=True) as bar:
         for ep in range(start, args.episodes):
             t0 = time.perf_counter()

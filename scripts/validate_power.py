@@ -32,7 +32,6 @@ from pathlib import Path
 
 import cli
 import numpy as np
-from tqdm import tqdm
 
 from mjsim import actions as act
 from mjsim import checks, power
@@ -80,7 +79,7 @@ def steady_sweep(args: Args, specs) -> dict:
     shape = (len(speeds), sim.n)
     measured, flown, analytic = np.zeros(shape), np.zeros(shape), np.zeros(shape)
     drag_sim, drag_eq7 = np.zeros(shape), np.zeros(shape)
-    for i, v in enumerate(tqdm(speeds, desc="steady flight", unit="speed")):
+    for i, v in enumerate(cli.progress(speeds, desc="steady flight", unit="speed")):
         sim.reset(args.seed)
         # Accelerate in steps of at most 4 m/s per slot, then settle and measure.
         n_ramp = int(np.ceil(v / 4.0))
@@ -108,7 +107,7 @@ def transient_run(args: Args, specs) -> dict:
     rng = np.random.default_rng(args.seed)
     sim.reset(args.seed)
     errors, ok, closure, peak, vortex = [], [], [], [], []
-    for _ in tqdm(range(args.transient_slots), desc="random actions", unit="slot"):
+    for _ in cli.progress(range(args.transient_slots), desc="random actions", unit="slot"):
         state = sim.step(rng.integers(0, 17, size=sim.n))
         speed = np.linalg.norm(sim.tick_velocity()[..., :2], axis=-1)  # (ticks, U)
         model = power.propulsion_power(speed, params=phys).mean(axis=0)

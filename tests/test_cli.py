@@ -301,3 +301,34 @@ def test_flower_demo_refuses_an_out_that_is_a_file_or_read_only(tmp_path, capsys
         err = capsys.readouterr().err
         assert e.value.code == 2 and err.count("\n") == 1 and f"--out {out}" in err and words in err, err
     assert f.read_text() == "keep"
+
+
+def test_progress_writes_lines_at_most_every_few_seconds_outside_a_terminal(monkeypatch):
+    import io
+
+    import cli
+
+    class Stream(io.StringIO):
+        def __init__(self, tty):
+            super().__init__()
+            self.tty = tty
+
+        def isatty(self):
+            return self.tty
+
+    clock = iter(range(0, 10_000, 1))  # each call of tqdm's clock: one more second
+    monkeypatch.setattr("tqdm.std.time", lambda: float(next(clock)))
+    log = Stream(False)
+    monkeypatch.setattr(cli.sys, "stderr", log)
+    for _ in cli.progress(range(200), desc="work"):
+        pass
+    lines = log.getvalue().splitlines()
+    assert "\r" not in log.getvalue() and all(line.startswith("work:") for line in lines)
+    assert 2 <= len(lines) <= 2 + 200 // cli.LOG_PROGRESS_INTERVAL  # the first, one per interval, the last
+    assert lines[-1].startswith("work: 100%")
+    # In a terminal the bar redraws one line in place.
+    term = Stream(True)
+    monkeypatch.setattr(cli.sys, "stderr", term)
+    for _ in cli.progress(range(50), desc="work", file=term):
+        pass
+    assert "\r" in term.getvalue() and term.getvalue().count("\n") <= 1
