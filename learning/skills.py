@@ -20,7 +20,8 @@ is computed per slot for the whole fleet at once from the observation parts
 Each skill ends after 5 slots; cover_ues also once the UEs covered exceed 75 %
 of those observed, cover_backlog once the covered backlog reaches 75 % of the
 observed backlog (both read before the slot's uploads: a covered UE empties in its
-first slot, so after them the covered backlog is nearly always 0). Every reward also carries eq. (20)'s violation penalty -phi_4 p. A ratio
+first slot, so after them the covered backlog is nearly always 0). Every
+reward also carries eq. (20)'s violation penalty -phi_4 p. A ratio
 with nothing observed reads 0 (and never ends a skill). ``steps_in_skill``
 counts the slots flown in the skill, the one just flown included, so a
 skill ends after at most ``max_slots`` slots. Termination uses each UAV's
