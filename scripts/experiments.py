@@ -773,6 +773,9 @@ class Args:
     """Keep each finished training cell's checkpoint.pt (by default deleted once its model is exported)."""
     torch_threads: int = 1
     """torch intra-op threads of every cell."""
+    cells: list[str] | None = None
+    """Run only these cells (and the unfinished cells they read), so that one run of a preset can be
+    started alone; the experiment's files are written by a later run without --cells (with --resume)."""
     policy_rate: float | None = None
     """Step size of eq. (28)'s policy term in every DFRL cell (train.py --policy-rate; default: tau, as
     printed, which saturates the SPN's softmax within a round). Only the DFRL cells depend on it, so
@@ -863,19 +866,61 @@ def command(args: Args, ctx: Context) -> str:
         flags.append(f"--torch-threads {args.torch_threads}")
     if args.policy_rate is not None:
         flags.append(f"--policy-rate {args.policy_rate:g}")
+    if args.cells is not None:
+        flags.append("--cells " + " ".join(args.cells))
     return " ".join(["python scripts/experiments.py", ctx.name, *flags])
+
+
+def chosen_cells(cells: Sequence[Cell], names: Sequence[str]) -> list[Cell]:
+    """The cells named by --cells and, before them, every cell they read (in the experiment's order);
+    ValueError naming --cells and the valid ids for an unknown name."""
+    by_id = {c.id: c for c in cells}
+    unknown = [n for n in names if n not in by_id]
+    if unknown or not names:
+        raise ValueError(f"--cells {' '.join(unknown) or '(none)'}: not a cell of this experiment; "
+                         f"valid: {', '.join(by_id)}")
+    needed, todo = set(), list(names)
+    while todo:
+        cell_id = todo.pop()
+        if cell_id not in needed:
+            needed.add(cell_id)
+            todo.extend(by_id[cell_id].settings.get("reads", {}))
+    return [c for c in cells if c.id in needed]
+
+
+def run_some(ctx: Context, cells: Sequence[Cell], wanted: Sequence[Cell], run: outputs.OutputDir) -> dict:
+    """--cells: run ``wanted`` (finished ones are skipped) and write none of the experiment's files."""
+    results = {}
+    with cli.progress(total=len(wanted), desc=f"{ctx.name} ({ctx.preset_name}, {ctx.backend}), cells",
+                      unit="cell") as bar:
+        for cell in wanted:
+            bar.set_postfix_str(cell.id)
+            record, status = run_cell(ctx, cell, results)
+            results[cell.id] = record["result"]
+            bar.update(1)
+    run.discard()
+    left = [c.id for c in cells if (read_marker(ctx.cells_dir / c.id) or {}).get("settings") != c.settings]
+    print(f"{ctx.name}: cells {', '.join(c.id for c in wanted)} finished in {ctx.cells_dir}; "
+          + (f"{len(left)} of {len(cells)} still to run" if left else "all cells finished")
+          + "; the experiment's files come from a run without --cells (--resume)")
+    return _jsonable({"cells": {c.id: results[c.id] for c in wanted}})
 
 
 def main(args: Args) -> dict:
     """Run (or continue) one experiment; returns its summary."""
     exp, ctx = check_args(args)
-    run = prepare(args, exp, ctx)
-    torch.set_num_threads(ctx.torch_threads)
-    started, t0 = time.strftime("%Y-%m-%dT%H:%M:%S%z"), time.perf_counter()
     cells = exp.cells(ctx)
     ids = [c.id for c in cells]
     if len(set(ids)) != len(ids):
         raise RuntimeError(f"{ctx.name}: cell ids repeat: {sorted({i for i in ids if ids.count(i) > 1})}")
+    if args.cells is not None:
+        with cli.arguments():
+            wanted = chosen_cells(cells, args.cells)
+    run = prepare(args, exp, ctx)
+    torch.set_num_threads(ctx.torch_threads)
+    started, t0 = time.strftime("%Y-%m-%dT%H:%M:%S%z"), time.perf_counter()
+    if args.cells is not None:
+        return run_some(ctx, cells, wanted, run)
     if exp.timed:
         with cli.arguments():
             check_timing_machine(ctx, cells)

@@ -568,3 +568,24 @@ def test_every_experiment_at_the_smoke_preset(tmp_path, monkeypatch):
     # --overwrite starts again.
     experiments.main(_args(tmp_path / "fig9-part", "fig9", overwrite=True))
     assert set(_cells_csv(tmp_path / "fig9-part").values()) == {"ran"}
+
+
+def test_cells_runs_one_cell_alone_and_a_resume_finishes_the_rest(tmp_path, capsys):
+    out = tmp_path / "t3"
+    experiments.main(_args(out, "table3", cells=["eval-random"]))
+    assert sorted(p.name for p in (out / "cells").iterdir()) == ["eval-random"]
+    assert not (out / "summary.json").exists() and not (out / MANIFEST).exists()
+    assert not list(out.glob(".partial-*"))
+    assert "eval-random finished" in capsys.readouterr().out
+    # The rest, resumed: the cell that ran alone is skipped.
+    experiments.main(_args(out, "table3", resume=True))
+    status = _cells_csv(out)
+    assert status["eval-random"] == "skipped" and set(status.values()) == {"ran", "skipped"}
+    # A training cell brings nothing else; an evaluation brings the cells it reads.
+    cells = experiments.table4_cells(_ctx(tmp_path, "table4", "smoke"))
+    assert [c.id for c in experiments.chosen_cells(cells, ["eval-swap"])] == \
+        ["train-shdrln-s0", "train-sac-s0", "eval-normal", "eval-swap"]
+    assert [c.id for c in experiments.chosen_cells(cells, ["train-sac-s0"])] == ["train-sac-s0"]
+    err = _usage_error(capsys, _args(tmp_path / "t3b", "table3", cells=["eval-nobody"]))
+    assert "--cells eval-nobody" in err and "eval-random" in err
+    assert not (tmp_path / "t3b").exists()  # refused before any work
