@@ -99,6 +99,17 @@ def named(error: OSError, path: str | os.PathLike) -> OSError:
     return OSError(error.errno, error.strerror or os.strerror(error.errno or 0), os.fspath(path))
 
 
+def save_figure(fig, path: str | os.PathLike, **kwargs) -> None:
+    """``fig.savefig(path, **kwargs)``; a write that fails names ``path`` (PIL's PNG writer raises
+    a bare ENOSPC, with no file name for the one-line error to give)."""
+    try:
+        fig.savefig(path, **kwargs)
+    except OSError as e:
+        if e.filename is None and e.errno is not None:
+            raise named(e, path) from e
+        raise
+
+
 def full_disk_error(path: str | os.PathLike) -> OSError | None:
     """ENOSPC naming ``path`` when its folder's disk has less than :data:`FULL_DISK_BYTES` free, else None:
     for writers that fail without an errno (OpenCV's)."""

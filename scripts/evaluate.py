@@ -35,6 +35,7 @@ import numpy as np
 import plot_curves
 
 from learning.checkpoint import CheckpointError
+from mjsim import outputs
 from mjsim.checks import choice, integer
 from mjsim.env import FleetEnv
 from mjsim.fleet import UavSpec, paper_fleet
@@ -151,7 +152,7 @@ def plot(path: Path, summary: dict, backend: str) -> None:
     axes[0].legend()
     fig.suptitle(f"per-UAV metrics, {backend} backend (mean and std over episodes)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    outputs.save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 

@@ -21,6 +21,7 @@ from pathlib import Path
 import cli
 import numpy as np
 
+from mjsim import outputs
 from mjsim.checks import integer
 
 OUTPUTS = ("curves.png", "curves.csv")
@@ -137,7 +138,7 @@ def main(args: Args) -> dict:
     axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.suptitle(f"learning curves: mean over seeds (line), +- std (band), {args.block}-episode means (dots)")
     fig.tight_layout()
-    fig.savefig(run.path("curves.png"), dpi=110)
+    outputs.save_figure(fig, run.path("curves.png"), dpi=110)
     plt.close(fig)
     run.write_csv("curves.csv", ["label", "episode"] + [f"{k}_mean" for k in METRICS] + [f"{k}_std" for k in METRICS],
                   rows)

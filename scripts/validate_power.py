@@ -34,7 +34,7 @@ import cli
 import numpy as np
 
 from mjsim import actions as act
-from mjsim import checks, power
+from mjsim import checks, outputs, power
 from mjsim.city import City, random_cities
 from mjsim.fleet import paper_fleet
 from mjsim.outputs import dumps_json
@@ -166,7 +166,7 @@ def plot_sweep(path: Path, sweep: dict, specs) -> None:
     sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(1, n))
     fig.colorbar(sm, ax=ax2, label="UAV j (disc area 0.5 + 0.03 j m$^2$)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    outputs.save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -194,7 +194,7 @@ def plot_profile(path: Path, prof: dict) -> None:
         ax2.axhline(y, color="r", lw=0.8, ls="--")
     ax2.set(xlabel="time (s)", ylabel="a_x / alpha_c", title="horizontal acceleration (dotted: alpha_c, red: 1.3)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    outputs.save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 

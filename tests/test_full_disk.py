@@ -171,3 +171,17 @@ def test_a_failed_write_inside_a_with_block_drops_the_staging_folder(tmp_path):
         run.write_text("a.txt", "kept only if the run finishes")
         raise OSError(errno.ENOSPC, "No space left on device", str(run.path("b.txt")))
     assert leftovers(tmp_path) == [] and sorted(os.listdir(tmp_path / "out")) == []
+
+
+def test_a_figure_whose_writer_raises_a_bare_enospc_is_named(tmp_path, capsys, monkeypatch):
+    # PIL's PNG writer fails with an ENOSPC that names no file; the one line must still name it.
+    import matplotlib.figure
+
+    def full(self, *args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", full)
+    out = tmp_path / "eval"
+    err = write_error(capsys, run_cli("evaluate", [*TINY_EVAL, "--out", str(out)]))
+    assert err.startswith(f"error: cannot write {out / 'per_uav.png'}: No space left on device"), err
+    assert leftovers(tmp_path) == []
