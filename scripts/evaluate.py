@@ -34,21 +34,12 @@ import cli
 import numpy as np
 import plot_curves
 
-from learning.checkpoint import CheckpointError
 from mjsim import outputs
 from mjsim.checks import choice, integer
 from mjsim.env import FleetEnv
 from mjsim.fleet import UavSpec, paper_fleet
 from mjsim.sim import BACKENDS
-from policies import (
-    POLICIES,
-    check_policy,
-    default_expectation,
-    fly_episode,
-    is_checkpoint_label,
-    make_policy,
-    read_agent_checkpoint,
-)
+from policies import POLICIES, check_policy, fly_episode, make_policy, read_policy_checkpoints
 
 METRICS = ("eta", "waiting_time", "coverage")
 UNITS = {"eta": "KB/J", "waiting_time": "s", "coverage": ""}
@@ -182,14 +173,8 @@ def check_args(args: Args) -> tuple[list[UavSpec], dict]:
         integer("--n-uavs", args.n_uavs, minimum=1)
         cli.check_power_model(args.backend, args.power_model)
     fleet = cli.checked("--n-uavs", paper_fleet, args.n_uavs)
-    expect = default_expectation(len(fleet))
-    loaded = {}
-    for name in args.policy:
-        if is_checkpoint_label(name):
-            try:
-                loaded[name] = read_agent_checkpoint(name, expect)
-            except CheckpointError as e:
-                cli.fail(f"--policy {name}: {e}")
+    with cli.arguments():
+        loaded = read_policy_checkpoints(args.policy, len(fleet))
     return fleet, loaded
 
 

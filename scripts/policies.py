@@ -295,6 +295,21 @@ def read_agent_checkpoint(path: str | Path, expect: Mapping) -> tuple[dict, dict
     return state, meta
 
 
+def read_policy_checkpoints(labels, n_agents: int) -> dict[str, tuple[dict, dict]]:
+    """The checkpoints among ``--policy`` labels, each read once and checked against a fleet of
+    ``n_agents`` with the default layout: {label: (state, meta)}. ValueError naming ``--policy``
+    and the file for one that does not fit (the CLIs turn it into one line, exit 2)."""
+    expect = default_expectation(n_agents)
+    loaded = {}
+    for name in labels:
+        if is_checkpoint_label(name):
+            try:
+                loaded[name] = read_agent_checkpoint(name, expect)
+            except CheckpointError as e:
+                raise ValueError(f"--policy {name}: {e}") from None
+    return loaded
+
+
 def check_agent_config(path, meta: Mapping) -> None:
     """CheckpointError (one line) when a checkpoint's recorded hyperparameters cannot build its agent."""
     try:

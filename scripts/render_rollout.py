@@ -27,7 +27,6 @@ from pathlib import Path
 import cli
 import numpy as np
 
-from learning.checkpoint import CheckpointError
 from mjsim.checks import choice, in_range, integer
 from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
@@ -35,14 +34,7 @@ from mjsim.fleet import ALTITUDE, UavSpec, paper_fleet
 from mjsim.outputs import dumps_json, full_disk_error
 from mjsim.render import CAMERAS, MAX_FPS, FleetRenderer, RenderFrame, backlog_rgba, check_video_side, render_video
 from mjsim.sim import BACKENDS
-from policies import (
-    check_policy,
-    default_expectation,
-    fly_episode,
-    is_checkpoint_label,
-    make_policy,
-    read_agent_checkpoint,
-)
+from policies import check_policy, fly_episode, make_policy, read_policy_checkpoints
 
 #: Slots per episode: the episode evaluate.py flies by default.
 HORIZON = 150
@@ -158,12 +150,8 @@ def check_args(args: Args) -> tuple[list[UavSpec], dict]:
         if args.still is not None:
             integer("--still", args.still, minimum=1, maximum=args.slots)
     fleet = cli.checked("--n-uavs", paper_fleet, args.n_uavs)
-    loaded = {}
-    if is_checkpoint_label(args.policy):
-        try:
-            loaded[args.policy] = read_agent_checkpoint(args.policy, default_expectation(len(fleet)))
-        except CheckpointError as e:
-            cli.fail(f"--policy {args.policy}: {e}")
+    with cli.arguments():
+        loaded = read_policy_checkpoints([args.policy], len(fleet))
     return fleet, loaded
 
 
