@@ -888,16 +888,22 @@ def chosen_cells(cells: Sequence[Cell], names: Sequence[str]) -> list[Cell]:
     return [c for c in cells if c.id in needed]
 
 
-def run_some(ctx: Context, cells: Sequence[Cell], wanted: Sequence[Cell], run: outputs.OutputDir) -> dict:
-    """--cells: run ``wanted`` (finished ones are skipped) and write none of the experiment's files."""
-    results = {}
-    with cli.progress(total=len(wanted), desc=f"{ctx.name} ({ctx.preset_name}, {ctx.backend}), cells",
-                      unit="cell") as bar:
-        for cell in wanted:
+def run_cells(ctx: Context, cells: Sequence[Cell], desc: str) -> tuple[dict, list[list]]:
+    """Run (or skip, when finished) each of ``cells`` in order: their results by id, and a cells.csv row each."""
+    results, log = {}, []
+    with cli.progress(total=len(cells), desc=desc, unit="cell", dynamic_ncols=True) as bar:
+        for cell in cells:
             bar.set_postfix_str(cell.id)
             record, status = run_cell(ctx, cell, results)
             results[cell.id] = record["result"]
+            log.append([cell.id, cell.kind, status, reports.cell(float(record["seconds"]))])
             bar.update(1)
+    return results, log
+
+
+def run_some(ctx: Context, cells: Sequence[Cell], wanted: Sequence[Cell], run: outputs.OutputDir) -> dict:
+    """--cells: run ``wanted`` (finished ones are skipped) and write none of the experiment's files."""
+    results, _ = run_cells(ctx, wanted, f"{ctx.name} ({ctx.preset_name}, {ctx.backend}), cells")
     run.discard()
     left = [c.id for c in cells if (read_marker(ctx.cells_dir / c.id) or {}).get("settings") != c.settings]
     print(f"{ctx.name}: cells {', '.join(c.id for c in wanted)} finished in {ctx.cells_dir}; "
@@ -924,15 +930,7 @@ def main(args: Args) -> dict:
     if exp.timed:
         with cli.arguments():
             check_timing_machine(ctx, cells)
-    results, log = {}, []
-    with cli.progress(total=len(cells), desc=f"{ctx.name} ({ctx.preset_name}, {ctx.backend})", unit="cell",
-              dynamic_ncols=True) as bar:
-        for cell in cells:
-            bar.set_postfix_str(cell.id)
-            record, status = run_cell(ctx, cell, results)
-            results[cell.id] = record["result"]
-            log.append([cell.id, cell.kind, status, reports.cell(float(record["seconds"]))])
-            bar.update(1)
+    results, log = run_cells(ctx, cells, f"{ctx.name} ({ctx.preset_name}, {ctx.backend})")
     summary = {"experiment": ctx.name, "description": exp.description, "preset": ctx.preset_name,
                "backend": ctx.backend, "preset_values": dataclasses.asdict(ctx.preset), "overrides": OVERRIDES,
                "evaluation": EVALUATION, "policy_rate": ctx.policy_rate, "cells": {c.id: c.settings for c in cells},
