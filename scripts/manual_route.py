@@ -31,7 +31,7 @@ from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
 from mjsim.sim import BACKENDS
-from policies import manual_cruise_speed
+from policies import fly_episode, manual_cruise_speed
 
 LEAST_ENERGY = "least-energy"
 CLEAR_M = 10.0
@@ -106,14 +106,12 @@ def fly(env: FleetEnv, cruise: float | None, episode_seeds: list[int], config: M
                           env.sim.max_accel, env.sim.observe, config=config, cruise_speed=speed)
     rows = []
     for seed in episode_seeds:
-        obs, _ = env.reset(seed=seed)
-        policy.reset()
         policy.reset_stats()
+        before = env.sim.start.copy()  # where every episode starts
         flown, moving, violations = np.zeros(env.num_envs), [], 0
-        for _ in range(env.horizon):
-            before = env.state.position.copy()
-            obs, _, _, _, info = env.step(policy.act(obs))
+        for *_, info in fly_episode(policy, env, seed):
             flown += np.linalg.norm(env.state.position - before, axis=1)
+            before = env.state.position.copy()
             moving.append(np.linalg.norm(env.state.velocity, axis=1))
             violations += int(info["slot_violated"].sum())
         m = env.metrics()
