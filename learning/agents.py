@@ -4,7 +4,9 @@ A :class:`FleetAgent` acts for all U UAVs at once and learns from each slot
 it is shown. :class:`SacAgent` and :class:`D3qnAgent` are the paper's flat
 baselines: discrete SAC or D3QN directly on the 17 atomic actions, one
 :class:`~learning.replay.FleetReplay` ring per UAV, one update of every UAV
-per slot once every ring holds ``config.warmup`` transitions.
+per slot once every ring holds ``config.warmup`` transitions (the paper's;
+``sharing="shared"`` flies the fleet with one network and one ring, and an
+:class:`~learning.schedule.UpdateSchedule` sets other update rates).
 
 Transitions are stored with ``done = terminated``: the horizon's truncation
 is not a terminal state of the task, so its value is bootstrapped.
@@ -22,6 +24,8 @@ from learning.batched import keep_freed_memory
 from learning.d3qn import D3qnConfig, FleetD3QN
 from learning.replay import FleetReplay
 from learning.sac import FleetDiscreteSAC, SacConfig
+from learning.schedule import UpdateSchedule, mean_stats
+from learning.sharing import DEFAULT_SHARING, AirframeInput
 
 __all__ = ["FleetAgent", "SacAgent", "D3qnAgent"]
 
@@ -56,35 +60,49 @@ class FleetAgent(Protocol):
 
 
 class _FlatAgent:
-    """A batched learner on atomic actions plus its per-UAV replay."""
+    """A batched learner on atomic actions plus its replay (per UAV, or one ring when shared)."""
 
     name = ""
 
-    def __init__(self, learner, cfg, n_agents: int, obs_dim: int, n_actions: int, seed: int, replay_seed: int):
-        self.learner, self._cfg = learner, cfg
+    def __init__(self, make_learner, cfg, n_agents: int, obs_dim: int, n_actions: int, seed: int, replay_seed: int,
+                 sharing: str, airframes, schedule: UpdateSchedule | None):
+        self._cfg = cfg
         self.n_agents, self.obs_dim, self.n_actions, self.seed = int(n_agents), int(obs_dim), int(n_actions), seed
-        self.replay = FleetReplay(n_agents, cfg.buffer_size, obs_dim, seed=replay_seed)
+        self.inputs = AirframeInput(sharing, airframes)
+        if self.inputs.shared and len(self.inputs.airframes) != self.n_agents:
+            raise ValueError(f"airframes has {len(self.inputs.airframes)} rows for {self.n_agents} UAVs")
+        self.schedule = schedule if schedule is not None else UpdateSchedule()
+        nets, dim = self.inputs.n_networks(n_agents), self.obs_dim + self.inputs.extra_dim
+        self.learner = make_learner(nets, dim)
+        self.replay = FleetReplay(nets, cfg.buffer_size, dim, seed=replay_seed,
+                                  shared_by=self.n_agents if self.inputs.shared else None)
+        self.warm_slots = 0  # slots observed with a warm replay: the update schedule's clock
 
     def reset(self, obs: np.ndarray) -> None:
         pass
 
     def act(self, obs: np.ndarray, greedy: bool = False) -> np.ndarray:
-        return self.learner.act(obs, greedy=greedy)
+        return self.learner.act(self.inputs(obs), greedy=greedy)
 
     def observe(self, obs, action, reward, next_obs, terminated, truncated, info) -> dict[str, float]:
-        self.replay.add(obs, action, reward, next_obs, terminated)
+        self.replay.add(self.inputs(obs), action, reward, self.inputs(next_obs), terminated)
         if self.replay.sizes().min() < self._cfg.warmup:
             return {}
-        return self.learner.update(self.replay.sample(self._cfg.batch_size))
+        n = self.schedule.updates_at(self.warm_slots)
+        self.warm_slots += 1
+        return mean_stats([self.learner.update(self.replay.sample(self._cfg.batch_size)) for _ in range(n)])
 
     def state_dict(self) -> dict:
-        return {"name": self.name, "learner": self.learner.state_dict(), "replay": self.replay.state_dict()}
+        return {"name": self.name, "learner": self.learner.state_dict(), "replay": self.replay.state_dict(),
+                "warm_slots": self.warm_slots}
 
     def load_state_dict(self, d: Mapping) -> None:
         if d.get("name") != self.name:
             raise ValueError(f"state is for agent {d.get('name')!r}, not {self.name!r}")
         self.learner.load_state_dict(d["learner"])
         self.replay.load_state_dict(d["replay"])
+        # Runs from before the schedule existed updated every warm slot: any count gives that.
+        self.warm_slots = int(d.get("warm_slots", 0))
 
     def policy_state(self) -> dict:
         return {"name": self.name, "learner": self.learner.policy_state()}
@@ -98,7 +116,8 @@ class _FlatAgent:
         cfg = asdict(self._cfg)
         cfg["hidden"] = list(cfg["hidden"])
         return {"algo": self.name, "n_agents": self.n_agents, "obs_dim": self.obs_dim,
-                "n_actions": self.n_actions, "seed": self.seed, **cfg}
+                "n_actions": self.n_actions, "seed": self.seed, "sharing": self.inputs.sharing,
+                "airframe_features": self.inputs.extra_dim, **self.schedule.as_dict(), **cfg}
 
 
 def _seeds(seed: int) -> tuple[int, int]:
@@ -112,17 +131,21 @@ class SacAgent(_FlatAgent):
     Args:
         n_agents: U. obs_dim: D (129 for the paper's observation). n_actions: 17.
         config: :class:`~learning.sac.SacConfig`. seed: seeds nets, sampling and replay.
+        sharing: ``independent`` (a network set and a replay ring per UAV) or ``shared``
+            (one for the fleet; :mod:`learning.sharing`). airframes: (U, F) airframe
+            numbers the shared network reads. schedule: when updates happen.
     """
 
     name = "sac"
 
     def __init__(self, n_agents: int, obs_dim: int, n_actions: int = 17, config: SacConfig | None = None,
-                 seed: int = 0):
+                 seed: int = 0, sharing: str = DEFAULT_SHARING, airframes=None,
+                 schedule: UpdateSchedule | None = None):
         keep_freed_memory()
         cfg = config if config is not None else SacConfig()
         learner_seed, replay_seed = _seeds(seed)
-        super().__init__(FleetDiscreteSAC(n_agents, obs_dim, n_actions, cfg, seed=learner_seed), cfg,
-                         n_agents, obs_dim, n_actions, seed, replay_seed)
+        super().__init__(lambda nets, dim: FleetDiscreteSAC(nets, dim, n_actions, cfg, seed=learner_seed), cfg,
+                         n_agents, obs_dim, n_actions, seed, replay_seed, sharing, airframes, schedule)
 
 
 class D3qnAgent(_FlatAgent):
@@ -134,9 +157,10 @@ class D3qnAgent(_FlatAgent):
     name = "d3qn"
 
     def __init__(self, n_agents: int, obs_dim: int, n_actions: int = 17, config: D3qnConfig | None = None,
-                 seed: int = 0):
+                 seed: int = 0, sharing: str = DEFAULT_SHARING, airframes=None,
+                 schedule: UpdateSchedule | None = None):
         keep_freed_memory()
         cfg = config if config is not None else D3qnConfig()
         learner_seed, replay_seed = _seeds(seed)
-        super().__init__(FleetD3QN(n_agents, obs_dim, n_actions, cfg, seed=learner_seed), cfg,
-                         n_agents, obs_dim, n_actions, seed, replay_seed)
+        super().__init__(lambda nets, dim: FleetD3QN(nets, dim, n_actions, cfg, seed=learner_seed), cfg,
+                         n_agents, obs_dim, n_actions, seed, replay_seed, sharing, airframes, schedule)

@@ -25,7 +25,7 @@ from collections.abc import Mapping, Sequence
 import torch
 from torch import Tensor, nn
 
-__all__ = ["FleetMLP", "polyak_update", "keep_freed_memory"]
+__all__ = ["FleetMLP", "polyak_update", "rows_as_batch", "keep_freed_memory"]
 
 
 class FleetMLP(nn.Module):
@@ -165,6 +165,17 @@ class FleetMLP(nn.Module):
             start += n
             b[j].copy_(vec[start:start + b.shape[1]])
             start += b.shape[1]
+
+
+def rows_as_batch(obs, n_agents: int) -> Tensor:
+    """Observations (N, D) as a network input: (U, 1, D), one row per agent, or for a single
+    agent (1, N, D), every row through its one network (a fleet-shared network)."""
+    x = torch.as_tensor(obs, dtype=torch.float32)
+    if n_agents == 1:
+        return x.unsqueeze(0)
+    if x.shape[0] != n_agents:
+        raise ValueError(f"need one observation row per agent ({n_agents}), got {tuple(x.shape)}")
+    return x.unsqueeze(1)
 
 
 @torch.no_grad()

@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from learning.batched import FleetMLP, polyak_update
+from learning.batched import FleetMLP, polyak_update, rows_as_batch
 
 __all__ = ["D3qnConfig", "DuelingFleetQ", "double_q_target", "FleetD3QN"]
 
@@ -135,16 +135,18 @@ class FleetD3QN:
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, greedy: bool = False) -> np.ndarray:
-        """One action per agent from obs (U, D): argmax Q, or epsilon-greedy
-        (which advances the epsilon schedule by one slot)."""
-        q = self.q(torch.as_tensor(np.asarray(obs), dtype=torch.float32).unsqueeze(1))[:, 0]
+        """One action per row of obs (as :meth:`FleetDiscreteSAC.act`): argmax Q, or
+        epsilon-greedy (which advances the epsilon schedule by one slot)."""
+        q = self.q(rows_as_batch(obs, self.n_agents))
+        q = q[0] if self.n_agents == 1 else q[:, 0]
         best = q.argmax(-1)
         if greedy:
             return best.numpy()
         eps = self.epsilon
         self.slots += 1
-        explore = torch.rand(self.n_agents, generator=self.rng) < eps
-        random = torch.randint(0, self.n_actions, (self.n_agents,), generator=self.rng)
+        n = len(best)
+        explore = torch.rand(n, generator=self.rng) < eps
+        random = torch.randint(0, self.n_actions, (n,), generator=self.rng)
         return torch.where(explore, random, best).numpy()
 
     def update(self, batch: Mapping[str, Tensor]) -> dict[str, float]:

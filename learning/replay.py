@@ -11,6 +11,11 @@ the same rings plus an integer ``duration`` per entry (the slots the skill
 ran), so entries are (s, d, R, s', duration) and targets can discount by
 gamma**duration.
 
+A shared buffer (``shared_by=U``) is one ring fed by U UAVs: ``add`` takes
+the fleet's (U, ...) rows as before and appends the stored ones in UAV
+order, and ``sample`` draws one batch (1, B, ...) from every UAV's entries
+together; this is the replay of one network flying the whole fleet.
+
 ``state_dict`` holds the contents, the write positions and the sampling
 generator, so a loaded buffer draws exactly the samples the saved one would
 have drawn.
@@ -45,13 +50,19 @@ class FleetReplay:
         seed: seeds the sampling generator (a ``torch.Generator``).
         extra: additional per-entry scalar fields, name -> dtype (numpy or
             torch), e.g. ``{"duration": torch.int64}``.
+        shared_by: None (one ring per agent), or the number of UAVs feeding one
+            ring (``n_agents`` must then be 1, and ``capacity`` at least this).
     """
 
     def __init__(self, n_agents: int, capacity: int, obs_dim: int, seed: int | None = None,
-                 extra: Mapping[str, object] | None = None):
+                 extra: Mapping[str, object] | None = None, shared_by: int | None = None):
         if int(n_agents) < 1 or int(capacity) < 1 or int(obs_dim) < 1:
             raise ValueError(f"n_agents, capacity and obs_dim must be positive, got "
                              f"{n_agents!r}, {capacity!r}, {obs_dim!r}")
+        if shared_by is not None and (int(n_agents) != 1 or not 1 <= int(shared_by) <= int(capacity)):
+            raise ValueError(f"a shared ring has n_agents 1 and 1 <= shared_by <= capacity, got n_agents "
+                             f"{n_agents!r}, shared_by {shared_by!r}, capacity {capacity!r}")
+        self.shared_by = None if shared_by is None else int(shared_by)
         extra = dict(extra or {})
         clash = set(extra) & set(_CORE)
         if clash:
@@ -88,13 +99,14 @@ class FleetReplay:
         if missing or unknown:
             raise ValueError(f"extra fields: missing {sorted(missing)}, unknown {sorted(unknown)}")
         values = dict(obs=obs, action=action, reward=reward, next_obs=next_obs, done=done, **extra)
+        if self.shared_by is not None:
+            self._append(values, mask)
+            return
         U = self.n_agents
         if mask is None:
             rows = torch.arange(U)
         else:
-            m = torch.as_tensor(np.asarray(mask, dtype=bool))
-            if m.shape != (U,):
-                raise ValueError(f"mask must be ({U},), got {tuple(m.shape)}")
+            m = torch.as_tensor(self._check_mask(mask, U))
             rows = torch.nonzero(m).flatten()
             if rows.numel() == 0:
                 return
@@ -107,6 +119,30 @@ class FleetReplay:
             self._data[k][rows, cols] = t[rows]
         self._pos[rows] = (cols + 1) % self.capacity
         self._size[rows] = torch.clamp(self._size[rows] + 1, max=self.capacity)
+
+    def _append(self, values: dict, mask) -> None:
+        """A shared ring: the stored rows of the fleet's (U, ...) arrays, in UAV order, after the newest entry."""
+        U = self.shared_by
+        rows = np.arange(U) if mask is None else np.flatnonzero(self._check_mask(mask, U))
+        n = len(rows)
+        if n == 0:
+            return
+        cols = (int(self._pos[0]) + torch.arange(n)) % self.capacity
+        for k, v in values.items():
+            t = torch.as_tensor(np.asarray(v)).to(self._dtypes[k])
+            want = self._data[k].shape[2:]
+            if t.shape != (U, *want):
+                raise ValueError(f"{k} must be {(U, *want)}, got {tuple(t.shape)}")
+            self._data[k][0, cols] = t[torch.as_tensor(rows)]
+        self._pos[0] = (int(self._pos[0]) + n) % self.capacity
+        self._size[0] = min(int(self._size[0]) + n, self.capacity)
+
+    @staticmethod
+    def _check_mask(mask, n: int) -> np.ndarray:
+        m = np.asarray(mask, dtype=bool)
+        if m.shape != (n,):
+            raise ValueError(f"mask must be ({n},), got {m.shape}")
+        return m
 
     def sample(self, batch_size: int, generator: torch.Generator | None = None) -> dict[str, Tensor]:
         """Independent uniform samples (with replacement) of ``batch_size``
@@ -163,13 +199,14 @@ class SkillReplay(FleetReplay):
     """
 
     def __init__(self, n_agents: int, capacity: int, obs_dim: int, seed: int | None = None,
-                 extra: Mapping[str, object] | None = None):
-        super().__init__(n_agents, capacity, obs_dim, seed=seed, extra={"duration": torch.int64, **(extra or {})})
+                 extra: Mapping[str, object] | None = None, shared_by: int | None = None):
+        super().__init__(n_agents, capacity, obs_dim, seed=seed, extra={"duration": torch.int64, **(extra or {})},
+                         shared_by=shared_by)
 
     def add(self, obs, action, reward, next_obs, done, mask=None, **extra) -> None:
         if "duration" in extra:
             dur = np.asarray(extra["duration"])
             rows = slice(None) if mask is None else np.asarray(mask, dtype=bool)
-            if dur.shape == (self.n_agents,) and (dur[rows] < 1).any():
+            if dur.shape == (self.shared_by or self.n_agents,) and (dur[rows] < 1).any():
                 raise ValueError("duration must be >= 1 slot for every stored entry")
         super().add(obs, action, reward, next_obs, done, mask=mask, **extra)

@@ -36,7 +36,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from learning.batched import FleetMLP, polyak_update
+from learning.batched import FleetMLP, polyak_update, rows_as_batch
 
 __all__ = ["SacConfig", "soft_target", "critic_loss", "actor_loss", "alpha_loss", "FleetDiscreteSAC"]
 
@@ -222,8 +222,10 @@ class FleetDiscreteSAC:
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, greedy: bool = False) -> np.ndarray:
-        """One action per agent from obs (U, D): sampled from pi, or its argmax."""
-        probs = self.probs(torch.as_tensor(np.asarray(obs), dtype=torch.float32).unsqueeze(1))[:, 0]
+        """One action per row of obs, sampled from pi or its argmax: row j is agent j's state (U, D),
+        or, with a single agent (one network flying a whole fleet), any number of rows (N, D)."""
+        probs = self.probs(rows_as_batch(obs, self.n_agents))
+        probs = probs[0] if self.n_agents == 1 else probs[:, 0]
         if greedy:
             return probs.argmax(-1).numpy()
         return torch.multinomial(probs, 1, generator=self.rng).squeeze(-1).numpy()

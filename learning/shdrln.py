@@ -39,6 +39,8 @@ import torch
 from learning.batched import FleetMLP, keep_freed_memory
 from learning.replay import FleetReplay, SkillReplay
 from learning.sac import FleetDiscreteSAC, SacConfig
+from learning.schedule import UpdateSchedule, mean_stats
+from learning.sharing import DEFAULT_SHARING, AirframeInput
 from learning.skills import Skill, SkillContext, SkillSet
 
 __all__ = ["ShdrlnAgent", "SkillLearner", "N_ATOMIC", "dsn_from_state", "obs_dim_of"]
@@ -241,13 +243,18 @@ class ShdrlnAgent:
             (default: no hover energies, phi_4 = 1.2).
         seed: seeds the SPN, the S-ER's sampling, the initial DSNs and DSN sampling.
         dsn_greedy: DSNs take their most likely action instead of sampling.
+        sharing: ``independent`` (an SPN and an S-ER ring per UAV, Algorithm 1) or
+            ``shared`` (one SPN reading each UAV's state and airframe, one ring).
+        airframes: (U, F) airframe numbers the shared SPN reads.
+        schedule: when SPN updates happen (default one per slot).
     """
 
     name = "shdrln"
 
     def __init__(self, n_uavs: int, layout, config: SacConfig | None = None, skills: SkillSet | None = None,
                  dsn_hidden: Sequence[int] = (256, 256, 256), context: SkillContext | None = None,
-                 seed: int = 0, dsn_greedy: bool = False):
+                 seed: int = 0, dsn_greedy: bool = False, sharing: str = DEFAULT_SHARING, airframes=None,
+                 schedule: UpdateSchedule | None = None):
         if int(n_uavs) < 1:
             raise ValueError(f"n_uavs must be >= 1, got {n_uavs!r}")
         self.n_uavs, self.layout = int(n_uavs), getattr(layout, "slices", layout)
@@ -259,8 +266,15 @@ class ShdrlnAgent:
         self.seed, self.dsn_greedy, self.training = int(seed), bool(dsn_greedy), True
         self.obs_dim = obs_dim_of(self.layout)
         self.gamma = float(self.sac_config.gamma)
-        self.spn = FleetDiscreteSAC(self.n_uavs, self.obs_dim, len(self.skills), self.sac_config, seed)
-        self.replay = SkillReplay(self.n_uavs, self.sac_config.buffer_size, self.obs_dim, seed=seed + 1)
+        self.inputs = AirframeInput(sharing, airframes)
+        if self.inputs.shared and len(self.inputs.airframes) != self.n_uavs:
+            raise ValueError(f"airframes has {len(self.inputs.airframes)} rows for {self.n_uavs} UAVs")
+        self.schedule = schedule if schedule is not None else UpdateSchedule()
+        nets, spn_dim = self.inputs.n_networks(self.n_uavs), self.obs_dim + self.inputs.extra_dim
+        self.spn = FleetDiscreteSAC(nets, spn_dim, len(self.skills), self.sac_config, seed)
+        self.replay = SkillReplay(nets, self.sac_config.buffer_size, spn_dim, seed=seed + 1,
+                                  shared_by=self.n_uavs if self.inputs.shared else None)
+        self.warm_slots = 0  # slots observed with a warm S-ER: the update schedule's clock
         g = torch.Generator().manual_seed(seed + 3)
         self.dsns = [FleetMLP(1, dim, N_ATOMIC, tuple(dsn_hidden), generator=g).requires_grad_(False)
                      for dim in self.skills.local_dims(self.layout)]
@@ -271,7 +285,7 @@ class ShdrlnAgent:
         self.active = np.zeros(u, bool)           # a skill is running
         self.steps = np.zeros(u, np.int64)        # slots flown in it so far
         self.ret = np.zeros(u, np.float64)        # sum of gamma^k r_k so far
-        self.start_obs = np.zeros((u, self.obs_dim), np.float32)  # s where it was chosen
+        self.start_obs = np.zeros((u, spn_dim), np.float32)  # the SPN's input s where it was chosen
         self.usage = np.zeros((u, len(self.skills)), np.int64)    # skills chosen this episode
 
     # ------------------------------------------------------------- DSNs
@@ -329,9 +343,10 @@ class ShdrlnAgent:
         obs = np.asarray(obs, np.float32)
         need = ~self.active
         if need.any():
-            chosen = self.spn.act(obs, greedy=greedy)
+            spn_in = self.inputs(obs)
+            chosen = self.spn.act(spn_in, greedy=greedy)
             self.skill[need] = chosen[need]
-            self.start_obs[need] = obs[need]
+            self.start_obs[need] = spn_in[need]
             self.steps[need] = 0
             self.ret[need] = 0.0
             self.active[need] = True
@@ -364,11 +379,14 @@ class ShdrlnAgent:
         ended = ended | terminated | truncated
         out = {"skills_ended": float(ended.sum())}
         if self.training and ended.any():
-            self.replay.add(self.start_obs, self.skill, self.ret, next_obs, terminated.astype(np.float32),
+            self.replay.add(self.start_obs, self.skill, self.ret, self.inputs(next_obs), terminated.astype(np.float32),
                             mask=ended, duration=self.steps)
         self.active[ended] = False
         if self.training and self.replay.sizes().min() >= self.sac_config.warmup:
-            out.update(self.spn.update(self.replay.sample(self.sac_config.batch_size)))
+            n = self.schedule.updates_at(self.warm_slots)
+            self.warm_slots += 1
+            out.update(mean_stats([self.spn.update(self.replay.sample(self.sac_config.batch_size))
+                                   for _ in range(n)]))
         return out
 
     # ------------------------------------------------------------- resume
@@ -378,7 +396,7 @@ class ShdrlnAgent:
                 "dsns": [{k: v.clone() for k, v in net.state_dict().items()} for net in self.dsns],
                 "rng": self._gen.get_state(), "skill": self.skill.copy(), "active": self.active.copy(),
                 "steps": self.steps.copy(), "ret": self.ret.copy(), "start_obs": self.start_obs.copy(),
-                "usage": self.usage.copy(), "training": self.training}
+                "usage": self.usage.copy(), "training": self.training, "warm_slots": self.warm_slots}
 
     def load_state_dict(self, d: Mapping) -> None:
         self.spn.load_state_dict(d["spn"])
@@ -390,6 +408,7 @@ class ShdrlnAgent:
         for name in ("skill", "active", "steps", "ret", "start_obs", "usage"):
             getattr(self, name)[...] = np.asarray(d[name])
         self.training = bool(d["training"])
+        self.warm_slots = int(d.get("warm_slots", 0))  # absent: a run from before the schedule (every slot)
 
     def policy_state(self) -> dict:
         """What acting needs: the SPNs' actors and the DSNs (no S-ER, critics or optimiser)."""
@@ -407,5 +426,6 @@ class ShdrlnAgent:
         return {"algo": self.name, "n_uavs": self.n_uavs, "obs_dim": self.obs_dim, "seed": self.seed,
                 "skills": [{"name": s.name, "parts": list(s.parts), "max_slots": s.max_slots} for s in self.skills],
                 "dsn_dims": [list(net.dims) for net in self.dsns], "dsn_greedy": self.dsn_greedy,
-                "penalty_weight": self.context.penalty_weight,
+                "penalty_weight": self.context.penalty_weight, "sharing": self.inputs.sharing,
+                "airframe_features": self.inputs.extra_dim, **self.schedule.as_dict(),
                 "spn": _jsonable(dataclasses.asdict(self.sac_config))}

@@ -31,7 +31,7 @@ from mjsim import actions as act
 from mjsim import checks
 from mjsim import sim as _sim
 from mjsim.city import City, random_cities
-from mjsim.fleet import UavSpec, paper_fleet
+from mjsim.fleet import UavSpec, airframe_features, paper_fleet
 from mjsim.mec import KB, MecModel, uplink_rate
 from mjsim.observation import BlockTracker, ObservationLayout, ObservationScale, nearest_ues
 from mjsim.reward import REWARD_TERMS, RewardWeights, eq20_reward, slot_efficiency
@@ -230,6 +230,11 @@ class FleetEnv(VectorEnv):
     def state(self):
         """The latest physics state (:class:`mjsim.sim.FleetState`)."""
         return self._state
+
+    def airframe_features(self) -> np.ndarray:
+        """(U, F) each UAV's airframe numbers, normalised (:func:`mjsim.fleet.airframe_features`):
+        what a fleet-shared network reads beside the observation."""
+        return airframe_features(self.specs)
 
 
 class UavMecEnv(gym.Env):

@@ -174,6 +174,21 @@ def paper_spec(j: int) -> UavSpec:
     )
 
 
+#: Table II's UAV indices: j = 1..31.
+TABLE2_UAVS = 31
+#: The airframe numbers that differ between Table II's UAVs, as a fleet-shared network reads them.
+AIRFRAME_FEATURES = ("observe_radius", "coverage_radius", "max_accel", "disc_area", "max_speed")
+
+
+def airframe_features(specs) -> np.ndarray:
+    """(U, F) each UAV's :data:`AIRFRAME_FEATURES`, each divided by its largest value in Table II's
+    j = 1..31, so that every UAV of the paper's table reads in (0, 1] and others on the same scale."""
+    table = [paper_spec(j) for j in range(1, TABLE2_UAVS + 1)]
+    scale = np.array([max(getattr(s, f) for s in table) for f in AIRFRAME_FEATURES])
+    values = np.array([[getattr(s, f) for f in AIRFRAME_FEATURES] for s in specs], float)
+    return (values / scale).astype(np.float32)
+
+
 def paper_fleet(n: int = 20) -> list[UavSpec]:
     """The paper's heterogeneous fleet, UAVs j = 1..n."""
     if int(n) != n or n < 1:

@@ -1,0 +1,71 @@
+"""How a fleet's UAVs share networks: one network per UAV (the paper's), or one for the whole fleet.
+
+``independent``: UAV j has its own networks and its own replay ring; this is
+Algorithm 1 and what federation (FedAvg, DFRL) averages between.
+
+``shared``: one network flies every UAV and one replay ring holds every
+UAV's transitions, so each update learns from the whole fleet's experience.
+The UAVs differ in their airframes (Table II), so the shared network's
+input is the UAV's observation followed by its airframe numbers
+(:class:`AirframeInput`), normalised by the environment; a network that
+reads the airframe rather than a UAV index can fly an airframe it never
+trained with.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["SHARING", "DEFAULT_SHARING", "check_sharing", "AirframeInput"]
+
+SHARING = ("independent", "shared")
+DEFAULT_SHARING = "independent"
+
+
+def check_sharing(mode: str) -> str:
+    """``mode`` if it is one of :data:`SHARING`; ValueError listing them otherwise."""
+    if mode not in SHARING:
+        raise ValueError(f"unknown sharing {mode!r}; valid: {', '.join(SHARING)}")
+    return mode
+
+
+class AirframeInput:
+    """A fleet's network input: observations (U, D), with each UAV's airframe row appended when shared.
+
+    Args:
+        sharing: ``independent`` (the input is the observation) or ``shared``.
+        airframes: (U, F) airframe numbers, one row per UAV; needed when shared.
+    """
+
+    def __init__(self, sharing: str, airframes=None):
+        self.sharing = check_sharing(sharing)
+        self.airframes = None
+        if sharing == "shared":
+            if airframes is None:
+                raise ValueError("a shared network needs the UAVs' airframe numbers (airframes (U, F))")
+            a = np.asarray(airframes, np.float32)
+            if a.ndim != 2 or a.shape[0] < 1 or a.shape[1] < 1 or not np.isfinite(a).all():
+                raise ValueError(f"airframes must be a finite (U, F) array, got shape {a.shape}")
+            self.airframes = a
+
+    @property
+    def shared(self) -> bool:
+        return self.airframes is not None
+
+    @property
+    def extra_dim(self) -> int:
+        """F, the features appended to every observation (0 when independent)."""
+        return 0 if self.airframes is None else int(self.airframes.shape[1])
+
+    def n_networks(self, n_uavs: int) -> int:
+        """Networks the fleet holds: one per UAV, or one."""
+        return 1 if self.shared else int(n_uavs)
+
+    def __call__(self, obs) -> np.ndarray:
+        """(U, D) -> (U, D + F)."""
+        obs = np.asarray(obs, np.float32)
+        if self.airframes is None:
+            return obs
+        if obs.shape[0] != self.airframes.shape[0]:
+            raise ValueError(f"{obs.shape[0]} observations for a fleet of {self.airframes.shape[0]} airframes")
+        return np.concatenate([obs, self.airframes], axis=1)
