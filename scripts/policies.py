@@ -28,6 +28,7 @@ import torch
 
 from learning.baselines import ManualPolicy, RandomPolicy
 from learning.checkpoint import CheckpointError, cast_floats, layout_meta, load_checkpoint
+from learning.sharing import DEFAULT_SHARING, SHARING
 from mjsim.checks import choice
 from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
@@ -93,6 +94,9 @@ class AgentEntry:
     """Its default hyperparameters (default: ``config_type()``)."""
     federates: str | None = None
     """The network train.py's --federation shares (e.g. "the SAC actor"); None: it cannot be federated."""
+    sharing: tuple[str, ...] = ()
+    """The --sharing modes it has (``build`` then takes ``sharing`` and ``schedule``); empty: its own
+    learner decides (Stable-Baselines3's: one policy for the fleet)."""
 
     def make_default(self):
         """The default hyperparameters (None when it has none)."""
@@ -101,18 +105,25 @@ class AgentEntry:
         return None if self.config_type is None else self.config_type()
 
 
-def _build_sac(env: FleetEnv, config, seed: int, skills_dir: Path | None):
+def _sharing(env: FleetEnv, sharing: str) -> dict:
+    """The agents' sharing arguments: a shared network reads every UAV's airframe numbers."""
+    return {"sharing": sharing, "airframes": env.airframe_features() if sharing == "shared" else None}
+
+
+def _build_sac(env: FleetEnv, config, seed: int, skills_dir: Path | None, sharing: str = DEFAULT_SHARING,
+               schedule=None):
     from learning.agents import SacAgent
 
     return SacAgent(env.num_envs, env.single_observation_space.shape[0], int(env.single_action_space.n),
-                    config, seed)
+                    config, seed, schedule=schedule, **_sharing(env, sharing))
 
 
-def _build_d3qn(env: FleetEnv, config, seed: int, skills_dir: Path | None):
+def _build_d3qn(env: FleetEnv, config, seed: int, skills_dir: Path | None, sharing: str = DEFAULT_SHARING,
+                schedule=None):
     from learning.agents import D3qnAgent
 
     return D3qnAgent(env.num_envs, env.single_observation_space.shape[0], int(env.single_action_space.n),
-                     config, seed)
+                     config, seed, schedule=schedule, **_sharing(env, sharing))
 
 
 def skill_context(env: FleetEnv):
@@ -145,12 +156,14 @@ def load_skill_dsns(skills_dir: str | Path, skills, layout) -> dict:
     return out
 
 
-def _build_shdrln(env: FleetEnv, config, seed: int, skills_dir: Path | None):
+def _build_shdrln(env: FleetEnv, config, seed: int, skills_dir: Path | None, sharing: str = DEFAULT_SHARING,
+                  schedule=None):
     from learning.shdrln import ShdrlnAgent
     from learning.skills import SkillSet
 
     skills = SkillSet()
-    agent = ShdrlnAgent(env.num_envs, env.layout.slices, config, skills, context=skill_context(env), seed=seed)
+    agent = ShdrlnAgent(env.num_envs, env.layout.slices, config, skills, context=skill_context(env), seed=seed,
+                        schedule=schedule, **_sharing(env, sharing))
     # A checkpoint carries its DSNs: only a new run reads them from skills_dir.
     if skills_dir is not None:
         agent.load_skills(load_skill_dsns(skills_dir, skills, env.layout))
@@ -173,12 +186,13 @@ def _registered() -> dict[str, AgentEntry]:
     sac = _config_type("learning.sac", "SacConfig")
     spn = _config_type("learning.shdrln", "DEFAULT_SPN_CONFIG")
     if sac is not None and spn is not None:
-        agents["shdrln"] = AgentEntry(_build_shdrln, sac, lambda: dataclasses.replace(spn), federates="the SPN")
+        agents["shdrln"] = AgentEntry(_build_shdrln, sac, lambda: dataclasses.replace(spn), federates="the SPN",
+                                      sharing=SHARING)
     if sac is not None and _config_type("learning.agents", "SacAgent") is not None:
-        agents["sac"] = AgentEntry(_build_sac, sac, federates="the SAC actor")
+        agents["sac"] = AgentEntry(_build_sac, sac, federates="the SAC actor", sharing=SHARING)
     d3qn = _config_type("learning.d3qn", "D3qnConfig")
     if d3qn is not None and _config_type("learning.agents", "D3qnAgent") is not None:
-        agents["d3qn"] = AgentEntry(_build_d3qn, d3qn)
+        agents["d3qn"] = AgentEntry(_build_d3qn, d3qn, sharing=SHARING)
     return agents
 
 
@@ -284,7 +298,14 @@ def checkpoint_file(path: str | Path) -> Path:
 def read_agent_checkpoint(path: str | Path, expect: Mapping) -> tuple[dict, dict]:
     """``(state, meta)`` of a train.py checkpoint made for ``expect``, its algorithm registered."""
     path = checkpoint_file(path)
-    state, meta = load_checkpoint(path, expect)
+    state, meta = load_checkpoint(path, {k: v for k, v in expect.items() if k != "n_agents"})
+    if "n_agents" in expect:
+        fits_any = checkpoint_sharing(meta) == "shared" and "policy" in state
+        if not fits_any and meta.get("n_agents") != expect["n_agents"]:
+            hint = " (a shared fleet's exported model.pt flies any fleet)" if checkpoint_sharing(meta) == "shared" \
+                else ""
+            raise CheckpointError(f"checkpoint {path}: was made for n_agents={meta.get('n_agents')!r}, this run "
+                                  f"needs n_agents={expect['n_agents']!r}{hint}")
     if meta.get("algo") not in AGENTS:
         raise CheckpointError(f"checkpoint {path}: algorithm {meta.get('algo')!r} is not one this code "
                               f"can build (valid: {', '.join(AGENTS) or 'none'})")
@@ -318,11 +339,30 @@ def check_agent_config(path, meta: Mapping) -> None:
         raise CheckpointError(f"checkpoint {path}: malformed config ({' '.join(str(e).split())})") from None
 
 
+def checkpoint_sharing(meta: Mapping) -> str:
+    """How a checkpoint's agent shares networks (checkpoints from before --sharing: independent)."""
+    agent = meta.get("agent")
+    return str(agent.get("sharing", DEFAULT_SHARING)) if isinstance(agent, Mapping) else DEFAULT_SHARING
+
+
+def build_agent(algo: str, env: FleetEnv, config, seed: int, skills_dir: Path | None = None,
+                sharing: str = DEFAULT_SHARING, schedule=None):
+    """``algo``'s fleet agent for ``env``; the sharing and schedule go to algorithms that have them."""
+    entry = AGENTS[algo]
+    if not entry.sharing:
+        return entry.build(env, config, seed, skills_dir)
+    return entry.build(env, config, seed, skills_dir, sharing=sharing, schedule=schedule)
+
+
 def agent_from_checkpoint(state: dict, meta: dict, env: FleetEnv, skills_dir: Path | None = None):
-    """Rebuild the agent a checkpoint holds (its algorithm and hyperparameters) and load its state."""
+    """Rebuild the agent a checkpoint holds (its algorithm, hyperparameters, sharing) and load its state.
+
+    A shared network flies any fleet (it reads each UAV's airframe); its full training state
+    holds per-UAV bookkeeping, so a fleet of another size needs its exported model (model.pt).
+    """
     algo = meta["algo"]
-    agent = AGENTS[algo].build(env, config_from_dict(algo, meta.get("config")), int(meta.get("seed", 0)),
-                               skills_dir)
+    agent = build_agent(algo, env, config_from_dict(algo, meta.get("config")), int(meta.get("seed", 0)),
+                        skills_dir, sharing=checkpoint_sharing(meta))
     if "policy" in state:  # a shipped model (scripts/export_policy.py): acting only, maybe float16
         agent.load_policy_state(cast_floats(state["policy"], torch.float32))
     else:

@@ -87,6 +87,8 @@ from federation.uav_update import UavUpdateConfig
 from federation.virtual_states import DEFAULT_M, DEFAULT_SAMPLER, BoxSampler, make_sampler
 from learning.batched import keep_freed_memory
 from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, versions
+from learning.schedule import UpdateSchedule
+from learning.sharing import DEFAULT_SHARING, SHARING
 from mjsim import outputs
 from mjsim.checks import choice, in_range, integer, positive
 from mjsim.city import random_cities
@@ -94,7 +96,7 @@ from mjsim.env import FleetEnv
 from mjsim.fleet import UavSpec, paper_fleet
 from mjsim.reward import RewardWeights
 from mjsim.sim import BACKENDS
-from policies import AGENTS, CHECKPOINT, check_algo, config_to_dict, federated_policy, fleet_expectation
+from policies import AGENTS, CHECKPOINT, build_agent, check_algo, config_to_dict, federated_policy, fleet_expectation
 
 METRICS = ("eta", "waiting_time", "coverage", "reward")
 LABELS = {"eta": "eta (KB/J)", "waiting_time": "W_T (s)", "coverage": "c_T", "reward": "return per UAV"}
@@ -184,6 +186,13 @@ class _Args:
     """The server rejects an upload whose parameter vector's norm exceeds this."""
     reward: RewardWeights = field(default_factory=RewardWeights)
     """phi_1..phi_4 of eq. (20), the reward the agents learn from (default: Table II's)."""
+    sharing: str = DEFAULT_SHARING
+    """independent: networks and a replay per UAV (the paper's); shared: one network for the fleet, reading each
+    UAV's observation and airframe numbers, and one replay of every UAV's transitions (sac, d3qn, shdrln)."""
+    train_freq: int = 1
+    """Update every this many slots once the replay is warm (the paper: 1)."""
+    gradient_steps: int = 1
+    """Gradient steps per update round (the paper: 1)."""
 
 
 # The hyperparameters of every registered algorithm, as nested flags (--sac.actor-lr, ...).
@@ -207,6 +216,7 @@ def check_args(args) -> list[UavSpec]:
         if args.resume and args.overwrite:
             raise ValueError("--resume and --overwrite exclude each other (continue the run, or start again)")
         check_federation(args)
+        check_learning_schedule(args)
         if args.algo == "shdrln" and not args.resume and not Path(args.skills_dir).is_dir():
             raise ValueError(f"--skills-dir {args.skills_dir} is not a folder (pretrain the skills with "
                              "scripts/pretrain_skills.py)")
@@ -230,6 +240,27 @@ def check_federation(args) -> None:
     if args.federation != "none" and AGENTS[args.algo].federates is None:
         raise ValueError(f"--federation {args.federation}: --algo {args.algo} has no network to federate "
                          f"(valid with {', '.join(k for k, e in AGENTS.items() if e.federates)})")
+
+
+def check_learning_schedule(args) -> None:
+    """--sharing, --train-freq and --gradient-steps (ValueError naming the flag)."""
+    entry = AGENTS[args.algo]
+    choice("--sharing", args.sharing, SHARING)
+    if args.sharing != DEFAULT_SHARING and args.sharing not in entry.sharing:
+        raise ValueError(f"--sharing {args.sharing}: --algo {args.algo} has one policy for the fleet already "
+                         f"(--sharing is for {', '.join(k for k, e in AGENTS.items() if e.sharing)})")
+    integer("--train-freq", args.train_freq, minimum=1)
+    integer("--gradient-steps", args.gradient_steps, minimum=1)
+    if not entry.sharing and (args.train_freq, args.gradient_steps) != (1, 1):
+        raise ValueError(f"--train-freq/--gradient-steps: --algo {args.algo} sets its own schedule "
+                         f"(--{args.algo}.* flags)")
+    if args.sharing == "shared" and args.federation != "none":
+        raise ValueError(f"--federation {args.federation} averages per-UAV networks; --sharing shared has one "
+                         "network for the fleet (use --sharing independent)")
+
+
+#: What a run's learning settings were before they were flags (a checkpoint then records none).
+LEARNING_DEFAULTS = {"sharing": DEFAULT_SHARING, "train_freq": 1, "gradient_steps": 1}
 
 
 def federation_settings(args) -> dict | None:
@@ -269,6 +300,7 @@ def identity(args) -> dict:
     # None without federation: a checkpoint written before federation existed matches it.
     out["federation"] = federation_settings(args)
     out["reward"] = args.reward.as_dict()
+    out.update({k: getattr(args, k) for k in LEARNING_DEFAULTS})
     return json.loads(json.dumps(out))
 
 
@@ -310,6 +342,8 @@ def read_resume_checkpoint(args, run_dir: Path, env: FleetEnv) -> tuple[dict, di
         run = dict(meta.get("run", {}))
         # Checkpoints from before the weights were a flag were made with Table II's.
         run.setdefault("reward", RewardWeights().as_dict())
+        for key, value in LEARNING_DEFAULTS.items():
+            run.setdefault(key, value)
         for key, value in want.items():
             if run.get(key) != value:
                 flag, have, value = _flag_of(key, run.get(key), value, args.algo)
@@ -599,7 +633,8 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
     resumed = read_resume_checkpoint(args, run_dir, env) if args.resume else None
     try:
         # A resumed agent's skills come from its checkpoint, not from --skills-dir.
-        agent = AGENTS[args.algo].build(env, algo_config(args), args.seed, None if args.resume else args.skills_dir)
+        agent = build_agent(args.algo, env, algo_config(args), args.seed, None if args.resume else args.skills_dir,
+                            sharing=args.sharing, schedule=UpdateSchedule(args.train_freq, args.gradient_steps))
     except CheckpointError as e:
         cli.fail(f"--skills-dir: {e}")
     settings = federation_settings(args)
