@@ -37,7 +37,7 @@ import plot_curves
 from mjsim import outputs
 from mjsim.checks import choice, integer
 from mjsim.env import FleetEnv
-from mjsim.fleet import UavSpec, paper_fleet
+from mjsim.fleet import UavSpec, paper_spec
 from mjsim.sim import BACKENDS
 from policies import POLICIES, check_policy, fly_episode, make_policy, read_policy_checkpoints
 
@@ -75,7 +75,10 @@ class Args:
     out: Path = Path("out/eval")
     """Output folder."""
     n_uavs: int = 20
-    """UAVs j = 1..n of the paper fleet."""
+    """How many UAVs: Table II's j = --first-uav, ..., --first-uav + n - 1."""
+    first_uav: int = 1
+    """Table II's index of the first UAV (e.g. 21 with --n-uavs 11: airframes j = 21..31, which a fleet trained
+    on j = 1..20 never flew; a fleet-shared model flies any of them)."""
     power_model: str | None = None
     """Kinematic backend's eq. (7) constants: paper (default) or physical (as MuJoCo measures)."""
     horizon: int = 150
@@ -171,8 +174,9 @@ def check_args(args: Args) -> tuple[list[UavSpec], dict]:
         integer("--seed", args.seed, minimum=0)
         integer("--horizon", args.horizon, minimum=1)
         integer("--n-uavs", args.n_uavs, minimum=1)
+        integer("--first-uav", args.first_uav, minimum=1)
         cli.check_power_model(args.backend, args.power_model)
-    fleet = cli.checked("--n-uavs", paper_fleet, args.n_uavs)
+    fleet = cli.checked("--first-uav", lambda j: [paper_spec(j + i) for i in range(args.n_uavs)], args.first_uav)
     with cli.arguments():
         loaded = read_policy_checkpoints(args.policy, len(fleet))
     return fleet, loaded
@@ -196,12 +200,13 @@ def main(args: Args) -> dict:
                   [[name] + [cell(x) for m in columns for x in r[m]]
                    + [cell(r["constraints_met"][c]) for c in CONSTRAINTS] for name, r in summary.items()])
     run.write_csv("per_uav.csv", ["policy", "uav"] + list(METRICS),
-                  [[name, j + 1] + [cell(r["per_uav"][m][j]) for m in METRICS]
+                  [[name, args.first_uav + j] + [cell(r["per_uav"][m][j]) for m in METRICS]
                    for name, r in summary.items() for j in range(args.n_uavs)])
     plot(run.path("per_uav.png"), summary, args.backend)
     run.finish()
     constants = f", {args.power_model} power constants" if args.power_model else ""
-    print(f"\n{args.backend} backend{constants}, {args.n_uavs} UAVs, {args.episodes} episodes "
+    print(f"\n{args.backend} backend{constants}, {args.n_uavs} UAVs (j = {args.first_uav}.."
+          f"{args.first_uav + args.n_uavs - 1}), {args.episodes} episodes "
           "(paper's Table III in brackets)")
     w = max(8, *map(len, summary))
     print(f"{'policy':>{w}} | {'eta (KB/J)':>18} | {'W_T (s)':>18} | {'c_T':>16} | {'W_T covered':>14} | "

@@ -1,0 +1,195 @@
+"""A fleet-shared network: one replay ring for every UAV, the airframe as input, the update schedule,
+and train.py's --sharing / --train-freq / --gradient-steps end to end."""
+
+import numpy as np
+import pytest
+import torch
+import train
+from test_train import TINY_SAC, _args, _comparable, _flat_args, _shdrln_args, toy_registered  # noqa: F401
+
+from learning.agents import D3qnAgent, SacAgent
+from learning.d3qn import D3qnConfig
+from learning.replay import FleetReplay, SkillReplay
+from learning.sac import SacConfig
+from learning.schedule import UpdateSchedule, mean_stats
+from learning.sharing import AirframeInput
+from mjsim.fleet import AIRFRAME_FEATURES, airframe_features, paper_fleet, paper_spec
+
+
+# ------------------------------------------------------------------ the shared ring
+def test_shared_ring_appends_the_stored_rows_in_uav_order_and_wraps():
+    r = FleetReplay(1, 5, 2, seed=0, shared_by=3)
+    obs = np.arange(6, dtype=float).reshape(3, 2)
+    r.add(obs, [0, 1, 2], [10.0, 11.0, 12.0], obs + 100, [0, 0, 1])
+    assert r.sizes().tolist() == [3]
+    r.add(obs + 6, [3, 4, 5], [13.0, 14.0, 15.0], obs, [0, 0, 0], mask=[True, False, True])
+    assert r.sizes().tolist() == [5]
+    data = r.state_dict()["data"]
+    assert data["reward"][0].tolist() == [10.0, 11.0, 12.0, 13.0, 15.0]
+    assert data["action"][0].tolist() == [0, 1, 2, 3, 5]
+    assert data["done"][0].tolist() == [0, 0, 1, 0, 0]
+    r.add(obs, [6, 7, 8], [16.0, 17.0, 18.0], obs, [0, 0, 0])   # three more: the oldest three go
+    assert r.state_dict()["data"]["reward"][0].tolist() == [16.0, 17.0, 18.0, 13.0, 15.0]
+    batch = r.sample(7)
+    assert batch["obs"].shape == (1, 7, 2) and batch["reward"].shape == (1, 7)
+    assert set(batch["reward"][0].tolist()) <= {16.0, 17.0, 18.0, 13.0, 15.0}
+
+
+def test_shared_ring_resumes_to_the_same_samples_and_checks_its_shape():
+    a = SkillReplay(1, 8, 3, seed=4, shared_by=2)
+    g = np.random.default_rng(0)
+    for _ in range(3):
+        a.add(g.random((2, 3)), [1, 2], g.random(2), g.random((2, 3)), [0, 0], duration=[1, 3])
+    b = SkillReplay(1, 8, 3, seed=9, shared_by=2)
+    b.load_state_dict(a.state_dict())
+    x, y = a.sample(5), b.sample(5)
+    assert all(torch.equal(x[k], y[k]) for k in x) and x["duration"].shape == (1, 5)
+    with pytest.raises(ValueError, match="duration"):
+        a.add(g.random((2, 3)), [1, 2], g.random(2), g.random((2, 3)), [0, 0], duration=[0, 3])
+    with pytest.raises(ValueError, match="shared ring"):
+        FleetReplay(2, 8, 3, shared_by=2)
+    with pytest.raises(ValueError, match="shared ring"):
+        FleetReplay(1, 2, 3, shared_by=3)
+
+
+# ------------------------------------------------------------------ the airframe input
+def test_airframe_features_are_table2_numbers_over_their_largest():
+    f = airframe_features([paper_spec(1), paper_spec(31)])
+    assert f.shape == (2, len(AIRFRAME_FEATURES))
+    # R_1 = 75.75 of R_31 = 98.25; alpha_c 5.25 of 12.75; A 0.53 of 1.43; V_max 20 of 20.
+    assert f[0].tolist() == pytest.approx([75.75 / 98.25, 50.5 / 65.5, 5.25 / 12.75, 0.53 / 1.43, 1.0], rel=1e-6)
+    assert f[1].tolist() == pytest.approx([1.0] * 5)
+
+
+def test_airframe_input_appends_rows_only_when_shared():
+    obs = np.ones((2, 3), np.float32)
+    assert AirframeInput("independent")(obs).shape == (2, 3)
+    x = AirframeInput("shared", [[0.5], [0.25]])(obs)
+    assert x[:, 3].tolist() == [0.5, 0.25] and x.shape == (2, 4)
+    with pytest.raises(ValueError, match="airframe"):
+        AirframeInput("shared")
+    with pytest.raises(ValueError, match="unknown sharing"):
+        AirframeInput("pooled")
+    with pytest.raises(ValueError, match="3 observations"):
+        AirframeInput("shared", [[0.5], [0.25]])(np.ones((3, 3)))
+
+
+@pytest.mark.parametrize("algo", ["sac", "d3qn"])
+def test_a_shared_network_tells_airframes_apart(algo):
+    """Two UAVs see the same observation; the right action is 0 for the first airframe and 1 for the
+    second. Only a network that reads the airframe can fly both right."""
+    torch.manual_seed(0)
+    airframes = np.array([[0.2], [0.9]], np.float32)
+    if algo == "sac":
+        agent = SacAgent(2, 3, 2, SacConfig(hidden=(32,), warmup=16, batch_size=64, buffer_size=512, gamma=0.0,
+                                            actor_lr=3e-3, critic_lr=3e-3), seed=1,
+                         sharing="shared", airframes=airframes)
+    else:
+        agent = D3qnAgent(2, 3, 2, D3qnConfig(hidden=(32, 32), warmup=16, batch_size=64, buffer_size=512,
+                                              gamma=0.0, lr=3e-3, eps_decay_slots=50), seed=1,
+                          sharing="shared", airframes=airframes)
+    assert agent.learner.n_agents == 1
+    obs = np.full((2, 3), 0.5, np.float32)
+    for _ in range(300):
+        a = agent.act(obs)
+        reward = (a == np.array([0, 1])).astype(float)
+        agent.observe(obs, a, reward, obs, np.zeros(2), np.zeros(2), {})
+    assert agent.act(obs, greedy=True).tolist() == [0, 1]
+    # The same network flies a fleet of another size: each row reads its own airframe.
+    agent.inputs = AirframeInput("shared", np.array([[0.9], [0.2], [0.9]], np.float32))
+    assert agent.act(np.full((3, 3), 0.5, np.float32), greedy=True).tolist() == [1, 0, 1]
+
+
+# ------------------------------------------------------------------ the schedule
+def test_update_schedule_counts_by_hand():
+    s = UpdateSchedule(train_freq=3, gradient_steps=2)
+    assert [s.updates_at(k) for k in range(7)] == [2, 0, 0, 2, 0, 0, 2]
+    assert UpdateSchedule().updates_at(5) == 1 and UpdateSchedule().is_default
+    assert mean_stats([{"q": 1.0}, {"q": 3.0}]) == {"q": 2.0} and mean_stats([]) == {}
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="train_freq"):
+            UpdateSchedule(train_freq=bad)
+
+
+@pytest.mark.parametrize("sharing", ["independent", "shared"])
+def test_the_agent_updates_as_often_as_its_schedule_says(sharing):
+    airframes = np.array([[0.1], [0.2]]) if sharing == "shared" else None
+    agent = SacAgent(2, 3, 4, SacConfig(hidden=(8,), warmup=4, batch_size=4, buffer_size=64), seed=0,
+                     sharing=sharing, airframes=airframes, schedule=UpdateSchedule(train_freq=3, gradient_steps=2))
+    g = np.random.default_rng(0)
+    warm_at = 4 if sharing == "independent" else 2   # a shared ring fills two entries per slot
+    for slot in range(1, 12):
+        agent.observe(g.random((2, 3)), g.integers(0, 4, 2), g.random(2), g.random((2, 3)), np.zeros(2),
+                      np.zeros(2), {})
+        warm = max(0, slot - warm_at + 1)      # warm slots so far; rounds at warm slots 0, 3, 6, ...
+        assert agent.learner.updates == 2 * len(range(0, warm, 3)), slot
+
+
+# ------------------------------------------------------------------ train.py
+def test_federation_with_a_shared_network_is_refused_with_one_line(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        train.main(_flat_args(tmp_path / "r", "sac", sharing="shared", federation="fedavg"))
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and len(err.splitlines()) == 1
+    assert "--federation fedavg" in err and "--sharing shared" in err
+
+
+def test_sharing_and_schedule_flags_are_checked(tmp_path, capsys):
+    for kw, words in (({"sharing": "pooled"}, "--sharing"), ({"train_freq": 0}, "--train-freq"),
+                      ({"gradient_steps": 0}, "--gradient-steps")):
+        with pytest.raises(SystemExit):
+            train.main(_flat_args(tmp_path / "r", "sac", **kw))
+        assert words in capsys.readouterr().err
+    with pytest.raises(SystemExit):   # the toy agent has no sharing modes
+        train.main(_args(tmp_path / "t", sharing="shared"))
+    assert "--sharing shared: --algo toy" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("algo", ["sac", "d3qn"])
+def test_shared_and_scheduled_runs_resume_exactly(tmp_path, algo):
+    kw = dict(sharing="shared", train_freq=2, gradient_steps=3, checkpoint_every=2)
+    straight = _flat_args(tmp_path / "s", algo, episodes=3, **kw)
+    train.main(straight)
+    train.main(_flat_args(tmp_path / "p", algo, episodes=2, **kw))
+    train.main(_flat_args(tmp_path / "p", algo, episodes=3, resume=True, **kw))
+    a, b = _comparable(straight.run_dir / "metrics.csv"), _comparable(tmp_path / "p" / "metrics.csv")
+    assert a == b and a[-1].get("q", "") != ""
+    # Another sharing mode or schedule is another run: refused on resume.
+    for change in ({"sharing": "independent"}, {"gradient_steps": 1}):
+        with pytest.raises(SystemExit):
+            train.main(_flat_args(tmp_path / "p", algo, episodes=4, resume=True, **{**kw, **change}))
+
+
+def test_shared_shdrln_resumes_exactly_and_its_model_flies_other_airframes(tmp_path, skills_dir):
+    import evaluate
+    import export_policy
+
+    kw = dict(sharing="shared", gradient_steps=2)
+    straight = _shdrln_args(tmp_path / "s", skills_dir, episodes=3, **kw)
+    train.main(straight)
+    train.main(_shdrln_args(tmp_path / "p", skills_dir, episodes=2, **kw))
+    train.main(_shdrln_args(tmp_path / "p", skills_dir, episodes=3, resume=True, **kw))
+    a, b = _comparable(straight.run_dir / "metrics.csv"), _comparable(tmp_path / "p" / "metrics.csv")
+    assert a == b and a[-1]["critic_loss"] != ""
+    export_policy.main(export_policy.Args(checkpoint=tmp_path / "p", out=tmp_path / "model"))
+    # Trained on j = 1, 2; flown on j = 21..23 (three UAVs it never flew) from the exported model.
+    out = evaluate.main(evaluate.Args(policy=[str(tmp_path / "model"), "manual"], n_uavs=3, first_uav=21,
+                                      episodes=1, horizon=8, out=tmp_path / "eval"))
+    assert set(out) == {str(tmp_path / "model"), "manual"}
+    assert len(out[str(tmp_path / "model")]["per_uav"]["eta"]) == 3
+
+
+def test_a_shared_training_checkpoint_of_another_fleet_size_points_to_the_export(tmp_path, capsys):
+    import evaluate
+
+    train.main(_flat_args(tmp_path / "r", "sac", episodes=1, sharing="shared"))
+    with pytest.raises(SystemExit):
+        evaluate.main(evaluate.Args(policy=[str(tmp_path / "r")], n_uavs=3, episodes=1, horizon=4,
+                                    out=tmp_path / "e"))
+    assert "exported model.pt flies any fleet" in capsys.readouterr().err
+    assert paper_fleet(1)[0] == paper_spec(1)
+
+
+def test_sac_config_is_untouched_by_sharing():
+    # The schedule and the sharing are train.py flags, not hyperparameters: a checkpoint's config keeps its fields.
+    assert "sharing" not in SacConfig().__dataclass_fields__ and "train_freq" not in TINY_SAC
