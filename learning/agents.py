@@ -22,6 +22,7 @@ import numpy as np
 
 from learning.batched import keep_freed_memory
 from learning.d3qn import D3qnConfig, FleetD3QN
+from learning.nstep import NStepReturns
 from learning.replay import FleetReplay
 from learning.sac import FleetDiscreteSAC, SacConfig
 from learning.schedule import UpdateSchedule, mean_stats
@@ -65,7 +66,7 @@ class _FlatAgent:
     name = ""
 
     def __init__(self, make_learner, cfg, n_agents: int, obs_dim: int, n_actions: int, seed: int, replay_seed: int,
-                 sharing: str, airframes, schedule: UpdateSchedule | None):
+                 sharing: str, airframes, schedule: UpdateSchedule | None, n_step: int = 1):
         self._cfg = cfg
         self.n_agents, self.obs_dim, self.n_actions, self.seed = int(n_agents), int(obs_dim), int(n_actions), seed
         self.inputs = AirframeInput(sharing, airframes)
@@ -74,8 +75,11 @@ class _FlatAgent:
         self.schedule = schedule if schedule is not None else UpdateSchedule()
         nets, dim = self.inputs.n_networks(n_agents), self.obs_dim + self.inputs.extra_dim
         self.learner = make_learner(nets, dim)
+        # n-step entries carry their length k (their target discounts by gamma**k); one-step ones need none.
+        self.nstep = None if int(n_step) == 1 else NStepReturns(n_step, cfg.gamma)
         self.replay = FleetReplay(nets, cfg.buffer_size, dim, seed=replay_seed,
-                                  shared_by=self.n_agents if self.inputs.shared else None)
+                                  shared_by=self.n_agents if self.inputs.shared else None,
+                                  extra=None if self.nstep is None else {"duration": np.int64})
         self.warm_slots = 0  # slots observed with a warm replay: the update schedule's clock
 
     def reset(self, obs: np.ndarray) -> None:
@@ -85,7 +89,12 @@ class _FlatAgent:
         return self.learner.act(self.inputs(obs), greedy=greedy)
 
     def observe(self, obs, action, reward, next_obs, terminated, truncated, info) -> dict[str, float]:
-        self.replay.add(self.inputs(obs), action, reward, self.inputs(next_obs), terminated)
+        x, next_x = self.inputs(obs), self.inputs(next_obs)
+        if self.nstep is None:
+            self.replay.add(x, action, reward, next_x, terminated)
+        else:
+            for t in self.nstep.push(x, action, reward, next_x, terminated, truncated):
+                self.replay.add(**t)
         if self.replay.sizes().min() < self._cfg.warmup:
             return {}
         n = self.schedule.updates_at(self.warm_slots)
@@ -93,8 +102,11 @@ class _FlatAgent:
         return mean_stats([self.learner.update(self.replay.sample(self._cfg.batch_size)) for _ in range(n)])
 
     def state_dict(self) -> dict:
-        return {"name": self.name, "learner": self.learner.state_dict(), "replay": self.replay.state_dict(),
-                "warm_slots": self.warm_slots}
+        out = {"name": self.name, "learner": self.learner.state_dict(), "replay": self.replay.state_dict(),
+               "warm_slots": self.warm_slots}
+        if self.nstep is not None:
+            out["nstep"] = self.nstep.state_dict()
+        return out
 
     def load_state_dict(self, d: Mapping) -> None:
         if d.get("name") != self.name:
@@ -103,6 +115,8 @@ class _FlatAgent:
         self.replay.load_state_dict(d["replay"])
         # Runs from before the schedule existed updated every warm slot: any count gives that.
         self.warm_slots = int(d.get("warm_slots", 0))
+        if self.nstep is not None:
+            self.nstep.load_state_dict(d["nstep"])
 
     def policy_state(self) -> dict:
         return {"name": self.name, "learner": self.learner.policy_state()}
@@ -117,7 +131,8 @@ class _FlatAgent:
         cfg["hidden"] = list(cfg["hidden"])
         return {"algo": self.name, "n_agents": self.n_agents, "obs_dim": self.obs_dim,
                 "n_actions": self.n_actions, "seed": self.seed, "sharing": self.inputs.sharing,
-                "airframe_features": self.inputs.extra_dim, **self.schedule.as_dict(), **cfg}
+                "airframe_features": self.inputs.extra_dim, **self.schedule.as_dict(),
+                "n_step": 1 if self.nstep is None else self.nstep.n, **cfg}
 
 
 def _seeds(seed: int) -> tuple[int, int]:
@@ -134,18 +149,19 @@ class SacAgent(_FlatAgent):
         sharing: ``independent`` (a network set and a replay ring per UAV) or ``shared``
             (one for the fleet; :mod:`learning.sharing`). airframes: (U, F) airframe
             numbers the shared network reads. schedule: when updates happen.
+        n_step: slots per stored return (:mod:`learning.nstep`; 1, the paper's, stores one-step transitions).
     """
 
     name = "sac"
 
     def __init__(self, n_agents: int, obs_dim: int, n_actions: int = 17, config: SacConfig | None = None,
                  seed: int = 0, sharing: str = DEFAULT_SHARING, airframes=None,
-                 schedule: UpdateSchedule | None = None):
+                 schedule: UpdateSchedule | None = None, n_step: int = 1):
         keep_freed_memory()
         cfg = config if config is not None else SacConfig()
         learner_seed, replay_seed = _seeds(seed)
         super().__init__(lambda nets, dim: FleetDiscreteSAC(nets, dim, n_actions, cfg, seed=learner_seed), cfg,
-                         n_agents, obs_dim, n_actions, seed, replay_seed, sharing, airframes, schedule)
+                         n_agents, obs_dim, n_actions, seed, replay_seed, sharing, airframes, schedule, n_step)
 
 
 class D3qnAgent(_FlatAgent):
@@ -158,9 +174,9 @@ class D3qnAgent(_FlatAgent):
 
     def __init__(self, n_agents: int, obs_dim: int, n_actions: int = 17, config: D3qnConfig | None = None,
                  seed: int = 0, sharing: str = DEFAULT_SHARING, airframes=None,
-                 schedule: UpdateSchedule | None = None):
+                 schedule: UpdateSchedule | None = None, n_step: int = 1):
         keep_freed_memory()
         cfg = config if config is not None else D3qnConfig()
         learner_seed, replay_seed = _seeds(seed)
         super().__init__(lambda nets, dim: FleetD3QN(nets, dim, n_actions, cfg, seed=learner_seed), cfg,
-                         n_agents, obs_dim, n_actions, seed, replay_seed, sharing, airframes, schedule)
+                         n_agents, obs_dim, n_actions, seed, replay_seed, sharing, airframes, schedule, n_step)

@@ -97,6 +97,8 @@ class AgentEntry:
     sharing: tuple[str, ...] = ()
     """The --sharing modes it has (``build`` then takes ``sharing`` and ``schedule``); empty: its own
     learner decides (Stable-Baselines3's: one policy for the fleet)."""
+    n_step: bool = False
+    """Whether it learns from n-step returns (``build`` then takes ``n_step``)."""
 
     def make_default(self):
         """The default hyperparameters (None when it has none)."""
@@ -111,19 +113,19 @@ def _sharing(env: FleetEnv, sharing: str) -> dict:
 
 
 def _build_sac(env: FleetEnv, config, seed: int, skills_dir: Path | None, sharing: str = DEFAULT_SHARING,
-               schedule=None):
+               schedule=None, n_step: int = 1):
     from learning.agents import SacAgent
 
     return SacAgent(env.num_envs, env.single_observation_space.shape[0], int(env.single_action_space.n),
-                    config, seed, schedule=schedule, **_sharing(env, sharing))
+                    config, seed, schedule=schedule, n_step=n_step, **_sharing(env, sharing))
 
 
 def _build_d3qn(env: FleetEnv, config, seed: int, skills_dir: Path | None, sharing: str = DEFAULT_SHARING,
-                schedule=None):
+                schedule=None, n_step: int = 1):
     from learning.agents import D3qnAgent
 
     return D3qnAgent(env.num_envs, env.single_observation_space.shape[0], int(env.single_action_space.n),
-                     config, seed, schedule=schedule, **_sharing(env, sharing))
+                     config, seed, schedule=schedule, n_step=n_step, **_sharing(env, sharing))
 
 
 def skill_context(env: FleetEnv):
@@ -170,6 +172,18 @@ def _build_shdrln(env: FleetEnv, config, seed: int, skills_dir: Path | None, sha
     return agent
 
 
+def _build_ppo(env: FleetEnv, config, seed: int, skills_dir: Path | None):
+    from learning.sb3_fleet import PpoFleetAgent
+
+    return PpoFleetAgent(env, config, seed)
+
+
+def _build_dqn(env: FleetEnv, config, seed: int, skills_dir: Path | None):
+    from learning.sb3_fleet import DqnFleetAgent
+
+    return DqnFleetAgent(env, config, seed)
+
+
 def _config_type(module: str, name: str) -> type | None:
     # The algorithms' modules land separately; an algorithm whose module is
     # missing is simply not offered.
@@ -189,10 +203,15 @@ def _registered() -> dict[str, AgentEntry]:
         agents["shdrln"] = AgentEntry(_build_shdrln, sac, lambda: dataclasses.replace(spn), federates="the SPN",
                                       sharing=SHARING)
     if sac is not None and _config_type("learning.agents", "SacAgent") is not None:
-        agents["sac"] = AgentEntry(_build_sac, sac, federates="the SAC actor", sharing=SHARING)
+        agents["sac"] = AgentEntry(_build_sac, sac, federates="the SAC actor", sharing=SHARING, n_step=True)
     d3qn = _config_type("learning.d3qn", "D3qnConfig")
     if d3qn is not None and _config_type("learning.agents", "D3qnAgent") is not None:
-        agents["d3qn"] = AgentEntry(_build_d3qn, d3qn, sharing=SHARING)
+        agents["d3qn"] = AgentEntry(_build_d3qn, d3qn, sharing=SHARING, n_step=True)
+    # Stable-Baselines3's PPO and DQN (learning/sb3_fleet.py): one policy for the fleet, nothing to federate.
+    ppo, dqn = _config_type("learning.sb3_fleet", "PpoConfig"), _config_type("learning.sb3_fleet", "DqnConfig")
+    if ppo is not None and dqn is not None:
+        agents["ppo"] = AgentEntry(_build_ppo, ppo)
+        agents["dqn"] = AgentEntry(_build_dqn, dqn)
     return agents
 
 
@@ -345,13 +364,20 @@ def checkpoint_sharing(meta: Mapping) -> str:
     return str(agent.get("sharing", DEFAULT_SHARING)) if isinstance(agent, Mapping) else DEFAULT_SHARING
 
 
+def checkpoint_n_step(meta: Mapping) -> int:
+    """The n of a checkpoint's n-step returns (1 before there were any); its replay's fields depend on it."""
+    agent = meta.get("agent")
+    return int(agent.get("n_step", 1)) if isinstance(agent, Mapping) else 1
+
+
 def build_agent(algo: str, env: FleetEnv, config, seed: int, skills_dir: Path | None = None,
-                sharing: str = DEFAULT_SHARING, schedule=None):
-    """``algo``'s fleet agent for ``env``; the sharing and schedule go to algorithms that have them."""
+                sharing: str = DEFAULT_SHARING, schedule=None, n_step: int = 1):
+    """``algo``'s fleet agent for ``env``; the sharing, schedule and n-step go to algorithms that have them."""
     entry = AGENTS[algo]
     if not entry.sharing:
         return entry.build(env, config, seed, skills_dir)
-    return entry.build(env, config, seed, skills_dir, sharing=sharing, schedule=schedule)
+    extra = {"n_step": n_step} if entry.n_step else {}
+    return entry.build(env, config, seed, skills_dir, sharing=sharing, schedule=schedule, **extra)
 
 
 def agent_from_checkpoint(state: dict, meta: dict, env: FleetEnv, skills_dir: Path | None = None):
@@ -362,7 +388,7 @@ def agent_from_checkpoint(state: dict, meta: dict, env: FleetEnv, skills_dir: Pa
     """
     algo = meta["algo"]
     agent = build_agent(algo, env, config_from_dict(algo, meta.get("config")), int(meta.get("seed", 0)),
-                        skills_dir, sharing=checkpoint_sharing(meta))
+                        skills_dir, sharing=checkpoint_sharing(meta), n_step=checkpoint_n_step(meta))
     if "policy" in state:  # a shipped model (scripts/export_policy.py): acting only, maybe float16
         agent.load_policy_state(cast_floats(state["policy"], torch.float32))
     else:

@@ -193,6 +193,9 @@ class _Args:
     """Update every this many slots once the replay is warm (the paper: 1)."""
     gradient_steps: int = 1
     """Gradient steps per update round (the paper: 1)."""
+    n_step: int = 1
+    """Slots per stored return: n-step targets r_t + ... + gamma^(n-1) r_(t+n-1) + gamma^n V(s_(t+n)) (sac, d3qn;
+    the paper: 1)."""
 
 
 # The hyperparameters of every registered algorithm, as nested flags (--sac.actor-lr, ...).
@@ -254,13 +257,17 @@ def check_learning_schedule(args) -> None:
     if not entry.sharing and (args.train_freq, args.gradient_steps) != (1, 1):
         raise ValueError(f"--train-freq/--gradient-steps: --algo {args.algo} sets its own schedule "
                          f"(--{args.algo}.* flags)")
+    integer("--n-step", args.n_step, minimum=1)
+    if args.n_step != 1 and not entry.n_step:
+        raise ValueError(f"--n-step {args.n_step}: --algo {args.algo} has no n-step returns "
+                         f"(valid with {', '.join(k for k, e in AGENTS.items() if e.n_step)})")
     if args.sharing == "shared" and args.federation != "none":
         raise ValueError(f"--federation {args.federation} averages per-UAV networks; --sharing shared has one "
                          "network for the fleet (use --sharing independent)")
 
 
 #: What a run's learning settings were before they were flags (a checkpoint then records none).
-LEARNING_DEFAULTS = {"sharing": DEFAULT_SHARING, "train_freq": 1, "gradient_steps": 1}
+LEARNING_DEFAULTS = {"sharing": DEFAULT_SHARING, "train_freq": 1, "gradient_steps": 1, "n_step": 1}
 
 
 def federation_settings(args) -> dict | None:
@@ -379,24 +386,36 @@ def run_episode(env: FleetEnv, agent, seed: int, bar, states: list | None = None
     Returns the fleet metrics, per-UAV arrays and the agent's statistics
     (each key's mean over the slots that reported it). ``states``, when
     given, receives every slot's observation (U, D) the agent acted on.
+
+    An agent with a ``run_episode`` (Stable-Baselines3's, learning/sb3_fleet.py)
+    flies and learns the episode itself, reporting every slot back; it returns
+    the env's metrics (read before any reset) and its episode's statistics.
     """
-    obs, _ = env.reset(seed=seed)
-    agent.reset(obs)
     ret = np.zeros(env.num_envs)
     violations = np.zeros(env.num_envs)
     stats: dict[str, list[float]] = {}
-    for _ in range(env.horizon):
+
+    def slot(obs, action, reward, info) -> None:
         if states is not None:
             states.append(obs.copy())
-        action = agent.act(obs)
-        next_obs, reward, terminated, truncated, info = env.step(action)
-        for k, v in (agent.observe(obs, action, reward, next_obs, terminated, truncated, info) or {}).items():
-            stats.setdefault(k, []).append(float(v))
-        ret += reward
-        violations += info["slot_violated"]
-        obs = next_obs
+        np.add(ret, reward, out=ret)
+        np.add(violations, info["slot_violated"], out=violations)
         bar.update(1)
-    m = env.metrics()
+
+    if hasattr(agent, "run_episode"):
+        m, episode_stats = agent.run_episode(env, seed, slot)
+        stats = {k: [v] for k, v in episode_stats.items()}
+    else:
+        obs, _ = env.reset(seed=seed)
+        agent.reset(obs)
+        for _ in range(env.horizon):
+            action = agent.act(obs)
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            for k, v in (agent.observe(obs, action, reward, next_obs, terminated, truncated, info) or {}).items():
+                stats.setdefault(k, []).append(float(v))
+            slot(obs, action, reward, info)
+            obs = next_obs
+        m = env.metrics()
     fleet = {"eta": m["eta"], "waiting_time": m["waiting_time"], "coverage": m["coverage"],
              "reward": float(ret.mean()), "violations": float(violations.mean())}
     per_uav = {**{k: np.asarray(m["per_uav"][k], float) for k in ("eta", "waiting_time", "coverage")},
@@ -634,7 +653,8 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
     try:
         # A resumed agent's skills come from its checkpoint, not from --skills-dir.
         agent = build_agent(args.algo, env, algo_config(args), args.seed, None if args.resume else args.skills_dir,
-                            sharing=args.sharing, schedule=UpdateSchedule(args.train_freq, args.gradient_steps))
+                            sharing=args.sharing, schedule=UpdateSchedule(args.train_freq, args.gradient_steps),
+                            n_step=args.n_step)
     except CheckpointError as e:
         cli.fail(f"--skills-dir: {e}")
     settings = federation_settings(args)

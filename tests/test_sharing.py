@@ -193,3 +193,39 @@ def test_a_shared_training_checkpoint_of_another_fleet_size_points_to_the_export
 def test_sac_config_is_untouched_by_sharing():
     # The schedule and the sharing are train.py flags, not hyperparameters: a checkpoint's config keeps its fields.
     assert "sharing" not in SacConfig().__dataclass_fields__ and "train_freq" not in TINY_SAC
+
+
+# ------------------------------------------------------------------ n-step returns
+def test_n_step_returns_by_hand():
+    from learning.nstep import NStepReturns
+
+    ns = NStepReturns(3, gamma=0.5)
+    o = lambda v: np.full((2, 1), v, np.float32)  # noqa: E731
+    no, yes = np.zeros(2, bool), np.ones(2, bool)
+    assert ns.push(o(0), [0, 0], [1.0, 2.0], o(1), no, no) == []
+    assert ns.push(o(1), [1, 1], [1.0, 2.0], o(2), no, no) == []
+    (t,) = ns.push(o(2), [2, 2], [1.0, 2.0], o(3), no, no)
+    # From s_0: 1 + 0.5 + 0.25 = 1.75 (UAV 2: twice that), to s_3, three slots.
+    assert t["reward"].tolist() == [1.75, 3.5] and t["next_obs"][0, 0] == 3 and t["duration"].tolist() == [3, 3]
+    assert t["obs"][0, 0] == 0 and t["action"].tolist() == [0, 0]
+    # The episode ends at the next slot: the window empties, the last transitions shorter.
+    out = ns.push(o(3), [3, 3], [4.0, 0.0], o(4), no, yes)
+    assert [x["duration"][0] for x in out] == [3, 2, 1]
+    assert [x["reward"][0] for x in out] == [1.0 + 0.5 + 0.25 * 4, 1.0 + 0.5 * 4, 4.0]
+    assert all(x["next_obs"][0, 0] == 4 and x["done"].tolist() == [0, 0] for x in out)
+    with pytest.raises(ValueError, match="together"):
+        ns.push(o(0), [0, 0], [0, 0], o(1), no, np.array([True, False]))
+
+
+@pytest.mark.parametrize("algo", ["sac", "d3qn"])
+def test_n_step_runs_resume_exactly_and_differ_from_one_step(tmp_path, algo):
+    kw = dict(sharing="shared", n_step=3, checkpoint_every=2)
+    straight = _flat_args(tmp_path / "s", algo, episodes=3, **kw)
+    train.main(straight)
+    train.main(_flat_args(tmp_path / "p", algo, episodes=2, **kw))
+    train.main(_flat_args(tmp_path / "p", algo, episodes=3, resume=True, **kw))
+    a, b = _comparable(straight.run_dir / "metrics.csv"), _comparable(tmp_path / "p" / "metrics.csv")
+    assert a == b
+    one = _flat_args(tmp_path / "one", algo, episodes=3, sharing="shared", checkpoint_every=2)
+    train.main(one)
+    assert _comparable(one.run_dir / "metrics.csv") != a
