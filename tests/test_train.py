@@ -161,7 +161,7 @@ def test_new_cities_every_episode_changes_the_cities_reproducibly(tmp_path):
 
 
 @pytest.mark.parametrize("flag, value", [("episodes", 0), ("n_uavs", 0), ("seed", -1), ("horizon", 0),
-                                         ("checkpoint_every", 0), ("algo", "ppo"), ("backend", "gazebo"),
+                                         ("checkpoint_every", 0), ("algo", "a2c"), ("backend", "gazebo"),
                                          ("torch_threads", 0)])
 def test_bad_arguments_exit_2_naming_the_flag(tmp_path, capsys, flag, value):
     with pytest.raises(SystemExit) as e:
