@@ -1,4 +1,4 @@
-"""Train a fleet of UAVs (SHDRLN, flat discrete SAC or D3QN) on the MEC task; resumable.
+"""Train a fleet of UAVs (SHDRLN, flat discrete SAC, D3QN, or Stable-Baselines3's PPO and DQN) on the MEC task; resumable.
 
     python scripts/train.py --algo sac --backend kinematic --n-uavs 20 --episodes 50 --seed 0 \\
         --run-dir out/train/sac-s0 --checkpoint-every 10
@@ -56,6 +56,11 @@ on cities it never saw (scripts/evaluate.py with another --seed). It builds a
 new environment per episode: about 0.04 s at 20 UAVs on the kinematic backend,
 0.6 s on the mujoco backend (a model compilation), against an episode's
 seconds of flight and updates.
+
+``--sharing shared`` flies the fleet with one network reading each UAV's
+observation and airframe (sac, d3qn, shdrln; docs/learning.md);
+``--train-freq``/``--gradient-steps`` set the update schedule and
+``--n-step`` the return length (sac, d3qn).
 
 Arguments and --run-dir are checked before any work (a bad one exits 2 with
 one line naming the flag); a --run-dir holding an earlier run is refused
@@ -135,7 +140,8 @@ def _config_fields():
 @dataclass
 class _Args:
     algo: str = "shdrln"
-    """Learning algorithm (a name of scripts/policies.py AGENTS: shdrln, sac, d3qn)."""
+    """Learning algorithm (a name of scripts/policies.py AGENTS: shdrln, sac, d3qn; ppo, dqn: Stable-Baselines3's,
+    one policy for the fleet)."""
     backend: str = "kinematic"
     """Physics backend: kinematic or mujoco."""
     n_uavs: int = 20
