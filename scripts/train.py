@@ -1,4 +1,4 @@
-"""Train a fleet of UAVs (SHDRLN, flat discrete SAC, D3QN, or Stable-Baselines3's PPO and DQN) on the MEC task; resumable.
+"""Train a fleet of UAVs (SHDRLN, flat discrete SAC, D3QN, or SB3's PPO and DQN) on the MEC task; resumable.
 
     python scripts/train.py --algo sac --backend kinematic --n-uavs 20 --episodes 50 --seed 0 \\
         --run-dir out/train/sac-s0 --checkpoint-every 10
