@@ -1,4 +1,5 @@
-"""Training speed: seconds per SHDRLN episode of a 20-UAV fleet, one SPN update per slot.
+"""Training speed: seconds per SHDRLN episode of a 20-UAV fleet, one SPN update per slot, and per
+episode of the fleet-shared flat SAC (one network for every UAV, one update per slot).
 
     python scripts/bench.py train --episodes 2 --json
 
@@ -6,7 +7,10 @@ The SPN's warm-up is set to one skill transition, so updates run from the
 first slots on, as they do for the rest of a long run; the DSNs keep their
 initial weights (pretrained ones cost the same). The first episode is a
 warm-up (numba kernels, allocator, optimiser state); the reported figure is
-the median of the timed episodes, on each backend.
+the median of the timed episodes, on each backend. The shared SAC fleet
+(the sizes of docs/learning.md's recipe: two hidden layers of 256, batches
+of 256) is timed on the kinematic backend in the same run, with its ratio to
+the SHDRLN episode there.
 """
 
 from __future__ import annotations
@@ -17,7 +21,9 @@ import time
 import numpy as np
 import torch
 
+from learning.agents import SacAgent
 from learning.batched import keep_freed_memory
+from learning.sac import SacConfig
 from learning.shdrln import DEFAULT_SPN_CONFIG, ShdrlnAgent
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
@@ -54,5 +60,13 @@ def train(episodes: int = 2, n_uavs: int = 20, backends=("mujoco", "kinematic"),
         key = "" if backend == "mujoco" else f"{backend}_"
         result[f"{key}seconds_per_episode"] = float(np.median(times))
         result[f"{key}updates_per_episode"] = env.horizon
+        if backend == "kinematic":
+            shared = SacAgent(env.num_envs, env.single_observation_space.shape[0], int(env.single_action_space.n),
+                              SacConfig(hidden=(256, 256), batch_size=256, warmup=1, bf16=bool(bf16)), seed=0,
+                              sharing="shared", airframes=env.airframe_features())
+            _episode(env, shared, seed=0)
+            t = float(np.median([_episode(env, shared, seed=1 + e) for e in range(int(episodes))]))
+            result["kinematic_shared_sac_seconds_per_episode"] = t
+            result["shared_sac_over_shdrln"] = t / result["kinematic_seconds_per_episode"]
     return result
 
