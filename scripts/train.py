@@ -60,7 +60,9 @@ seconds of flight and updates.
 ``--sharing shared`` flies the fleet with one network reading each UAV's
 observation and airframe (sac, d3qn, shdrln; docs/learning.md);
 ``--train-freq``/``--gradient-steps`` set the update schedule and
-``--n-step`` the return length (sac, d3qn).
+``--n-step`` the return length (sac, d3qn). ``--init-from RUN`` starts from
+another run's agent (same algorithm, settings and fleet), e.g. to go on
+training a kinematic fleet on the mujoco backend.
 
 Arguments and --run-dir are checked before any work (a bad one exits 2 with
 one line naming the flag); a --run-dir holding an earlier run is refused
@@ -101,7 +103,16 @@ from mjsim.env import FleetEnv
 from mjsim.fleet import UavSpec, paper_fleet
 from mjsim.reward import RewardWeights
 from mjsim.sim import BACKENDS
-from policies import AGENTS, CHECKPOINT, build_agent, check_algo, config_to_dict, federated_policy, fleet_expectation
+from policies import (
+    AGENTS,
+    CHECKPOINT,
+    build_agent,
+    check_algo,
+    checkpoint_file,
+    config_to_dict,
+    federated_policy,
+    fleet_expectation,
+)
 
 METRICS = ("eta", "waiting_time", "coverage", "reward")
 LABELS = {"eta": "eta (KB/J)", "waiting_time": "W_T (s)", "coverage": "c_T", "reward": "return per UAV"}
@@ -199,6 +210,10 @@ class _Args:
     """Update every this many slots once the replay is warm (the paper: 1)."""
     gradient_steps: int = 1
     """Gradient steps per update round (the paper: 1)."""
+    init_from: Path | None = None
+    """Start from the agent of another train.py run (its checkpoint or folder: networks, optimiser, replay), e.g. to
+    go on training a kinematic fleet on the mujoco backend; the same algorithm, settings and fleet size. Episodes,
+    metrics and seeds start afresh."""
     n_step: int = 1
     """Slots per stored return: n-step targets r_t + ... + gamma^(n-1) r_(t+n-1) + gamma^n V(s_(t+n)) (sac, d3qn;
     the paper: 1)."""
@@ -263,6 +278,9 @@ def check_learning_schedule(args) -> None:
     if not entry.sharing and (args.train_freq, args.gradient_steps) != (1, 1):
         raise ValueError(f"--train-freq/--gradient-steps: --algo {args.algo} sets its own schedule "
                          f"(--{args.algo}.* flags)")
+    if args.init_from is not None and not checkpoint_file(args.init_from).is_file():
+        raise ValueError(f"--init-from {args.init_from}: no checkpoint there (a train.py run folder or its "
+                         f"{CHECKPOINT})")
     integer("--n-step", args.n_step, minimum=1)
     if args.n_step != 1 and not entry.n_step:
         raise ValueError(f"--n-step {args.n_step}: --algo {args.algo} has no n-step returns "
@@ -314,6 +332,8 @@ def identity(args) -> dict:
     out["federation"] = federation_settings(args)
     out["reward"] = args.reward.as_dict()
     out.update({k: getattr(args, k) for k in LEARNING_DEFAULTS})
+    if args.init_from is not None:  # absent otherwise, so earlier runs' identities match
+        out["init_from"] = str(args.init_from)
     return json.loads(json.dumps(out))
 
 
@@ -357,6 +377,9 @@ def read_resume_checkpoint(args, run_dir: Path, env: FleetEnv) -> tuple[dict, di
         run.setdefault("reward", RewardWeights().as_dict())
         for key, value in LEARNING_DEFAULTS.items():
             run.setdefault(key, value)
+        for key in set(run) - set(want):  # a setting only recorded where used (--init-from)
+            flag, have, value = _flag_of(key, run[key], None, args.algo)
+            raise CheckpointError(f"checkpoint {path}: was made with {flag} {have!r}, this run has {value!r}")
         for key, value in want.items():
             if run.get(key) != value:
                 flag, have, value = _flag_of(key, run.get(key), value, args.algo)
@@ -366,6 +389,26 @@ def read_resume_checkpoint(args, run_dir: Path, env: FleetEnv) -> tuple[dict, di
     if meta["episode"] > args.episodes:
         cli.fail(f"--episodes {args.episodes}: the checkpoint {path} is already at episode {meta['episode']}")
     return state, meta
+
+
+def read_init_checkpoint(args, env: FleetEnv) -> dict:
+    """--init-from's checkpoint state, refused (exit 2, one line) unless it holds a full agent of this algorithm,
+    sharing, schedule, n-step, hyperparameters and fleet."""
+    path = checkpoint_file(args.init_from)
+    try:
+        state, meta = load_checkpoint(path, {"algo": args.algo, **fleet_expectation(env)})
+        if "agent" not in state:
+            raise CheckpointError(f"checkpoint {path}: holds no training state (an exported model has no critics or "
+                                  "optimiser; give the run folder)")
+        run = {**LEARNING_DEFAULTS, **dict(meta.get("run", {}))}
+        want = identity(args)
+        for key in ("config", *LEARNING_DEFAULTS):
+            if run.get(key) != want[key]:
+                flag, have, value = _flag_of(key, run.get(key), want[key], args.algo)
+                raise CheckpointError(f"checkpoint {path}: was made with {flag} {have!r}, this run has {value!r}")
+    except CheckpointError as e:
+        cli.fail(f"--init-from: {e}")
+    return state
 
 
 # ------------------------------------------------------------------ the run
@@ -669,6 +712,8 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
     for name in (outputs.MANIFEST,) if args.resume else (*OUTPUTS, *FEDERATION_OUTPUTS, outputs.MANIFEST):
         (run_dir / name).unlink(missing_ok=True)
     start, rows, uav_rows, resumes = 0, [], [], []
+    if args.init_from is not None and resumed is None:
+        agent.load_state_dict(read_init_checkpoint(args, env)["agent"])
     if resumed is not None:
         state, meta = resumed
         agent.load_state_dict(state["agent"])

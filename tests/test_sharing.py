@@ -229,3 +229,34 @@ def test_n_step_runs_resume_exactly_and_differ_from_one_step(tmp_path, algo):
     one = _flat_args(tmp_path / "one", algo, episodes=3, sharing="shared", checkpoint_every=2)
     train.main(one)
     assert _comparable(one.run_dir / "metrics.csv") != a
+
+
+# ------------------------------------------------------------------ --init-from
+def test_init_from_starts_from_another_runs_agent_on_another_backend(tmp_path, capsys):
+    from learning.checkpoint import load_checkpoint
+
+    kw = dict(sharing="shared", episodes=1)
+    # Near-zero learning rates: the fine-tune's episode keeps the kinematic run's networks.
+    src = _flat_args(tmp_path / "kin", "sac", **kw)
+    for name in ("actor_lr", "critic_lr", "alpha_lr"):
+        setattr(src.sac, name, 1e-30)
+    train.main(src)
+    cont = _flat_args(tmp_path / "mj", "sac", backend="mujoco", init_from=tmp_path / "kin", **kw)
+    cont.sac = src.sac
+    train.main(cont)
+    a, _ = load_checkpoint(tmp_path / "kin" / "checkpoint.pt")
+    b, _ = load_checkpoint(tmp_path / "mj" / "checkpoint.pt")
+    for k, v in a["agent"]["learner"]["actor"].items():
+        assert torch.allclose(v, b["agent"]["learner"]["actor"][k], atol=1e-6)
+    # The replay kept the source's transitions and added the new episode's.
+    assert int(b["agent"]["replay"]["size"][0]) == 2 * int(a["agent"]["replay"]["size"][0])
+    assert '"init_from"' in (tmp_path / "mj" / "config.json").read_text()
+    # Another sharing mode is refused with one line, and so is a resume without the flag.
+    with pytest.raises(SystemExit):
+        train.main(_flat_args(tmp_path / "x", "sac", episodes=1, init_from=tmp_path / "kin"))
+    assert "--init-from" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        again = _flat_args(tmp_path / "mj", "sac", backend="mujoco", sharing="shared", episodes=2, resume=True)
+        again.sac = src.sac
+        train.main(again)
+    assert "--init-from" in capsys.readouterr().err
