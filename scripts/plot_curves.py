@@ -7,7 +7,10 @@ Each label's runs (one per seed) are averaged episode by episode; the plot
 shows their mean, a band of +- one standard deviation over the seeds, and
 the mean of every block of ``--block`` episodes (10, as the paper's points).
 A level is a horizontal line: a number, or an evaluate.py summary.json whose
-row of that name gives the mean. Writes curves.png and curves.csv.
+row of that name gives the mean. Writes curves.png, curves.csv and
+reach.csv: for every label and level, the first block whose seed-mean eta is
+at or above the level, its last episode and the seed-mean wall minutes of
+training up to it (from metrics.csv's ``seconds``), empty where never reached.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import numpy as np
 from mjsim import outputs
 from mjsim.checks import integer
 
-OUTPUTS = ("curves.png", "curves.csv")
+OUTPUTS = ("curves.png", "curves.csv", "reach.csv")
 METRICS = {"eta": "eta (KB/J)", "waiting_time": "W_T (s)", "coverage": "c_T"}
 
 
@@ -67,10 +70,20 @@ def read_columns(path: Path, keys: Iterable[str]) -> dict[str, np.ndarray]:
 def _read(run_dir: Path) -> dict[str, np.ndarray]:
     if not (run_dir / "metrics.csv").is_file():
         raise ValueError(f"--run {run_dir}: no metrics.csv (not a train.py run folder)")
-    columns = read_columns(run_dir / "metrics.csv", METRICS)
+    columns = read_columns(run_dir / "metrics.csv", (*METRICS, "seconds"))
     if not columns:
         raise ValueError(f"--run {run_dir}: metrics.csv has no episodes")
-    return {k: columns[k] for k in METRICS}
+    out = {k: columns[k] for k in METRICS}
+    out["seconds"] = columns.get("seconds", np.full(len(out["eta"]), np.nan))
+    return out
+
+
+def first_block_at(mean: np.ndarray, level: float, block: int) -> int | None:
+    """The last episode (1-based) of the first whole block of ``block`` episodes whose mean is >= ``level``."""
+    nb = len(mean) // block
+    blocks = mean[: nb * block].reshape(nb, block).mean(axis=1)
+    hit = np.flatnonzero(blocks >= level)
+    return int((hit[0] + 1) * block) if len(hit) else None
 
 
 def _level(spec: str) -> tuple[str, dict[str, float]]:
@@ -97,7 +110,7 @@ def load(args: Args) -> tuple[dict, dict]:
             raise ValueError(f"--run {spec!r}: give LABEL=DIR[,DIR...]")
         runs = [_read(Path(d)) for d in dirs.split(",")]
         n = min(len(r["eta"]) for r in runs)  # seeds cut to the shortest run
-        curves[label] = {k: np.stack([r[k][:n] for r in runs]) for k in METRICS}
+        curves[label] = {k: np.stack([r[k][:n] for r in runs]) for k in (*METRICS, "seconds")}
     return curves, dict(_level(s) for s in args.level)
 
 
@@ -142,8 +155,17 @@ def main(args: Args) -> dict:
     plt.close(fig)
     run.write_csv("curves.csv", ["label", "episode"] + [f"{k}_mean" for k in METRICS] + [f"{k}_std" for k in METRICS],
                   rows)
+    reach = []
+    for label, data in curves.items():
+        for name, vals in levels.items():
+            ep = first_block_at(data["eta"].mean(axis=0), vals["eta"], args.block)
+            minutes = "" if ep is None else f"{np.nansum(data['seconds'][:, :ep], axis=1).mean() / 60:.3g}"
+            reach.append([label, name, f"{vals['eta']:.6g}", "" if ep is None else ep, minutes])
+            print(f"{label}: {name} ({vals['eta']:.3g} KB/J) " + ("not reached" if ep is None else
+                  f"reached by episode {ep} ({minutes} min of training)"))
+    run.write_csv("reach.csv", ["label", "level", "eta", "episode", "wall_minutes"], reach)
     run.finish()
-    print(f"written: {args.out}/curves.png, curves.csv")
+    print(f"written: {args.out}/curves.png, curves.csv, reach.csv")
     return curves
 
 

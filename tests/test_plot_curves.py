@@ -30,6 +30,18 @@ def test_seeds_are_averaged_and_files_written(tmp_path):
     assert [float(r["eta_mean"]) for r in rows] == [2.0, 3.0, 4.0]
     assert [float(r["eta_std"]) for r in rows] == [1.0, 1.0, 1.0]
     assert (tmp_path / "o" / "curves.png").stat().st_size > 0
+    with open(tmp_path / "o" / "reach.csv", newline="") as f:
+        reach = {r["level"]: r for r in csv.DictReader(f)}
+    # Blocks of 2 of the mean (2, 3, 4): 2.5 and 2.51 are first reached by the block of episodes 1-2 (2.5).
+    assert reach["manual"]["episode"] == "2" and reach["paper"]["episode"] == ""
+
+
+def test_first_block_at_by_hand():
+    import numpy as np
+
+    assert pc.first_block_at(np.array([1.0, 2.0, 3.0, 4.0, 5.0]), 3.5, 2) == 4
+    assert pc.first_block_at(np.array([1.0, 2.0, 3.0, 4.0, 5.0]), 4.6, 2) is None  # the last, short block is not one
+    assert pc.first_block_at(np.array([3.0, 1.0]), 2.0, 1) == 1
 
 
 @pytest.mark.parametrize("args, flag", [(dict(run=[]), "--run"), (dict(run=["nolabel"]), "--run"),
