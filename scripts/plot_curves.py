@@ -1,6 +1,6 @@
 """Learning curves of several training runs, grouped by label (the paper's Fig. 4 / Fig. 7).
 
-    python scripts/plot_curves.py --run SHDRLN=out/c/shdrln-s0,out/c/shdrln-s1 --run SAC=out/c/sac-s0 \\
+    python scripts/plot_curves.py --run SHDRLN=out/c/shdrln-s0,out/c/shdrln-s1 SAC=out/c/sac-s0 \\
         --level manual=out/eval/manual/summary.json --out out/curves
 
 Each label's runs (one per seed) are averaged episode by episode; the plot
