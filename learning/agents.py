@@ -25,7 +25,7 @@ from learning.d3qn import D3qnConfig, FleetD3QN
 from learning.nstep import NStepReturns
 from learning.replay import FleetReplay
 from learning.sac import FleetDiscreteSAC, SacConfig
-from learning.schedule import UpdateSchedule, mean_stats
+from learning.schedule import UpdateSchedule
 from learning.sharing import DEFAULT_SHARING, AirframeInput
 
 __all__ = ["FleetAgent", "SacAgent", "D3qnAgent"]
@@ -69,9 +69,7 @@ class _FlatAgent:
                  sharing: str, airframes, schedule: UpdateSchedule | None, n_step: int = 1):
         self._cfg = cfg
         self.n_agents, self.obs_dim, self.n_actions, self.seed = int(n_agents), int(obs_dim), int(n_actions), seed
-        self.inputs = AirframeInput(sharing, airframes)
-        if self.inputs.shared and len(self.inputs.airframes) != self.n_agents:
-            raise ValueError(f"airframes has {len(self.inputs.airframes)} rows for {self.n_agents} UAVs")
+        self.inputs = AirframeInput(sharing, airframes, self.n_agents)
         self.schedule = schedule if schedule is not None else UpdateSchedule()
         nets, dim = self.inputs.n_networks(n_agents), self.obs_dim + self.inputs.extra_dim
         self.learner = make_learner(nets, dim)
@@ -97,9 +95,10 @@ class _FlatAgent:
                 self.replay.add(**t)
         if self.replay.sizes().min() < self._cfg.warmup:
             return {}
-        n = self.schedule.updates_at(self.warm_slots)
+        stats = self.schedule.round(self.warm_slots,
+                                    lambda: self.learner.update(self.replay.sample(self._cfg.batch_size)))
         self.warm_slots += 1
-        return mean_stats([self.learner.update(self.replay.sample(self._cfg.batch_size)) for _ in range(n)])
+        return stats
 
     def state_dict(self) -> dict:
         out = {"name": self.name, "learner": self.learner.state_dict(), "replay": self.replay.state_dict(),

@@ -111,11 +111,7 @@ class FleetReplay:
             if rows.numel() == 0:
                 return
         cols = self._pos[rows]
-        for k, v in values.items():
-            t = torch.as_tensor(np.asarray(v)).to(self._dtypes[k])
-            want = self._data[k].shape[2:]
-            if t.shape != (U, *want):
-                raise ValueError(f"{k} must be {(U, *want)}, got {tuple(t.shape)}")
+        for k, t in self._fleet_tensors(values, U).items():
             self._data[k][rows, cols] = t[rows]
         self._pos[rows] = (cols + 1) % self.capacity
         self._size[rows] = torch.clamp(self._size[rows] + 1, max=self.capacity)
@@ -128,14 +124,21 @@ class FleetReplay:
         if n == 0:
             return
         cols = (int(self._pos[0]) + torch.arange(n)) % self.capacity
-        for k, v in values.items():
-            t = torch.as_tensor(np.asarray(v)).to(self._dtypes[k])
-            want = self._data[k].shape[2:]
-            if t.shape != (U, *want):
-                raise ValueError(f"{k} must be {(U, *want)}, got {tuple(t.shape)}")
+        for k, t in self._fleet_tensors(values, U).items():
             self._data[k][0, cols] = t[torch.as_tensor(rows)]
         self._pos[0] = (int(self._pos[0]) + n) % self.capacity
         self._size[0] = min(int(self._size[0]) + n, self.capacity)
+
+    def _fleet_tensors(self, values: dict, n: int) -> dict[str, Tensor]:
+        """Each field of an add as a tensor of its stored dtype, checked to be ``n`` rows of its entry shape."""
+        out = {}
+        for k, v in values.items():
+            t = torch.as_tensor(np.asarray(v)).to(self._dtypes[k])
+            want = self._data[k].shape[2:]
+            if t.shape != (n, *want):
+                raise ValueError(f"{k} must be {(n, *want)}, got {tuple(t.shape)}")
+            out[k] = t
+        return out
 
     @staticmethod
     def _check_mask(mask, n: int) -> np.ndarray:

@@ -31,6 +31,11 @@ class UpdateSchedule:
         """Gradient steps due at warm slot ``warm_slot`` (0 for the first warm slot)."""
         return self.gradient_steps if warm_slot % self.train_freq == 0 else 0
 
+    def round(self, warm_slot: int, step) -> dict[str, float]:
+        """The gradient steps due at ``warm_slot``, each ``step()`` (one update returning its statistics);
+        returns their mean statistics (empty when none is due)."""
+        return mean_stats([step() for _ in range(self.updates_at(warm_slot))])
+
     @property
     def is_default(self) -> bool:
         return self.train_freq == 1 and self.gradient_steps == 1

@@ -35,9 +35,10 @@ class AirframeInput:
     Args:
         sharing: ``independent`` (the input is the observation) or ``shared``.
         airframes: (U, F) airframe numbers, one row per UAV; needed when shared.
+        n_uavs: U, checked against the airframes' rows when given.
     """
 
-    def __init__(self, sharing: str, airframes=None):
+    def __init__(self, sharing: str, airframes=None, n_uavs: int | None = None):
         self.sharing = check_sharing(sharing)
         self.airframes = None
         if sharing == "shared":
@@ -46,6 +47,8 @@ class AirframeInput:
             a = np.asarray(airframes, np.float32)
             if a.ndim != 2 or a.shape[0] < 1 or a.shape[1] < 1 or not np.isfinite(a).all():
                 raise ValueError(f"airframes must be a finite (U, F) array, got shape {a.shape}")
+            if n_uavs is not None and len(a) != int(n_uavs):
+                raise ValueError(f"airframes has {len(a)} rows for {n_uavs} UAVs")
             self.airframes = a
 
     @property

@@ -39,7 +39,7 @@ import torch
 from learning.batched import FleetMLP, keep_freed_memory
 from learning.replay import FleetReplay, SkillReplay
 from learning.sac import FleetDiscreteSAC, SacConfig
-from learning.schedule import UpdateSchedule, mean_stats
+from learning.schedule import UpdateSchedule
 from learning.sharing import DEFAULT_SHARING, AirframeInput
 from learning.skills import Skill, SkillContext, SkillSet
 
@@ -266,9 +266,7 @@ class ShdrlnAgent:
         self.seed, self.dsn_greedy, self.training = int(seed), bool(dsn_greedy), True
         self.obs_dim = obs_dim_of(self.layout)
         self.gamma = float(self.sac_config.gamma)
-        self.inputs = AirframeInput(sharing, airframes)
-        if self.inputs.shared and len(self.inputs.airframes) != self.n_uavs:
-            raise ValueError(f"airframes has {len(self.inputs.airframes)} rows for {self.n_uavs} UAVs")
+        self.inputs = AirframeInput(sharing, airframes, self.n_uavs)
         self.schedule = schedule if schedule is not None else UpdateSchedule()
         nets, spn_dim = self.inputs.n_networks(self.n_uavs), self.obs_dim + self.inputs.extra_dim
         self.spn = FleetDiscreteSAC(nets, spn_dim, len(self.skills), self.sac_config, seed)
@@ -383,10 +381,9 @@ class ShdrlnAgent:
                             mask=ended, duration=self.steps)
         self.active[ended] = False
         if self.training and self.replay.sizes().min() >= self.sac_config.warmup:
-            n = self.schedule.updates_at(self.warm_slots)
+            out.update(self.schedule.round(self.warm_slots,
+                                           lambda: self.spn.update(self.replay.sample(self.sac_config.batch_size))))
             self.warm_slots += 1
-            out.update(mean_stats([self.spn.update(self.replay.sample(self.sac_config.batch_size))
-                                   for _ in range(n)]))
         return out
 
     # ------------------------------------------------------------- resume
