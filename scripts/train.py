@@ -267,7 +267,7 @@ def check_federation(args) -> None:
 
 
 def check_learning_schedule(args) -> None:
-    """--sharing, --train-freq and --gradient-steps (ValueError naming the flag)."""
+    """--sharing, --train-freq, --gradient-steps, --n-step and --init-from (ValueError naming the flag)."""
     entry = AGENTS[args.algo]
     choice("--sharing", args.sharing, SHARING)
     if args.sharing != DEFAULT_SHARING and args.sharing not in entry.sharing:
@@ -377,18 +377,21 @@ def read_resume_checkpoint(args, run_dir: Path, env: FleetEnv) -> tuple[dict, di
         run.setdefault("reward", RewardWeights().as_dict())
         for key, value in LEARNING_DEFAULTS.items():
             run.setdefault(key, value)
-        for key in set(run) - set(want):  # a setting only recorded where used (--init-from)
-            flag, have, value = _flag_of(key, run[key], None, args.algo)
-            raise CheckpointError(f"checkpoint {path}: was made with {flag} {have!r}, this run has {value!r}")
-        for key, value in want.items():
-            if run.get(key) != value:
-                flag, have, value = _flag_of(key, run.get(key), value, args.algo)
-                raise CheckpointError(f"checkpoint {path}: was made with {flag} {have!r}, this run has {value!r}")
+        # A setting only recorded where used (--init-from) must be absent from both or present in both.
+        refuse_mismatch(path, run, want, [*sorted(set(run) - set(want)), *want], args.algo)
     except CheckpointError as e:
         cli.fail(str(e))
     if meta["episode"] > args.episodes:
         cli.fail(f"--episodes {args.episodes}: the checkpoint {path} is already at episode {meta['episode']}")
     return state, meta
+
+
+def refuse_mismatch(path: Path, run: dict, want: dict, keys, algo: str) -> None:
+    """CheckpointError (one line naming the flag) at the first of ``keys`` whose recorded value differs."""
+    for key in keys:
+        if run.get(key) != want.get(key):
+            flag, have, value = _flag_of(key, run.get(key), want.get(key), algo)
+            raise CheckpointError(f"checkpoint {path}: was made with {flag} {have!r}, this run has {value!r}")
 
 
 def read_init_checkpoint(args, env: FleetEnv) -> dict:
@@ -401,11 +404,7 @@ def read_init_checkpoint(args, env: FleetEnv) -> dict:
             raise CheckpointError(f"checkpoint {path}: holds no training state (an exported model has no critics or "
                                   "optimiser; give the run folder)")
         run = {**LEARNING_DEFAULTS, **dict(meta.get("run", {}))}
-        want = identity(args)
-        for key in ("config", *LEARNING_DEFAULTS):
-            if run.get(key) != want[key]:
-                flag, have, value = _flag_of(key, run.get(key), want[key], args.algo)
-                raise CheckpointError(f"checkpoint {path}: was made with {flag} {have!r}, this run has {value!r}")
+        refuse_mismatch(path, run, identity(args), ("config", *LEARNING_DEFAULTS), args.algo)
     except CheckpointError as e:
         cli.fail(f"--init-from: {e}")
     return state
@@ -699,6 +698,8 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
     torch.manual_seed(args.seed)
     env = make_env(fleet, args, 0 if args.new_cities_every_episode else None)
     resumed = read_resume_checkpoint(args, run_dir, env) if args.resume else None
+    # Read before any file is removed; a resume continues from its own checkpoint instead.
+    initial = read_init_checkpoint(args, env) if args.init_from is not None and resumed is None else None
     try:
         # A resumed agent's skills come from its checkpoint, not from --skills-dir.
         agent = build_agent(args.algo, env, algo_config(args), args.seed, None if args.resume else args.skills_dir,
@@ -712,8 +713,8 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
     for name in (outputs.MANIFEST,) if args.resume else (*OUTPUTS, *FEDERATION_OUTPUTS, outputs.MANIFEST):
         (run_dir / name).unlink(missing_ok=True)
     start, rows, uav_rows, resumes = 0, [], [], []
-    if args.init_from is not None and resumed is None:
-        agent.load_state_dict(read_init_checkpoint(args, env)["agent"])
+    if initial is not None:
+        agent.load_state_dict(initial["agent"])
     if resumed is not None:
         state, meta = resumed
         agent.load_state_dict(state["agent"])
