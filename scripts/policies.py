@@ -112,20 +112,16 @@ def _sharing(env: FleetEnv, sharing: str) -> dict:
     return {"sharing": sharing, "airframes": env.airframe_features() if sharing == "shared" else None}
 
 
-def _build_sac(env: FleetEnv, config, seed: int, skills_dir: Path | None, sharing: str = DEFAULT_SHARING,
-               schedule=None, n_step: int = 1):
-    from learning.agents import SacAgent
+def _build_flat(name: str):
+    """The builder of a flat agent class of learning.agents (SacAgent, D3qnAgent): the same arguments for both."""
+    def build(env: FleetEnv, config, seed: int, skills_dir: Path | None, sharing: str = DEFAULT_SHARING,
+              schedule=None, n_step: int = 1):
+        import learning.agents
 
-    return SacAgent(env.num_envs, env.single_observation_space.shape[0], int(env.single_action_space.n),
-                    config, seed, schedule=schedule, n_step=n_step, **_sharing(env, sharing))
-
-
-def _build_d3qn(env: FleetEnv, config, seed: int, skills_dir: Path | None, sharing: str = DEFAULT_SHARING,
-                schedule=None, n_step: int = 1):
-    from learning.agents import D3qnAgent
-
-    return D3qnAgent(env.num_envs, env.single_observation_space.shape[0], int(env.single_action_space.n),
-                     config, seed, schedule=schedule, n_step=n_step, **_sharing(env, sharing))
+        return getattr(learning.agents, name)(env.num_envs, env.single_observation_space.shape[0],
+                                              int(env.single_action_space.n), config, seed, schedule=schedule,
+                                              n_step=n_step, **_sharing(env, sharing))
+    return build
 
 
 def skill_context(env: FleetEnv):
@@ -203,10 +199,11 @@ def _registered() -> dict[str, AgentEntry]:
         agents["shdrln"] = AgentEntry(_build_shdrln, sac, lambda: dataclasses.replace(spn), federates="the SPN",
                                       sharing=SHARING)
     if sac is not None and _config_type("learning.agents", "SacAgent") is not None:
-        agents["sac"] = AgentEntry(_build_sac, sac, federates="the SAC actor", sharing=SHARING, n_step=True)
+        agents["sac"] = AgentEntry(_build_flat("SacAgent"), sac, federates="the SAC actor", sharing=SHARING,
+                                   n_step=True)
     d3qn = _config_type("learning.d3qn", "D3qnConfig")
     if d3qn is not None and _config_type("learning.agents", "D3qnAgent") is not None:
-        agents["d3qn"] = AgentEntry(_build_d3qn, d3qn, sharing=SHARING, n_step=True)
+        agents["d3qn"] = AgentEntry(_build_flat("D3qnAgent"), d3qn, sharing=SHARING, n_step=True)
     # Stable-Baselines3's PPO and DQN (learning/sb3_fleet.py): one policy for the fleet, nothing to federate.
     ppo, dqn = _config_type("learning.sb3_fleet", "PpoConfig"), _config_type("learning.sb3_fleet", "DqnConfig")
     if ppo is not None and dqn is not None:
@@ -358,16 +355,20 @@ def check_agent_config(path, meta: Mapping) -> None:
         raise CheckpointError(f"checkpoint {path}: malformed config ({' '.join(str(e).split())})") from None
 
 
+def _agent_setting(meta: Mapping, key: str, default):
+    """A setting of a checkpoint's recorded agent config; ``default`` for checkpoints from before it existed."""
+    agent = meta.get("agent")
+    return agent.get(key, default) if isinstance(agent, Mapping) else default
+
+
 def checkpoint_sharing(meta: Mapping) -> str:
     """How a checkpoint's agent shares networks (checkpoints from before --sharing: independent)."""
-    agent = meta.get("agent")
-    return str(agent.get("sharing", DEFAULT_SHARING)) if isinstance(agent, Mapping) else DEFAULT_SHARING
+    return str(_agent_setting(meta, "sharing", DEFAULT_SHARING))
 
 
 def checkpoint_n_step(meta: Mapping) -> int:
     """The n of a checkpoint's n-step returns (1 before there were any); its replay's fields depend on it."""
-    agent = meta.get("agent")
-    return int(agent.get("n_step", 1)) if isinstance(agent, Mapping) else 1
+    return int(_agent_setting(meta, "n_step", 1))
 
 
 def build_agent(algo: str, env: FleetEnv, config, seed: int, skills_dir: Path | None = None,
