@@ -7,12 +7,9 @@ OUT ?= out
 
 .PHONY: demo fly test bench validate lint clean
 
-$(BIN)/.installed: pyproject.toml constraints.txt skyfed-gymnasium.pth
+$(BIN)/.installed: pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev]"
-	# An editable install leaves out data files; put the start-up hook that registers
-	# skyfed/UavMec-v0 with gymnasium where a regular install puts it.
-	$(BIN)/python -c "import shutil, sysconfig; shutil.copy('skyfed-gymnasium.pth', sysconfig.get_paths()['purelib'])"
 	touch $@
 
 # The main job: a short SHDRLN training of the 20-UAV paper fleet, then an evaluation of it,

@@ -3,13 +3,12 @@
 This package never imports torch; learning code sees it only through
 Gymnasium spaces and named observation layouts.
 
-Importing it registers ``skyfed/UavMec-v0`` with Gymnasium. The installed
-start-up hook (``skyfed_gymnasium``, loaded by ``skyfed-gymnasium.pth``) imports
-it whenever gymnasium is imported, so ``gymnasium.make("skyfed/UavMec-v0")``
-needs no import of mjsim first; ``"mjsim:skyfed/UavMec-v0"`` (Gymnasium 1.x's
-"module:id" form) works as well. :func:`register_envs` is also the
-distribution's ``gymnasium.envs`` entry point, for clients that load
-registration plugins (Gymnasium 1.x itself no longer does).
+Importing it registers ``skyfed/UavMec-v0`` with Gymnasium, as Gymnasium's own
+environments do: ``import mjsim`` then ``gymnasium.make("skyfed/UavMec-v0")``, or
+``gymnasium.make("mjsim:skyfed/UavMec-v0")``, which imports mjsim first (the
+form that vector-env workers and Stable-Baselines3's ``make_vec_env`` take).
+:func:`register_envs` is also the distribution's ``gymnasium.envs`` entry point,
+for clients that load registration plugins.
 """
 
 import os as _os

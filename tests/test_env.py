@@ -265,20 +265,36 @@ def _fresh_python(code: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
 
 
-def test_make_without_importing_mjsim_first():
-    """The installed start-up hook (skyfed-gymnasium.pth) registers the ids as
-    soon as gymnasium is imported; Gymnasium 1.x's "module:id" form works too."""
+def test_registration_on_import_and_module_prefixed_id():
+    """Gymnasium's conventions: the id is registered when mjsim is imported (not
+    before: no start-up hook), and "mjsim:skyfed/UavMec-v0" imports it first."""
     res = _fresh_python(
         "import sys\n"
-        "assert 'mjsim' not in sys.modules and 'mujoco' not in sys.modules\n"
         "import gymnasium as gym\n"
-        "assert 'mujoco' not in sys.modules  # the hook imports nothing heavy\n"
-        "for env_id in ('skyfed/UavMec-v0', 'mjsim:skyfed/UavMec-v0'):\n"
-        "    env = gym.make(env_id, n_ues=5, horizon=2)\n"
-        "    env.reset(seed=0)\n"
-        "    print(type(env.unwrapped).__name__, env.unwrapped.spec.id)\n")
+        "assert 'mjsim' not in sys.modules\n"
+        "print('skyfed/UavMec-v0' in gym.registry)\n"
+        "env = gym.make('mjsim:skyfed/UavMec-v0', n_ues=5, horizon=2)\n"
+        "env.reset(seed=0)\n"
+        "print(type(env.unwrapped).__name__, env.unwrapped.spec.id)\n"
+        "env = gym.make('skyfed/UavMec-v0', n_ues=5, horizon=2)  # registered by the import above\n"
+        "print(type(env.unwrapped).__name__, env.unwrapped.spec.id)\n")
     assert res.returncode == 0, res.stderr
-    assert res.stdout.split() == ["UavMecEnv", "skyfed/UavMec-v0"] * 2
+    assert res.stdout.split() == ["False"] + ["UavMecEnv", "skyfed/UavMec-v0"] * 2
+
+
+def test_sb3_make_vec_env_with_the_module_prefixed_id():
+    """Stable-Baselines3's make_vec_env builds the env from the id alone, in a fresh process."""
+    res = _fresh_python(
+        "import sys\n"
+        "from stable_baselines3.common.env_util import make_vec_env\n"
+        "assert 'mjsim' not in sys.modules\n"
+        "venv = make_vec_env('mjsim:skyfed/UavMec-v0', n_envs=2, seed=3, env_kwargs={'n_ues': 5, 'horizon': 2})\n"
+        "obs = venv.reset()\n"
+        "dones = [venv.step([venv.action_space.sample()] * 2)[2].tolist() for _ in range(3)]\n"
+        "print(venv.num_envs, obs.shape[0], dones)\n")
+    assert res.returncode == 0, res.stderr
+    # Two slots to the horizon; SB3's VecEnv resets a finished env itself.
+    assert res.stdout.strip() == "2 2 [[False, False], [True, True], [False, False]]"
 
 
 def test_gymnasium_entry_point_registers_the_env():
@@ -301,7 +317,7 @@ def test_subprocess_vector_env_without_importing_mjsim(tmp_path):
     script.write_text(
         "import sys, gymnasium as gym\n"
         "if __name__ == '__main__':\n"
-        "    envs = gym.make_vec('skyfed/UavMec-v0', num_envs=2, vectorization_mode='async',\n"
+        "    envs = gym.make_vec('mjsim:skyfed/UavMec-v0', num_envs=2, vectorization_mode='async',\n"
         "                        vector_kwargs={'context': 'spawn'}, n_ues=5, horizon=2)\n"
         "    envs.reset(seed=0)\n"
         "    out = [envs.step(envs.action_space.sample())[3].tolist() for _ in range(3)]\n"
