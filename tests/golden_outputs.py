@@ -1,0 +1,134 @@
+"""Run every command of SkyFed on tiny settings and digest what it writes.
+
+    python tests/golden_outputs.py --write     # record tests/data/golden_outputs.json
+    python tests/golden_outputs.py OUT_DIR     # run into OUT_DIR, print the digests as JSON
+
+tests/test_golden_outputs.py runs it and compares the digests with the
+recorded ones, so a refactor that changes any output for the same seed (a
+metric, a CSV cell, a figure) fails. Timings, commits, versions, machine and
+command lines change from run to run and are left out of the digests
+(:data:`VOLATILE`); every other byte counts.
+
+The commands run in one process, one after another, each through ``runpy``
+as ``python scripts/NAME.py ARGS`` would run it.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import os
+import re
+import runpy
+import sys
+from contextlib import redirect_stdout
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+GOLDEN = ROOT / "tests" / "data" / "golden_outputs.json"
+SKILLS = "assets/models/skills"
+#: Keys (JSON) and columns (CSV) whose values are timings or describe the machine or the run's invocation.
+VOLATILE = re.compile(r"(^|_)(seconds|second|wall|time_s|elapsed|commit|versions|machine|command|host|"
+                      r"hostname|python|platform|date|started|finished|created|cpu|threads_available)($|_)")
+#: Files whose bytes hold timings or paths (a video's encoder clock, a recording's ids, a checkpoint's pickled meta).
+SKIPPED_SUFFIXES = {".pt", ".mp4", ".rrd", ".npz"}
+
+TINY = ["--backend", "kinematic", "--n-uavs", "2", "--horizon", "6", "--episodes", "3", "--seed", "3",
+        "--checkpoint-every", "1"]
+
+
+def commands() -> list[tuple[str, list[str]]]:
+    """(script, argv) of every run, in the output folder (holding a link to the repository's assets)."""
+    return [
+        ("train", ["--algo", "sac", *TINY, "--sac.warmup", "4", "--sac.batch-size", "4", "--sac.hidden", "16", "16",
+                   "--run-dir", "sac"]),
+        ("train", ["--algo", "d3qn", *TINY, "--d3qn.warmup", "4", "--d3qn.batch-size", "4", "--d3qn.hidden", "16",
+                   "16", "--run-dir", "d3qn"]),
+        ("train", ["--algo", "shdrln", *TINY, "--skills-dir", SKILLS, "--shdrln.warmup", "2",
+                   "--shdrln.batch-size", "2", "--shdrln.hidden", "16", "16", "--run-dir", "shdrln"]),
+        ("train", ["--algo", "sac", *TINY, "--sharing", "shared", "--n-step", "2", "--sac.warmup", "4",
+                   "--sac.batch-size", "4", "--sac.hidden", "16", "16", "--run-dir", "sac-shared"]),
+        ("train", ["--algo", "ppo", *TINY, "--ppo.n-steps", "6", "--ppo.batch-size", "6", "--ppo.net-arch", "16",
+                   "16", "--run-dir", "ppo"]),
+        ("train", ["--algo", "dqn", *TINY, "--dqn.learning-starts", "4", "--dqn.batch-size", "4",
+                   "--dqn.net-arch", "16", "16", "--run-dir", "dqn"]),
+        ("train", ["--algo", "shdrln", *TINY, "--skills-dir", SKILLS, "--shdrln.warmup", "2",
+                   "--shdrln.batch-size", "2", "--shdrln.hidden", "16", "16", "--federation", "dfrl", "--G", "2",
+                   "--epochs", "1", "--run-dir", "shdrln-dfrl"]),
+        ("train", ["--algo", "sac", *TINY, "--sac.warmup", "4", "--sac.batch-size", "4", "--sac.hidden", "16", "16",
+                   "--federation", "fedavg", "--G", "2", "--run-dir", "sac-fedavg"]),
+        ("evaluate", ["--policy", "random", "manual", "sac", "shdrln", "ppo", "--backend",
+                      "kinematic", "--n-uavs", "2", "--episodes", "2", "--horizon", "6", "--seed", "1000", "--out", "eval"]),
+        ("export_policy", ["shdrln", "--out", "export"]),
+        ("pretrain_skills", ["--skills", "cover_ues", "save_energy", "--backend", "kinematic", "--n-uavs", "2",
+                             "--horizon", "6", "--episodes", "2", "--seed", "3", "--sac.warmup", "4",
+                             "--sac.batch-size", "4", "--sac.hidden", "8", "8", "--out", "skills"]),
+        ("experiments", ["fig4", "--preset", "smoke", "--out", "fig4"]),
+    ]
+
+
+def _scrub(obj):
+    if isinstance(obj, dict):
+        return {k: _scrub(v) for k, v in obj.items() if not VOLATILE.search(str(k))}
+    if isinstance(obj, list):
+        return [_scrub(v) for v in obj]
+    return obj
+
+
+def digest(path: Path) -> str:
+    """sha256 of a file's content, with volatile JSON keys and CSV columns removed."""
+    data = path.read_bytes()
+    if path.suffix == ".json":
+        data = json.dumps(_scrub(json.loads(data)), sort_keys=True).encode()
+    elif path.suffix == ".csv":
+        rows = list(csv.reader(io.StringIO(data.decode())))
+        keep = [i for i, name in enumerate(rows[0] if rows else []) if not VOLATILE.search(name)]
+        data = "\n".join(",".join(r[i] for i in keep if i < len(r)) for r in rows).encode()
+    return hashlib.sha256(data).hexdigest()
+
+
+def run_all(out: Path) -> dict[str, str]:
+    """Run :func:`commands` into ``out``; the digest of every file they wrote, by path under ``out``."""
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    # Paths relative to the output folder, so that no output holds the folder's own name.
+    (out / "assets").symlink_to(ROOT / "assets")
+    os.chdir(out)
+    for script, argv in commands():
+        sys.argv = [f"scripts/{script}.py", *argv]
+        try:
+            with redirect_stdout(sys.stderr):
+                runpy.run_path(str(ROOT / "scripts" / f"{script}.py"), run_name="__main__")
+        except SystemExit as e:
+            if e.code not in (0, None):
+                raise RuntimeError(f"{script}.py {' '.join(argv)} exited {e.code}") from None
+    (out / "assets").unlink()
+    return {str(p.relative_to(out)): digest(p) for p in sorted(out.rglob("*"))
+            if p.is_file() and p.suffix not in SKIPPED_SUFFIXES and not any(s.startswith(".") for s in p.parts)}
+
+
+def main() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import torch
+
+    torch.set_num_threads(1)
+    if sys.argv[1:] == ["--write"]:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as d:
+            digests = run_all(Path(d))
+        GOLDEN.parent.mkdir(exist_ok=True)
+        GOLDEN.write_text(json.dumps(digests, indent=1, sort_keys=True) + "\n")
+        print(f"written: {GOLDEN} ({len(digests)} files)", file=sys.stderr)
+    elif len(sys.argv) == 2:
+        digests = run_all(Path(sys.argv[1]))
+        print(json.dumps(digests, sort_keys=True))
+    else:
+        raise SystemExit(__doc__)
+
+
+if __name__ == "__main__":
+    main()
