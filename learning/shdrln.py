@@ -43,7 +43,7 @@ from learning.schedule import UpdateSchedule
 from learning.sharing import DEFAULT_SHARING, AirframeInput
 from learning.skills import Skill, SkillContext, SkillSet
 
-__all__ = ["ShdrlnAgent", "SkillLearner", "N_ATOMIC", "dsn_from_state", "obs_dim_of"]
+__all__ = ["ShdrlnAgent", "SkillLearner", "SkillTraining", "N_ATOMIC", "dsn_from_state", "obs_dim_of"]
 
 N_ATOMIC = 17
 """Atomic actions: zero, and 8 directions x {0.5, 1} alpha_c."""
@@ -190,6 +190,23 @@ class SkillLearner:
     def config(self) -> dict:
         return {"skill": self.skill.name, "parts": list(self.skill.parts), "max_slots": self.skill.max_slots,
                 "n_uavs": self.n_uavs, "seed": self.seed, "sac": _jsonable(dataclasses.asdict(self.sac_config))}
+
+
+class SkillTraining:
+    """A :class:`SkillLearner` as a fleet agent (``learning.loop``'s actor): its skill reward reads the
+    fleet's :class:`SkillContext`, fixed for the run, and ignores the env's reward."""
+
+    def __init__(self, learner: SkillLearner, context: SkillContext):
+        self.learner, self.context = learner, context
+
+    def reset(self, obs: np.ndarray) -> None:
+        self.learner.reset(obs)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.learner.act(obs)
+
+    def observe(self, obs, action, reward, next_obs, terminated, truncated, info) -> dict[str, float]:
+        return self.learner.observe(obs, action, next_obs, info, self.context, terminated)
 
 
 def _jsonable(d: dict) -> dict:

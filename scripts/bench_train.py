@@ -23,6 +23,7 @@ import torch
 
 from learning.agents import SacAgent
 from learning.batched import keep_freed_memory
+from learning.loop import run_episode
 from learning.sac import SacConfig
 from learning.shdrln import DEFAULT_SPN_CONFIG, ShdrlnAgent
 from mjsim.env import FleetEnv
@@ -30,15 +31,9 @@ from mjsim.fleet import paper_fleet
 from policies import skill_context
 
 
-def _episode(env: FleetEnv, agent: ShdrlnAgent, seed: int) -> float:
+def _episode(env: FleetEnv, agent, seed: int) -> float:
     t0 = time.perf_counter()
-    obs, _ = env.reset(seed=seed)
-    agent.reset(obs)
-    for _ in range(env.horizon):
-        a = agent.act(obs)
-        next_obs, r, term, trunc, info = env.step(a)
-        agent.observe(obs, a, r, next_obs, term, trunc, info)
-        obs = next_obs
+    run_episode(env, agent, seed)
     return time.perf_counter() - t0
 
 

@@ -34,12 +34,13 @@ import cli
 import numpy as np
 import plot_curves
 
+from learning.loop import fly_episode
 from mjsim import outputs
 from mjsim.checks import choice, integer
 from mjsim.env import FleetEnv
 from mjsim.fleet import UavSpec, paper_spec
 from mjsim.sim import BACKENDS
-from policies import POLICIES, check_policy, fly_episode, make_policy, read_policy_checkpoints
+from policies import POLICIES, check_policy, make_policy, read_policy_checkpoints
 
 METRICS = ("eta", "waiting_time", "coverage")
 UNITS = {"eta": "KB/J", "waiting_time": "s", "coverage": ""}

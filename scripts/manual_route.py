@@ -25,13 +25,14 @@ import cli
 import numpy as np
 
 from learning.baselines import ManualConfig, ManualPolicy, lawnmower_route
+from learning.loop import fly_episode
 from mjsim.checks import choice, integer
 from mjsim.city import City, random_cities
 from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
 from mjsim.sim import BACKENDS
-from policies import fly_episode, manual_cruise_speed
+from policies import manual_cruise_speed
 
 LEAST_ENERGY = "least-energy"
 CLEAR_M = 10.0
@@ -109,11 +110,11 @@ def fly(env: FleetEnv, cruise: float | None, episode_seeds: list[int], config: M
         policy.reset_stats()
         before = env.sim.start.copy()  # where every episode starts
         flown, moving, violations = np.zeros(env.num_envs), [], 0
-        for *_, info in fly_episode(policy, env, seed):
+        for s in fly_episode(policy, env, seed):
             flown += np.linalg.norm(env.state.position - before, axis=1)
             before = env.state.position.copy()
             moving.append(np.linalg.norm(env.state.velocity, axis=1))
-            violations += int(info["slot_violated"].sum())
+            violations += int(s.info["slot_violated"].sum())
         m = env.metrics()
         reached = policy.waypoint_stats()["reached"].sum() / env.num_envs
         rows.append([m["eta"], m["coverage"], m["waiting_time"], reached, flown.mean(), np.mean(moving),

@@ -12,7 +12,6 @@ the environment's spaces, layout and fleet parameters tell them.
   agent (the network it shares, its critics and replay).
 * :func:`load_agent`: a checkpoint written by ``train.py`` -> the agent in it,
   refused (one line naming the file) when made for another fleet or layout.
-* :func:`fly_episode`: one episode of a policy, driven as evaluate.py drives it.
 """
 
 from __future__ import annotations
@@ -28,6 +27,7 @@ import torch
 
 from learning.baselines import ManualPolicy, RandomPolicy
 from learning.checkpoint import CheckpointError, cast_floats, layout_meta, load_checkpoint
+from learning.loop import GreedyAgentPolicy
 from learning.sharing import DEFAULT_SHARING, SHARING
 from mjsim.checks import choice
 from mjsim.constants import RAY_DIRECTIONS
@@ -395,62 +395,6 @@ def agent_from_checkpoint(state: dict, meta: dict, env: FleetEnv, skills_dir: Pa
     else:
         agent.load_state_dict(state["agent"])
     return agent
-
-
-class GreedyAgentPolicy:
-    """A trained agent as an evaluation policy: greedy actions (or sampled ones,
-    ``greedy=False``), learning nothing.
-
-    ``reset()`` like the baselines' (the agent's own reset needs the first
-    observation, so it comes with the first ``act``). Agents that must see
-    every slot to act (SHDRLN advances its skills in ``observe``) and have a
-    ``training`` switch get ``observe`` with training off; others are not fed
-    (their ``observe`` would store and learn).
-    """
-
-    def __init__(self, agent, greedy: bool = True):
-        self.agent, self.greedy = agent, bool(greedy)
-        self._fresh = True
-        self.feeds = hasattr(agent, "training")
-        if self.feeds:
-            agent.training = False
-
-    def reset(self) -> None:
-        self._fresh = True
-
-    def act(self, obs):
-        if self._fresh:
-            self.agent.reset(obs)
-            self._fresh = False
-        return self.agent.act(obs, greedy=self.greedy)
-
-    def observe(self, obs, action, reward, next_obs, terminated, truncated, info) -> None:
-        if self.feeds:
-            self.agent.observe(obs, action, reward, next_obs, terminated, truncated, info)
-
-
-def fly_episode(policy, env: FleetEnv, seed: int, slots: int | None = None):
-    """One episode as evaluate.py flies it, slot by slot: reset with ``seed``, then
-    act, step and (trained agents only) observe; yields ``(action, reward,
-    terminated, truncated, info)`` after each slot, ``slots`` of them (default
-    the whole horizon).
-
-    This is the loop of evaluate.py's ``run_policy``, here so that
-    render_rollout.py drives a policy exactly as the evaluation does: SHDRLN
-    ends its skills only in ``observe``, and a loop that forgot to call it
-    flew each UAV's first skill for the whole episode.
-    """
-    obs, _ = env.reset(seed=seed)
-    policy.reset()
-    # Baselines are not fed (they learn nothing, and some have no observe).
-    observe = policy.observe if isinstance(policy, GreedyAgentPolicy) else None
-    for _ in range(env.horizon if slots is None else slots):
-        action = policy.act(obs)
-        next_obs, reward, terminated, truncated, info = env.step(action)
-        if observe is not None:
-            observe(obs, action, reward, next_obs, terminated, truncated, info)
-        obs = next_obs
-        yield action, reward, terminated, truncated, info
 
 
 def is_checkpoint_label(name: str) -> bool:

@@ -41,8 +41,9 @@ from train import cell, command_line, episode_cities, episode_seed, git_commit
 
 from learning.batched import keep_freed_memory
 from learning.checkpoint import layout_meta, save_checkpoint, versions
+from learning.loop import run_episode
 from learning.sac import SacConfig
-from learning.shdrln import SkillLearner
+from learning.shdrln import SkillLearner, SkillTraining
 from learning.skills import SKILL_NAMES, SkillSet
 from mjsim.checks import choice, integer
 from mjsim.env import FleetEnv
@@ -113,23 +114,14 @@ def train_skill(skill, index: int, env: FleetEnv, args: Args, bar) -> tuple[Skil
         t0 = time.perf_counter()
         if args.new_cities_every_episode and ep > 0:
             env = make_env(args, ep)
-        obs, _ = env.reset(seed=episode_seed(args.seed, ep))
-        learner.reset(obs)
-        stats: dict[str, list[float]] = {}
-        for _ in range(env.horizon):
-            action = learner.act(obs)
-            next_obs, _, terminated, _, info = env.step(action)
-            for k, v in learner.observe(obs, action, next_obs, info, context, terminated).items():
-                stats.setdefault(k, []).append(float(v))
-            obs = next_obs
-            bar.update(1)
-        m = env.metrics()
+        episode = run_episode(env, SkillTraining(learner, context), episode_seed(args.seed, ep),
+                              lambda s: bar.update(1))
+        m, stats = episode.metrics, episode.stats
         reward = stats.pop("skill_reward")
         stats.pop("runs_ended", None)
-        rows.append({"skill": skill.name, "episode": ep + 1, "skill_reward": float(np.mean(reward)),
+        rows.append({"skill": skill.name, "episode": ep + 1, "skill_reward": reward,
                      "eta": m["eta"], "waiting_time": m["waiting_time"], "coverage": m["coverage"],
-                     "mean_run_slots": learner.mean_run_slots(), "seconds": time.perf_counter() - t0,
-                     **{k: float(np.mean(v)) for k, v in stats.items()}})
+                     "mean_run_slots": learner.mean_run_slots(), "seconds": time.perf_counter() - t0, **stats})
         bar.set_postfix(skill=skill.name, reward=f"{rows[-1]['skill_reward']:.3g}", refresh=False)
     return learner, rows
 

@@ -4,7 +4,7 @@
         --width 640 --height 480 --fps 10 --rerun --out out/render
 
 The whole fleet flies the first episode ``evaluate.py`` runs with that seed,
-driven by the same loop (scripts/policies.py's ``fly_episode``);
+driven by the same loop (``learning.loop.fly_episode``);
 UAV ``--uav``'s area is drawn, one frame per 1 s slot, so ``--fps 10`` plays
 ten times faster than real time. ``--rerun`` also writes ``rollout.rrd``:
 buildings as 3-D boxes, the UAV's trajectory, UEs coloured by backlog, the
@@ -27,6 +27,7 @@ from pathlib import Path
 import cli
 import numpy as np
 
+from learning.loop import fly_episode
 from mjsim.checks import choice, in_range, integer
 from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
@@ -34,7 +35,7 @@ from mjsim.fleet import ALTITUDE, UavSpec, paper_fleet
 from mjsim.outputs import dumps_json, full_disk_error
 from mjsim.render import CAMERAS, MAX_FPS, FleetRenderer, RenderFrame, backlog_rgba, check_video_side, render_video
 from mjsim.sim import BACKENDS
-from policies import check_policy, fly_episode, make_policy, read_policy_checkpoints
+from policies import check_policy, make_policy, read_policy_checkpoints
 
 #: Slots per episode: the episode evaluate.py flies by default.
 HORIZON = 150
@@ -168,8 +169,9 @@ def main(args: Args) -> dict:
     # evaluate.py's loop (reset with --seed, act, step, observe), shared rather than copied: a copy
     # here once left out observe, where SHDRLN ends its skills, so each UAV flew its first one throughout.
     slots = fly_episode(policy, env, args.seed, args.slots)
-    for t, (actions, reward, *_) in enumerate(cli.progress(slots, total=args.slots, desc=f"render {args.policy}",
+    for t, s in enumerate(cli.progress(slots, total=args.slots, desc=f"render {args.policy}",
                                                    unit="slot"), start=1):
+        actions, reward = s.action, s.reward
         state = env.state
         energy += float(state.energy[j])
         m = env.metrics()

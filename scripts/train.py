@@ -94,6 +94,7 @@ from federation.uav_update import UavUpdateConfig
 from federation.virtual_states import DEFAULT_M, DEFAULT_SAMPLER, BoxSampler, make_sampler
 from learning.batched import keep_freed_memory
 from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, versions
+from learning.loop import Slot, run_episode
 from learning.schedule import UpdateSchedule
 from learning.sharing import DEFAULT_SHARING, SHARING
 from mjsim import outputs
@@ -428,50 +429,6 @@ def make_env(fleet, args, episode: int | None) -> FleetEnv:
                     power_model=args.power_model, weights=args.reward)
 
 
-def run_episode(env: FleetEnv, agent, seed: int, bar, states: list | None = None) -> tuple[dict, dict, dict]:
-    """One training episode: ``horizon`` slots of act -> step -> observe (never the autoreset step).
-
-    Returns the fleet metrics, per-UAV arrays and the agent's statistics
-    (each key's mean over the slots that reported it). ``states``, when
-    given, receives every slot's observation (U, D) the agent acted on.
-
-    An agent with a ``run_episode`` (Stable-Baselines3's, learning/sb3_fleet.py)
-    flies and learns the episode itself, reporting every slot back; it returns
-    the env's metrics (read before any reset) and its episode's statistics.
-    """
-    ret = np.zeros(env.num_envs)
-    violations = np.zeros(env.num_envs)
-    stats: dict[str, list[float]] = {}
-
-    def slot(obs, action, reward, info) -> None:
-        if states is not None:
-            states.append(obs.copy())
-        np.add(ret, reward, out=ret)
-        np.add(violations, info["slot_violated"], out=violations)
-        bar.update(1)
-
-    if hasattr(agent, "run_episode"):
-        m, episode_stats = agent.run_episode(env, seed, slot)
-        stats = {k: [v] for k, v in episode_stats.items()}
-    else:
-        obs, _ = env.reset(seed=seed)
-        agent.reset(obs)
-        for _ in range(env.horizon):
-            action = agent.act(obs)
-            next_obs, reward, terminated, truncated, info = env.step(action)
-            for k, v in (agent.observe(obs, action, reward, next_obs, terminated, truncated, info) or {}).items():
-                stats.setdefault(k, []).append(float(v))
-            slot(obs, action, reward, info)
-            obs = next_obs
-        m = env.metrics()
-    fleet = {"eta": m["eta"], "waiting_time": m["waiting_time"], "coverage": m["coverage"],
-             "reward": float(ret.mean()), "violations": float(violations.mean())}
-    per_uav = {**{k: np.asarray(m["per_uav"][k], float) for k in ("eta", "waiting_time", "coverage")},
-               "reward": ret, "violations": violations}
-    means = {k: float(np.mean(v)) for k, v in stats.items()}
-    return fleet, per_uav, means
-
-
 def _seeds(seed: int) -> list[int]:
     """The federation's own seeds (link, virtual states, eq. 28's batches): streams no agent or env draws from."""
     return [int(x) for x in np.random.SeedSequence([seed, 10]).generate_state(3)]
@@ -737,7 +694,14 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
             if args.new_cities_every_episode and ep > 0:
                 env = make_env(fleet, args, ep)
             states = [] if fed is not None and fed.wants_states else None
-            fleet_m, per_uav, stats = run_episode(env, agent, episode_seed(args.seed, ep), bar, states)
+
+            def on_slot(s: Slot, states=states) -> None:
+                if states is not None:
+                    states.append(s.obs.copy())
+                bar.update(1)
+
+            episode = run_episode(env, agent, episode_seed(args.seed, ep), on_slot)
+            fleet_m, per_uav, stats = episode.fleet(), episode.per_uav(), episode.stats
             # Algorithm 1, line 29: the round closes the episode (its seconds count in the episode's).
             fed_m = {} if fed is None else fed.round(ep + 1, states)
             rows.append({"episode": ep + 1, **fleet_m, "seconds": time.perf_counter() - t0, **fed_m, **stats})

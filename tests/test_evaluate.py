@@ -6,6 +6,7 @@ import evaluate
 import numpy as np
 import pytest
 
+from learning.loop import fly_episode
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
 
@@ -36,7 +37,7 @@ def test_summary_reports_each_constraint_and_the_covered_waiting_time_as_measure
     pol = policies.make_manual(env, 4)
     covered, met = [], []
     for ep in range(3):
-        for _ in policies.fly_episode(pol, env, 4 + ep):
+        for _ in fly_episode(pol, env, 4 + ep):
             pass
         m = env.metrics()
         n_cov = m["coverage"] * 2 * env.mec.n_ues
