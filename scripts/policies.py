@@ -1,35 +1,42 @@
-"""The policy registries shared by the CLIs: baselines by name, learning agents by name, checkpoints by path.
+"""Where mjsim meets learning for the CLIs: baselines by name, agents for an env, checkpoints by path.
 
-Wiring lives here, in scripts/: learning's policies and agents see only what
-the environment's spaces, layout and fleet parameters tell them.
+learning's builders see a :class:`learning.registry.FleetSpec` (spaces, layout,
+airframe numbers, the skills' context); :func:`fleet_spec` makes it from a
+``FleetEnv``.
 
 * :data:`POLICIES`: name -> factory(env, seed) of the policies that need no
-  training (random, manual).
-* :data:`AGENTS`: algorithm name -> :class:`AgentEntry`, how ``train.py``
-  builds a learning agent (a ``learning.agents.FleetAgent``) for an env from
-  its hyperparameter dataclass, and how a checkpoint's agent is rebuilt.
+  training (random, manual, one shipped skill alone).
+* :func:`build_agent`: a registered algorithm's fleet agent for an env
+  (:data:`learning.registry.ALGORITHMS`, also :data:`AGENTS` here).
 * :func:`federated_policy`: what the federation runtime sees of a trained
   agent (the network it shares, its critics and replay).
-* :func:`load_agent`: a checkpoint written by ``train.py`` -> the agent in it,
-  refused (one line naming the file) when made for another fleet or layout.
+* :func:`read_agent_checkpoint` and :func:`agent_from_checkpoint`: a checkpoint
+  written by ``train.py`` (or a shipped model) -> the agent in it, refused
+  (one line naming the file) when made for another fleet or layout.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 
+from learning import registry
 from learning.baselines import ManualPolicy, RandomPolicy
 from learning.checkpoint import CheckpointError, cast_floats, layout_meta, load_checkpoint
 from learning.loop import GreedyAgentPolicy
-from learning.sharing import DEFAULT_SHARING, SHARING
-from mjsim.checks import choice
+from learning.registry import (  # noqa: F401  (the experiments' names for them)
+    FleetSpec,
+    config_from_dict,
+    config_to_dict,
+    load_skill_dsns,
+    skill_expectation,
+    skill_file,
+)
+from learning.sharing import DEFAULT_SHARING
 from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
 from mjsim.power import least_energy_speed
@@ -65,7 +72,7 @@ def _make_skill_alone(name: str):
         from learning.skills import SkillSet
 
         skill = next(s for s in SkillSet() if s.name == name)
-        state, _ = load_checkpoint(skill_file(SKILLS_DIR, name), skill_expectation(skill, env.layout))
+        state, _ = load_checkpoint(skill_file(SKILLS_DIR, name), skill_expectation(skill, env.layout.slices))
         return SkillAlonePolicy(skill, env.layout.slices, state["dsn"])
     return make
 
@@ -81,49 +88,6 @@ POLICIES = {"random": make_random, "manual": make_manual,
 """Baselines by name; ``skill:<name>`` flies one shipped skill's DSN alone (Table III)."""
 
 
-# ------------------------------------------------------------ learning agents
-@dataclass(frozen=True)
-class AgentEntry:
-    """How to build one learning algorithm's fleet agent."""
-
-    build: Callable[..., Any]
-    """``build(env, config, seed, skills_dir) -> FleetAgent``."""
-    config_type: type | None = None
-    """The dataclass of its hyperparameters (train.py's ``--<algo>.*`` flags); None: it has none."""
-    default_config: Callable[[], Any] | None = None
-    """Its default hyperparameters (default: ``config_type()``)."""
-    federates: str | None = None
-    """The network train.py's --federation shares (e.g. "the SAC actor"); None: it cannot be federated."""
-    sharing: tuple[str, ...] = ()
-    """The --sharing modes it has (``build`` then takes ``sharing`` and ``schedule``); empty: its own
-    learner decides (Stable-Baselines3's: one policy for the fleet)."""
-    n_step: bool = False
-    """Whether it learns from n-step returns (``build`` then takes ``n_step``)."""
-
-    def make_default(self):
-        """The default hyperparameters (None when it has none)."""
-        if self.default_config is not None:
-            return self.default_config()
-        return None if self.config_type is None else self.config_type()
-
-
-def _sharing(env: FleetEnv, sharing: str) -> dict:
-    """The agents' sharing arguments: a shared network reads every UAV's airframe numbers."""
-    return {"sharing": sharing, "airframes": env.airframe_features() if sharing == "shared" else None}
-
-
-def _build_flat(name: str):
-    """The builder of a flat agent class of learning.agents (SacAgent, D3qnAgent): the same arguments for both."""
-    def build(env: FleetEnv, config, seed: int, skills_dir: Path | None, sharing: str = DEFAULT_SHARING,
-              schedule=None, n_step: int = 1):
-        import learning.agents
-
-        return getattr(learning.agents, name)(env.num_envs, env.single_observation_space.shape[0],
-                                              int(env.single_action_space.n), config, seed, schedule=schedule,
-                                              n_step=n_step, **_sharing(env, sharing))
-    return build
-
-
 def skill_context(env: FleetEnv):
     """What the skills need from the simulator: each UAV's energy of one hover slot, and phi_4."""
     from learning.skills import SkillContext
@@ -134,90 +98,14 @@ def skill_context(env: FleetEnv):
     return SkillContext(hover_energy_j=np.asarray(hover_w, float) * SLOT, penalty_weight=env.weights.penalty)
 
 
-def skill_file(skills_dir: str | Path, name: str) -> Path:
-    """Where scripts/pretrain_skills.py writes skill ``name``'s DSN."""
-    return Path(skills_dir) / f"skill_{name}.pt"
-
-
-def skill_expectation(skill, layout) -> dict:
-    """What a skill's DSN checkpoint must have been made for."""
-    return {"kind": "skill_dsn", "skill": skill.name, "parts": list(skill.parts),
-            "local_dim": int(skill.local_dim(layout.slices)), "n_actions": 17}
-
-
-def load_skill_dsns(skills_dir: str | Path, skills, layout) -> dict:
-    """skill name -> DSN weights from ``skills_dir``; CheckpointError (one line) for a missing or wrong file."""
-    out = {}
-    for skill in skills:
-        state, _ = load_checkpoint(skill_file(skills_dir, skill.name), skill_expectation(skill, layout))
-        out[skill.name] = state["dsn"]
-    return out
-
-
-def _build_shdrln(env: FleetEnv, config, seed: int, skills_dir: Path | None, sharing: str = DEFAULT_SHARING,
-                  schedule=None):
-    from learning.shdrln import ShdrlnAgent
-    from learning.skills import SkillSet
-
-    skills = SkillSet()
-    agent = ShdrlnAgent(env.num_envs, env.layout.slices, config, skills, context=skill_context(env), seed=seed,
-                        schedule=schedule, **_sharing(env, sharing))
-    # A checkpoint carries its DSNs: only a new run reads them from skills_dir.
-    if skills_dir is not None:
-        agent.load_skills(load_skill_dsns(skills_dir, skills, env.layout))
-    return agent
-
-
-def _build_ppo(env: FleetEnv, config, seed: int, skills_dir: Path | None):
-    from learning.sb3_fleet import PpoFleetAgent
-
-    return PpoFleetAgent(env, config, seed)
-
-
-def _build_dqn(env: FleetEnv, config, seed: int, skills_dir: Path | None):
-    from learning.sb3_fleet import DqnFleetAgent
-
-    return DqnFleetAgent(env, config, seed)
-
-
-def _config_type(module: str, name: str) -> type | None:
-    # The algorithms' modules land separately; an algorithm whose module is
-    # missing is simply not offered.
-    import importlib
-
-    try:
-        return getattr(importlib.import_module(module), name)
-    except (ImportError, AttributeError):
-        return None
-
-
-def _registered() -> dict[str, AgentEntry]:
-    agents = {}
-    sac = _config_type("learning.sac", "SacConfig")
-    spn = _config_type("learning.shdrln", "DEFAULT_SPN_CONFIG")
-    if sac is not None and spn is not None:
-        agents["shdrln"] = AgentEntry(_build_shdrln, sac, lambda: dataclasses.replace(spn), federates="the SPN",
-                                      sharing=SHARING)
-    if sac is not None and _config_type("learning.agents", "SacAgent") is not None:
-        agents["sac"] = AgentEntry(_build_flat("SacAgent"), sac, federates="the SAC actor", sharing=SHARING,
-                                   n_step=True)
-    d3qn = _config_type("learning.d3qn", "D3qnConfig")
-    if d3qn is not None and _config_type("learning.agents", "D3qnAgent") is not None:
-        agents["d3qn"] = AgentEntry(_build_flat("D3qnAgent"), d3qn, sharing=SHARING, n_step=True)
-    # Stable-Baselines3's PPO and DQN (learning/sb3_fleet.py): one policy for the fleet, nothing to federate.
-    ppo, dqn = _config_type("learning.sb3_fleet", "PpoConfig"), _config_type("learning.sb3_fleet", "DqnConfig")
-    if ppo is not None and dqn is not None:
-        agents["ppo"] = AgentEntry(_build_ppo, ppo)
-        agents["dqn"] = AgentEntry(_build_dqn, dqn)
-    return agents
-
-
-AGENTS: dict[str, AgentEntry] = _registered()
+AGENTS = registry.ALGORITHMS
+"""The learning algorithms (:data:`learning.registry.ALGORITHMS`)."""
 
 
 def check_algo(name: str) -> str:
     """``name`` if it is a registered algorithm; ValueError naming ``--algo`` and the valid ones otherwise."""
-    return choice("--algo", name, AGENTS)
+    registry.algorithm(name)
+    return name
 
 
 def federated_policy(agent, generator):
@@ -234,55 +122,6 @@ def federated_policy(agent, generator):
     fleet = fleet_policy(agent)
     replay = agent.replay
     return dataclasses.replace(fleet, sample=lambda batch_size: replay.sample(batch_size, generator=generator))
-
-
-def _json_kind_problem(default, value) -> str | None:
-    """What ``value`` should have been to stand for a field whose default is ``default``, or None."""
-    def number(v, kinds):
-        return isinstance(v, kinds) and not isinstance(v, bool)
-
-    if default is None:
-        return None
-    if isinstance(default, bool):
-        return None if isinstance(value, bool) else "true or false"
-    if isinstance(default, int):
-        return None if number(value, int) else "an integer"
-    if isinstance(default, float):
-        return None if number(value, (int, float)) else "a number"
-    if isinstance(default, str):
-        return None if isinstance(value, str) else "a string"
-    if isinstance(default, tuple):
-        return None if isinstance(value, (list, tuple)) and all(number(v, int) for v in value) else \
-            "a list of integers"
-    return None
-
-
-def config_from_dict(algo: str, data: Mapping | None):
-    """The hyperparameter dataclass of ``algo`` from its JSON form (lists back to tuples).
-
-    ValueError for a field it does not have, a value of another kind than the
-    field's default (a string for a learning rate), or one its own checks refuse.
-    """
-    kind = AGENTS[algo].config_type
-    if kind is None:
-        return None
-    if data is not None and not isinstance(data, Mapping):
-        raise ValueError(f"{algo} config is {type(data).__name__}, not a mapping of fields")
-    fields = {f.name: f for f in dataclasses.fields(kind)}
-    unknown = sorted(set(data or {}) - set(fields))
-    if unknown:
-        raise ValueError(f"{algo} config has no field(s) {', '.join(unknown)}")
-    defaults = AGENTS[algo].make_default()
-    for k, v in (data or {}).items():
-        want = _json_kind_problem(getattr(defaults, k), v)
-        if want is not None:
-            raise ValueError(f"{algo} config field {k!r} is {v!r}, expected {want}")
-    return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in (data or {}).items()})
-
-
-def config_to_dict(config) -> dict:
-    """JSON-able form of a hyperparameter dataclass (None -> {})."""
-    return {} if config is None else dataclasses.asdict(config)
 
 
 def fleet_expectation(env: FleetEnv) -> dict:
@@ -371,14 +210,18 @@ def checkpoint_n_step(meta: Mapping) -> int:
     return int(_agent_setting(meta, "n_step", 1))
 
 
+def fleet_spec(env: FleetEnv) -> FleetSpec:
+    """What learning's builders see of ``env``: spaces, layout, airframe numbers and the skills' context."""
+    return FleetSpec(env=env, n_agents=env.num_envs, obs_dim=int(env.single_observation_space.shape[0]),
+                     n_actions=int(env.single_action_space.n), layout=env.layout.slices,
+                     airframes=env.airframe_features(), skill_context=skill_context(env))
+
+
 def build_agent(algo: str, env: FleetEnv, config, seed: int, skills_dir: Path | None = None,
                 sharing: str = DEFAULT_SHARING, schedule=None, n_step: int = 1):
-    """``algo``'s fleet agent for ``env``; the sharing, schedule and n-step go to algorithms that have them."""
-    entry = AGENTS[algo]
-    if not entry.sharing:
-        return entry.build(env, config, seed, skills_dir)
-    extra = {"n_step": n_step} if entry.n_step else {}
-    return entry.build(env, config, seed, skills_dir, sharing=sharing, schedule=schedule, **extra)
+    """``algo``'s fleet agent for ``env`` (:func:`learning.registry.build_agent` on its :func:`fleet_spec`)."""
+    return registry.build_agent(algo, fleet_spec(env), config, seed, skills_dir, sharing=sharing,
+                                schedule=schedule, n_step=n_step)
 
 
 def agent_from_checkpoint(state: dict, meta: dict, env: FleetEnv, skills_dir: Path | None = None):

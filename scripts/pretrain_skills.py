@@ -42,6 +42,7 @@ from train import cell, command_line, episode_cities, episode_seed, git_commit
 from learning.batched import keep_freed_memory
 from learning.checkpoint import layout_meta, save_checkpoint, versions
 from learning.loop import run_episode
+from learning.registry import skill_expectation
 from learning.sac import SacConfig
 from learning.shdrln import SkillLearner, SkillTraining
 from learning.skills import SKILL_NAMES, SkillSet
@@ -49,7 +50,7 @@ from mjsim.checks import choice, integer
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
 from mjsim.sim import BACKENDS
-from policies import skill_context, skill_expectation
+from policies import skill_context
 
 #: Columns of skills.csv before the learner's losses.
 BASE_COLUMNS = ("skill", "episode", "skill_reward", "eta", "waiting_time", "coverage", "mean_run_slots",

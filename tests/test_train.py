@@ -8,7 +8,7 @@ import pytest
 import torch
 import train
 
-import policies
+from learning import registry
 from learning.checkpoint import load_checkpoint, save_checkpoint
 from mjsim.reward import RewardWeights
 
@@ -60,13 +60,14 @@ class ToyAgent:
         return {"warmup": self.warmup}
 
 
-def _build_toy(env, config, seed, skills_dir):
-    return ToyAgent(env.num_envs, int(env.single_action_space.n), seed)
+def _build_toy(spec, config, seed, skills_dir):
+    return ToyAgent(spec.n_agents, spec.n_actions, seed)
 
 
 @pytest.fixture(autouse=True)
 def toy_registered(monkeypatch):
-    monkeypatch.setitem(policies.AGENTS, "toy", policies.AgentEntry(_build_toy))
+    """A new algorithm is one class plus one registry entry (removed again after each test)."""
+    monkeypatch.setitem(registry.ALGORITHMS, "toy", registry.Algorithm(_build_toy))
 
 
 def _args(run_dir, **kw):

@@ -84,7 +84,7 @@ def test_link_success_zero_gives_exactly_the_metrics_of_no_federation(tmp_path):
 def test_a_round_draws_nothing_from_the_agents_or_the_global_generators(tmp_path):
     args = _args(tmp_path / "r", federation="dfrl", link_success=1.0)
     env = train.make_env(train.check_args(args), args, None)
-    agent = policies.AGENTS["sac"].build(env, args.sac, 0, None)
+    agent = policies.build_agent("sac", env, args.sac, 0)
     g = np.random.default_rng(0)
     for _ in range(10):
         agent.replay.add(g.random((U, 129)), g.integers(0, 17, U), g.random(U), g.random((U, 129)), np.zeros(U))
@@ -103,7 +103,7 @@ def test_a_round_draws_nothing_from_the_agents_or_the_global_generators(tmp_path
 def test_policy_rate_reaches_eq28_and_is_recorded_only_when_given(tmp_path, rate):
     args = _args(tmp_path / "r", federation="dfrl", policy_rate=rate)
     env = train.make_env(train.check_args(args), args, None)
-    agent = policies.AGENTS["sac"].build(env, args.sac, 0, None)
+    agent = policies.build_agent("sac", env, args.sac, 0)
     settings = train.federation_settings(args)
     assert ("policy_rate" in settings) == (rate is not None)
     fed = train.FederatedTraining(settings, env, agent, args.seed)
@@ -119,7 +119,7 @@ def test_link_mode_reaches_the_link_and_is_recorded_where_it_changes_the_exchang
     # Absent, the exchanges are those of separate draws (as runs before --link-mode made them).
     assert settings.get("link_mode") == recorded
     env = train.make_env(train.check_args(args), args, None)
-    fed = train.FederatedTraining(settings, env, policies.AGENTS["sac"].build(env, args.sac, 0, None), args.seed)
+    fed = train.FederatedTraining(settings, env, policies.build_agent("sac", env, args.sac, 0), args.seed)
     assert fed.runtime.link.mode == (mode if 0 < V < 1 else "exchange")
     assert fed.config()["link_mode"] == fed.runtime.link.mode
 
@@ -129,7 +129,7 @@ def test_the_defaults_are_one_draw_per_exchange_and_box_virtual_states(tmp_path)
     assert args.link_mode == "exchange" and args.virtual_states == "box"
     env = train.make_env(train.check_args(args), args, None)
     fed = train.FederatedTraining(train.federation_settings(args), env,
-                                  policies.AGENTS["sac"].build(env, args.sac, 0, None), args.seed)
+                                  policies.build_agent("sac", env, args.sac, 0), args.seed)
     assert type(fed.runtime.sampler).__name__ == "BoxSampler" and not fed.wants_states
     draws = [fed.runtime.link.draw() for _ in range(50)]
     assert all(np.array_equal(d.upload, d.download) for d in draws)

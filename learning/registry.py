@@ -1,0 +1,234 @@
+"""The learning algorithms by name: each one's hyperparameter dataclass and how its fleet agent is built.
+
+A new algorithm is a module of ``learning/`` plus one :func:`register` call
+(here for the built-in ones, or in the code that adds it). The builders see a
+:class:`FleetSpec`, plain data about the fleet (spaces, observation layout,
+airframe numbers, what the skills need), never the simulator.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from learning.sharing import DEFAULT_SHARING, SHARING
+
+__all__ = ["FleetSpec", "Algorithm", "ALGORITHMS", "register", "algorithm", "build_agent", "config_from_dict",
+           "config_to_dict", "skill_file", "skill_expectation", "load_skill_dsns"]
+
+
+@dataclass(frozen=True)
+class FleetSpec:
+    """What a fleet agent is built from."""
+
+    env: Any
+    """The fleet's env in Gymnasium's vector form (Stable-Baselines3's learners collect through it)."""
+    n_agents: int
+    """U, the UAVs (one row of every observation and action each)."""
+    obs_dim: int
+    """Length of one UAV's observation."""
+    n_actions: int
+    """Size of the discrete action set."""
+    layout: Mapping[str, slice]
+    """The observation layout: part name -> slice of an observation row."""
+    airframes: np.ndarray
+    """(U, F) each UAV's airframe numbers (a shared network reads them beside the observation)."""
+    skill_context: Any = None
+    """The skills' ``learning.skills.SkillContext`` (SHDRLN's skill ends and rewards need it)."""
+
+
+@dataclass(frozen=True)
+class Algorithm:
+    """How to build one learning algorithm's fleet agent."""
+
+    build: Callable[..., Any]
+    """``build(spec, config, seed, skills_dir) -> FleetAgent``; with ``sharing`` and ``schedule`` (and
+    ``n_step``) keywords when :attr:`sharing` (and :attr:`n_step`) say it has them."""
+    config_type: type | None = None
+    """The dataclass of its hyperparameters (train.py's ``--<algo>.*`` flags); None: it has none."""
+    default_config: Callable[[], Any] | None = None
+    """Its default hyperparameters (default: ``config_type()``)."""
+    federates: str | None = None
+    """The network train.py's --federation shares (e.g. "the SAC actor"); None: it cannot be federated."""
+    sharing: tuple[str, ...] = ()
+    """The --sharing modes it has; empty: its own learner decides (Stable-Baselines3's: one policy for the fleet)."""
+    n_step: bool = False
+    """Whether it learns from n-step returns."""
+
+    def make_default(self):
+        """The default hyperparameters (None when it has none)."""
+        if self.default_config is not None:
+            return self.default_config()
+        return None if self.config_type is None else self.config_type()
+
+
+ALGORITHMS: dict[str, Algorithm] = {}
+"""Algorithm name -> :class:`Algorithm`: what train.py's --algo offers and checkpoints name."""
+
+
+def register(name: str, entry: Algorithm) -> None:
+    """Offer ``entry`` under ``name`` (replacing an earlier one of that name)."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"an algorithm's name must be a non-empty string, got {name!r}")
+    ALGORITHMS[name] = entry
+
+
+def algorithm(name: str, flag: str = "--algo") -> Algorithm:
+    """The registered algorithm ``name``; ValueError naming ``flag`` and the valid names otherwise."""
+    if name not in ALGORITHMS:
+        raise ValueError(f"unknown {flag} {name!r}; valid: {', '.join(ALGORITHMS) or 'none'}")
+    return ALGORITHMS[name]
+
+
+def build_agent(name: str, spec: FleetSpec, config, seed: int, skills_dir: Path | None = None,
+                sharing: str = DEFAULT_SHARING, schedule=None, n_step: int = 1):
+    """Algorithm ``name``'s fleet agent; the sharing, schedule and n-step go to algorithms that have them."""
+    entry = algorithm(name)
+    if not entry.sharing:
+        return entry.build(spec, config, seed, skills_dir)
+    extra = {"n_step": n_step} if entry.n_step else {}
+    return entry.build(spec, config, seed, skills_dir, sharing=sharing, schedule=schedule, **extra)
+
+
+# ------------------------------------------------------------ hyperparameters as JSON
+def _json_kind_problem(default, value) -> str | None:
+    """What ``value`` should have been to stand for a field whose default is ``default``, or None."""
+    def number(v, kinds):
+        return isinstance(v, kinds) and not isinstance(v, bool)
+
+    if default is None:
+        return None
+    if isinstance(default, bool):
+        return None if isinstance(value, bool) else "true or false"
+    if isinstance(default, int):
+        return None if number(value, int) else "an integer"
+    if isinstance(default, float):
+        return None if number(value, (int, float)) else "a number"
+    if isinstance(default, str):
+        return None if isinstance(value, str) else "a string"
+    if isinstance(default, tuple):
+        return None if isinstance(value, (list, tuple)) and all(number(v, int) for v in value) else \
+            "a list of integers"
+    return None
+
+
+def config_from_dict(name: str, data: Mapping | None):
+    """The hyperparameter dataclass of algorithm ``name`` from its JSON form (lists back to tuples).
+
+    ValueError for a field it does not have, a value of another kind than the
+    field's default (a string for a learning rate), or one its own checks refuse.
+    """
+    entry = algorithm(name)
+    kind = entry.config_type
+    if kind is None:
+        return None
+    if data is not None and not isinstance(data, Mapping):
+        raise ValueError(f"{name} config is {type(data).__name__}, not a mapping of fields")
+    fields = {f.name: f for f in dataclasses.fields(kind)}
+    unknown = sorted(set(data or {}) - set(fields))
+    if unknown:
+        raise ValueError(f"{name} config has no field(s) {', '.join(unknown)}")
+    defaults = entry.make_default()
+    for k, v in (data or {}).items():
+        want = _json_kind_problem(getattr(defaults, k), v)
+        if want is not None:
+            raise ValueError(f"{name} config field {k!r} is {v!r}, expected {want}")
+    return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in (data or {}).items()})
+
+
+def config_to_dict(config) -> dict:
+    """JSON-able form of a hyperparameter dataclass (None -> {})."""
+    return {} if config is None else dataclasses.asdict(config)
+
+
+# ------------------------------------------------------------ pretrained skills
+def skill_file(skills_dir: str | Path, name: str) -> Path:
+    """Where scripts/pretrain_skills.py writes skill ``name``'s DSN."""
+    return Path(skills_dir) / f"skill_{name}.pt"
+
+
+def skill_expectation(skill, layout) -> dict:
+    """What a skill's DSN checkpoint must have been made for (``layout``: name -> slice, or an object with
+    ``slices``)."""
+    from learning.shdrln import N_ATOMIC
+
+    return {"kind": "skill_dsn", "skill": skill.name, "parts": list(skill.parts),
+            "local_dim": int(skill.local_dim(getattr(layout, "slices", layout))), "n_actions": N_ATOMIC}
+
+
+def load_skill_dsns(skills_dir: str | Path, skills, layout) -> dict:
+    """skill name -> DSN weights from ``skills_dir``; CheckpointError (one line) for a missing or wrong file."""
+    from learning.checkpoint import load_checkpoint
+
+    out = {}
+    for skill in skills:
+        state, _ = load_checkpoint(skill_file(skills_dir, skill.name), skill_expectation(skill, layout))
+        out[skill.name] = state["dsn"]
+    return out
+
+
+# ------------------------------------------------------------ the built-in algorithms
+def _sharing(spec: FleetSpec, sharing: str) -> dict:
+    """The agents' sharing arguments: a shared network reads every UAV's airframe numbers."""
+    return {"sharing": sharing, "airframes": spec.airframes if sharing == "shared" else None}
+
+
+def _build_flat(class_name: str):
+    """The builder of a flat agent class of learning.agents (SacAgent, D3qnAgent): the same arguments for both."""
+    def build(spec: FleetSpec, config, seed: int, skills_dir: Path | None, sharing: str = DEFAULT_SHARING,
+              schedule=None, n_step: int = 1):
+        import learning.agents
+
+        return getattr(learning.agents, class_name)(spec.n_agents, spec.obs_dim, spec.n_actions, config, seed,
+                                                    schedule=schedule, n_step=n_step, **_sharing(spec, sharing))
+    return build
+
+
+def _build_shdrln(spec: FleetSpec, config, seed: int, skills_dir: Path | None, sharing: str = DEFAULT_SHARING,
+                  schedule=None):
+    from learning.shdrln import ShdrlnAgent
+    from learning.skills import SkillSet
+
+    skills = SkillSet()
+    agent = ShdrlnAgent(spec.n_agents, spec.layout, config, skills, context=spec.skill_context, seed=seed,
+                        schedule=schedule, **_sharing(spec, sharing))
+    # A checkpoint carries its DSNs: only a new run reads them from skills_dir.
+    if skills_dir is not None:
+        agent.load_skills(load_skill_dsns(skills_dir, skills, spec.layout))
+    return agent
+
+
+def _build_ppo(spec: FleetSpec, config, seed: int, skills_dir: Path | None):
+    from learning.sb3_fleet import PpoFleetAgent
+
+    return PpoFleetAgent(spec.env, config, seed)
+
+
+def _build_dqn(spec: FleetSpec, config, seed: int, skills_dir: Path | None):
+    from learning.sb3_fleet import DqnFleetAgent
+
+    return DqnFleetAgent(spec.env, config, seed)
+
+
+def _register_builtin() -> None:
+    from learning.d3qn import D3qnConfig
+    from learning.sac import SacConfig
+    from learning.sb3_fleet import DqnConfig, PpoConfig
+    from learning.shdrln import DEFAULT_SPN_CONFIG
+
+    register("shdrln", Algorithm(_build_shdrln, SacConfig, lambda: dataclasses.replace(DEFAULT_SPN_CONFIG),
+                                 federates="the SPN", sharing=SHARING))
+    register("sac", Algorithm(_build_flat("SacAgent"), SacConfig, federates="the SAC actor", sharing=SHARING,
+                              n_step=True))
+    register("d3qn", Algorithm(_build_flat("D3qnAgent"), D3qnConfig, sharing=SHARING, n_step=True))
+    # Stable-Baselines3's PPO and DQN (learning/sb3_fleet.py): one policy for the fleet, nothing to federate.
+    register("ppo", Algorithm(_build_ppo, PpoConfig))
+    register("dqn", Algorithm(_build_dqn, DqnConfig))
+
+
+_register_builtin()
