@@ -10,12 +10,12 @@ import shutil
 import time
 
 import evaluate
-import experiment_policies as ep
-import experiment_reports
 import experiments
 import numpy as np
 import pytest
 import torch
+from experiment import catalogue, presets, reports, running, settings, swaps
+from experiment import cells as cellmod
 
 import policies
 from federation.aggregate import kl_matrix
@@ -40,8 +40,8 @@ def _strict_json(path):
 
 def check_files(out, name) -> dict:
     """Every file the experiment promises is there, non-empty and readable; its summary."""
-    exp = experiments.EXPERIMENTS[name]
-    promised = {*exp.files, *experiments.COMMON_FILES}
+    exp = catalogue.EXPERIMENTS[name]
+    promised = {*exp.files, *catalogue.COMMON_FILES}
     assert set(_strict_json(out / MANIFEST)["files"]) == promised
     for f in promised:
         path = out / f
@@ -57,7 +57,7 @@ def check_files(out, name) -> dict:
     summary = _strict_json(out / "summary.json")
     assert summary["experiment"] == name and summary["preset"] == "smoke"
     for cell in summary["cells"]:
-        assert _strict_json(out / "cells" / cell / experiments.MARKER)["settings"] == summary["cells"][cell]
+        assert _strict_json(out / "cells" / cell / running.MARKER)["settings"] == summary["cells"][cell]
     assert not list(out.glob(".partial-*"))
     return summary
 
@@ -78,7 +78,7 @@ def _cells_csv(out):
 
 
 def _ctx(tmp_path, name="fig6", preset="smoke"):
-    return experiments.Context(name, preset, experiments.PRESETS[preset], "kinematic", tmp_path)
+    return cellmod.Context(name, preset, presets.PRESETS[preset], "kinematic", tmp_path)
 
 
 def test_table3_end_to_end_and_resume_after_a_crash(tmp_path, monkeypatch, capsys):
@@ -86,8 +86,8 @@ def test_table3_end_to_end_and_resume_after_a_crash(tmp_path, monkeypatch, capsy
     experiments.main(_args(straight))
     summary = check_files(straight, "table3")
     rows = summary["results"]["rows"]
-    assert list(rows) == [label for label, _ in experiments.TABLE3_POLICIES]
-    assert all(np.isfinite(rows[label][k]).all() for label in rows for k in experiments.METRICS)
+    assert list(rows) == [label for label, _ in catalogue.TABLE3_POLICIES]
+    assert all(np.isfinite(rows[label][k]).all() for label in rows for k in settings.METRICS)
     assert len(summary["cells"]) == 8 and set(_cells_csv(straight).values()) == {"ran"}
     # The baselines' paper rows are evaluate.py's, at the paper's precision.
     assert summary["results"]["paper"]["Random policy"] == [list(x) for x in evaluate.PAPER_TABLE_III_STATS["random"]]
@@ -99,7 +99,7 @@ def test_table3_end_to_end_and_resume_after_a_crash(tmp_path, monkeypatch, capsy
                                                                                              resume=True))
 
     # A crash in the fourth cell: three cells finished, no experiment files.
-    run_eval, calls = experiments.run_eval, []
+    run_eval, calls = running.run_eval, []
 
     def crashing(ctx, cell, cell_dir, results):
         calls.append(cell.id)
@@ -107,18 +107,18 @@ def test_table3_end_to_end_and_resume_after_a_crash(tmp_path, monkeypatch, capsy
             raise RuntimeError("killed")
         return run_eval(ctx, cell, cell_dir, results)
 
-    monkeypatch.setitem(experiments.RUNNERS, "evaluate", crashing)
+    monkeypatch.setitem(running.RUNNERS, "evaluate", crashing)
     part = tmp_path / "part"
     with pytest.raises(RuntimeError, match="killed"):
         experiments.main(_args(part))
     assert not (part / MANIFEST).exists() and not (part / "summary.json").exists()
-    finished = [c for c in calls[:3] if (part / "cells" / c / experiments.MARKER).is_file()]
-    assert finished == calls[:3] and not (part / "cells" / calls[3] / experiments.MARKER).exists()
-    assert (part / "cells" / calls[3] / experiments.STARTED).is_file()
+    finished = [c for c in calls[:3] if (part / "cells" / c / running.MARKER).is_file()]
+    assert finished == calls[:3] and not (part / "cells" / calls[3] / running.MARKER).exists()
+    assert (part / "cells" / calls[3] / running.STARTED).is_file()
 
     # --resume runs only the five cells left and ends with the uninterrupted run's summary.
     calls.clear()
-    monkeypatch.setitem(experiments.RUNNERS, "evaluate", lambda *a: calls.append(a[1].id) or run_eval(*a))
+    monkeypatch.setitem(running.RUNNERS, "evaluate", lambda *a: calls.append(a[1].id) or run_eval(*a))
     experiments.main(_args(part, resume=True))
     assert len(calls) == 5 and not set(calls) & set(finished)
     assert check_files(part, "table3") == summary
@@ -151,16 +151,16 @@ def test_an_out_that_is_a_file_is_refused_before_work(tmp_path, capsys):
 
 def test_help_lists_every_experiment():
     text = experiments._description()
-    for name, exp in experiments.EXPERIMENTS.items():
+    for name, exp in catalogue.EXPERIMENTS.items():
         assert f"  {name:<7} {exp.description}" in text
 
 
-@pytest.mark.parametrize("preset", list(experiments.PRESETS))
+@pytest.mark.parametrize("preset", list(presets.PRESETS))
 def test_every_experiment_has_distinct_cells_at_every_preset(preset, tmp_path):
-    p = experiments.PRESETS[preset]
-    experiments.check_preset(preset, p)
-    digest = ep.skills_digest()
-    for name, exp in experiments.EXPERIMENTS.items():
+    p = presets.PRESETS[preset]
+    presets.check_preset(preset, p)
+    digest = swaps.skills_digest()
+    for name, exp in catalogue.EXPERIMENTS.items():
         cells = exp.cells(_ctx(tmp_path, name, preset))
         ids = [c.id for c in cells]
         assert len(ids) == len(set(ids)), name
@@ -173,55 +173,55 @@ def test_every_experiment_has_distinct_cells_at_every_preset(preset, tmp_path):
                     assert c.settings["federation"]["G"] >= 2, (name, c.id)  # G = 1 would share nothing
                 continue
             # Evaluations read only cells before them, models and KL matrices alike, and hold their settings.
-            reads = {dep for _, source in c.spec.policies for dep in experiments._reads(source)}
+            reads = {dep for _, source in c.spec.policies for dep in cellmod._reads(source)}
             assert reads <= set(ids[:i]), (name, c.id)
             assert c.settings["reads"] == {dep: by_id[dep].settings for dep in reads}, (name, c.id)
             assert ("kl_states" in c.settings) == c.spec.kl
             skills = any(s.get("baseline", "").startswith("skill:") for _, s in c.spec.policies)
             assert (c.settings.get("skills", {}).get("sha256") == digest) == skills, (name, c.id)
     # Table IV's swaps rank by the normal evaluation's KL matrix.
-    swap = next(c for c in experiments.table4_cells(_ctx(tmp_path, "table4", preset)) if c.id == "eval-swap")
+    swap = next(c for c in catalogue.table4_cells(_ctx(tmp_path, "table4", preset)) if c.id == "eval-swap")
     assert set(swap.settings["reads"]) == {"train-shdrln-s0", "train-sac-s0", "eval-normal"}
     # The warm-up of Table V is lowered only where a few timed episodes would be all warm-up.
-    table5 = experiments.table5_cells(_ctx(tmp_path, "table5", preset))
+    table5 = catalogue.table5_cells(_ctx(tmp_path, "table5", preset))
     warmup = {c.settings["algo"]: c.settings["hyperparameters"]["warmup"] for c in table5 if c.kind == "train"}
     default = {a: policies.AGENTS[a].make_default().warmup for a in warmup}
-    assert warmup == ({a: experiments.TIMING_OVERRIDES[a]["warmup"] for a in warmup}
+    assert warmup == ({a: settings.TIMING_OVERRIDES[a]["warmup"] for a in warmup}
                       if p.episodes.timing < 50 else default)
 
 
 def test_table4_flies_normal_and_swapped_fleets_in_the_same_mode_both_greedy_and_sampled(tmp_path):
-    cells = {c.id: c for c in experiments.table4_cells(_ctx(tmp_path, "table4", "quick"))}
-    for suffix, sample in experiment_reports.TABLE4_MODES.items():
+    cells = {c.id: c for c in catalogue.table4_cells(_ctx(tmp_path, "table4", "quick"))}
+    for suffix, sample in settings.TABLE4_MODES.items():
         assert cells[f"eval-normal{suffix}"].settings["sample_actions"] is sample
         assert cells[f"eval-swap{suffix}"].settings["sample_actions"] is sample
         # Both modes swap among the same KL halves, the greedy normal fleet's.
         assert "eval-normal" in cells[f"eval-swap{suffix}"].settings["reads"]
-    assert set(experiment_reports.TABLE4_MODES.values()) == {False, True}
+    assert set(settings.TABLE4_MODES.values()) == {False, True}
 
 
 def test_policy_rate_reaches_every_dfrl_cell_and_only_those(tmp_path):
     ctx = dataclasses.replace(_ctx(tmp_path, "fig7", "quick"), policy_rate=1e-3)
-    trained = [c for c in experiments.fig7_cells(ctx) if c.kind == "train"]
+    trained = [c for c in catalogue.fig7_cells(ctx) if c.kind == "train"]
     dfrl = [c for c in trained if (c.settings["federation"] or {}).get("federation") == "dfrl"]
     assert dfrl and all(c.settings["federation"]["policy_rate"] == 1e-3 for c in dfrl)
     assert all("--policy-rate 0.001" in c.settings["command"] for c in dfrl)
     assert all("policy_rate" not in (c.settings["federation"] or {}) for c in trained if c not in dfrl)
     # As printed by default: the DFRL cells' settings are those of runs made before the flag.
-    printed = [c for c in experiments.fig7_cells(_ctx(tmp_path, "fig7", "quick")) if c.id == dfrl[0].id]
+    printed = [c for c in catalogue.fig7_cells(_ctx(tmp_path, "fig7", "quick")) if c.id == dfrl[0].id]
     assert "policy_rate" not in printed[0].settings["federation"]
     args = experiments.Args("fig7", policy_rate=1e-3)
     assert experiments.out_dir(args).name == "fig7-quick-kinematic-rate0.001"
 
 
 def test_an_evaluation_reads_a_cell_that_comes_before_it(tmp_path):
-    spec = experiments.EvalSpec((("x", {"model": "train-sac-s0"}),), 0, 1, 2)
+    spec = cellmod.EvalSpec((("x", {"model": "train-sac-s0"}),), 0, 1, 2)
     with pytest.raises(ValueError, match="reads cell train-sac-s0, which does not come before it"):
-        experiments.eval_cell(_ctx(tmp_path), "eval-x", spec)
+        cellmod.eval_cell(_ctx(tmp_path), "eval-x", spec)
 
 
 def test_paper_preset_is_the_papers_scale():
-    p = experiments.PRESETS["paper"]
+    p = presets.PRESETS["paper"]
     assert (p.n_uavs, p.episodes.train, p.horizon, p.episodes.test, p.episodes.timing) == (20, 500, 150, 100, 50)
     assert p.sweeps.fig8_G == (20, 15, 10, 5) and p.sweeps.fig9_V == (0.0, 0.1, 0.25, 0.5, 1.0)
     assert p.sweeps.table5_L == (6, 7, 8)
@@ -231,26 +231,26 @@ def test_paper_preset_is_the_papers_scale():
 
 
 def test_a_dfrl_group_of_one_is_refused():
-    smoke = experiments.PRESETS["smoke"]
+    smoke = presets.PRESETS["smoke"]
     bad = dataclasses.replace(smoke, sweeps=dataclasses.replace(smoke.sweeps, fig8_G=(2, 1)))
     with pytest.raises(ValueError, match="sweeps.fig8_G must be an integer in \\[2, 2\\], got 1"):
-        experiments.check_preset("smoke", bad)
+        presets.check_preset("smoke", bad)
 
 
 def test_fig10_fleets_differ_from_the_standard_uav_in_one_parameter():
     su = paper_spec(1)
     for sweep, field, value in [("speed", "max_speed", 30.0), ("compute", "cpu_hz", 8e9)]:
-        fleet = experiments.fig10_fleet(sweep, value if sweep == "speed" else 8.0, 3)
+        fleet = catalogue.fig10_fleet(sweep, value if sweep == "speed" else 8.0, 3)
         assert fleet[0] == su and len(fleet) == 4
         assert all(h == dataclasses.replace(su, **{field: value}) for h in fleet[1:])
     # R* up to the standard R = 75.75 m changes R* alone; beyond it R follows R* (R* may not exceed R).
     assert su.observe_radius == 75.75
-    small = experiments.fig10_fleet("coverage", 60.0, 2)
+    small = catalogue.fig10_fleet("coverage", 60.0, 2)
     assert small[1:] == (dataclasses.replace(su, coverage_radius=60.0),) * 2
-    cover = experiments.fig10_fleet("coverage", 90.0, 2)
+    cover = catalogue.fig10_fleet("coverage", 90.0, 2)
     assert [h.coverage_radius for h in cover] == [su.coverage_radius, 90.0, 90.0]
     assert cover[1] == dataclasses.replace(su, coverage_radius=90.0, observe_radius=90.0)
-    group = experiments.fig10_fleet("group", 5, 99)
+    group = catalogue.fig10_fleet("group", 5, 99)
     assert len(group) == 6 and group[1].coverage_radius == group[1].observe_radius == 100.0
 
 
@@ -263,17 +263,17 @@ def _fake_runners(monkeypatch, seen=None):
         ran.append(cell.id)
         if seen is not None:
             seen[cell.id] = sorted(str(p.relative_to(cell_dir)) for p in cell_dir.rglob("*") if p.is_file())
-        return {"machine": experiment_reports.machine()}
+        return {"machine": reports.machine()}
 
-    monkeypatch.setitem(experiments.RUNNERS, "train", fake)
-    monkeypatch.setitem(experiments.RUNNERS, "evaluate", fake)
+    monkeypatch.setitem(running.RUNNERS, "train", fake)
+    monkeypatch.setitem(running.RUNNERS, "evaluate", fake)
     return ran
 
 
 def _run_all(ctx, cells):
     results, ran = {}, []
     for c in cells:
-        record, status = experiments.run_cell(ctx, c, results)
+        record, status = running.run_cell(ctx, c, results)
         results[c.id] = record["result"]
         if status == "ran":
             ran.append(c.id)
@@ -283,46 +283,46 @@ def _run_all(ctx, cells):
 def test_an_evaluation_reruns_after_a_model_or_kl_matrix_it_reads_reruns(tmp_path, monkeypatch):
     _fake_runners(monkeypatch)
     ctx = _ctx(tmp_path, "table4")
-    ids = [c.id for c in experiments.table4_cells(ctx)]
-    assert _run_all(ctx, experiments.table4_cells(ctx)) == ids
-    assert _run_all(ctx, experiments.table4_cells(ctx)) == []
+    ids = [c.id for c in catalogue.table4_cells(ctx)]
+    assert _run_all(ctx, catalogue.table4_cells(ctx)) == ids
+    assert _run_all(ctx, catalogue.table4_cells(ctx)) == []
     # SAC retrained: its evaluations rerun (eval-swap also through eval-normal's KL matrix), SHDRLN stays.
-    monkeypatch.setitem(experiments.OVERRIDES, "sac", {"target_entropy": 1.0})
-    assert _run_all(ctx, experiments.table4_cells(ctx)) == ["train-sac-s0", "eval-normal", "eval-swap",
+    monkeypatch.setitem(settings.OVERRIDES, "sac", {"target_entropy": 1.0})
+    assert _run_all(ctx, catalogue.table4_cells(ctx)) == ["train-sac-s0", "eval-normal", "eval-swap",
                                                            "eval-normal-sampled", "eval-swap-sampled"]
-    monkeypatch.setattr(experiments, "KL_STATES", 7)
+    monkeypatch.setattr(cellmod, "KL_STATES", 7)
     # Both swapped evaluations rank by the greedy normal one's KL matrix.
-    assert _run_all(ctx, experiments.table4_cells(ctx)) == ["eval-normal", "eval-swap", "eval-swap-sampled"]
+    assert _run_all(ctx, catalogue.table4_cells(ctx)) == ["eval-normal", "eval-swap", "eval-swap-sampled"]
 
 
 def test_re_pretrained_skills_rerun_every_cell_that_flies_them(tmp_path, monkeypatch):
     # The digest covers the skill files' bytes and names, not where they are.
     copy = tmp_path / "skills"
     shutil.copytree(policies.SKILLS_DIR, copy)
-    assert ep.skills_digest(copy) == ep.skills_digest()
+    assert swaps.skills_digest(copy) == swaps.skills_digest()
     target = policies.skill_file(copy, "save_energy")
     data = bytearray(target.read_bytes())
     data[-1] ^= 1
     target.write_bytes(bytes(data))
-    assert ep.skills_digest(copy) != ep.skills_digest()
+    assert swaps.skills_digest(copy) != swaps.skills_digest()
 
     _fake_runners(monkeypatch)
     ctx = _ctx(tmp_path / "out", "table3")
     shdrln = _ctx(tmp_path / "out6", "fig6")
-    _run_all(ctx, experiments.table3_cells(ctx))
-    _run_all(shdrln, experiments.fig6_cells(shdrln))
-    monkeypatch.setattr(experiments, "skills_digest", lambda: "re-pretrained")
-    assert _run_all(ctx, experiments.table3_cells(ctx)) == [f"eval-skill-{n}" for n in
+    _run_all(ctx, catalogue.table3_cells(ctx))
+    _run_all(shdrln, catalogue.fig6_cells(shdrln))
+    monkeypatch.setattr(cellmod, "skills_digest", lambda: "re-pretrained")
+    assert _run_all(ctx, catalogue.table3_cells(ctx)) == [f"eval-skill-{n}" for n in
                                                              ("cover_ues", "cover_backlog", "save_energy",
                                                               "balance_dwell", "connect_uncovered", "cover_blocks")]
-    assert _run_all(shdrln, experiments.fig6_cells(shdrln)) == ["train-shdrln-s0", "eval-kl"]
+    assert _run_all(shdrln, catalogue.fig6_cells(shdrln)) == ["train-shdrln-s0", "eval-kl"]
 
 
 def test_a_cell_keeps_its_files_only_when_it_began_with_these_settings(tmp_path, monkeypatch):
     seen = {}
     _fake_runners(monkeypatch, seen)
     ctx = _ctx(tmp_path)
-    cell = experiments.method_cell(ctx, "sac", 0, 2)
+    cell = cellmod.method_cell(ctx, "sac", 0, 2)
     cell_dir = ctx.cells_dir / cell.id
     checkpoint = f"run/{policies.CHECKPOINT}"
 
@@ -331,42 +331,42 @@ def test_a_cell_keeps_its_files_only_when_it_began_with_these_settings(tmp_path,
         (cell_dir / "run").mkdir(parents=True)
         (cell_dir / checkpoint).write_text("checkpoint")
         if started is not None:
-            outputs.write_json(cell_dir / experiments.STARTED, started)
+            outputs.write_json(cell_dir / running.STARTED, started)
 
     # Killed after a checkpoint, resumed with the same settings: train.py continues it.
     killed(cell.settings)
-    assert experiments.run_cell(ctx, cell, {})[1] == "ran" and checkpoint in seen[cell.id]
-    assert _strict_json(cell_dir / experiments.STARTED) == cell.settings
+    assert running.run_cell(ctx, cell, {})[1] == "ran" and checkpoint in seen[cell.id]
+    assert _strict_json(cell_dir / running.STARTED) == cell.settings
     # Begun with other settings (e.g. a train.py default changed since), or by a version that did not
     # record them: started again, so train.py never continues (or refuses) another run's checkpoint.
     for started in ({**cell.settings, "hyperparameters": {"lr": 0}}, None):
         killed(started)
-        experiments.run_cell(ctx, cell, {})
-        assert seen[cell.id] == [experiments.STARTED]
+        running.run_cell(ctx, cell, {})
+        assert seen[cell.id] == [running.STARTED]
     # Finished with other settings: reset, rerun.
     (cell_dir / "leftover.txt").write_text("x")
-    record = _strict_json(cell_dir / experiments.MARKER)
-    outputs.write_json(cell_dir / experiments.MARKER, {**record, "settings": {"old": True}})
-    assert experiments.run_cell(ctx, cell, {})[1] == "ran" and seen[cell.id] == [experiments.STARTED]
-    assert experiments.run_cell(ctx, cell, {})[1] == "skipped"
+    record = _strict_json(cell_dir / running.MARKER)
+    outputs.write_json(cell_dir / running.MARKER, {**record, "settings": {"old": True}})
+    assert running.run_cell(ctx, cell, {})[1] == "ran" and seen[cell.id] == [running.STARTED]
+    assert running.run_cell(ctx, cell, {})[1] == "skipped"
 
 
 def test_table5_refuses_cells_timed_on_another_machine_or_thread_count(tmp_path, monkeypatch, capsys):
     _fake_runners(monkeypatch)
     ctx = _ctx(tmp_path, "table5")
-    cells = experiments.table5_cells(ctx)
+    cells = catalogue.table5_cells(ctx)
     _run_all(ctx, cells)
-    experiments.check_timing_machine(ctx, cells)  # all here
-    marker = ctx.cells_dir / cells[0].id / experiments.MARKER
+    running.check_timing_machine(ctx, cells)  # all here
+    marker = ctx.cells_dir / cells[0].id / running.MARKER
     record = _strict_json(marker)
     record["result"]["machine"]["torch_threads"] += 1
     outputs.write_json(marker, record)
     with pytest.raises(ValueError, match=f"cell {cells[0].id} was timed on .* torch thread"):
-        experiments.check_timing_machine(ctx, cells)
+        running.check_timing_machine(ctx, cells)
     # The report refuses a mixture too (a machine no longer matters once the cell reruns).
-    results = {c.id: _strict_json(ctx.cells_dir / c.id / experiments.MARKER)["result"] for c in cells}
+    results = {c.id: _strict_json(ctx.cells_dir / c.id / running.MARKER)["result"] for c in cells}
     with pytest.raises(RuntimeError, match="2 machines"):
-        experiment_reports.table5_report(ctx, cells, results, None)
+        reports.table5_report(ctx, cells, results, None)
 
 
 # ------------------------------------------------------------ the policy-swapping wrapper
@@ -390,15 +390,15 @@ class FixedNets:
 def test_swapped_actor_with_its_own_network_acts_as_the_fleet():
     net = _fleet_net()
     obs = np.random.default_rng(0).normal(size=(3, 5)).astype(np.float32)
-    own = ep.SwappedActor(net, [[0], [1], [2]], seed=0)
+    own = swaps.SwappedActor(net, [[0], [1], [2]], seed=0)
     assert (own.act(obs, greedy=True) == net.act(obs, greedy=True)).all()
     # UAV 0 deciding with network 2 on its own state.
-    other = ep.SwappedActor(net, [[2], [1], [0]], seed=0).act(obs, greedy=True)
+    other = swaps.SwappedActor(net, [[2], [1], [0]], seed=0).act(obs, greedy=True)
     with torch.no_grad():
         probs = net.probs(torch.as_tensor(obs).unsqueeze(0).expand(3, -1, -1).contiguous()).numpy()
     assert other[0] == probs[2, 0].argmax() and other[2] == probs[0, 2].argmax()
-    draws = ep.SwappedActor(net, [[0, 1, 2]] * 3, seed=5)
-    a, b = draws.act(obs), ep.SwappedActor(net, [[0, 1, 2]] * 3, seed=5).act(obs)
+    draws = swaps.SwappedActor(net, [[0, 1, 2]] * 3, seed=5)
+    a, b = draws.act(obs), swaps.SwappedActor(net, [[0, 1, 2]] * 3, seed=5).act(obs)
     assert (a == b).all() and ((0 <= a) & (a < 4)).all()
 
 
@@ -408,7 +408,7 @@ def test_swapped_actor_draws_follow_the_chosen_networks_probabilities():
     table = FixedNets.TABLE.numpy()
     # Network 1 alone, and networks 0 and 1 drawn uniformly (their mean distribution).
     for choices, want in (([[1]] * n, table[1]), ([[0, 1]] * n, table.mean(axis=0))):
-        actor = ep.SwappedActor(FixedNets(n), choices, seed=3)
+        actor = swaps.SwappedActor(FixedNets(n), choices, seed=3)
         draws = np.concatenate([actor.act(obs) for _ in range(calls)])
         freq = np.bincount(draws, minlength=4) / draws.size
         # 20,000 draws: the frequencies' standard error is at most 0.0035.
@@ -423,9 +423,9 @@ def test_a_swapped_shdrln_agent_chooses_its_skills_by_the_drawn_spn():
     with torch.no_grad():  # SPN p picks skill p + 1 whatever the state
         spn.actor.weights[-1].zero_()
         spn.actor.biases[-1].copy_(50.0 * torch.nn.functional.one_hot(torch.arange(1, U + 1), 6).float())
-    ep.swap_decisions(agent, [[2], [0], [1]], seed=0)
-    assert isinstance(agent.spn, ep.SwappedActor) and agent.spn.net is spn
-    policy = ep.RecordingPolicy(agent, keep_states=True)
+    swaps.swap_decisions(agent, [[2], [0], [1]], seed=0)
+    assert isinstance(agent.spn, swaps.SwappedActor) and agent.spn.net is spn
+    policy = swaps.RecordingPolicy(agent, keep_states=True)
     obs = np.random.default_rng(2).random((U, agent.obs_dim)).astype(np.float32)
     policy.reset()
     policy.act(obs)
@@ -442,10 +442,10 @@ def test_swap_decisions_replaces_only_the_deciding_network():
 
     agent = Flat()
     net = agent.learner
-    ep.swap_decisions(agent, [[0, 1]] * 3, seed=0)
-    assert isinstance(agent.learner, ep.SwappedActor) and agent.learner.net is net
+    swaps.swap_decisions(agent, [[0, 1]] * 3, seed=0)
+    assert isinstance(agent.learner, swaps.SwappedActor) and agent.learner.net is net
     with pytest.raises(ValueError):
-        ep.swap_decisions(Flat(), [[0]], seed=0)
+        swaps.swap_decisions(Flat(), [[0]], seed=0)
 
 
 class StateNets:
@@ -468,16 +468,16 @@ def test_visited_kl_on_hand_made_distributions():
 
     # UAV 0 flies states with first feature 0, 1, 1, 1, 0; UAV 1 always 1.
     states = [np.array([[x, 0.0], [1.0, 0.0]], np.float32) for x in (0, 1, 1, 1, 0)]
-    M = ep.visited_kl(Flat(), states)
+    M = swaps.visited_kl(Flat(), states)
     near, far = _kl([0.5, 0.5], [0.9, 0.1]), _kl([0.5, 0.5], [0.2, 0.8])
     assert M[0, 1] == pytest.approx((2 * near + 3 * far) / 5)
     assert M[1, 0] == pytest.approx(_kl([0.2, 0.8], [0.5, 0.5])) and M[0, 0] == M[1, 1] == 0
     # At most 2 evenly spaced states: the first and the last, both 0.
-    assert ep.visited_kl(Flat(), states, max_states=2)[0, 1] == pytest.approx(near)
+    assert swaps.visited_kl(Flat(), states, max_states=2)[0, 1] == pytest.approx(near)
     # Only the states at which UAV 0 decided count (slots 1 and 2 here), and a UAV that never decided
     # has no row.
     decided = [np.array([a, False]) for a in (False, True, True, False, False)]
-    M = ep.visited_kl(Flat(), states, decided=decided)
+    M = swaps.visited_kl(Flat(), states, decided=decided)
     assert M[0, 1] == pytest.approx(far) and np.isnan(M[1, 0]) and M[1, 1] == 0
 
 
@@ -487,12 +487,12 @@ def test_visited_kl_and_similarity_halves():
 
     g = np.random.default_rng(1)
     states = [g.normal(size=(3, 5)).astype(np.float32) for _ in range(7)]
-    M = ep.visited_kl(Flat(), states)
+    M = swaps.visited_kl(Flat(), states)
     assert M.shape == (3, 3) and np.allclose(np.diag(M), 0) and (M >= 0).all()
     on_uav1 = torch.as_tensor(np.stack(states)[:, 1]).unsqueeze(0).expand(3, -1, -1).contiguous()
     assert M[1] == pytest.approx(kl_matrix(Flat.learner.probs(on_uav1))[1])
     A = np.array([[0, 3, 1, 2], [5, 0, 5, 1], [0, 0, 0, 0], [4, 2, 9, 0]], float)
-    top, bottom = ep.similarity_halves(A)
+    top, bottom = swaps.similarity_halves(A)
     assert top == [[0, 2], [1, 3], [2, 0], [3, 1]] and bottom == [[3, 1], [0, 2], [1, 3], [0, 2]]
 
 
@@ -506,7 +506,7 @@ def test_decision_net_does_not_depend_on_the_networks_truth_value():
     class Agent:
         spn, learner = Falsy(), "not this"
 
-    assert ep.decision_net(Agent()) is Agent.spn
+    assert swaps.decision_net(Agent()) is Agent.spn
 
 
 # ------------------------------------------------------------ all ten (slow)
@@ -522,17 +522,17 @@ def check_contents(out, name, summary):
         for sweep, values in results["sweeps"].items():
             for v, methods in values.items():
                 for label, entry in methods.items():
-                    m = next(k for k, lab in experiment_reports.LABELS.items() if lab == label)
+                    m = next(k for k, lab in settings.LABELS.items() if lab == label)
                     run_dir = out / "cells" / f"train-{m}-{sweep}{v}-s0" / "run"
                     assert entry["su_eta_mean"] == pytest.approx(_per_uav_mean(run_dir, 1), rel=1e-12)
     elif name == "table5":
-        for L in experiments.PRESETS["smoke"].sweeps.table5_L:
-            for m in experiment_reports.TABLE5_METHODS:
+        for L in presets.PRESETS["smoke"].sweeps.table5_L:
+            for m in settings.TABLE5_METHODS:
                 hidden = cells[f"train-{m}-L{L}-s0"]["hyperparameters"]["hidden"]
-                assert len(hidden) == L - ep.dsn_depth(), (m, L)
+                assert len(hidden) == L - swaps.dsn_depth(), (m, L)
         assert results["machine"] == _strict_json(out / "provenance.json")["machine"]
     elif name == "table4":
-        U = experiments.PRESETS["smoke"].n_uavs
+        U = presets.PRESETS["smoke"].n_uavs
         choices = results["choices"]
         assert all(len(c) == U for label in ("SHDRLN (1)", "SAC (1)") for c in choices[label])
         assert [len(c) for c in choices["SAC (2)"]] == [math.ceil(U / 2)] * U
@@ -545,7 +545,7 @@ def check_contents(out, name, summary):
 @pytest.mark.slow
 def test_every_experiment_at_the_smoke_preset(tmp_path, monkeypatch):
     seconds = {}
-    for name in experiments.EXPERIMENTS:
+    for name in catalogue.EXPERIMENTS:
         t0 = time.perf_counter()
         experiments.main(_args(tmp_path / name, name))
         seconds[name] = time.perf_counter() - t0
@@ -582,10 +582,10 @@ def test_cells_runs_one_cell_alone_and_a_resume_finishes_the_rest(tmp_path, caps
     status = _cells_csv(out)
     assert status["eval-random"] == "skipped" and set(status.values()) == {"ran", "skipped"}
     # A training cell brings nothing else; an evaluation brings the cells it reads.
-    cells = experiments.table4_cells(_ctx(tmp_path, "table4", "smoke"))
-    assert [c.id for c in experiments.chosen_cells(cells, ["eval-swap"])] == \
+    cells = catalogue.table4_cells(_ctx(tmp_path, "table4", "smoke"))
+    assert [c.id for c in running.chosen_cells(cells, ["eval-swap"])] == \
         ["train-shdrln-s0", "train-sac-s0", "eval-normal", "eval-swap"]
-    assert [c.id for c in experiments.chosen_cells(cells, ["train-sac-s0"])] == ["train-sac-s0"]
+    assert [c.id for c in running.chosen_cells(cells, ["train-sac-s0"])] == ["train-sac-s0"]
     err = _usage_error(capsys, _args(tmp_path / "t3b", "table3", cells=["eval-nobody"]))
     assert "--cells eval-nobody" in err and "eval-random" in err
     assert not (tmp_path / "t3b").exists()  # refused before any work

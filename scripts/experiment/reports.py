@@ -1,93 +1,16 @@
-"""The files of scripts/experiments.py's tables and figures, made from its cells' results.
+"""The files of the experiments' tables and figures, made from their cells' results.
 
 Each ``<name>_report(ctx, cells, results, run)`` writes experiment ``name``'s
 PNGs and CSVs into ``run`` (an mjsim.outputs.OutputDir) and returns what its
 summary.json holds under "results". ``results`` maps a cell id to the result
 its cell.json records (as read back from strict JSON: NaN as None),
 ``cells`` are the experiment's cells (their ``settings`` say what each was
-made with) and ``ctx`` is experiments.Context. This module reads them and
-never runs a cell, so it does not import experiments.py.
+made with) and ``ctx`` is experiment.cells.Context. This module reads them and
+never runs a cell, so it imports neither experiment.running nor
+experiment.catalogue (which names these reports).
 
-The experiments: their cells, and their files besides summary.json,
-cells.csv and provenance.json:
-
-* table3: one evaluation per policy (each shipped skill alone, random,
-  manual) on ``baseline_uavs`` UAVs; table3.csv (beside the paper's
-  numbers), table3.png.
-* fig4: SHDRLN, SAC and D3QN per seed, and random and manual on each seed's
-  cities (the levels); fig4.png and fig4.csv (scripts/plot_curves.py: mean
-  and std over seeds per episode), fig4_blocks.csv (10-episode blocks).
-* fig5: the three fleets and one evaluation of all five methods; fig5.png
-  (evaluate.py's per-UAV figure), fig5.csv.
-* fig6: an SHDRLN and an SAC fleet, one evaluation that records the states
-  flown; fig6_shdrln.png, fig6_sac.png (federation/plots.py heatmaps; row
-  p, column j: KL(pi_p || pi_j) averaged over the test states at which UAV
-  p decided: for SHDRLN those where it chose a skill, since its SPN decides
-  nothing while a skill runs; for SAC every slot;
-  experiment_policies.visited_kl), fig6.csv.
-* table4: the two fleets; their normal evaluation, which also measures that
-  KL matrix; the four swapped fleets (experiment_policies.py): in SHDRLN (1)
-  and SAC (1) every UAV draws among all U networks at each decision, in SAC
-  (2) among its ceil(U/2) most similar by row j of the SAC fleet's matrix
-  (its own first), in SAC (3) among the rest; table4.csv (with the change
-  against the normal fleet, and the paper's numbers), table4.png.
-* fig7: SHDRLN and SAC with no sharing, FedAvg and DFRL (G = dfrl_G), per
-  sweep seed, plus the levels; fig7_shdrln.png/.csv, fig7_sac.png/.csv,
-  fig7_blocks.csv.
-* fig8: DFRL for every G of fig8_G, SHDRLN and SAC (every G >= 2: DFRL's
-  group always holds the UAV itself first, so G = 1 would share nothing);
-  fig8_shdrln.png/.csv and fig8_sac.png/.csv (eta), fig8_shdrln_kl.png and
-  fig8_sac_kl.png (mean KL per episode), fig8_blocks.csv (with the mean KL
-  per block).
-* table5: per L, SAC, SHDRLN and SHDRLN (DFRL) trained for
-  ``episodes.timing`` episodes and tested as many. L = the SPN's hidden layers + the
-  DSNs' (3 in the shipped skills), and SAC's actor and critics get the SPN's
-  depth, so both train the same networks (in the paper SAC trains faster
-  than SHDRLN at every L, which a SAC twice as deep could not). Below 50
-  timed episodes the cells add experiments.TIMING_OVERRIDES; at the paper
-  preset's 50 they train with train.py's defaults. Every cell records the
-  machine and torch threads it ran on, and one table never mixes two.
-  table5.csv (seconds in all, per episode, per episode after the first,
-  scaled to 50 episodes, the paper's, the warm-up used), table5.png; the
-  machine in summary.json.
-* fig9: SHDRLN + DFRL for every V of fig9_V, plus the levels; fig9.png/.csv,
-  fig9_blocks.csv.
-* fig10: per sweep value and method, a fleet of the standard UAV (Table II's
-  UAV 1, flown as UAV 1) and a homogeneous group equal to it but in one
-  parameter (experiments.fig10_fleet; a coverage radius R* beyond the standard
-  observe radius R = 75.75 m also raises the group's R to R*, as R* may not
-  exceed R); the standard UAV's eta averaged over all its training episodes,
-  as the paper's; fig10.png (a)-(d), fig10.csv.
-
-Expected wall time of the quick preset on this 2-core machine (one core
-taken by other work), kinematic backend, from measured costs: 4-UAV
-training episodes 1-1.5 s before the learners' warm-up (SAC, D3QN: 1,000
-transitions, about 7 episodes; SHDRLN: 128 skill transitions, about 4),
-then about 9.5 s (SHDRLN), 8.5 s (SAC), 4 s (D3QN); 20-UAV evaluation
-episodes 0.5-2 s, 4-UAV ones 0.1-0.5 s. The MuJoCo backend adds about
-0.5 s per 4-UAV episode (some 8 minutes over all ten).
-
-    table3   8 evaluations, 20 UAVs x 10 episodes              ~3 min
-    fig4     9 runs x 20 episodes (3 seeds) + 3 evaluations     ~17 min
-    fig5     3 runs x 20 episodes + 1 evaluation                ~6 min
-    fig6     2 runs x 20 episodes + 1 evaluation                ~5 min
-    table4   2 runs x 20 episodes + 2 evaluations               ~5 min
-    fig7     6 runs x 15 episodes (1 seed) + 1 evaluation       ~10 min
-    fig8     6 runs x 15 episodes (1 seed)                      ~10 min
-    table5   9 runs x 3 episodes + 9 timed tests                ~6 min
-    fig9     5 runs x 15 episodes (1 seed) + 1 evaluation       ~10 min
-    fig10    36 runs x 8 episodes (12 fleets x 3 methods)       ~22 min
-    all ten                                                     ~95 min
-
-Measured (docs/results.md, "How long each experiment took"): all ten in 66
-minutes on the kinematic backend and 68 on MuJoCo.
-
-fig4 keeps 3 seeds (its curves are the paper's main learning result); the
-sweeps fig7-fig9 use one seed in quick, since three would triple their ~30
-minutes and break the 2-hour budget: read their curves as single runs. The
-paper preset (20 UAVs, 500 episodes, 3 seeds, the paper's sweep values) is
-the paper's scale: at 25-45 s per 20-UAV episode one run takes 4-6 hours,
-each experiment days to weeks.
+The experiments, their cells and the files each report writes:
+experiment.catalogue.
 """
 
 from __future__ import annotations
@@ -111,20 +34,11 @@ from federation import plots as fed_plots
 from mjsim import outputs
 from mjsim.fleet import paper_spec
 
-METRICS = evaluate.METRICS
+from .presets import fig10_values
+from .settings import LABELS, METRICS, TABLE4_MODES, TABLE4_SWAPS, TABLE5_METHODS
+
 #: Tables III and IV also give eq. (14)'s waiting time over the covered UEs alone (evaluate.py's).
 COVERED_WAITING = evaluate.COVERED_WAITING
-#: Method key (experiments.METHODS) -> its label in tables and plots.
-LABELS = {"shdrln": "SHDRLN", "sac": "SAC", "d3qn": "D3QN", "shdrln-dfrl": "SHDRLN (DFRL)",
-          "shdrln-fedavg": "SHDRLN (FedAvg)", "sac-dfrl": "SAC (DFRL)", "sac-fedavg": "SAC (FedAvg)"}
-#: Table IV's swapped fleets: label, the fleet's method, which networks each UAV draws among.
-TABLE4_SWAPS = (("SHDRLN (1)", "shdrln", "all"), ("SAC (1)", "sac", "all"), ("SAC (2)", "sac", "top"),
-                ("SAC (3)", "sac", "bottom"))
-#: Table IV's evaluation modes: cell-id suffix -> whether the fleets sample their actions. A
-#: swapped fleet draws a network at every decision, so a greedy normal fleet beside it would
-#: differ in randomness as well as in policies; each mode flies both the same way.
-TABLE4_MODES = {"": False, "-sampled": True}
-TABLE5_METHODS = ("sac", "shdrln", "shdrln-dfrl")
 FIG10_SWEEPS = {"coverage": "HuG coverage radius R* (m)", "group": "HuG size (UAVs besides the standard one)",
                 "speed": "HuG V_max (m/s)", "compute": "HuG f_max (GHz)"}
 #: What makes two Table V timings comparable: the same processor, cores, torch threads and GPU.
@@ -159,12 +73,6 @@ PAPER_FIG5_SPREAD = {"eta": {"SHDRLN": 36.43, "SAC": 37.76, "D3QN": 37.61, "rand
                                       "manual": 48.23}}
 
 cell = evaluate.cell
-
-
-def fig10_values(p) -> dict[str, tuple]:
-    """fig10's sweep name -> its values in preset ``p``."""
-    f = p.fig10
-    return {"coverage": f.coverage, "group": f.group_sizes, "speed": f.speed, "compute": f.compute_ghz}
 
 
 def machine() -> dict:
@@ -449,7 +357,7 @@ def table5_report(ctx, cells: list, results: dict, run: outputs.OutputDir) -> di
     timed = {json.dumps(timing_machine(results[c.id].get("machine")), sort_keys=True): results[c.id].get("machine")
              for c in cells}
     if len(timed) != 1:
-        # experiments.main refuses to resume such cells; a table mixing machines must never be written.
+        # experiments.py refuses to resume such cells; a table mixing machines must never be written.
         raise RuntimeError(f"table5: its cells were timed on {len(timed)} machines or thread counts: "
                            + "; ".join(describe_machine(m) for m in timed.values()))
     mach = next(iter(timed.values()))

@@ -1,0 +1,265 @@
+"""Running cells in ``DIR/cells/ID/``: the markers, the runners of training and evaluation cells, resume.
+
+A cell writes its settings to ``started.json`` before it works and is
+finished when ``cell.json`` (written last and atomically) holds them with
+its result; :func:`run_cell` skips a cell finished with its current
+settings, continues one begun with them and starts any other again.
+``DIR/experiment.json`` (:func:`identity`) says what the cells in DIR were
+made for.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager, redirect_stdout
+from pathlib import Path
+
+import cli
+import evaluate
+import export_policy
+import numpy as np
+import plot_curves
+import train
+
+import policies
+from mjsim import outputs
+
+from . import reports
+from .cells import Cell, Context, jsonable, train_args
+from .reports import machine
+from .settings import (
+    CURVE_KEYS,
+    EVALUATION,
+    KL_STATES,
+    OVERRIDES,
+    SWAP_SEED_WORD,
+    TIMING_OVERRIDES,
+    TIMING_OVERRIDES_BELOW,
+)
+from .swaps import model_factory, registered, similarity_halves, visited_kl
+
+MARKER = "cell.json"
+#: The settings a cell began with, written before it works: an unfinished cell continues only with these.
+STARTED = "started.json"
+
+
+def read_json(path: Path) -> dict | None:
+    """A JSON file's content, or None (missing, or unreadable: a cell's files are written atomically,
+    so that means it was never finished)."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def read_marker(cell_dir: Path) -> dict | None:
+    """A finished cell's record, or None."""
+    return read_json(cell_dir / MARKER)
+
+
+def reset_dir(path: Path) -> None:
+    """An empty folder at ``path`` (an unfinished cell's leftovers removed)."""
+    shutil.rmtree(path, ignore_errors=True)
+    path.mkdir(parents=True)
+
+
+@contextmanager
+def cell_log(cell_dir: Path) -> Iterator[None]:
+    """Send what the scripts print (tables, 'written: ...') to the cell's log.txt; progress bars stay on stderr."""
+    with open(cell_dir / "log.txt", "a") as f, redirect_stdout(f):
+        yield
+
+
+def run_train(ctx: Context, cell: Cell, cell_dir: Path, results: dict) -> dict:
+    """Train (continuing a checkpoint that run_cell kept), export the model; the per-episode metrics."""
+    spec = cell.spec
+    run_dir = cell_dir / "run"
+    resume = (run_dir / policies.CHECKPOINT).is_file()
+    if not resume:
+        shutil.rmtree(run_dir, ignore_errors=True)
+    with cell_log(cell_dir):
+        fleet = None if spec.fleet is None else list(spec.fleet)
+        train.main(train_args(ctx, spec, run_dir, resume=resume), fleet=fleet)
+        # float32: the evaluations fly exactly the trained weights.
+        export_policy.main(export_policy.Args(checkpoint=run_dir, out=cell_dir / "model", dtype="float32",
+                                              overwrite=True))
+    metrics = plot_curves.read_columns(run_dir / "metrics.csv", (*CURVE_KEYS, "seconds"))
+    per_uav = plot_curves.read_columns(run_dir / "per_uav.csv", ("episode", "eta"))
+    episode = per_uav["episode"].astype(np.int64)
+    return {"curve": {k: metrics[k].tolist() for k in CURVE_KEYS if k in metrics},
+            "per_uav_eta": [per_uav["eta"][episode == e].tolist() for e in np.unique(episode)],
+            "seconds": metrics["seconds"].tolist(), "machine": machine()}
+
+
+def swap_choices(source: dict, results: dict, n: int) -> list[list[int]]:
+    """Table IV: per UAV, the networks it may take (all, or its most / least similar half)."""
+    if source["swap"] == "all":
+        return [list(range(n)) for _ in range(n)]
+    kl_cell, kl_label = source["kl"]
+    top, bottom = similarity_halves(np.array(results[kl_cell]["kl"][kl_label], float))
+    return top if source["swap"] == "top" else bottom
+
+
+def run_eval(ctx: Context, cell: Cell, cell_dir: Path, results: dict) -> dict:
+    """evaluate.py over the cell's policies; their metrics, test seconds, swaps and KL matrices."""
+    spec = cell.spec
+    shutil.rmtree(cell_dir / "eval", ignore_errors=True)
+    factories, names, choices, built = {}, [], {}, {}
+    for i, (label, source) in enumerate(spec.policies):
+        if "baseline" in source:
+            names.append(source["baseline"])
+            continue
+        if source.get("swap"):
+            choices[label] = swap_choices(source, results, spec.n_uavs)
+        seed = int(np.random.SeedSequence([spec.seed, SWAP_SEED_WORD, i]).generate_state(1)[0])
+        factories[label] = model_factory(ctx.cells_dir / source["model"] / "model", choices.get(label), seed,
+                                         not spec.sample_actions, spec.kl, built, label)
+        names.append(label)
+    args = evaluate.Args(policy=names, backend=ctx.backend, episodes=spec.episodes, seed=spec.seed,
+                         out=cell_dir / "eval", n_uavs=spec.n_uavs, horizon=ctx.preset.horizon, overwrite=True,
+                         sample_actions=spec.sample_actions)
+    with registered(factories), cell_log(cell_dir):
+        summary = evaluate.main(args)
+    out = {"metrics": {label: summary[name] for (label, _), name in zip(spec.policies, names)},
+           "test_seconds": {label: p.seconds for label, p in built.items()}, "machine": machine()}
+    if choices:
+        out["choices"] = choices
+    if spec.kl:
+        out["kl"] = {label: visited_kl(p.agent, p.states, KL_STATES, p.decided).tolist()
+                     for label, p in built.items()}
+    return out
+
+
+RUNNERS = {"train": run_train, "evaluate": run_eval}
+
+
+def run_cell(ctx: Context, cell: Cell, results: dict) -> tuple[dict, str]:
+    """Run ``cell`` unless it finished with these settings; its record (as read back from cell.json) and
+    whether it "ran" or was "skipped".
+
+    An unfinished cell begun with these settings (its started.json) keeps its
+    files, so that a training cell continues from its checkpoint; any other
+    earlier content is removed first.
+    """
+    cell_dir = ctx.cells_dir / cell.id
+    done = read_marker(cell_dir)
+    if done is not None and done.get("settings") == cell.settings:
+        return done, "skipped"
+    # Finished or begun with other settings (or by a version that did not record them): nothing of it
+    # can be reused; a checkpoint would make train.py continue, or refuse, another run.
+    if done is not None or read_json(cell_dir / STARTED) != cell.settings:
+        reset_dir(cell_dir)
+    outputs.write_json(cell_dir / STARTED, cell.settings)
+    t0 = time.perf_counter()
+    result = RUNNERS[cell.kind](ctx, cell, cell_dir, results)
+    record = {"cell": cell.id, "kind": cell.kind, "settings": cell.settings, "result": result,
+              "seconds": time.perf_counter() - t0, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    outputs.write_json(cell_dir / MARKER, record)
+    if cell.kind == "train" and not ctx.keep_checkpoints:
+        # The model is exported and the marker written: the checkpoint (replay, optimisers) is no longer needed.
+        (cell_dir / "run" / policies.CHECKPOINT).unlink(missing_ok=True)
+    # What a resumed run reads, so that both build the same summary (NaN as null, tuples as lists).
+    return read_marker(cell_dir), "ran"
+
+
+def check_timing_machine(ctx: Context, cells: list[Cell]) -> None:
+    """The finished cells that a run would skip were timed on this machine with these torch threads
+    (ValueError naming the first that was not): one table's seconds are never from two machines."""
+    here = machine()
+    for c in cells:
+        done = read_marker(ctx.cells_dir / c.id)
+        if done is None or done.get("settings") != c.settings:
+            continue  # it will run here
+        there = done.get("result", {}).get("machine")
+        if reports.timing_machine(there) != reports.timing_machine(here):
+            raise ValueError(f"--resume: cell {c.id} was timed on {reports.describe_machine(there)}, this run has "
+                             f"{reports.describe_machine(here)}; {ctx.name} does not mix machines or thread "
+                             "counts: resume it where it began, with its --torch-threads, or pass --overwrite")
+
+
+# ------------------------------------------------------------------ a run of cells
+#: DIR/experiment.json: what the cells in DIR were made for (a resume must match it).
+IDENTITY_FILE = "experiment.json"
+
+
+def identity(ctx: Context) -> dict:
+    """What the cells of DIR are made for: experiment, preset (name and values), backend, the overrides."""
+    return jsonable({"experiment": ctx.name, "preset": ctx.preset_name, "backend": ctx.backend,
+                     "preset_values": dataclasses.asdict(ctx.preset), "overrides": OVERRIDES,
+                     "timing_overrides": TIMING_OVERRIDES, "timing_overrides_below": TIMING_OVERRIDES_BELOW,
+                     "evaluation": EVALUATION})
+
+
+def prepare(ctx: Context, names: Sequence[str], resume: bool, overwrite: bool) -> outputs.OutputDir:
+    """Check --out before any work, as the other CLIs do; refuse an earlier run unless ``resume`` or
+    ``overwrite`` (--resume, --overwrite). Returns the output folder that ``names`` will be written through."""
+    out = ctx.out
+    earlier = (out / IDENTITY_FILE).is_file() or (ctx.cells_dir.is_dir() and any(ctx.cells_dir.iterdir()))
+    with cli.arguments():
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out {out} exists and is not a folder")
+        if earlier and not (resume or overwrite):
+            raise ValueError(f"--out {out} holds an earlier experiment's cells; pass --resume to continue it, "
+                             "--overwrite to start again, or choose another folder")
+        if resume and (out / IDENTITY_FILE).is_file():
+            have, want = json.loads((out / IDENTITY_FILE).read_text()), identity(ctx)
+            for key in want:
+                if have.get(key) != want[key]:
+                    flag = {"experiment": "NAME", "preset": "--preset", "backend": "--backend"}.get(key, key)
+                    raise ValueError(f"--resume: --out {out} was made with {flag} {have.get(key)!r}, "
+                                     f"this run has {want[key]!r}")
+        # A resumed run replaces its own earlier files; a fresh one refuses anybody's.
+        replace = overwrite or (resume and (out / IDENTITY_FILE).is_file())
+        run = outputs.prepare_out(out, replace, names, script="experiments.py", flag="--out")
+    if overwrite:
+        shutil.rmtree(ctx.cells_dir, ignore_errors=True)
+        (out / IDENTITY_FILE).unlink(missing_ok=True)
+    if not (out / IDENTITY_FILE).is_file():
+        outputs.write_json(out / IDENTITY_FILE, identity(ctx))
+    return run
+
+
+def chosen_cells(cells: Sequence[Cell], names: Sequence[str]) -> list[Cell]:
+    """The cells named by --cells and, before them, every cell they read (in the experiment's order);
+    ValueError naming --cells and the valid ids for an unknown name."""
+    by_id = {c.id: c for c in cells}
+    unknown = [n for n in names if n not in by_id]
+    if unknown or not names:
+        raise ValueError(f"--cells {' '.join(unknown) or '(none)'}: not a cell of this experiment; "
+                         f"valid: {', '.join(by_id)}")
+    needed, todo = set(), list(names)
+    while todo:
+        cell_id = todo.pop()
+        if cell_id not in needed:
+            needed.add(cell_id)
+            todo.extend(by_id[cell_id].settings.get("reads", {}))
+    return [c for c in cells if c.id in needed]
+
+
+def run_cells(ctx: Context, cells: Sequence[Cell], desc: str) -> tuple[dict, list[list]]:
+    """Run (or skip, when finished) each of ``cells`` in order: their results by id, and a cells.csv row each."""
+    results, log = {}, []
+    with cli.progress(total=len(cells), desc=desc, unit="cell", dynamic_ncols=True) as bar:
+        for cell in cells:
+            bar.set_postfix_str(cell.id)
+            record, status = run_cell(ctx, cell, results)
+            results[cell.id] = record["result"]
+            log.append([cell.id, cell.kind, status, reports.cell(float(record["seconds"]))])
+            bar.update(1)
+    return results, log
+
+
+def run_some(ctx: Context, cells: Sequence[Cell], wanted: Sequence[Cell], run: outputs.OutputDir) -> dict:
+    """--cells: run ``wanted`` (finished ones are skipped) and write none of the experiment's files."""
+    results, _ = run_cells(ctx, wanted, f"{ctx.name} ({ctx.preset_name}, {ctx.backend}), cells")
+    run.discard()
+    left = [c.id for c in cells if (read_marker(ctx.cells_dir / c.id) or {}).get("settings") != c.settings]
+    print(f"{ctx.name}: cells {', '.join(c.id for c in wanted)} finished in {ctx.cells_dir}; "
+          + (f"{len(left)} of {len(cells)} still to run" if left else "all cells finished")
+          + "; the experiment's files come from a run without --cells (--resume)")
+    return jsonable({"cells": {c.id: results[c.id] for c in wanted}})
+
