@@ -88,15 +88,17 @@ import numpy as np
 import torch
 
 from federation import plots as fed_plots
-from federation.link import DEFAULT_LINK_MODE, LINK_MODES, Link
-from federation.strategy import FederationRuntime, make_strategy
+from federation.link import DEFAULT_LINK_MODE, LINK_MODES
+from federation.training import COLUMNS as FEDERATION_COLUMNS
+from federation.training import OUTPUTS as FEDERATION_OUTPUTS
+from federation.training import FederatedTraining
 from federation.uav_update import UavUpdateConfig
-from federation.virtual_states import DEFAULT_M, DEFAULT_SAMPLER, BoxSampler, make_sampler
+from federation.virtual_states import DEFAULT_M, DEFAULT_SAMPLER
 from learning.batched import keep_freed_memory
 from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, versions
-from learning.loop import Slot, run_episode
 from learning.schedule import UpdateSchedule
 from learning.sharing import DEFAULT_SHARING, SHARING
+from learning.trainer import BLOCK, Callback, Trainer, block_averages
 from mjsim import outputs
 from mjsim.checks import choice, in_range, integer, positive
 from mjsim.city import random_cities
@@ -111,7 +113,6 @@ from policies import (
     check_algo,
     checkpoint_file,
     config_to_dict,
-    federated_policy,
     fleet_expectation,
 )
 
@@ -120,13 +121,7 @@ LABELS = {"eta": "eta (KB/J)", "waiting_time": "W_T (s)", "coverage": "c_T", "re
 #: metrics.csv's first columns; the agent's statistics follow.
 BASE_COLUMNS = ("episode", "eta", "waiting_time", "coverage", "reward", "violations", "seconds")
 PER_UAV_COLUMNS = ("episode", "uav", "eta", "waiting_time", "coverage", "reward", "violations")
-#: Episodes per block of averages.csv and of the curves' average line (the paper's Fig. 4).
-BLOCK = 10
 OUTPUTS = ("metrics.csv", "per_uav.csv", "averages.csv", "learning_curves.png", "config.json", CHECKPOINT)
-#: metrics.csv's columns of a federated run, after BASE_COLUMNS: the episode's round.
-FEDERATION_COLUMNS = ("fed_mean_kl", "fed_exchanged", "fed_rejected", "fed_seconds")
-#: The files a federated run writes besides OUTPUTS.
-FEDERATION_OUTPUTS = ("kl.npz", "kl_heatmap.png", "mean_kl.png")
 FEDERATIONS = ("none", "fedavg", "dfrl")
 VIRTUAL_STATES = ("box", "recent")
 #: The federation settings a resume must repeat, after --federation itself.
@@ -429,80 +424,6 @@ def make_env(fleet, args, episode: int | None) -> FleetEnv:
                     power_model=args.power_model, weights=args.reward)
 
 
-def _seeds(seed: int) -> list[int]:
-    """The federation's own seeds (link, virtual states, eq. 28's batches): streams no agent or env draws from."""
-    return [int(x) for x in np.random.SeedSequence([seed, 10]).generate_state(3)]
-
-
-class FederatedTraining:
-    """A run's federation: the runtime, one round per episode, its KL history and files.
-
-    Args:
-        settings: :func:`federation_settings` (not None).
-        env: the run's environment (its fleet size and observation box).
-        agent: the fleet agent (its network as ``AGENTS`` names it).
-        seed: the run's --seed; the runtime's generators are derived from it.
-    """
-
-    def __init__(self, settings: dict, env: FleetEnv, agent, seed: int):
-        self.settings = settings
-        link_seed, server_seed, batch_seed = _seeds(seed)
-        box = env.single_observation_space
-        sampler = make_sampler(settings["virtual_states"], box.low, box.high)
-        update = UavUpdateConfig(tau=settings["tau"], epochs=settings["epochs"],
-                                 policy_rate=settings.get("policy_rate"))
-        strategy = make_strategy(settings["federation"], settings["G"], update)
-        link = Link(env.num_envs, settings["link_success"], seed=link_seed, mode=link_mode(settings))
-        self.runtime = FederationRuntime(strategy, link, sampler, n_states=settings["M"],
-                                         max_norm=settings["upload_max_norm"], seed=server_seed)
-        self.batches = torch.Generator().manual_seed(batch_seed)
-        self.policy = federated_policy(agent, self.batches)
-        # A Box sampler ignores uploaded states: the episode's are not collected for it.
-        self.wants_states = type(sampler).observe is not BoxSampler.observe
-        self.episodes: list[int] = []
-        self.matrices: list[np.ndarray] = []
-
-    def round(self, episode: int, states: list | None) -> dict:
-        """The round after ``episode`` (1-based); ``states``: the episode's observations, (T, U, D) as a list.
-
-        Returns metrics.csv's federation columns.
-        """
-        up = None if states is None else np.stack(states, axis=1)
-        stats = self.runtime.round(self.policy, states=up)
-        self.episodes.append(int(episode))
-        self.matrices.append(self.runtime.last_kl.copy())
-        return {"fed_mean_kl": stats["mean_kl"], "fed_exchanged": int(stats["exchanged"]),
-                "fed_rejected": int(stats["rejected"]), "fed_seconds": float(stats["seconds"])}
-
-    def config(self) -> dict:
-        """config.json's ``federation``: the flags and the strategy's resolved settings."""
-        return {**self.settings, "strategy": self.runtime.strategy.config(), "link_mode": self.runtime.link.mode,
-                "sampler": type(self.runtime.sampler).__name__, "seeds": "SeedSequence([seed, 10]) (train.py _seeds)"}
-
-    def write(self, run_dir: Path, title: str, figures: bool) -> None:
-        """kl.npz (every episode so far); with ``figures``, the heatmap of the last and the mean-KL curve."""
-        if not self.episodes:
-            return
-        fed_plots.write_kl_npz(run_dir / "kl.npz", self.episodes, self.matrices)
-        if figures:
-            last = self.matrices[-1]
-            fed_plots.kl_heatmap(run_dir / "kl_heatmap.png", last,
-                                 title=f"{title}, episode {self.episodes[-1]}: mean KL {fed_plots.mean_kl(last):.3g}")
-            fed_plots.mean_kl_curve(run_dir / "mean_kl.png", {self.settings["federation"]: (self.episodes,
-                                                                                             self.matrices)},
-                                    title=f"{title}: policy similarity")
-
-    def state_dict(self) -> dict:
-        return {"runtime": self.runtime.state_dict(), "batches": self.batches.get_state(),
-                "episodes": list(self.episodes), "kl": [m.copy() for m in self.matrices]}
-
-    def load_state_dict(self, d: dict) -> None:
-        self.runtime.load_state_dict(d["runtime"])
-        self.batches.set_state(d["batches"])
-        self.episodes = [int(e) for e in d["episodes"]]
-        self.matrices = [np.asarray(m, np.float64).copy() for m in d["kl"]]
-
-
 def cell(x) -> str:
     """A CSV cell: exact (repr) for floats so resumed and straight runs compare; empty when undefined."""
     if x is None:
@@ -510,19 +431,6 @@ def cell(x) -> str:
     if isinstance(x, float):
         return "" if not math.isfinite(x) else repr(x)
     return str(x)
-
-
-def block_averages(rows: list[dict]) -> list[dict]:
-    """Means of each metric over episodes 1-10, 11-20, ... (a last, shorter block included)."""
-    out = []
-    for start in range(0, len(rows), BLOCK):
-        block = rows[start:start + BLOCK]
-        avg = {"first_episode": block[0]["episode"], "last_episode": block[-1]["episode"]}
-        for k in (*METRICS, "violations"):
-            vals = np.array([r[k] for r in block], float)
-            avg[k] = float(np.nanmean(vals)) if np.isfinite(vals).any() else float("nan")
-        out.append(avg)
-    return out
 
 
 def write_tables(run_dir: Path, rows: list[dict], uav_rows: list[dict]) -> None:
@@ -611,27 +519,45 @@ def run_config(args, agent, resumes: list[int], fed: FederatedTraining | None = 
                         "cpus": os.cpu_count(), "torch_threads": torch.get_num_threads()}}
 
 
-def global_rng_states() -> dict:
-    """Python's, numpy's and torch's global generators (an agent may draw from them)."""
-    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+class Progress(Callback):
+    """The progress bar: a slot per step, the last episode's eta, W_T and c_T (and mean KL) beside it."""
+
+    def __init__(self, federated: bool):
+        self.bar, self.federated = None, federated
+
+    def on_slot(self, trainer, slot) -> None:
+        self.bar.update(1)
+
+    def on_row(self, trainer, row) -> None:
+        live = {"KL": f"{row['fed_mean_kl']:.3g}"} if self.federated else {}
+        self.bar.set_postfix(eta=f"{row['eta']:.3g}", W_T=f"{row['waiting_time']:.3g}",
+                             c_T=f"{row['coverage']:.3g}", **live, refresh=False)
 
 
-def set_global_rng_states(s: dict) -> None:
-    random.setstate(s["python"])
-    np.random.set_state(tuple(s["numpy"]))
-    torch.set_rng_state(s["torch"])
+class RunFiles(Callback):
+    """The run folder as the run goes: the tables every episode, checkpoint.pt every --checkpoint-every
+    episodes (and after the last), the figures at checkpoints at most once a minute."""
 
+    def __init__(self, run_dir: Path, args, fed: FederatedTraining | None, title: str, fed_title: str | None):
+        self.run_dir, self.args, self.fed, self.title, self.fed_title = run_dir, args, fed, title, fed_title
+        self.plotted = time.perf_counter()
 
-def checkpoint(run_dir: Path, args, env: FleetEnv, agent, episode: int, rows, uav_rows, resumes,
-               fed: FederatedTraining | None = None) -> None:
-    """checkpoint.pt after ``episode`` episodes: everything a resume needs to continue exactly."""
-    state = {"agent": agent.state_dict(), "episode": episode, "rng": global_rng_states(),
-             "metrics": rows, "per_uav": uav_rows, "resumes": resumes}
-    if fed is not None:
-        state["federation"] = fed.state_dict()
-    meta = {"algo": args.algo, **fleet_expectation(env), "episode": episode, "seed": args.seed,
-            "config": config_to_dict(algo_config(args)), "run": identity(args), "agent": agent.config()}
-    save_checkpoint(run_dir / CHECKPOINT, state, meta)
+    def on_row(self, trainer, row) -> None:
+        write_tables(self.run_dir, trainer.rows, trainer.uav_rows)
+        if self.fed is not None:
+            self.fed.write(self.run_dir, self.fed_title, figures=False)
+        episode, args = row["episode"], self.args
+        if episode % args.checkpoint_every == 0 or episode == args.episodes:
+            meta = {"algo": args.algo, **fleet_expectation(trainer.env), "episode": episode, "seed": args.seed,
+                    "config": config_to_dict(algo_config(args)), "run": identity(args),
+                    "agent": trainer.agent.config()}
+            save_checkpoint(self.run_dir / CHECKPOINT, trainer.state_dict(), meta)
+            # A figure costs about a second: redrawn at checkpoints at most once a minute.
+            if time.perf_counter() - self.plotted > PLOT_EVERY_S and episode < args.episodes:
+                plot_curves(self.run_dir / "learning_curves.png", trainer.rows, self.title)
+                if self.fed is not None:
+                    self.fed.write(self.run_dir, self.fed_title, figures=True)
+                self.plotted = time.perf_counter()
 
 
 def main(args, fleet: list[UavSpec] | None = None) -> dict:
@@ -669,59 +595,31 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
     # Start clean: no earlier checkpoint a later --resume could pick up by mistake.
     for name in (outputs.MANIFEST,) if args.resume else (*OUTPUTS, *FEDERATION_OUTPUTS, outputs.MANIFEST):
         (run_dir / name).unlink(missing_ok=True)
-    start, rows, uav_rows, resumes = 0, [], [], []
+
+    def env_for(ep: int) -> FleetEnv:
+        nonlocal env
+        if args.new_cities_every_episode and ep > 0:
+            env = make_env(fleet, args, ep)
+        return env
+
+    title = f"{args.algo}, {args.backend} backend, {args.n_uavs} UAVs, seed {args.seed}"
+    fed_title = None if fed is None else f"{args.algo} + {args.federation}, {args.n_uavs} UAVs"
+    progress, files = Progress(fed is not None), RunFiles(run_dir, args, fed, title, fed_title)
+    trainer = Trainer(agent, env_for, lambda ep: episode_seed(args.seed, ep), args.episodes,
+                      [c for c in (fed, progress, files) if c is not None])
     if initial is not None:
         agent.load_state_dict(initial["agent"])
     if resumed is not None:
-        state, meta = resumed
-        agent.load_state_dict(state["agent"])
-        set_global_rng_states(state["rng"])
-        if fed is not None:
-            fed.load_state_dict(state["federation"])
-        start, rows, uav_rows = int(state["episode"]), list(state["metrics"]), list(state["per_uav"])
-        resumes = [*state.get("resumes", []), start]
-    config = run_config(args, agent, resumes, fed)
+        trainer.load_state_dict(resumed[0])
+    config = run_config(args, agent, trainer.resumes, fed)
     if custom:  # the recorded command cannot repeat it: the specs themselves
         config["fleet"] = [dataclasses.asdict(s) for s in fleet]
     outputs.write_json(run_dir / "config.json", config)
-    plotted = time.perf_counter()
-    title = f"{args.algo}, {args.backend} backend, {args.n_uavs} UAVs, seed {args.seed}"
-    fed_title = None if fed is None else f"{args.algo} + {args.federation}, {args.n_uavs} UAVs"
-    with cli.progress(total=args.episodes * args.horizon, initial=start * args.horizon, unit="slot",
-              desc=f"train {args.algo} ({args.backend})", dynamic_ncols=True) as bar:
-        for ep in range(start, args.episodes):
-            t0 = time.perf_counter()
-            if args.new_cities_every_episode and ep > 0:
-                env = make_env(fleet, args, ep)
-            states = [] if fed is not None and fed.wants_states else None
-
-            def on_slot(s: Slot, states=states) -> None:
-                if states is not None:
-                    states.append(s.obs.copy())
-                bar.update(1)
-
-            episode = run_episode(env, agent, episode_seed(args.seed, ep), on_slot)
-            fleet_m, per_uav, stats = episode.fleet(), episode.per_uav(), episode.stats
-            # Algorithm 1, line 29: the round closes the episode (its seconds count in the episode's).
-            fed_m = {} if fed is None else fed.round(ep + 1, states)
-            rows.append({"episode": ep + 1, **fleet_m, "seconds": time.perf_counter() - t0, **fed_m, **stats})
-            uav_rows += [{"episode": ep + 1, "uav": j + 1, **{k: float(v[j]) for k, v in per_uav.items()}}
-                         for j in range(env.num_envs)]
-            live = {} if fed is None else {"KL": f"{fed_m['fed_mean_kl']:.3g}"}
-            bar.set_postfix(eta=f"{fleet_m['eta']:.3g}", W_T=f"{fleet_m['waiting_time']:.3g}",
-                            c_T=f"{fleet_m['coverage']:.3g}", **live, refresh=False)
-            write_tables(run_dir, rows, uav_rows)
-            if fed is not None:
-                fed.write(run_dir, fed_title, figures=False)
-            if (ep + 1) % args.checkpoint_every == 0 or ep + 1 == args.episodes:
-                checkpoint(run_dir, args, env, agent, ep + 1, rows, uav_rows, resumes, fed)
-                # A figure costs about a second: redrawn at checkpoints at most once a minute.
-                if time.perf_counter() - plotted > PLOT_EVERY_S and ep + 1 < args.episodes:
-                    plot_curves(run_dir / "learning_curves.png", rows, title)
-                    if fed is not None:
-                        fed.write(run_dir, fed_title, figures=True)
-                    plotted = time.perf_counter()
-    write_tables(run_dir, rows, uav_rows)
+    files.plotted = time.perf_counter()
+    with cli.progress(total=args.episodes * args.horizon, initial=trainer.start * args.horizon, unit="slot",
+              desc=f"train {args.algo} ({args.backend})", dynamic_ncols=True) as progress.bar:
+        rows = trainer.run()
+    write_tables(run_dir, rows, trainer.uav_rows)
     plot_curves(run_dir / "learning_curves.png", rows, title)
     written = OUTPUTS
     if fed is not None:
