@@ -7,7 +7,7 @@ tests/test_golden_outputs.py runs it and compares the digests with the
 recorded ones, so a refactor that changes any output for the same seed (a
 metric, a CSV cell, a figure) fails. Timings, commits, versions, machine and
 command lines change from run to run and are left out of the digests
-(:data:`VOLATILE`); every other byte counts.
+(:data:`VOLATILE`), and so is where the repository lies; every other byte counts.
 
 The commands run in one process, one after another, each through ``runpy``
 as ``python scripts/NAME.py ARGS`` would run it.
@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parent.parent
 GOLDEN = ROOT / "tests" / "data" / "golden_outputs.json"
 SKILLS = "assets/models/skills"
 #: Keys (JSON) and columns (CSV) whose values are timings or describe the machine or the run's invocation.
-VOLATILE = re.compile(r"(^|_)(seconds|second|wall|time_s|elapsed|commit|versions|machine|command|host|"
+VOLATILE = re.compile(r"(^|_)(seconds|second|wall|time_s|elapsed|commit|versions|machine|command|argv|host|"
                       r"hostname|python|platform|date|started|finished|created|cpu|threads_available)($|_)")
 #: Files whose bytes hold timings or paths (a video's encoder clock, a recording's ids, a checkpoint's pickled meta).
 SKIPPED_SUFFIXES = {".pt", ".mp4", ".rrd", ".npz"}
@@ -74,6 +74,8 @@ def _scrub(obj):
         return {k: _scrub(v) for k, v in obj.items() if not VOLATILE.search(str(k))}
     if isinstance(obj, list):
         return [_scrub(v) for v in obj]
+    if isinstance(obj, str):  # where the repository lies (a path a command recorded) is not an output
+        return obj.replace(str(ROOT), "ROOT")
     return obj
 
 
