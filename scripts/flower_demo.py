@@ -1,4 +1,4 @@
-"""SkyFed's federation on a real Flower deployment on this machine (loopback only).
+"""SkyFed's Flower app (scripts/flower_app) on a real Flower deployment on this machine (loopback only).
 
     python scripts/flower_demo.py --nodes 3 --rounds 2 --out out/flower --json
     python scripts/flower_demo.py --nodes 3 --rounds 2 --out out/flower --kill-node 2 --kill-round 1 --json
@@ -6,27 +6,27 @@
 Generates a CA, a server certificate for 127.0.0.1/localhost and one
 authentication key per SuperNode (:mod:`federation.flower.certs`); starts a
 SuperLink (TLS, SuperNode authentication on), registers the nodes' public
-keys with ``flwr supernode register``, starts the SuperNodes, each hosting
-its share of the UAVs (:func:`~federation.flower.node.node_uavs`) with
-their areas (``mjsim.env.FleetEnv``) and a small SAC agent, and submits the
-run with ``flwr run``: the ServerApp (:mod:`federation.flower.server_app`)
-runs the rounds. Every process is started in its own process group and all
-of them are stopped on the way out, error or not.
+keys with ``flwr supernode register``, starts the SuperNodes, each with a
+warm SuperExec beside it (:mod:`federation.flower.warm`; ``--isolation
+subprocess``: Flower's default, a cold ``flwr-clientapp`` per message), and
+submits the checked-in app with ``flwr run scripts/flower_app skyfed
+--run-config ...``: its ServerApp (:mod:`federation.flower.server_app`) runs
+the rounds, its ClientApp (:mod:`federation.flower.client_app`) the nodes
+(``scripts/flower_app/skyfed_nodes.py``). Every process is started in its
+own process group and all of them are stopped on the way out, error or not.
 
 Afterwards the same nodes are trained and federated in this process by
-the in-process runtime (:func:`~federation.flower.node.run_inprocess`) and
-the final parameters compared: ``max_abs_diff_vs_inprocess``.
+the in-process runtime (:func:`~federation.flower.simulation.inprocess_reference`)
+and the final parameters compared: ``max_abs_diff_vs_inprocess``.
 
 ``--kill-node J --kill-round R`` kills SuperNode J (its process group) as
 soon as it starts round R's local training: the server counts it as a
 failed link (the round completes with the others, J keeps its parameters);
 the in-process reference then treats J as gone from round R.
 
-:func:`flower_bench` measures rounds of 20 nodes on Flower's simulation
-engine against the in-process runtime (``scripts/bench.py flower``).
-
 Printed JSON (``--json``; also DIR/summary.json): rounds_completed, nodes,
-bytes_per_round, round_seconds, max_abs_diff_vs_inprocess, and details.
+bytes_per_round, round_seconds, inprocess_round_seconds,
+max_abs_diff_vs_inprocess, and details.
 """
 
 from __future__ import annotations
@@ -40,114 +40,24 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import cli
 import numpy as np
-import torch
+from flower_app.skyfed_nodes import NodeSpec, make_factory
 
 from federation.flower.certs import make_node_key, make_tls
-from federation.flower.client_app import make_client_app
-from federation.flower.node import NodeTrainer, node_uavs, run_inprocess
-from federation.flower.server_app import FlowerResult, FlowerSettings, make_server_app
-from federation.link import DEFAULT_LINK_MODE, LINK_MODES, Link
-from federation.strategy import FederationRuntime
-from federation.virtual_states import make_sampler
-from learning.agents import SacAgent
-from learning.sac import SacConfig
+from federation.flower.node import node_uavs
+from federation.flower.server_app import FlowerSettings
+from federation.flower.simulation import inprocess_reference
+from federation.link import DEFAULT_LINK_MODE, LINK_MODES
 from mjsim.checks import in_range, integer, positive
-from mjsim.env import FleetEnv
-from mjsim.fleet import paper_fleet
 from mjsim.outputs import prepare_out, write_json, write_text
 
-SCRIPTS = Path(__file__).resolve().parent
+APP = Path(__file__).resolve().parent / "flower_app"
+"""The checked-in Flower app (pyproject.toml's [tool.flwr.app]; the nodes in skyfed_nodes.py)."""
 BIN = Path(sys.executable).parent
-
-
-# ------------------------------------------------------------------ nodes
-@dataclass
-class NodeSpec:
-    """Each node's env and agent (small by default: the demo shows the plumbing, not learning)."""
-
-    backend: str = "kinematic"
-    horizon: int = 10
-    n_ues: int = 20
-    hidden: tuple[int, ...] = (32,)
-    buffer_size: int = 256
-    warmup: int = 8
-    batch_size: int = 16
-
-
-def make_factory(spec: NodeSpec):
-    """The node factory (node, n_nodes, config) -> NodeTrainer the ClientApp and the reference share."""
-    sac = SacConfig(hidden=tuple(spec.hidden), batch_size=spec.batch_size, buffer_size=spec.buffer_size,
-                    warmup=spec.warmup)
-
-    def factory(node: int, n_nodes: int, cfg: dict) -> NodeTrainer:
-        n_uavs, seed = int(cfg["n-uavs"]), int(cfg["seed"])
-        uavs = node_uavs(n_uavs, n_nodes, node)
-        fleet = paper_fleet(max(20, n_uavs))
-        env = FleetEnv([fleet[u] for u in uavs], backend=spec.backend, seed=seed * 1000 + node,
-                       horizon=spec.horizon, n_ues=spec.n_ues)
-        agent = SacAgent(len(uavs), env.single_observation_space.shape[0], int(env.single_action_space.n), sac,
-                         seed=seed * 1000 + node)
-        return NodeTrainer(env, agent, uavs, node, seed, int(cfg["episodes"]))
-
-    return factory
-
-
-def inprocess_reference(s: FlowerSettings, spec: NodeSpec, dead=None) -> tuple[np.ndarray, list[dict], float]:
-    """The same nodes and rounds on the in-process runtime: (final (U, P), per-round stats, seconds)."""
-    factory = make_factory(spec)
-    nodes = [factory(k, s.n_nodes, s.node_config()) for k in range(s.n_nodes)]
-    box = nodes[0].env.single_observation_space
-    runtime = FederationRuntime(s.make_strategy(), Link(s.n_uavs, s.link_success, s.link_seed, mode=s.link_mode),
-                                make_sampler(s.sampler, box.low, box.high), s.M, s.max_norm, s.seed)
-    t0 = time.perf_counter()
-    stats = run_inprocess(nodes, runtime, s.rounds, upload_states=s.upload_states, dead=dead)
-    seconds = time.perf_counter() - t0
-    final = np.zeros((s.n_uavs, nodes[0].actor.n_params), np.float32)
-    for n in nodes:
-        final[list(n.uavs)] = n.vectors()
-    return final, stats, seconds
-
-
-def simulate_run(s: FlowerSettings, spec: NodeSpec) -> tuple[FlowerResult, float]:
-    """The run on Flower's simulation engine (clients in this process): (result, seconds)."""
-    from federation.flower.simulation import simulate
-
-    result = FlowerResult()
-    t0 = time.perf_counter()
-    simulate(make_server_app(s, result), make_client_app(make_factory(spec)), s.n_nodes)
-    return result, time.perf_counter() - t0
-
-
-def flower_bench(nodes: int = 20, rounds: int = 3, strategy: str = "dfrl", spec: NodeSpec | None = None,
-                 seed: int = 0) -> dict:
-    """Round latency and bytes per round of ``nodes`` one-UAV nodes on Flower's simulation engine, and
-    the compute overhead against the in-process runtime on the same rounds (same seeds, same run).
-
-    The 20 nodes run on the simulation engine, not as 20 SuperNode processes: a deployment's
-    ClientApp is a fresh process per message (torch and mjsim imported each time), which two
-    cores cannot carry for 20 nodes (see the README's Flower section for the 3-node figures).
-    """
-    torch.set_num_threads(1)
-    spec = spec or NodeSpec()
-    s = FlowerSettings(n_uavs=nodes, n_nodes=nodes, rounds=rounds, strategy=strategy, G=min(10, nodes),
-                       M=128, seed=seed, batch_size=spec.batch_size)
-    result, sim_seconds = simulate_run(s, spec)
-    final, _, inproc_seconds = inprocess_reference(s, spec)
-    rs = result.rounds
-    flower_round = float(np.median([r["seconds"] for r in rs]))
-    return {"engine": "flower simulation engine (in-process backend), loopback not used", "nodes": nodes,
-            "rounds": rounds, "strategy": strategy,
-            "round_seconds": flower_round,
-            "bytes_per_round": float(np.mean([r["bytes"] for r in rs])),
-            "inprocess_round_seconds": inproc_seconds / rounds,
-            "overhead": flower_round / (inproc_seconds / rounds) - 1.0,
-            "flower_seconds_total": sim_seconds, "inprocess_seconds_total": inproc_seconds,
-            "max_abs_diff_vs_inprocess": float(np.nanmax(np.abs(result.final - final)))}
+ISOLATIONS = ("warm", "subprocess")
 
 
 # ------------------------------------------------------------- deployment
@@ -157,43 +67,20 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
-APP_MODULE = '''"""Generated by scripts/flower_demo.py: the Flower app's components."""
-import sys
-sys.path.insert(0, {scripts!r})
-import flower_demo  # noqa: E402
-server = flower_demo.make_server_app()
-client = flower_demo.make_client_app(flower_demo.make_factory(flower_demo.NodeSpec(**{spec!r})))
-'''
-
-APP_TOML = '''[build-system]
-requires = ["setuptools>=68"]
-build-backend = "setuptools.build_meta"
-
-[project]
-name = "skyfed-federation"
-version = "0.1.0"
-description = "SkyFed DFRL/FedAvg over Flower"
-license = "Apache-2.0"
-dependencies = []
-
-[tool.flwr.app]
-publisher = "skyfed"
-
-[tool.flwr.app.components]
-serverapp = "skyfed_flower_app:server"
-clientapp = "skyfed_flower_app:client"
-
-[tool.flwr.app.config]
-{config}
-'''
-
-
 def _toml_value(v) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (int, float)):
         return repr(v)
     return json.dumps(str(v))
+
+
+def run_config(s: FlowerSettings, spec: NodeSpec, out_dir: str = "") -> str:
+    """``flwr run --run-config``'s argument for the run ``s`` of nodes ``spec`` (keys of the app's config)."""
+    cfg = {**s.to_run_config(), **spec.to_run_config(), "out-dir": str(out_dir)}
+    if s.policy_rate is None:
+        cfg["policy-rate"] = ""
+    return " ".join(f"{k}={_toml_value(v)}" for k, v in cfg.items())
 
 
 class Deployment:
@@ -205,12 +92,14 @@ class Deployment:
         self.logs = out / "logs"
         self.logs.mkdir(parents=True, exist_ok=True)
         self.env = {**os.environ, "FLWR_HOME": str(out / "flwr_home"), "PYTHONUNBUFFERED": "1",
-                    "OMP_NUM_THREADS": "1", "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}"}
+                    "OMP_NUM_THREADS": "1", "FLWR_TELEMETRY_ENABLED": "0",
+                    "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}"}
 
-    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
+    def start(self, name: str, argv: list[str], group: int = 0) -> subprocess.Popen:
+        """Start ``argv`` in a process group of its own (``group`` 0), or in process ``group``'s."""
         log = open(self.logs / f"{name}.log", "w")
-        p = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=self.env, cwd=self.out,
-                             start_new_session=True)
+        where = {"process_group": int(group)}
+        p = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=self.env, cwd=self.out, **where)
         log.close()
         self.procs[name] = p
         return p
@@ -226,7 +115,7 @@ class Deployment:
         p = self.procs.get(name)
         if p is not None and p.poll() is None:
             try:
-                os.killpg(p.pid, sig)
+                os.killpg(os.getpgid(p.pid), sig)
             except ProcessLookupError:
                 pass
 
@@ -264,27 +153,41 @@ def _wait_port(port: int, timeout: float, proc: subprocess.Popen, what: str) -> 
     raise RuntimeError(f"{what} did not listen on 127.0.0.1:{port} within {timeout:.0f} s")
 
 
-def deploy(s: FlowerSettings, spec: NodeSpec, out: Path, kill: tuple[int, int] | None, timeout: float) -> dict:
+def start_node(d: Deployment, k: int, port: int, tls: dict, key: dict, node_cfg: str, isolation: str,
+               ready: Path) -> None:
+    """SuperNode ``k`` (and, for ``warm``, its SuperExec, in the SuperNode's process group, which
+    creates ``ready`` once it has loaded the app)."""
+    runtime = free_port()
+    sn = d.start(f"supernode{k}", [str(BIN / "flower-supernode"), "--superlink", f"127.0.0.1:{port}",
+                                   "--root-certificates", str(tls["ca"]),
+                                   "--auth-supernode-private-key", str(key["private"]),
+                                   "--node-config", node_cfg, "--host", "127.0.0.1", "--port", str(runtime),
+                                   "--isolation", "process" if isolation == "warm" else "subprocess"])
+    if isolation == "warm":
+        d.start(f"superexec{k}", [sys.executable, "-m", "federation.flower.warm",
+                                  "--runtime-api-address", f"127.0.0.1:{runtime}", "--insecure",
+                                  "--parent-pid", str(sn.pid), "--path", str(APP),
+                                  "--preload", "federation.flower.client_app", "skyfed_nodes",
+                                  "--warm-up", "skyfed_nodes:warm_up", "--ready-file", str(ready)], group=sn.pid)
+
+
+def deploy(s: FlowerSettings, spec: NodeSpec, out: Path, kill: tuple[int, int] | None, timeout: float,
+           isolation: str = "warm") -> dict:
     """The deployment run (module docstring); returns the ServerApp's result file and what was killed."""
     tls = make_tls(out / "certs")
     keys = [make_node_key(out / "keys", f"node{k}") for k in range(s.n_nodes)]
     # flwr 1.42 serves the Fleet, Control and Runtime APIs over HTTPS on one port.
     port = free_port()
-    app = out / "app"
-    app.mkdir(exist_ok=True)
-    # Atomic writes: a full disk leaves the earlier files whole (and no temporaries), not a truncated app.
-    write_text(app / "skyfed_flower_app.py", APP_MODULE.format(scripts=str(SCRIPTS), spec=asdict(spec)))
-    cfg = {**s.to_run_config(), "out-dir": str(out)}
-    write_text(app / "pyproject.toml", APP_TOML.format(
-        config="\n".join(f"{k} = {_toml_value(v)}" for k, v in cfg.items())))
     home = out / "flwr_home"
     home.mkdir(exist_ok=True)
+    # The SuperLink connection `flwr run ... skyfed` submits to (flwr 1.42 reads connections from
+    # $FLWR_HOME/config.toml; a pyproject's [tool.flwr.federations] is a legacy form it migrates).
     write_text(home / "config.toml",
                f'[superlink]\ndefault = "skyfed"\n\n[superlink.skyfed]\naddress = "127.0.0.1:{port}"\n'
                f'root-certificates = "{tls["ca"]}"\n')
     progress = out / "progress"
     progress.mkdir(exist_ok=True)
-    for f in [*progress.glob("*.started"), *(out / "state").glob("node*_run*.pt")]:
+    for f in [*progress.glob("*.started"), *progress.glob("*.ready"), *(out / "state").glob("node*_run*.pt")]:
         f.unlink()  # a previous run's markers and node states would confuse this one
     (out / "flower_result.json").unlink(missing_ok=True)
     killed = None
@@ -299,12 +202,19 @@ def deploy(s: FlowerSettings, spec: NodeSpec, out: Path, kill: tuple[int, int] |
         for k in range(s.n_nodes):
             node_cfg = (f"partition-id={k} num-partitions={s.n_nodes} state-dir={json.dumps(str(out / 'state'))} "
                         f"progress-dir={json.dumps(str(progress))}")
-            d.start(f"supernode{k}", [str(BIN / "flower-supernode"), "--superlink", f"127.0.0.1:{port}",
-                                      "--root-certificates", str(tls["ca"]),
-                                      "--auth-supernode-private-key", str(keys[k]["private"]),
-                                      "--node-config", node_cfg, "--host", "127.0.0.1", "--port", str(free_port())])
+            start_node(d, k, port, tls, keys[k], node_cfg, isolation, progress / f"node{k}.ready")
+        # The run starts once every warm SuperExec has loaded the app, so round 1 times a round, not a start.
+        deadline = time.monotonic() + min(timeout, 120.0)
+        while isolation == "warm" and not all((progress / f"node{k}.ready").exists() for k in range(s.n_nodes)):
+            for name, proc in d.procs.items():
+                if proc.poll() is not None:
+                    raise RuntimeError(f"{name} exited with {proc.returncode} (logs in {d.logs})")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the SuperExecs were not ready within {min(timeout, 120.0):.0f} s "
+                                   f"(logs in {d.logs})")
+            time.sleep(0.1)
         t0 = time.monotonic()
-        d.cli([str(BIN / "flwr"), "run", str(app), "skyfed"])
+        d.cli([str(BIN / "flwr"), "run", str(APP), "skyfed", "--run-config", run_config(s, spec, str(out))])
         result_file = out / "flower_result.json"
         while not result_file.exists():
             if time.monotonic() - t0 > timeout:
@@ -313,7 +223,8 @@ def deploy(s: FlowerSettings, spec: NodeSpec, out: Path, kill: tuple[int, int] |
                 d.kill(f"supernode{kill[0]}")
                 killed = {"node": kill[0], "round": kill[1] + 1, "after_seconds": time.monotonic() - t0}
             for name, proc in d.procs.items():
-                if proc.poll() is not None and not (killed and name == f"supernode{kill[0]}"):
+                gone = killed is not None and name in (f"supernode{kill[0]}", f"superexec{kill[0]}")
+                if proc.poll() is not None and not gone:
                     raise RuntimeError(f"{name} exited with {proc.returncode} (logs in {d.logs})")
             time.sleep(0.01)
         result = json.loads(result_file.read_text())
@@ -390,6 +301,9 @@ def main(argv=None) -> int:
     p.add_argument("--kill-round", type=int, default=None, help="1-based round (default: the last)")
     p.add_argument("--round-timeout", type=float, default=120.0, help="seconds the server waits for a phase")
     p.add_argument("--timeout", type=float, default=300.0, help="seconds the whole deployment may take")
+    p.add_argument("--isolation", choices=ISOLATIONS, default="warm",
+                   help="warm: each ClientApp forked from a SuperExec that has loaded it (federation.flower.warm); "
+                        "subprocess: Flower's default, a fresh flwr-clientapp process per message")
     p.add_argument("--out", required=True, help="output folder (certificates, logs, state, summary.json)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     a = p.parse_args(argv)
@@ -403,14 +317,16 @@ def main(argv=None) -> int:
                        link_success=a.link_success, link_mode=a.link_mode, policy_rate=a.policy_rate,
                        seed=a.seed, batch_size=spec.batch_size,
                        round_timeout=a.round_timeout, join_timeout=min(120.0, a.timeout))
-    res = deploy(s, spec, out, kill, a.timeout)
+    res = deploy(s, spec, out, kill, a.timeout, a.isolation)
     dead = None if res["killed"] is None else {res["killed"]["node"]: res["killed"]["round"] - 1}
     if dead:
         _fill_from_state(res["final"], s, spec, out)
-    ref, _, _ = inprocess_reference(s, spec, dead=dead)
+    ref, _, ref_seconds = inprocess_reference(s, make_factory(spec), dead=dead)
     rounds = res["rounds"]
     summary = {"rounds_completed": len(rounds), "nodes": res["nodes"], "uavs": uavs, "strategy": a.strategy,
+               "isolation": a.isolation,
                "bytes_per_round": [r["bytes"] for r in rounds], "round_seconds": [r["seconds"] for r in rounds],
+               "inprocess_round_seconds": ref_seconds / a.rounds,
                "replies_per_round": [r["replies"] for r in rounds],
                "max_abs_diff_vs_inprocess": float(np.nanmax(np.abs(res["final"] - ref))),
                "final_params_missing": int(np.isnan(res["final"]).any(axis=1).sum()),

@@ -1,5 +1,6 @@
-"""Federation on Flower: the simulation engine gives the in-process runtime's parameters, the server half
-is the runtime's own code, certificates verify, and (slow) a real loopback deployment with a killed node."""
+"""Federation on Flower: the checked-in app is one Flower accepts, the simulation engine gives the in-process
+runtime's parameters, the server half is the runtime's own code, certificates verify, and (slow) real loopback
+deployments (warm SuperExecs with a killed node; Flower's own subprocess isolation) give them too."""
 
 import json
 import logging
@@ -13,7 +14,7 @@ import torch
 
 from federation.flower.bridge import ServerCore
 from federation.flower.certs import make_node_key, make_tls
-from federation.flower.client_app import make_client_app
+from federation.flower.client_app import load_factory, make_client_app
 from federation.flower.node import node_uavs
 from federation.flower.records import content_bytes, pack, unpack
 from federation.flower.server_app import (
@@ -24,6 +25,7 @@ from federation.flower.server_app import (
     node_strategy,
     take_reply,
 )
+from federation.flower.simulation import inprocess_reference, simulate_run
 from federation.link import Link
 from federation.strategy import FederationRuntime, FleetPolicy, fleet_policy, make_strategy
 from federation.uav_update import UavUpdateConfig
@@ -34,8 +36,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "scripts"))
 import flower_demo  # noqa: E402
 import tiny_fleet  # noqa: E402
+from flower_app.skyfed_nodes import NodeSpec, make_factory  # noqa: E402
 
-TINY = flower_demo.NodeSpec(horizon=6, n_ues=10, hidden=(8,), buffer_size=64, warmup=4, batch_size=8)
+TINY = NodeSpec(horizon=6, n_ues=10, hidden=(8,), buffer_size=64, warmup=4, batch_size=8)
+NODES = make_factory(TINY)
 
 
 def tiny(strategy="dfrl", **kw):
@@ -48,8 +52,8 @@ def tiny(strategy="dfrl", **kw):
 def test_simulation_engine_gives_the_in_process_parameters(strategy, link_mode):
     torch.set_num_threads(1)
     s = tiny(strategy, link_mode=link_mode)
-    result, _ = flower_demo.simulate_run(s, TINY)
-    ref, stats, _ = flower_demo.inprocess_reference(s, TINY)
+    result, _ = simulate_run(s, NODES)
+    ref, stats, _ = inprocess_reference(s, NODES)
     assert result.final.shape == ref.shape and not np.isnan(result.final).any()
     np.testing.assert_allclose(result.final, ref, rtol=0, atol=1e-6)
     # The same rounds: same uploads accepted, same targets sent, same KL.
@@ -57,9 +61,106 @@ def test_simulation_engine_gives_the_in_process_parameters(strategy, link_mode):
     assert [r["exchanged"] for r in result.rounds] == [st["exchanged"] for st in stats]
     np.testing.assert_allclose([r["mean_kl"] for r in result.rounds], [st["mean_kl"] for st in stats], rtol=1e-9)
     # Federation did something: without it the parameters differ (the check is not vacuous).
-    alone, _, _ = flower_demo.inprocess_reference(tiny("none"), TINY)
+    alone, _, _ = inprocess_reference(tiny("none"), NODES)
     assert np.abs(alone - ref).max() > 1e-4
     assert all(r["bytes"] > 4 * ref.shape[1] for r in result.rounds)  # at least one vector each way
+
+
+# ------------------------------------------------------------ the checked-in app
+APP = ROOT / "scripts" / "flower_app"
+
+
+def app_config() -> dict:
+    import tomllib
+
+    return tomllib.loads((APP / "pyproject.toml").read_text())["tool"]["flwr"]["app"]["config"]
+
+
+def test_the_checked_in_app_is_one_flower_accepts_and_bundles_only_its_own_files():
+    import io
+    import zipfile
+
+    from flwr.cli.build import build_fab_from_disk
+    from flwr.cli.config_utils import load_and_validate
+    from flwr.clientapp import ClientApp
+    from flwr.serverapp import ServerApp
+
+    from federation.flower.client_app import load_ref
+
+    config, warnings = load_and_validate(APP / "pyproject.toml")  # components found in the installed package
+    assert warnings == [] and "federations" not in config["tool"]["flwr"]
+    components = config["tool"]["flwr"]["app"]["components"]
+    assert components == {"serverapp": "federation.flower.server_app:app",
+                          "clientapp": "federation.flower.client_app:app"}
+    assert isinstance(load_ref(components["serverapp"]), ServerApp)
+    assert isinstance(load_ref(components["clientapp"]), ClientApp)
+    fab = build_fab_from_disk(APP)  # what `flwr run scripts/flower_app` ships to the nodes
+    assert sorted(zipfile.ZipFile(io.BytesIO(fab)).namelist()) == [".info/CONTENT", "pyproject.toml",
+                                                                   "skyfed_nodes.py"]
+
+
+def test_the_app_config_holds_every_setting_with_make_flowers_values():
+    cfg = app_config()
+    assert set(cfg) == {*FlowerSettings().to_run_config(), "policy-rate", *NodeSpec().to_run_config(),
+                        "node-factory"}
+    # scripts/flower_demo.py's defaults (make flower): 3 one-UAV nodes, 2 DFRL rounds, G = 2, M = 32.
+    assert FlowerSettings.from_run_config(cfg) == FlowerSettings(
+        n_uavs=3, n_nodes=3, rounds=2, strategy="dfrl", G=2, M=32, link_success=1.0, batch_size=16,
+        round_timeout=120.0, join_timeout=120.0)
+    assert NodeSpec.from_run_config(cfg) == NodeSpec()
+    assert cfg["node-factory"] == "skyfed_nodes:from_run_config"
+
+
+@pytest.mark.parametrize("extra", [{}, {"policy_rate": 1e-4, "link_mode": "separate", "upload_states": False}])
+def test_the_demos_run_config_reaches_the_apps_settings_through_flowers_parser(extra):
+    from dataclasses import replace
+
+    from flwr.common.config import fuse_dicts, parse_config_args
+
+    s = tiny(**extra)
+    given = parse_config_args([flower_demo.run_config(s, TINY, "/tmp/out dir")])
+    fused = fuse_dicts(app_config(), given)  # refuses a key the app's config does not have, as flwr run does
+    assert FlowerSettings.from_run_config(fused) == replace(s, out_dir="/tmp/out dir")
+    assert NodeSpec.from_run_config(fused) == TINY
+
+
+def test_the_apps_clientapp_builds_its_nodes_from_the_run_config():
+    """make_client_app() without a factory (the app's component) on the simulation engine, whose run
+    config is empty: a mod hands it the app's config with TINY's node keys; the run equals in-process."""
+    from flwr.app import Context
+
+    from federation.flower.simulation import simulate
+
+    cfg = {**app_config(), **TINY.to_run_config(), "node-factory": "flower_app.skyfed_nodes:from_run_config"}
+
+    def with_run_config(msg, context, call_next):  # Flower refuses a change to a ClientApp's run_config
+        return call_next(msg, Context(context.run_id, context.node_id, context.node_config, context.state, cfg))
+
+    torch.set_num_threads(1)
+    s = tiny("dfrl")
+    result = FlowerResult()
+    simulate(make_server_app(s, result), make_client_app(mods=[with_run_config]), s.n_nodes)
+    ref, _, _ = inprocess_reference(s, NODES)
+    np.testing.assert_allclose(result.final, ref, rtol=0, atol=1e-6)
+    assert load_factory(cfg)(1, 2, s.node_config()).uavs == (2, 3)
+    with pytest.raises(ValueError, match="module:attribute"):
+        load_factory({"node-factory": "skyfed_nodes"})
+
+
+def test_the_warm_superexec_plugs_into_flowers_loop():
+    """flwr 1.42's SuperExec builds its executor through run_superexec.get_executor, which
+    federation.flower.warm replaces in its own process; this fails if that hook moves."""
+    import inspect
+
+    from flwr.supercore.constant import TaskType
+    from flwr.supercore.superexec import run_superexec
+
+    from federation.flower.warm import ForkExecutor
+
+    assert callable(run_superexec.get_executor)
+    assert "get_executor(" in inspect.getsource(run_superexec.run_superexec)
+    types, fabs = ForkExecutor().get_eligible_capacity(set(TaskType))
+    assert types == {TaskType.CLIENT_APP} and fabs == set()
 
 
 # ------------------------------------------------- a server that trusts no node
@@ -69,8 +170,6 @@ BAD_NODE, BAD_UAVS = 1, (2, 3)  # tiny(): 4 UAVs on 2 nodes, node 1 hosts UAVs 2
 def tampered_run(s, change):
     """The run on the simulation engine with node BAD_NODE's ``train`` replies passed through
     ``change(config, arrays)`` (a Flower client mod: what a compromised SuperNode could send)."""
-    from federation.flower.simulation import simulate
-
     def mod(msg, context, call_next):
         reply = call_next(msg, context)
         if msg.metadata.message_type == "train" and int(context.node_config["partition-id"]) == BAD_NODE:
@@ -79,9 +178,7 @@ def tampered_run(s, change):
             reply.content = pack(c, a)
         return reply
 
-    result = FlowerResult()
-    simulate(make_server_app(s, result), make_client_app(flower_demo.make_factory(TINY), mods=[mod]), s.n_nodes)
-    return result
+    return simulate_run(s, NODES, mods=[mod])[0]
 
 
 def reference_with(s, monkeypatch, edit):
@@ -91,8 +188,8 @@ def reference_with(s, monkeypatch, edit):
             uploads, states = edit(dict(uploads), dict(states or {}))
             return super().exchange(agent, uploads, download, states)
 
-    monkeypatch.setattr(flower_demo, "FederationRuntime", Edited)
-    final, stats, _ = flower_demo.inprocess_reference(s, TINY)
+    monkeypatch.setattr("federation.flower.simulation.FederationRuntime", Edited)
+    final, stats, _ = inprocess_reference(s, NODES)
     monkeypatch.undo()
     return final, stats
 
@@ -121,7 +218,7 @@ def test_a_node_cannot_upload_for_uavs_it_does_not_host(strategy, caplog):
 
     with caplog.at_level(logging.WARNING, logger="federation.flower"):
         result = tampered_run(s, forge)
-    ref, stats, _ = flower_demo.inprocess_reference(s, TINY)
+    ref, stats, _ = inprocess_reference(s, NODES)
     np.testing.assert_allclose(result.final, ref, rtol=0, atol=1e-6)
     assert [r["rejected"] for r in result.rounds] == [len(forged)] * s.rounds
     assert [r["uploads"] for r in result.rounds] == [st["uploads"] for st in stats]
@@ -152,7 +249,7 @@ def test_malformed_states_leave_that_nodes_uavs_out_and_the_round_goes_on(monkey
     assert [r["rejected"] for r in result.rounds] == [len(BAD_UAVS)] * s.rounds
     assert [r["exchanged"] for r in result.rounds] == [st["exchanged"] for st in stats] == [2, 2, 2]
     assert "rejected the upload of UAV 2: states of shape" in caplog.text
-    alone, _, _ = flower_demo.inprocess_reference(tiny("none", rounds=3, link_success=1.0), TINY)
+    alone, _, _ = inprocess_reference(tiny("none", rounds=3, link_success=1.0), NODES)
     assert np.abs(alone[:2] - without[:2]).max() > 1e-4  # node 0's UAVs were federated all the same
 
 
@@ -217,10 +314,10 @@ def test_take_reply_keeps_only_the_granted_uploads_of_the_senders_own_uavs():
 def test_a_policy_rate_reaches_the_nodes_eq28():
     torch.set_num_threads(1)
     s = tiny("dfrl", policy_rate=1e-4)
-    result, _ = flower_demo.simulate_run(s, TINY)
-    ref, _, _ = flower_demo.inprocess_reference(s, TINY)
+    result, _ = simulate_run(s, NODES)
+    ref, _, _ = inprocess_reference(s, NODES)
     np.testing.assert_allclose(result.final, ref, rtol=0, atol=1e-6)
-    printed, _, _ = flower_demo.inprocess_reference(tiny("dfrl"), TINY)  # eq. (28) as printed: step tau
+    printed, _, _ = inprocess_reference(tiny("dfrl"), NODES)  # eq. (28) as printed: step tau
     assert np.abs(printed - ref).max() > 1e-6
 
 
@@ -343,6 +440,19 @@ def test_loopback_deployment_with_a_killed_node(tmp_path):
     assert summary["rounds_completed"] == 2 and summary["nodes"] == 3
     assert summary["replies_per_round"] == [3, 2]
     assert summary["killed"]["node"] == 2
-    assert summary["max_abs_diff_vs_inprocess"] < 1e-5
+    assert summary["max_abs_diff_vs_inprocess"] < 1e-5 and summary["isolation"] == "warm"
     left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True).stdout.split()
     assert not left, f"processes left running: {left}"
+
+
+@pytest.mark.slow
+def test_loopback_deployment_on_flowers_own_isolation_gives_the_in_process_parameters(tmp_path):
+    """Flower's default: a cold flwr-clientapp per message, which imports skyfed_nodes from the run's FAB."""
+    out = tmp_path / "flower"
+    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "flower_demo.py"), "--nodes", "2", "--rounds", "1",
+                        "--isolation", "subprocess", "--out", str(out), "--json"],
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    summary = json.loads(p.stdout)
+    assert summary["rounds_completed"] == 1 and summary["replies_per_round"] == [2]
+    assert summary["max_abs_diff_vs_inprocess"] == 0.0 and summary["isolation"] == "subprocess"

@@ -11,7 +11,12 @@ Message types (see :mod:`federation.flower.server_app`):
 
 The node is built by ``node_factory(node, n_nodes, config)`` on the first
 message (``node`` = the SuperNode's ``partition-id``); ``federation`` never
-builds an env itself, so the script that makes the app passes the factory.
+builds an env itself. :data:`app`, the app's ``clientapp`` component
+(scripts/flower_app/pyproject.toml), takes the factory from the run config:
+``node-factory = "module:attribute"`` names a callable that turns the run
+config into a node factory (``skyfed_nodes:from_run_config``, in the app's
+folder); :func:`make_client_app` takes one directly (the simulation engine,
+tests).
 
 Flower runs a deployment's ClientApp in a fresh process per message, so a
 node's state (agent, replay, optimisers, RNGs) is kept in a checkpoint in
@@ -21,8 +26,9 @@ the SuperNode's ``state-dir`` (node config) between messages; without one
 
 from __future__ import annotations
 
+import importlib
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import numpy as np
 from flwr.app import Context, Message
@@ -33,17 +39,44 @@ from federation.flower.records import pack, unpack
 from federation.flower.server_app import node_strategy
 from learning.checkpoint import load_checkpoint, save_checkpoint
 
-__all__ = ["NodeStore", "make_client_app"]
+__all__ = ["NodeStore", "load_ref", "load_factory", "make_client_app", "app"]
 
 NodeFactory = Callable[[int, int, dict], NodeTrainer]
 
 
-class NodeStore:
-    """Where a node lives between messages: in memory, and in ``state-dir`` when the node config names one."""
+def load_ref(ref: str):
+    """The object ``"module:attribute"`` names (the module imported), as Flower reads its components."""
+    module, _, attribute = str(ref).partition(":")
+    if not module or not attribute:
+        raise ValueError(f'expected "module:attribute", got {ref!r}')
+    target = importlib.import_module(module)
+    for name in attribute.split("."):
+        target = getattr(target, name)
+    return target
 
-    def __init__(self, factory: NodeFactory):
+
+def load_factory(run_config: Mapping) -> NodeFactory:
+    """The node factory a run config names: ``node-factory = "module:attribute"``, a callable
+    of the run config that returns ``factory(node, n_nodes, config) -> NodeTrainer``."""
+    return load_ref(run_config.get("node-factory", ""))(run_config)
+
+
+class NodeStore:
+    """Where a node lives between messages: in memory, and in ``state-dir`` when the node config names one.
+    Without a factory, each run's comes from its run config (:func:`load_factory`)."""
+
+    def __init__(self, factory: NodeFactory | None = None):
         self.factory = factory
+        self.factories: dict[int, NodeFactory] = {}
         self.live: dict[tuple[int, int], NodeTrainer] = {}
+
+    def _factory(self, context: Context) -> NodeFactory:
+        if self.factory is not None:
+            return self.factory
+        run = int(context.run_id)
+        if run not in self.factories:
+            self.factories[run] = load_factory(context.run_config)
+        return self.factories[run]
 
     @staticmethod
     def _where(context: Context) -> tuple[int, int]:
@@ -57,7 +90,7 @@ class NodeStore:
         key = (int(context.run_id), self._where(context)[0])
         if key in self.live:
             return self.live[key]
-        node = self.factory(*self._where(context), cfg)
+        node = self._factory(context)(*self._where(context), cfg)
         path = self._path(context)
         if path and os.path.exists(path):
             state, _ = load_checkpoint(path)
@@ -90,9 +123,10 @@ def _mark(context: Context, node: NodeTrainer, round_: int) -> None:
             f.write(str(os.getpid()))
 
 
-def make_client_app(node_factory: NodeFactory, mods: list | None = None) -> ClientApp:
-    """A ClientApp whose nodes come from ``node_factory(node, n_nodes, config)``; ``mods``: Flower
-    client mods wrapped around every message handler (e.g. a test's misbehaving node)."""
+def make_client_app(node_factory: NodeFactory | None = None, mods: list | None = None) -> ClientApp:
+    """A ClientApp whose nodes come from ``node_factory(node, n_nodes, config)`` (None: the one the
+    run config names, :func:`load_factory`); ``mods``: Flower client mods wrapped around every
+    message handler (e.g. a test's misbehaving node)."""
     app = ClientApp(mods=mods)
     store = NodeStore(node_factory)
 
@@ -130,3 +164,7 @@ def make_client_app(node_factory: NodeFactory, mods: list | None = None) -> Clie
         return Message(pack({"uavs": list(node.uavs)}, {"vectors": node.vectors()}), reply_to=msg)
 
     return app
+
+
+app = make_client_app()
+"""The app's ``clientapp`` component: nodes from the run config's ``node-factory``."""

@@ -55,7 +55,7 @@ from federation.uav_update import UavUpdateConfig
 from federation.virtual_states import DEFAULT_M, DEFAULT_SAMPLER
 
 __all__ = ["FlowerSettings", "FlowerResult", "Owners", "take_reply", "node_strategy", "run_federation",
-           "make_server_app"]
+           "make_server_app", "app"]
 
 log = logging.getLogger("federation.flower")
 
@@ -395,3 +395,7 @@ def make_server_app(settings: FlowerSettings | None = None, result: FlowerResult
         run_federation(grid, s, result)
 
     return app
+
+
+app = make_server_app()
+"""The app's ``serverapp`` component: settings from the run config (scripts/flower_app/pyproject.toml)."""
