@@ -554,27 +554,35 @@ def train(args: Train) -> dict:
 
 @dataclass(frozen=True)
 class Flower:
-    """DFRL rounds of one-UAV nodes through Flower's simulation engine: round latency,
-    bytes per round, and the compute overhead against the in-process runtime on the same
-    rounds, in the same run (scripts/flower_demo.py:flower_bench)."""
+    """Seconds per DFRL round of one-UAV nodes: a loopback deployment of the checked-in Flower
+    app (SuperLink, SuperNodes, flwr run; scripts/flower_demo.py), against the in-process runtime
+    on the same rounds in the same run, or Flower's simulation engine (scripts/bench_flower.py)."""
 
-    nodes: int = 20
+    nodes: int = 3
     """Nodes, one UAV each."""
     rounds: int = 3
     """Federation rounds."""
+    engine: str = "deployment"
+    """deployment (processes on loopback) or simulation (Flower's engine in this process)."""
+    baseline: str = "none"
+    """none, or subprocess: the deployment again with Flower's own isolation, for speedup_vs_subprocess."""
     json_out: JsonFlag = False
     """Print only the JSON result."""
 
     def check(self) -> None:
+        from bench_flower import BASELINES, ENGINES
+
         checks.integer("--nodes", self.nodes, 2)
         checks.integer("--rounds", self.rounds, 1)
+        checks.choice("--engine", self.engine, ENGINES)
+        checks.choice("--baseline", self.baseline, BASELINES)
 
 
 def flower(args: Flower) -> dict:
     """Run the Flower benchmark."""
-    from flower_demo import flower_bench
+    from bench_flower import flower as run
 
-    result = {"benchmark": "flower", **flower_bench(nodes=args.nodes, rounds=args.rounds)}
+    result = run(nodes=args.nodes, rounds=args.rounds, engine=args.engine, baseline=args.baseline)
     _report(result, args.json_out)
     return result
 
