@@ -42,10 +42,10 @@ import sys
 import time
 from pathlib import Path
 
-import cli
 import numpy as np
 from flower_app.skyfed_nodes import NodeSpec, make_factory
 
+import cli
 from federation.flower.certs import make_node_key, make_tls
 from federation.flower.node import node_uavs
 from federation.flower.server_app import FlowerSettings
@@ -91,8 +91,10 @@ class Deployment:
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs = out / "logs"
         self.logs.mkdir(parents=True, exist_ok=True)
-        self.env = {**os.environ, "FLWR_HOME": str(out / "flwr_home"), "PYTHONUNBUFFERED": "1",
-                    "OMP_NUM_THREADS": "1", "FLWR_TELEMETRY_ENABLED": "0",
+        # A SuperExec asks its SuperNode for a task every FLWR_SUPEREXEC_TASK_POLL_INTERVAL seconds
+        # (flwr's default 1 s); 0.2 s takes about 0.4 s off a round for a few requests a second.
+        self.env = {"FLWR_SUPEREXEC_TASK_POLL_INTERVAL": "0.2", **os.environ, "FLWR_HOME": str(out / "flwr_home"),
+                    "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1", "FLWR_TELEMETRY_ENABLED": "0",
                     "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}"}
 
     def start(self, name: str, argv: list[str], group: int = 0) -> subprocess.Popen:

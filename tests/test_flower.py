@@ -64,6 +64,26 @@ def test_simulation_engine_gives_the_in_process_parameters(strategy, link_mode):
     alone, _, _ = inprocess_reference(tiny("none"), NODES)
     assert np.abs(alone - ref).max() > 1e-4
     assert all(r["bytes"] > 4 * ref.shape[1] for r in result.rounds)  # at least one vector each way
+    assert all(0 < r["applied_nodes"] <= s.n_nodes for r in result.rounds if r["exchanged"])
+
+
+def test_each_node_gets_one_message_per_round_and_the_query_the_last_targets():
+    """A round's targets travel with the next round's train message (the last round's with the query):
+    a deployed SuperNode starts a ClientApp per message and waits 3 s before looking again after finding
+    none, so one message per round is one wait per round."""
+    seen = []
+
+    def count(msg, context, call_next):
+        has_targets = "arrays" in msg.content and "targets" in msg.content["arrays"]
+        seen.append((msg.metadata.message_type, int(context.node_config["partition-id"]), has_targets))
+        return call_next(msg, context)
+
+    torch.set_num_threads(1)
+    s = tiny("fedavg", rounds=3, link_success=1.0)
+    result, _ = simulate_run(s, NODES, mods=[count])
+    assert sorted(seen) == sorted([("train", k, r > 0) for k in range(2) for r in range(3)]
+                                  + [("query", k, True) for k in range(2)])
+    assert [r["applied_nodes"] for r in result.rounds] == [2, 2, 2]
 
 
 # ------------------------------------------------------------ the checked-in app

@@ -2,12 +2,14 @@
 
 Message types (see :mod:`federation.flower.server_app`):
 
-- ``train``: run the round's local episodes; reply with the node's UAVs
-  (``uavs``), the network's layer sizes, the observation box, and the
-  vectors (and recent states) of the UAVs whose upload succeeds.
-- ``train.apply``: the targets of some of the node's UAVs; the strategy's
-  UAV side applies them (eq. 28 for DFRL).
-- ``query``: every UAV's current vector (the end-of-run check).
+- ``train``: first apply the targets it carries, if any (the previous
+  round's, ``apply-round``, for some of the node's UAVs; the strategy's UAV
+  side, eq. 28 for DFRL), then run the round's local episodes; reply with
+  the node's UAVs (``uavs``), the network's layer sizes, the observation
+  box, and the vectors (and recent states) of the UAVs whose upload
+  succeeds.
+- ``query``: apply the targets it carries (the last round's), then reply
+  with every UAV's current vector (the end-of-run check).
 
 The node is built by ``node_factory(node, n_nodes, config)`` on the first
 message (``node`` = the SuperNode's ``partition-id``); ``federation`` never
@@ -130,10 +132,21 @@ def make_client_app(node_factory: NodeFactory | None = None, mods: list | None =
     app = ClientApp(mods=mods)
     store = NodeStore(node_factory)
 
+    def take_targets(context: Context, node: NodeTrainer, cfg: dict, arrays: dict) -> int:
+        """Apply the targets a message carries; saved before anything else happens, so that a node
+        killed during the episodes that follow leaves its parameters as the in-process reference has them."""
+        if "targets" not in arrays:
+            return 0
+        targets = {int(u): t for u, t in zip(arrays["uavs"], arrays["targets"])}
+        node.apply(node_strategy(cfg), targets, int(cfg["apply-round"]))
+        store.put(context, node)
+        return len(targets)
+
     @app.train()
     def train(msg: Message, context: Context) -> Message:
-        cfg, _ = unpack(msg.content)
+        cfg, a = unpack(msg.content)
         node = store.get(context, cfg)
+        applied = take_targets(context, node, cfg, a)
         r = int(cfg["round"])
         _mark(context, node, r)
         stats = node.train_round(r)
@@ -145,23 +158,15 @@ def make_client_app(node_factory: NodeFactory | None = None, mods: list | None =
             if bool(cfg.get("upload-states", False)) and node.recent is not None:
                 arrays["states"] = node.recent[up]
         store.put(context, node)
-        return Message(pack({**info, **stats}, arrays), reply_to=msg)
-
-    @app.train("apply")
-    def apply(msg: Message, context: Context) -> Message:
-        cfg, a = unpack(msg.content)
-        node = store.get(context, cfg)
-        targets = {int(u): t for u, t in zip(a["uavs"], a["targets"])}
-        stats = node.apply(node_strategy(cfg), targets, int(cfg["round"]))
-        store.put(context, node)
-        clean = {k: float(v) for k, v in stats.items() if np.isfinite(float(v))}
-        return Message(pack({"uavs": list(node.uavs), **clean}), reply_to=msg)
+        return Message(pack({**info, **stats, "applied": applied}, arrays), reply_to=msg)
 
     @app.query()
     def query(msg: Message, context: Context) -> Message:
-        cfg, _ = unpack(msg.content)
+        cfg, a = unpack(msg.content)
         node = store.get(context, cfg)
-        return Message(pack({"uavs": list(node.uavs)}, {"vectors": node.vectors()}), reply_to=msg)
+        applied = take_targets(context, node, cfg, a)
+        return Message(pack({"uavs": list(node.uavs), "applied": applied}, {"vectors": node.vectors()}),
+                       reply_to=msg)
 
     return app
 

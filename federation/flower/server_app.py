@@ -1,23 +1,30 @@
 """The Flower ServerApp: the cloud server of DFRL (or FedAvg) on a SuperLink.
 
-One federation round (one per local training phase of the nodes):
+One federation round (one per local training phase of the nodes), one
+message per node:
 
 1. The link model draws which UAVs exchange this round: one draw per UAV
    for its upload and its download together, or two independent ones with
    ``link-mode = "separate"`` (:class:`~federation.link.Link`, the
    in-process runtime's stream).
-2. ``train`` to every node: run the local episodes, then upload the
-   vectors of the node's UAVs whose upload succeeds (and their recent
-   states for the ``recent`` virtual-state sampler).
+2. ``train`` to every node: apply the targets it carries (the previous
+   round's theta_bar of the node's UAVs that had one: DFRL is
+   personalised; applied by the strategy's UAV side, eq. 28 for DFRL),
+   then run the local episodes, then upload the vectors of the node's UAVs
+   whose upload succeeds (and their recent states for the ``recent``
+   virtual-state sampler).
 3. :class:`~federation.flower.bridge.ServerCore`: the runtime's checks,
-   KL matrix on the M virtual states, and the strategy's aggregate.
-4. ``train.apply`` to each node that has at least one UAV with a target:
-   its own UAVs' theta_bar (DFRL is personalised; one message per node),
-   applied there by the strategy's UAV side (eq. 28 for DFRL).
+   KL matrix on the M virtual states, and the strategy's aggregate; each
+   node's targets wait for its next message.
 
-A node that does not answer in time (or that Flower no longer lists: a
-killed SuperNode) counts as a failed link for all its UAVs: the round
-completes with the others and the server keeps its latest copies.
+A node applies round r's targets before round r + 1's episodes, as the
+in-process runtime does; carrying them in the next ``train`` (not a message
+of their own) halves the messages, and a deployed SuperNode, which starts a
+ClientApp per message and looks for the next one 3 s after finding none,
+takes one such wait per round instead of two. A node that does not answer
+in time (or that Flower no longer lists: a killed SuperNode) counts as a
+failed link for all its UAVs: the round completes with the others and the
+server keeps its latest copies.
 
 No node's word about which UAVs it hosts is taken twice (:class:`Owners`):
 at its first reply a node id (Flower's, authenticated by the node's key in a
@@ -29,8 +36,11 @@ grant this round, or a reply that cannot be read is refused with a logged
 reason and left out; the round goes on with the rest (``rejected`` in the
 round record counts these refusals and the runtime's own rejections).
 
-After the last round a ``query`` collects every node's final vectors
-(:attr:`FlowerResult.final`), outside the per-round byte counts.
+After the last round a ``query`` carries the last round's targets and
+collects every node's final vectors (:attr:`FlowerResult.final`). A
+round's ``bytes`` are its ``train`` messages and their replies with its own
+targets in place of the previous round's (the last round's in the query;
+the query's config and final vectors are not counted).
 """
 
 from __future__ import annotations
@@ -245,7 +255,7 @@ def _exchange(grid: Grid, messages: list[Message], timeout: float) -> tuple[list
     remaining destinations are no longer connected. Returns (good replies, bytes both ways)."""
     if not messages:
         return [], 0
-    sent = sum(content_bytes(m.content) for m in messages)
+    sent = sum(map(_message_bytes, messages))
     ids = list(grid.push_messages(messages))
     dst = {i: m.metadata.dst_node_id for i, m in zip(ids, messages)}
     pending, replies = set(ids), []
@@ -269,7 +279,21 @@ def _exchange(grid: Grid, messages: list[Message], timeout: float) -> tuple[list
             time.sleep(0.02)
     for i in pending:
         log.warning("node %d did not answer within %.0f s; its UAVs count as failed links", dst[i], timeout)
-    return replies, sent + sum(content_bytes(m.content) for m in replies)
+    return replies, sent + sum(map(_message_bytes, replies))
+
+
+def _message_bytes(m: Message) -> int:
+    return content_bytes(m.content)
+
+
+def _messages(nodes, cfg: dict, held: dict, kind: str) -> list[Message]:
+    """One ``kind`` message per node, with the targets ``held`` for it (node id -> targets, uavs)."""
+    return [Message(pack(cfg, held.get(n)), dst_node_id=n, message_type=kind) for n in nodes]
+
+
+def _targets_bytes(held: dict) -> int:
+    """What a node's targets add to a message (its arrays record)."""
+    return sum(content_bytes(pack({}, t)) - content_bytes(pack({})) for t in held.values())
 
 
 def _wait_for_nodes(grid: Grid, n: int, timeout: float) -> list[int]:
@@ -294,12 +318,15 @@ def run_federation(grid: Grid, s: FlowerSettings, result: FlowerResult | None = 
     owners = Owners(s.n_uavs, s.n_nodes)  # node id -> its UAVs, bound at its first reply
     meta: dict = {}                    # network dims and observation box (from the first reply)
     base = s.node_config()
+    held: dict[int, dict[str, np.ndarray]] = {}  # node id -> its UAVs' targets, sent with its next message
     for r in range(s.rounds):
         t0 = time.perf_counter()
         draw = core.draw()
-        cfg = {**base, "round": r, "upload": [int(b) for b in draw.upload]}
-        msgs = [Message(pack(cfg), dst_node_id=n, message_type="train") for n in nodes]
-        replies, nbytes = _exchange(grid, msgs, s.round_timeout)
+        cfg = {**base, "round": r, "apply-round": r - 1, "upload": [int(b) for b in draw.upload]}
+        carried = _targets_bytes(held)  # the previous round's targets, counted in that round
+        replies, nbytes = _exchange(grid, _messages(nodes, cfg, held, "train"), s.round_timeout)
+        if r > 0:  # the previous round's targets were applied by the nodes that answered
+            result.rounds[-1]["applied_nodes"] = sum(m.metadata.src_node_id in held for m in replies)
         t1 = time.perf_counter()
         uploads, states, refused = {}, {}, []
         for m in replies:
@@ -321,24 +348,23 @@ def run_federation(grid: Grid, s: FlowerSettings, result: FlowerResult | None = 
                                         states if s.upload_states else None)
         else:  # no node answered: nothing to aggregate
             targets, stats = {}, {}
-        t2 = time.perf_counter()
-        down = []
+        held = {}
         for n in sorted(owners.of):
             mine = [u for u in owners.of[n] if u in targets]
             if mine:
-                arr = {"targets": np.stack([targets[u] for u in mine]), "uavs": np.asarray(mine, np.int64)}
-                down.append(Message(pack(cfg, arr), dst_node_id=n,
-                                    message_type="train.apply"))
-        applied, nb = _exchange(grid, down, s.round_timeout)
-        t3 = time.perf_counter()
+                held[n] = {"targets": np.stack([targets[u] for u in mine]), "uavs": np.asarray(mine, np.int64)}
+        t2 = time.perf_counter()
         result.rounds.append({"round": r + 1, "replies": len(replies), "uploads": len(uploads),
-                              "exchanged": len(targets), "applied_nodes": len(applied), "bytes": nbytes + nb,
-                              "seconds": t3 - t0, "train_seconds": t1 - t0, "server_seconds": t2 - t1,
-                              "apply_seconds": t3 - t2, "mean_kl": stats.get("mean_kl", float("nan")),
+                              "exchanged": len(targets), "applied_nodes": 0,
+                              "bytes": nbytes - carried + _targets_bytes(held),
+                              "seconds": t2 - t0, "train_seconds": t1 - t0, "server_seconds": t2 - t1,
+                              "mean_kl": stats.get("mean_kl", float("nan")),
                               "rejected": stats.get("rejected", 0) + len(refused)})
         log.info("round %d: %s", r + 1, result.rounds[-1])
-    final_replies, _ = _exchange(grid, [Message(pack(base), dst_node_id=n, message_type="query") for n in nodes],
+    final_replies, _ = _exchange(grid, _messages(nodes, {**base, "apply-round": s.rounds - 1}, held, "query"),
                                  s.round_timeout)
+    if result.rounds:
+        result.rounds[-1]["applied_nodes"] = sum(m.metadata.src_node_id in held for m in final_replies)
     for m in final_replies:
         node = m.metadata.src_node_id
         c, a = unpack(m.content)
