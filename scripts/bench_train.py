@@ -28,7 +28,7 @@ from learning.sac import SacConfig
 from learning.shdrln import DEFAULT_SPN_CONFIG, ShdrlnAgent
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
-from policies import skill_context
+from wiring.policies import skill_context
 
 
 def _episode(env: FleetEnv, agent, seed: int) -> float:

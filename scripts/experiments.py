@@ -19,10 +19,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
-import cli
 import torch
-import train
 import tyro
+
+import cli
 from experiment.catalogue import COMMON_FILES, EXPERIMENTS, Experiment
 from experiment.cells import Context, jsonable
 from experiment.presets import PRESETS, check_preset
@@ -30,10 +30,10 @@ from experiment.reports import machine
 from experiment.running import check_timing_machine, chosen_cells, prepare, run_cells, run_some
 from experiment.settings import EVALUATION, OVERRIDES, SKILLS_DIR
 from experiment.swaps import dsn_depth, skills_digest
-
 from learning.checkpoint import versions
 from mjsim.checks import choice, in_range, integer
 from mjsim.sim import BACKENDS
+from wiring import training as train
 
 
 def _description() -> str:

@@ -15,9 +15,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import cli
 import numpy as np
 
+import cli
 from mjsim.checks import integer
 from mjsim.city import City
 from mjsim.fleet import UavSpec, paper_fleet

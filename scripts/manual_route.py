@@ -21,9 +21,9 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 
-import cli
 import numpy as np
 
+import cli
 from learning.baselines import ManualConfig, ManualPolicy, lawnmower_route
 from learning.loop import fly_episode
 from mjsim.checks import choice, integer
@@ -32,7 +32,7 @@ from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
 from mjsim.sim import BACKENDS
-from policies import manual_cruise_speed
+from wiring.policies import manual_cruise_speed
 
 LEAST_ENERGY = "least-energy"
 CLEAR_M = 10.0

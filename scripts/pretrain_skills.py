@@ -34,11 +34,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cli
 import numpy as np
 import torch
-from train import cell, command_line, episode_cities, episode_seed, git_commit
 
+import cli
 from learning.batched import keep_freed_memory
 from learning.checkpoint import layout_meta, save_checkpoint, versions
 from learning.loop import run_episode
@@ -50,7 +49,8 @@ from mjsim.checks import choice, integer
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
 from mjsim.sim import BACKENDS
-from policies import skill_context
+from wiring.policies import skill_context
+from wiring.training import cell, command_line, episode_cities, episode_seed, git_commit
 
 #: Columns of skills.csv before the learner's losses.
 BASE_COLUMNS = ("skill", "episode", "skill_reward", "eta", "waiting_time", "coverage", "mean_run_slots",

@@ -30,9 +30,9 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-import cli
 import numpy as np
 
+import cli
 from mjsim import actions as act
 from mjsim import checks, outputs, power
 from mjsim.city import City, random_cities

@@ -6,15 +6,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 # core the other worker holds.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import sys
-from pathlib import Path
-
-# The CLIs in scripts/ import their shared registry (scripts/policies.py) as a
-# top-level module, as they do when run as scripts.
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "scripts"))
-
-
-import pytest  # noqa: E402
+import pytest
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -206,7 +206,7 @@ def test_policy_checks_its_inputs():
 
 def test_scripts_fly_the_manual_route_at_each_airframes_least_energy_speed():
     from mjsim.power import least_energy_speed
-    from policies import make_manual
+    from wiring.policies import make_manual
 
     env = FleetEnv(paper_fleet(4), backend="kinematic", seed=0, n_ues=10, horizon=5)
     pol = make_manual(env, 0)

@@ -12,12 +12,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-import evaluate
 import fly
 import pytest
 import render_rollout
 
 from mjsim.outputs import MANIFEST
+from wiring import evaluation as evaluate
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = {
@@ -160,7 +160,7 @@ def parse_error(capsys, kind, argv) -> str:
 
 
 def _train():
-    import train
+    from wiring import training as train
 
     return train.Args
 
@@ -172,7 +172,7 @@ def _pretrain():
 
 
 def _export():
-    import export_policy
+    from wiring import export as export_policy
 
     return export_policy.Args
 
@@ -208,8 +208,9 @@ def test_every_parse_error_is_one_line_naming_the_flag_as_typed(capsys, kind, ar
 
 
 def test_valid_command_lines_parse_as_tyro_parses_them():
-    import cli
     import tyro
+
+    import cli
 
     argv = ["--algo", "sac", "--n-uavs", "3", "--sac.actor-lr", "0.01", "--sac.hidden", "16", "16",
             "--reward.coverage", "0.5", "--d3qn.eps-end", "0.1"]

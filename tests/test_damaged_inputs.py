@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 import test_train as tt
-import train
 
 from learning.checkpoint import read_checkpoint, save_checkpoint
 from mjsim.outputs import PARTIAL_PREFIX
+from wiring import training as train
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +51,7 @@ def no_partials(root: Path) -> bool:
 
 
 def evaluate_with(policy: str, out: Path, n_uavs: int = 2):
-    import evaluate
+    from wiring import evaluation as evaluate
 
     return lambda: evaluate.main(evaluate.Args(policy=[policy], n_uavs=n_uavs, horizon=3, episodes=1, out=out))
 
@@ -64,7 +64,7 @@ def render_with(policy: str, out: Path, n_uavs: int = 2):
 
 
 def export_with(policy: str, out: Path):
-    import export_policy
+    from wiring import export as export_policy
 
     return lambda: export_policy.main(export_policy.Args(checkpoint=Path(policy), out=out))
 

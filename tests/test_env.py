@@ -367,7 +367,7 @@ def test_manual_policy_flies_its_route_past_a_wall():
 @pytest.mark.slow
 def test_manual_beats_random_on_the_paper_fleet():
     """Table III's ordering on the kinematic backend (one episode, 20 UAVs)."""
-    import policies
+    from wiring import policies
 
     res = {}
     for name in ("random", "manual"):

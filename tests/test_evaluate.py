@@ -2,13 +2,13 @@
 
 import json
 
-import evaluate
 import numpy as np
 import pytest
 
 from learning.loop import fly_episode
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
+from wiring import evaluation as evaluate
 
 
 def _metrics(waiting, coverage, cpu):
@@ -31,7 +31,7 @@ def test_summary_reports_each_constraint_and_the_covered_waiting_time_as_measure
     header = (tmp_path / "ev" / "table.csv").read_text().splitlines()[0].split(",")
     assert header[-4:] == ["waiting_time_covered_std", "met_cpu_min", "met_waiting_max", "met_coverage_min"]
     # The manual episodes again by hand.
-    import policies
+    from wiring import policies
 
     env = FleetEnv(paper_fleet(2), backend="kinematic", seed=4, horizon=60)
     pol = policies.make_manual(env, 4)

@@ -9,15 +9,13 @@ import math
 import shutil
 import time
 
-import evaluate
 import experiments
 import numpy as np
 import pytest
 import torch
+
 from experiment import catalogue, presets, reports, running, settings, swaps
 from experiment import cells as cellmod
-
-import policies
 from federation.aggregate import kl_matrix
 from learning.sac import FleetDiscreteSAC, SacConfig
 from learning.shdrln import ShdrlnAgent
@@ -25,6 +23,8 @@ from mjsim import outputs
 from mjsim.fleet import paper_spec
 from mjsim.observation import ObservationLayout
 from mjsim.outputs import MANIFEST
+from wiring import evaluation as evaluate
+from wiring import policies
 
 
 def _args(out, name="table3", **kw):
@@ -552,8 +552,8 @@ def test_every_experiment_at_the_smoke_preset(tmp_path, monkeypatch):
         check_contents(tmp_path / name, name, check_files(tmp_path / name, name))
     print("smoke seconds:", {k: round(v, 1) for k, v in seconds.items()})
     # A training cell killed after its last checkpoint continues with train.py's --resume.
-    import export_policy
-    import train
+    from wiring import export as export_policy
+    from wiring import training as train
 
     export, resumes = export_policy.main, []
     monkeypatch.setattr(export_policy, "main", lambda a: (_ for _ in ()).throw(RuntimeError("killed")))

@@ -3,8 +3,9 @@
 import csv
 import json
 
-import plot_curves as pc
 import pytest
+
+from wiring import curves as pc
 
 
 def _run(path, etas):

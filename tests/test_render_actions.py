@@ -11,14 +11,14 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from pathlib import Path  # noqa: E402
 
-import evaluate  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import render_rollout  # noqa: E402
 import test_train as tt  # noqa: E402
-import train  # noqa: E402
 
 from mjsim.env import FleetEnv  # noqa: E402
+from wiring import evaluation as evaluate  # noqa: E402
+from wiring import training as train  # noqa: E402
 
 SLOTS = 12
 SHIPPED = Path(__file__).resolve().parent.parent / "assets" / "models" / "shdrln-fleet20"

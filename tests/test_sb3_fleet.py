@@ -9,7 +9,6 @@ import torch
 
 pytest.importorskip("stable_baselines3")
 
-import train  # noqa: E402
 from gymnasium import spaces  # noqa: E402
 from stable_baselines3 import PPO  # noqa: E402
 from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
@@ -20,6 +19,7 @@ from learning.sb3_fleet import DqnConfig, DqnFleetAgent, FleetVecEnv, PpoConfig,
 from mjsim.city import random_cities  # noqa: E402
 from mjsim.env import FleetEnv  # noqa: E402
 from mjsim.fleet import paper_fleet  # noqa: E402
+from wiring import training as train  # noqa: E402
 
 H = 6
 
@@ -280,7 +280,7 @@ def test_federation_and_sharing_flags_are_refused_for_sb3_agents(tmp_path, capsy
 
 
 def test_evaluate_flies_ppo_and_dqn_checkpoints_greedily_and_sampled(tmp_path):
-    import evaluate
+    from wiring import evaluation as evaluate
 
     runs = {}
     for algo in ("ppo", "dqn"):

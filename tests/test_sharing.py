@@ -4,7 +4,6 @@ and train.py's --sharing / --train-freq / --gradient-steps end to end."""
 import numpy as np
 import pytest
 import torch
-import train
 from test_train import TINY_SAC, _args, _comparable, _flat_args, _shdrln_args, toy_registered  # noqa: F401
 
 from learning.agents import D3qnAgent, SacAgent
@@ -14,6 +13,7 @@ from learning.sac import SacConfig
 from learning.schedule import UpdateSchedule, mean_stats
 from learning.sharing import AirframeInput
 from mjsim.fleet import AIRFRAME_FEATURES, airframe_features, paper_fleet, paper_spec
+from wiring import training as train
 
 
 # ------------------------------------------------------------------ the shared ring
@@ -161,8 +161,8 @@ def test_shared_and_scheduled_runs_resume_exactly(tmp_path, algo):
 
 
 def test_shared_shdrln_resumes_exactly_and_its_model_flies_other_airframes(tmp_path, skills_dir):
-    import evaluate
-    import export_policy
+    from wiring import evaluation as evaluate
+    from wiring import export as export_policy
 
     kw = dict(sharing="shared", gradient_steps=2)
     straight = _shdrln_args(tmp_path / "s", skills_dir, episodes=3, **kw)
@@ -180,7 +180,7 @@ def test_shared_shdrln_resumes_exactly_and_its_model_flies_other_airframes(tmp_p
 
 
 def test_a_shared_training_checkpoint_of_another_fleet_size_points_to_the_export(tmp_path, capsys):
-    import evaluate
+    from wiring import evaluation as evaluate
 
     train.main(_flat_args(tmp_path / "r", "sac", episodes=1, sharing="shared"))
     with pytest.raises(SystemExit):

@@ -6,11 +6,11 @@ import json
 import numpy as np
 import pytest
 import torch
-import train
 
 from learning import registry
 from learning.checkpoint import load_checkpoint, save_checkpoint
 from mjsim.reward import RewardWeights
+from wiring import training as train
 
 
 class ToyAgent:
@@ -230,10 +230,9 @@ def test_damaged_or_foreign_checkpoint_on_resume_is_refused(tmp_path, capsys):
 
 # ------------------------------------------------------------ evaluate.py with checkpoints
 def test_evaluate_takes_checkpoints_and_acts_greedily(tmp_path):
-    import evaluate
-
     from mjsim.env import FleetEnv
     from mjsim.fleet import paper_fleet
+    from wiring import evaluation as evaluate
 
     run = _args(tmp_path / "run", episodes=2)
     train.main(run)
@@ -255,7 +254,7 @@ def test_evaluate_takes_checkpoints_and_acts_greedily(tmp_path):
 
 
 def test_evaluate_refuses_a_checkpoint_of_another_fleet_before_any_work(tmp_path, capsys):
-    import evaluate
+    from wiring import evaluation as evaluate
 
     run = _args(tmp_path / "run", episodes=1)
     train.main(run)
@@ -346,7 +345,7 @@ def test_shdrln_refuses_a_wrong_skill_file(tmp_path, skills_dir, capsys):
 def test_shdrln_checkpoint_evaluates_with_its_own_dsns(tmp_path, skills_dir):
     import shutil
 
-    import evaluate
+    from wiring import evaluation as evaluate
 
     copy = tmp_path / "skills"
     shutil.copytree(skills_dir, copy)

@@ -6,12 +6,12 @@ import json
 import numpy as np
 import pytest
 import torch
-import train
 
-import policies
 from federation.plots import read_kl_npz
 from learning.checkpoint import load_checkpoint
 from learning.sac import SacConfig
+from wiring import policies
+from wiring import training as train
 
 U = 3
 TINY_SAC = dict(hidden=(8, 8), warmup=2, batch_size=4, buffer_size=64)

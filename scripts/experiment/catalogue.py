@@ -88,9 +88,9 @@ import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import policies
 from mjsim import outputs
 from mjsim.fleet import UavSpec, paper_spec
+from wiring import policies
 
 from . import reports
 from .cells import Cell, Context, EvalSpec, baselines_cell, eval_cell, method_cell

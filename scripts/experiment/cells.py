@@ -14,11 +14,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import train
-
-import policies
 from mjsim import outputs
 from mjsim.fleet import UavSpec
+from wiring import policies
+from wiring import training as train
 
 from .presets import Preset
 from .settings import EVALUATION, KL_STATES, METHODS, OVERRIDES, ROOT, SKILLS_DIR

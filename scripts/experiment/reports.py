@@ -24,15 +24,15 @@ import tempfile
 from contextlib import redirect_stdout
 from pathlib import Path
 
-import evaluate
 import numpy as np
-import plot_curves
 import torch
-import train
 
 from federation import plots as fed_plots
 from mjsim import outputs
 from mjsim.fleet import paper_spec
+from wiring import curves as plot_curves
+from wiring import evaluation as evaluate
+from wiring import training as train
 
 from .presets import fig10_values
 from .settings import LABELS, METRICS, TABLE4_MODES, TABLE4_SWAPS, TABLE5_METHODS

@@ -18,15 +18,15 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager, redirect_stdout
 from pathlib import Path
 
-import cli
-import evaluate
-import export_policy
 import numpy as np
-import plot_curves
-import train
 
-import policies
+import cli
 from mjsim import outputs
+from wiring import curves as plot_curves
+from wiring import evaluation as evaluate
+from wiring import export as export_policy
+from wiring import policies
+from wiring import training as train
 
 from . import reports
 from .cells import Cell, Context, jsonable, train_args

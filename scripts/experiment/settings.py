@@ -8,9 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import evaluate
-
-import policies
+from wiring import evaluation as evaluate
+from wiring import policies
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 SKILLS_DIR = policies.SKILLS_DIR

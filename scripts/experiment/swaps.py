@@ -41,9 +41,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-import policies
 from federation.aggregate import kl_matrix
-from policies import GreedyAgentPolicy
+from wiring import policies
+from wiring.policies import GreedyAgentPolicy
 
 
 def decision_net(agent):

@@ -21,9 +21,9 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cli
 import numpy as np
 
+import cli
 from mjsim import outputs
 from mjsim.checks import integer
 
@@ -168,6 +168,3 @@ def main(args: Args) -> dict:
     print(f"written: {args.out}/curves.png, curves.csv, reach.csv")
     return curves
 
-
-if __name__ == "__main__":
-    cli.run(main, Args)

@@ -30,17 +30,17 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cli
 import numpy as np
-import plot_curves
 
+import cli
 from learning.loop import fly_episode
 from mjsim import outputs
 from mjsim.checks import choice, integer
 from mjsim.env import FleetEnv
 from mjsim.fleet import UavSpec, paper_spec
 from mjsim.sim import BACKENDS
-from policies import POLICIES, check_policy, make_policy, read_policy_checkpoints
+from wiring import curves as plot_curves
+from wiring.policies import POLICIES, check_policy, make_policy, read_policy_checkpoints
 
 METRICS = ("eta", "waiting_time", "coverage")
 UNITS = {"eta": "KB/J", "waiting_time": "s", "coverage": ""}
@@ -224,6 +224,3 @@ def main(args: Args) -> dict:
     print(f"written: {args.out}/{', '.join(OUTPUTS)}, manifest.json")
     return summary
 
-
-if __name__ == "__main__":
-    cli.run(main, Args)

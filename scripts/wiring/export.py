@@ -19,14 +19,14 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import cli
 import torch
 import tyro
 
-import policies
+import cli
 from learning.checkpoint import cast_floats, load_checkpoint, save_checkpoint, versions
-from policies import SHIPPED as MODEL
-from policies import checkpoint_file
+from wiring import policies
+from wiring.policies import SHIPPED as MODEL
+from wiring.policies import checkpoint_file
 
 OUTPUTS = (MODEL, "provenance.json")
 DTYPES = {"float16": torch.float16, "float32": torch.float32}
@@ -89,6 +89,3 @@ def main(args: Args) -> Path:
     print(f"written: {args.out / MODEL} ({(args.out / MODEL).stat().st_size / 1e6:.1f} MB), provenance.json")
     return args.out / MODEL
 
-
-if __name__ == "__main__":
-    cli.run(main, Args)

@@ -62,7 +62,7 @@ def make_manual(env: FleetEnv, seed: int):
                         env.sim.max_speed, env.sim.max_accel, env.sim.observe, cruise_speed=manual_cruise_speed(env))
 
 
-SKILLS_DIR = Path(__file__).resolve().parent.parent / "assets" / "models" / "skills"
+SKILLS_DIR = Path(__file__).resolve().parents[2] / "assets" / "models" / "skills"
 """The shipped pretrained skill networks (scripts/pretrain_skills.py)."""
 
 

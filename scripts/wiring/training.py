@@ -83,10 +83,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cli
 import numpy as np
 import torch
 
+import cli
 from federation import plots as fed_plots
 from federation.link import DEFAULT_LINK_MODE, LINK_MODES
 from federation.training import COLUMNS as FEDERATION_COLUMNS
@@ -106,7 +106,7 @@ from mjsim.env import FleetEnv
 from mjsim.fleet import UavSpec, paper_fleet
 from mjsim.reward import RewardWeights
 from mjsim.sim import BACKENDS
-from policies import (
+from wiring.policies import (
     AGENTS,
     CHECKPOINT,
     build_agent,
@@ -473,7 +473,7 @@ def plot_curves(path: Path, rows: list[dict], title: str) -> None:
 
 def git_commit() -> str | None:
     """HEAD's commit (with ``-dirty`` when tracked files differ), or None outside a git checkout."""
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
                               timeout=10, check=True).stdout.strip()
@@ -638,6 +638,3 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
     print(f"written: {run_dir}/{', '.join(written)}, manifest.json")
     return {"rows": rows, "averages": block_averages(rows), "run_dir": str(run_dir)}
 
-
-if __name__ == "__main__":
-    cli.run(main, Args)

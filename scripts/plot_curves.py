@@ -1,0 +1,13 @@
+"""Learning curves of several training runs, grouped by label (the paper's Fig. 4 / Fig. 7).
+
+    python scripts/plot_curves.py --run SHDRLN=out/c/shdrln-s0,out/c/shdrln-s1 SAC=out/c/sac-s0 \\
+        --level manual=out/eval/manual/summary.json --out out/curves
+
+What it does, writes and refuses: :mod:`wiring.curves` (``python scripts/plot_curves.py --help`` lists the flags).
+"""
+
+import cli
+from wiring.curves import Args, main
+
+if __name__ == "__main__":
+    cli.run(main, Args)

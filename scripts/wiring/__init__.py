@@ -1,0 +1,14 @@
+"""Where mjsim, learning and federation meet for the commands, the experiments engine and the benchmarks.
+
+The packages never import each other's simulator or learner (tests/test_layering.py);
+this folder wires them, and the commands in scripts/ are its arguments and a call:
+
+* :mod:`wiring.policies`: a ``FleetEnv`` as learning's ``FleetSpec``, baselines by
+  name, agents built or read back from checkpoints.
+* :mod:`wiring.training`: a training run (train.py): its flags, run folder, files,
+  checkpoints and exact resume around ``learning.trainer.Trainer``.
+* :mod:`wiring.evaluation`: an evaluation (evaluate.py): policies flown on unseen
+  episodes, their summary, tables and figure.
+* :mod:`wiring.export`: the policy-only model of a run (export_policy.py).
+* :mod:`wiring.curves`: learning curves of several runs (plot_curves.py).
+"""
