@@ -31,11 +31,11 @@ from collections.abc import Callable, Sequence  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from typing import Annotated  # noqa: E402
 
-import cli  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import tyro  # noqa: E402
 
+import cli  # noqa: E402
 from mjsim import checks  # noqa: E402
 from mjsim.city import random_cities  # noqa: E402
 from mjsim.fleet import paper_spec  # noqa: E402
