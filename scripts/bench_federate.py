@@ -148,18 +148,17 @@ def _print(result: dict, json_out: bool) -> None:
 # ------------------------------------------------------------ virtual states
 def _episode_states(n_agents: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(U, T, D) states of one kinematic episode of random actions, and the Box."""
+    from learning.baselines import RandomPolicy
+    from learning.loop import fly_episode
     from mjsim.env import FleetEnv
     from mjsim.fleet import paper_fleet
 
     env = FleetEnv(paper_fleet(n_agents), backend="kinematic", seed=seed)
-    obs, _ = env.reset(seed=seed)
-    rng = np.random.default_rng(seed)
-    traj = []
-    for _ in range(HORIZON):
-        traj.append(obs)
-        obs, *_ = env.step(rng.integers(0, env.single_action_space.n, n_agents))
+    policy = RandomPolicy(n_agents, int(env.single_action_space.n), seed)
+    traj = [s.obs for s in fly_episode(policy, env, seed, HORIZON)]
     space = env.single_observation_space
     return np.stack(traj, axis=1), space.low, space.high
+
 
 
 def _probs(net: FleetMLP, states: np.ndarray) -> np.ndarray:

@@ -28,6 +28,7 @@ import torch
 
 from federation.strategy import FederationRuntime, FleetPolicy, Strategy, fleet_policy
 from learning.batched import FleetMLP
+from learning.loop import slots
 
 __all__ = ["node_uavs", "episode_seed", "NodeTrainer", "stitch", "run_inprocess"]
 
@@ -100,17 +101,11 @@ class NodeTrainer:
         """The node's local episodes of round ``round_`` (0-based); keeps the last episode's states."""
         ret = np.zeros(self.env.num_envs)
         for e in range(self.episodes):
-            obs, _ = self.env.reset(seed=episode_seed(self.seed, self.node, round_, e))
-            self.agent.reset(obs)
-            states = [obs]
-            for _ in range(self.env.horizon):
-                action = self.agent.act(obs)
-                nxt, reward, terminated, truncated, info = self.env.step(action)
-                self.agent.observe(obs, action, reward, nxt, terminated, truncated, info)
-                ret += reward
-                obs = nxt
-                states.append(obs)
-            self.recent = np.stack(states[:-1], axis=1).astype(np.float32)
+            states = []
+            for s in slots(self.env, self.agent, episode_seed(self.seed, self.node, round_, e)):
+                ret += s.reward
+                states.append(s.obs)
+            self.recent = np.stack(states, axis=1).astype(np.float32)
         self.rounds_trained = int(round_) + 1
         return {"episode_return": float(ret.mean() / self.episodes)}
 
