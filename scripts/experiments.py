@@ -13,7 +13,6 @@ summary.json, cells.csv and provenance.json beside the experiment's files.
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,14 +25,12 @@ import cli
 from experiment.catalogue import COMMON_FILES, EXPERIMENTS, Experiment
 from experiment.cells import Context, jsonable
 from experiment.presets import PRESETS, check_preset
-from experiment.reports import machine
 from experiment.running import check_timing_machine, chosen_cells, prepare, run_cells, run_some
 from experiment.settings import EVALUATION, OVERRIDES, SKILLS_DIR
 from experiment.swaps import dsn_depth, skills_digest
-from learning.checkpoint import versions
 from mjsim.checks import choice, in_range, integer
 from mjsim.sim import BACKENDS
-from wiring import training as train
+from wiring.provenance import provenance
 
 
 def _description() -> str:
@@ -148,8 +145,7 @@ def main(args: Args) -> dict:
     run.write_json("summary.json", summary)
     run.write_csv("cells.csv", ["cell", "kind", "status", "seconds"], log)
     run.write_json("provenance.json", {
-        "command": command(args, ctx), "argv": sys.argv, "commit": train.git_commit(),
-        "versions": versions(), "machine": machine(), "started": started,
+        **provenance("experiments.py", args, command=command(args, ctx)), "started": started,
         "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "seconds": time.perf_counter() - t0,
         "cells_ran": sum(r[2] == "ran" for r in log), "cells_skipped": sum(r[2] == "skipped" for r in log)})
     run.finish()

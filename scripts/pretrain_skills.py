@@ -28,8 +28,6 @@ Arguments and --out are checked before any work; the files appear together
 from __future__ import annotations
 
 import dataclasses
-import platform
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,7 +37,7 @@ import torch
 
 import cli
 from learning.batched import keep_freed_memory
-from learning.checkpoint import layout_meta, save_checkpoint, versions
+from learning.checkpoint import layout_meta, save_checkpoint
 from learning.loop import run_episode
 from learning.registry import skill_expectation
 from learning.sac import SacConfig
@@ -50,7 +48,8 @@ from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
 from mjsim.sim import BACKENDS
 from wiring.policies import skill_context
-from wiring.training import cell, command_line, episode_cities, episode_seed, git_commit
+from wiring.provenance import git_commit, provenance
+from wiring.training import cell, episode_cities, episode_seed
 
 #: Columns of skills.csv before the learner's losses.
 BASE_COLUMNS = ("skill", "episode", "skill_reward", "eta", "waiting_time", "coverage", "mean_run_slots",
@@ -158,13 +157,11 @@ def main(args: Args) -> dict:
     header = [*BASE_COLUMNS, *extra]
     run.write_csv("skills.csv", header, [[cell(r.get(k)) for k in header] for r in rows])
     run.write_json("provenance.json", {
-        "command": command_line("pretrain_skills.py", args), "argv": sys.argv, "seed": args.seed,
-        "commit": commit,
+        **provenance("pretrain_skills.py", args), "seed": args.seed,
         "episodes": args.episodes, "skills": args.skills, "backend": args.backend, "n_uavs": args.n_uavs,
         "horizon": args.horizon, "new_cities_every_episode": args.new_cities_every_episode,
         "sac": dataclasses.asdict(args.sac),
-        "wall_time_s": {"total": time.perf_counter() - t_start, **wall},
-        "versions": versions(), "machine": {"platform": platform.platform(), "torch_threads": args.torch_threads}})
+        "wall_time_s": {"total": time.perf_counter() - t_start, **wall}})
     run.finish()
     for name in args.skills:
         last = [r for r in rows if r["skill"] == name][-min(args.episodes, 5):]

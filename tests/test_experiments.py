@@ -25,6 +25,7 @@ from mjsim.observation import ObservationLayout
 from mjsim.outputs import MANIFEST
 from wiring import evaluation as evaluate
 from wiring import policies
+from wiring.provenance import machine
 
 
 def _args(out, name="table3", **kw):
@@ -263,7 +264,7 @@ def _fake_runners(monkeypatch, seen=None):
         ran.append(cell.id)
         if seen is not None:
             seen[cell.id] = sorted(str(p.relative_to(cell_dir)) for p in cell_dir.rglob("*") if p.is_file())
-        return {"machine": reports.machine()}
+        return {"machine": machine()}
 
     monkeypatch.setitem(running.RUNNERS, "train", fake)
     monkeypatch.setitem(running.RUNNERS, "evaluate", fake)

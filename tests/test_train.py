@@ -11,6 +11,7 @@ from learning import registry
 from learning.checkpoint import load_checkpoint, save_checkpoint
 from mjsim.reward import RewardWeights
 from wiring import training as train
+from wiring.provenance import command_line
 
 
 class ToyAgent:
@@ -366,7 +367,7 @@ def test_recorded_command_parses_back_to_the_same_arguments(tmp_path):
 
     args = train.Args(algo="shdrln", n_uavs=3, episodes=4, run_dir=tmp_path / "r", resume=True,
                       power_model="physical", shdrln=SacConfig(hidden=(8, 4), warmup=7, bf16=True))
-    words = train.command_line("train.py", args).split()
+    words = command_line("train.py", args).split()
     assert words[:2] == ["python", "scripts/train.py"]
     assert tyro.cli(train.Args, args=words[2:]) == args
 

@@ -12,6 +12,7 @@ from learning.checkpoint import load_checkpoint
 from learning.sac import SacConfig
 from wiring import policies
 from wiring import training as train
+from wiring.provenance import command_line
 
 U = 3
 TINY_SAC = dict(hidden=(8, 8), warmup=2, batch_size=4, buffer_size=64)
@@ -220,7 +221,7 @@ def test_recorded_command_repeats_the_federation_flags(tmp_path):
 
     args = _args(tmp_path / "r", federation="dfrl", G=2, M=7, epochs=3, tau=0.25, link_success=0.75,
                  virtual_states="recent", upload_max_norm=50.0, policy_rate=1e-4, link_mode="separate")
-    words = train.command_line("train.py", args).split()
+    words = command_line("train.py", args).split()
     assert "--G" in words and "--link-success" in words and "--policy-rate" in words and "--link-mode" in words
     assert tyro.cli(train.Args, args=words[2:]) == args
 

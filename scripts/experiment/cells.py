@@ -18,6 +18,7 @@ from mjsim import outputs
 from mjsim.fleet import UavSpec
 from wiring import policies
 from wiring import training as train
+from wiring.provenance import command_line
 
 from .presets import Preset
 from .settings import EVALUATION, KL_STATES, METHODS, OVERRIDES, ROOT, SKILLS_DIR
@@ -144,7 +145,7 @@ def train_cell(ctx: Context, cell_id: str, spec: TrainSpec) -> Cell:
                 "federation": train.federation_settings(args),
                 "hyperparameters": policies.config_to_dict(train.algo_config(args)),
                 "fleet": "paper" if spec.fleet is None else [dataclasses.asdict(s) for s in spec.fleet],
-                "command": train.command_line("train.py", shown)}
+                "command": command_line("train.py", shown)}
     if spec.algo == "shdrln":
         settings["skills"] = skills_settings()
     return Cell(cell_id, spec, jsonable(settings))

@@ -18,14 +18,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import platform
 import shutil
 import tempfile
 from contextlib import redirect_stdout
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from federation import plots as fed_plots
 from mjsim import outputs
@@ -73,21 +71,6 @@ PAPER_FIG5_SPREAD = {"eta": {"SHDRLN": 36.43, "SAC": 37.76, "D3QN": 37.61, "rand
                                       "manual": 48.23}}
 
 cell = evaluate.cell
-
-
-def machine() -> dict:
-    """The CPU (model name from /proc/cpuinfo), cores, torch threads, platform and GPU this runs on."""
-    model = platform.processor() or None
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
-    return {"cpu": model, "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
-            "platform": platform.platform(), "gpu": gpu}
 
 
 def timing_machine(m: dict | None) -> dict | None:

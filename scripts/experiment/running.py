@@ -27,10 +27,10 @@ from wiring import evaluation as evaluate
 from wiring import export as export_policy
 from wiring import policies
 from wiring import training as train
+from wiring.provenance import machine
 
 from . import reports
 from .cells import Cell, Context, jsonable, train_args
-from .reports import machine
 from .settings import (
     CURVE_KEYS,
     EVALUATION,

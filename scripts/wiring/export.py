@@ -23,10 +23,11 @@ import torch
 import tyro
 
 import cli
-from learning.checkpoint import cast_floats, load_checkpoint, save_checkpoint, versions
+from learning.checkpoint import cast_floats, load_checkpoint, save_checkpoint
 from wiring import policies
 from wiring.policies import SHIPPED as MODEL
 from wiring.policies import checkpoint_file
+from wiring.provenance import provenance
 
 OUTPUTS = (MODEL, "provenance.json")
 DTYPES = {"float16": torch.float16, "float32": torch.float32}
@@ -78,13 +79,11 @@ def main(args: Args) -> Path:
     policy = cast_floats(agent.policy_state(), DTYPES[args.dtype])
     out_meta = {**meta, "kind": "policy", "dtype": args.dtype, "source": str(source)}
     save_checkpoint(run.path(MODEL), {"policy": policy}, out_meta)
-    provenance = {
-        "export_command": "python scripts/export_policy.py " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
-        "source_checkpoint": str(source), "dtype": args.dtype, "algo": meta["algo"],
-        "n_uavs": int(meta["n_agents"]), "episodes": meta.get("episode"), "versions": versions(),
-        "training_run": training_run,
-    }
-    run.write_json("provenance.json", provenance)
+    command = "python scripts/export_policy.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    run.write_json("provenance.json", {
+        **provenance("export_policy.py", args, command=command), "source_checkpoint": str(source),
+        "dtype": args.dtype, "algo": meta["algo"], "n_uavs": int(meta["n_agents"]), "episodes": meta.get("episode"),
+        "training_run": training_run})
     run.finish()
     print(f"written: {args.out / MODEL} ({(args.out / MODEL).stat().st_size / 1e6:.1f} MB), provenance.json")
     return args.out / MODEL

@@ -74,11 +74,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
-import platform
 import random
-import subprocess
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -95,7 +91,7 @@ from federation.training import FederatedTraining
 from federation.uav_update import UavUpdateConfig
 from federation.virtual_states import DEFAULT_M, DEFAULT_SAMPLER
 from learning.batched import keep_freed_memory
-from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, versions
+from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from learning.schedule import UpdateSchedule
 from learning.sharing import DEFAULT_SHARING, SHARING
 from learning.trainer import BLOCK, Callback, Trainer, block_averages
@@ -115,6 +111,7 @@ from wiring.policies import (
     config_to_dict,
     fleet_expectation,
 )
+from wiring.provenance import provenance
 
 METRICS = ("eta", "waiting_time", "coverage", "reward")
 LABELS = {"eta": "eta (KB/J)", "waiting_time": "W_T (s)", "coverage": "c_T", "reward": "return per UAV"}
@@ -471,52 +468,14 @@ def plot_curves(path: Path, rows: list[dict], title: str) -> None:
     plt.close(fig)
 
 
-def git_commit() -> str | None:
-    """HEAD's commit (with ``-dirty`` when tracked files differ), or None outside a git checkout."""
-    root = Path(__file__).resolve().parents[2]
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
-                              timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return head + ("-dirty" if dirty else "")
-
-
-def command_line(script: str, args) -> str:
-    """The command that repeats a run: every field of ``args`` as its flag (nested dataclasses dotted)."""
-    def flags(obj, prefix: str) -> list[str]:
-        out = []
-        for f in dataclasses.fields(obj):
-            value, flag = getattr(obj, f.name), f"--{prefix}{f.name.replace('_', '-')}"
-            if dataclasses.is_dataclass(value):
-                out += flags(value, f"{prefix}{f.name}.")
-            elif isinstance(value, bool):
-                out.append(flag if value else f"--{prefix}no-{f.name.replace('_', '-')}")
-            elif isinstance(value, (list, tuple)):
-                out.append(" ".join([flag, *map(str, value)]))
-            elif value is not None:
-                out.append(f"{flag} {value}")
-        return out
-
-    return " ".join(["python", f"scripts/{script}", *flags(args, "")])
-
-
 def run_config(args, agent, resumes: list[int], fed: FederatedTraining | None = None) -> dict:
     """config.json: what the run was, precisely enough to repeat it."""
-    import gymnasium
-    import mujoco
-
     argv = {k: v for k, v in dataclasses.asdict(args).items() if k not in AGENTS}
-    return {"command": command_line("train.py", args), "argv": sys.argv, "args": argv,
+    return {**provenance("train.py", args), "args": argv,
             "algo_config": config_to_dict(algo_config(args)), "agent": agent.config(),
             "federation": None if fed is None else fed.config(),
             "seed": args.seed, "episode_seeds": "numpy SeedSequence([seed, episode]) (train.py episode_seed)",
-            "commit": git_commit(), "resumed_at_episodes": resumes,
-            "versions": {**versions(), "mujoco": mujoco.__version__, "gymnasium": gymnasium.__version__},
-            "machine": {"platform": platform.platform(), "processor": platform.processor(),
-                        "cpus": os.cpu_count(), "torch_threads": torch.get_num_threads()}}
+            "resumed_at_episodes": resumes}
 
 
 class Progress(Callback):

@@ -1,0 +1,82 @@
+"""What an output folder records about how it was made: the command, commit, library versions and machine.
+
+Every command's config.json or provenance.json starts from :func:`provenance`,
+so that a result in the docs can be traced to the code and the machine that
+made it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
+
+from learning.checkpoint import versions as learning_versions
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def git_commit() -> str | None:
+    """HEAD's commit (with ``-dirty`` when tracked files differ), or None outside a git checkout."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("-dirty" if dirty else "")
+
+
+def command_line(script: str, args) -> str:
+    """The command that repeats a run: every field of ``args`` as its flag (nested dataclasses dotted)."""
+    def flags(obj, prefix: str) -> list[str]:
+        out = []
+        for f in dataclasses.fields(obj):
+            value, flag = getattr(obj, f.name), f"--{prefix}{f.name.replace('_', '-')}"
+            if dataclasses.is_dataclass(value):
+                out += flags(value, f"{prefix}{f.name}.")
+            elif isinstance(value, bool):
+                out.append(flag if value else f"--{prefix}no-{f.name.replace('_', '-')}")
+            elif isinstance(value, (list, tuple)):
+                out.append(" ".join([flag, *map(str, value)]))
+            elif value is not None:
+                out.append(f"{flag} {value}")
+        return out
+
+    return " ".join(["python", f"scripts/{script}", *flags(args, "")])
+
+
+def versions() -> dict[str, str]:
+    """The versions of Python and of the libraries a result depends on."""
+    import gymnasium
+    import mujoco
+
+    return {**learning_versions(), "mujoco": mujoco.__version__, "gymnasium": gymnasium.__version__}
+
+
+def machine() -> dict:
+    """The CPU (model name from /proc/cpuinfo), cores, torch threads, platform and GPU this runs on."""
+    import torch
+
+    model = platform.processor() or None
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    return {"cpu": model, "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+            "platform": platform.platform(), "gpu": gpu}
+
+
+def provenance(script: str, args, command: str | None = None) -> dict:
+    """The record every output folder starts from: ``command`` (default: every flag of ``args``),
+    the process's argv, the commit, versions and machine."""
+    return {"command": command if command is not None else command_line(script, args), "argv": sys.argv,
+            "commit": git_commit(), "versions": versions(), "machine": machine()}
