@@ -18,7 +18,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Slot", "Episode", "slots", "run_episode", "fly_episode", "GreedyAgentPolicy", "EvaluationActor"]
+__all__ = ["seed_of", "Slot", "Episode", "slots", "run_episode", "fly_episode", "GreedyAgentPolicy", "EvaluationActor"]
+
+
+def seed_of(*words: int) -> int:
+    """An episode's reset seed from the words that name it (run seed, episode, ...): an independent
+    stream per tuple of words (numpy's SeedSequence), as a non-negative int64."""
+    return int(np.random.SeedSequence([int(w) for w in words]).generate_state(1, np.uint64)[0] >> 1)
 
 
 @dataclass

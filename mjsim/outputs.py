@@ -211,6 +211,20 @@ def write_json(path: str | os.PathLike, obj, indent: int | None = 2, undefined: 
     return write_text(path, dumps_json(obj, indent, undefined) + "\n")
 
 
+def csv_cell(x, digits: int | None = None) -> str:
+    """One CSV cell: empty when undefined (None, NaN, infinite), text as it is, a number exact (``repr`` of a
+    float, so a resumed run's file equals a straight run's) or, with ``digits``, to that many significant digits."""
+    if x is None:
+        return ""
+    if isinstance(x, str):
+        return x
+    if digits is None:
+        if isinstance(x, float):
+            return repr(x) if math.isfinite(x) else ""
+        return str(x)
+    return f"{x:.{digits}g}" if math.isfinite(x) else ""
+
+
 def write_csv(path: str | os.PathLike, header: Sequence, rows: Iterable[Sequence]) -> Path:
     """Write a CSV (``header`` then ``rows``) to ``path`` atomically."""
     buf = io.StringIO(newline="")

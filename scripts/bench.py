@@ -37,11 +37,11 @@ import tyro  # noqa: E402
 
 import cli  # noqa: E402
 from mjsim import checks  # noqa: E402
+from mjsim.actions import N_ACTIONS  # noqa: E402
 from mjsim.city import random_cities  # noqa: E402
 from mjsim.fleet import paper_spec  # noqa: E402
 from mjsim.sim import BACKENDS, FleetSim  # noqa: E402
 
-N_ACTIONS = 17
 ROUNDS, QUICK_ROUNDS = 9, 7
 """Default number of rounds: enough for a median that one disturbed round cannot move far."""
 WARMUP_SLOTS = 3

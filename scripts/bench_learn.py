@@ -50,8 +50,11 @@ from torch import nn  # noqa: E402
 
 from learning.batched import keep_freed_memory, polyak_update  # noqa: E402
 from learning.sac import FleetDiscreteSAC, SacConfig, actor_loss, alpha_loss, critic_loss, soft_target  # noqa: E402
+from mjsim import actions as mjsim_actions  # noqa: E402
+from mjsim.observation import ObservationLayout  # noqa: E402
 
-OBS_DIM, N_ACTIONS, BATCH = 129, 17, 128
+#: The paper fleet's observation and action sizes, and the paper's batch.
+OBS_DIM, N_ACTIONS, BATCH = ObservationLayout().size, mjsim_actions.N_ACTIONS, 128
 
 
 def _plain(dims) -> nn.Sequential:

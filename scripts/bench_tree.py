@@ -18,6 +18,7 @@ import time
 import mujoco
 import numpy as np
 
+from mjsim.actions import N_ACTIONS
 from mjsim.city import random_cities
 from mjsim.fleet import paper_fleet
 from mjsim.sim import FleetSim
@@ -25,7 +26,7 @@ from mjsim.sim import FleetSim
 
 def main(label: str, n: int = 20, slots: int = 144, rounds: int = 9) -> dict:
     sim = FleetSim(paper_fleet(n), random_cities(0, n), backend="mujoco")
-    actions = np.random.default_rng(0).integers(0, 17, size=(slots, n))
+    actions = np.random.default_rng(0).integers(0, N_ACTIONS, size=(slots, n))
     sim.reset(0)
     states = []
     for a in actions:  # also the warm-up: kernels compiled, caches warm

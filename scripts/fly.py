@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 import cli
+from mjsim.actions import N_ACTIONS
 from mjsim.checks import integer
 from mjsim.city import City
 from mjsim.fleet import UavSpec, paper_fleet
@@ -55,7 +56,7 @@ def fly(backend: str, args: Args, specs: list[UavSpec]) -> dict:
     cities = [City.random(rng) for _ in specs]
     sim = FleetSim(specs, cities, backend=backend)
     state = sim.reset(args.seed)
-    actions = rng.integers(0, 17, size=(args.slots, sim.n))
+    actions = rng.integers(0, N_ACTIONS, size=(args.slots, sim.n))
     energy = np.zeros(sim.n)
     distance = np.zeros(sim.n)
     violations = np.zeros(sim.n, int)

@@ -35,6 +35,7 @@ import numpy as np
 import cli
 from mjsim import actions as act
 from mjsim import checks, outputs, power
+from mjsim.actions import N_ACTIONS
 from mjsim.city import City, random_cities
 from mjsim.fleet import paper_fleet
 from mjsim.outputs import dumps_json
@@ -108,7 +109,7 @@ def transient_run(args: Args, specs) -> dict:
     sim.reset(args.seed)
     errors, ok, closure, peak, vortex = [], [], [], [], []
     for _ in cli.progress(range(args.transient_slots), desc="random actions", unit="slot"):
-        state = sim.step(rng.integers(0, 17, size=sim.n))
+        state = sim.step(rng.integers(0, N_ACTIONS, size=sim.n))
         speed = np.linalg.norm(sim.tick_velocity()[..., :2], axis=-1)  # (ticks, U)
         model = power.propulsion_power(speed, params=phys).mean(axis=0)
         errors.append(np.abs(flight_power(state) - model) / model)

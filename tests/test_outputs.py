@@ -248,3 +248,22 @@ def test_outputs_must_be_declared_and_written(tmp_path):
     with pytest.raises(RuntimeError, match="never written"):
         run.finish()
     assert not (tmp_path / MANIFEST).exists()
+
+
+def test_csv_cell_exact_or_to_significant_digits_and_empty_when_undefined():
+    from mjsim.outputs import csv_cell
+
+    assert [csv_cell(v) for v in (None, "a", 0.1 + 0.2, 3, float("nan"), float("inf"), True)] == \
+        ["", "a", "0.30000000000000004", "3", "", "", "True"]
+    assert [csv_cell(v, 6) for v in (None, "a", 0.1 + 0.2, 1234567, float("nan"), -float("inf"))] == \
+        ["", "a", "0.3", "1.23457e+06", "", ""]
+
+
+def test_seed_of_is_seedsequence_words_and_independent_per_tuple():
+    import numpy as np
+
+    from learning.loop import seed_of
+
+    assert seed_of(5, 2) == int(np.random.SeedSequence([5, 2]).generate_state(1, np.uint64)[0] >> 1)
+    assert len({seed_of(5, e) for e in range(50)} | {seed_of(5, 0, 0, e) for e in range(50)}) == 100
+    assert all(0 <= seed_of(9, e) < 2**63 for e in range(20))

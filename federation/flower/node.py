@@ -28,7 +28,7 @@ import torch
 
 from federation.strategy import FederationRuntime, FleetPolicy, Strategy, fleet_policy
 from learning.batched import FleetMLP
-from learning.loop import slots
+from learning.loop import seed_of, slots
 
 __all__ = ["node_uavs", "episode_seed", "NodeTrainer", "stitch", "run_inprocess"]
 
@@ -44,8 +44,7 @@ def node_uavs(n_uavs: int, n_nodes: int, node: int) -> tuple[int, ...]:
 
 def episode_seed(seed: int, node: int, round_: int, episode: int) -> int:
     """The reset seed of one local episode: an independent stream per (run, node, round, episode)."""
-    return int(np.random.SeedSequence([int(seed), int(node), int(round_), int(episode)])
-               .generate_state(1, np.uint64)[0] >> 1)
+    return seed_of(seed, node, round_, episode)
 
 
 def _round_generator(seed: int, node: int, round_: int) -> torch.Generator:

@@ -142,8 +142,8 @@ def main(args: Args) -> dict:
                 ax.plot([], [], color=colour, label=_legend(label, y.shape[0]))
             ax.set(xlabel="episode", ylabel=name)
         for e in range(data["eta"].shape[1]):
-            rows.append([label, e + 1] + [f"{data[k][:, e].mean():.6g}" for k in METRICS]
-                        + [f"{data[k][:, e].std():.6g}" for k in METRICS])
+            rows.append([label, e + 1] + [outputs.csv_cell(float(data[k][:, e].mean()), 6) for k in METRICS]
+                        + [outputs.csv_cell(float(data[k][:, e].std()), 6) for k in METRICS])
     for j, (name, vals) in enumerate(levels.items()):
         for ax, k in zip(axes, METRICS):
             if k in vals:
@@ -160,7 +160,7 @@ def main(args: Args) -> dict:
         for name, vals in levels.items():
             ep = first_block_at(data["eta"].mean(axis=0), vals["eta"], args.block)
             minutes = "" if ep is None else f"{np.nansum(data['seconds'][:, :ep], axis=1).mean() / 60:.3g}"
-            reach.append([label, name, f"{vals['eta']:.6g}", "" if ep is None else ep, minutes])
+            reach.append([label, name, outputs.csv_cell(float(vals["eta"]), 6), "" if ep is None else ep, minutes])
             print(f"{label}: {name} ({vals['eta']:.3g} KB/J) " + ("not reached" if ep is None else
                   f"reached by episode {ep} ({minutes} min of training)"))
     run.write_csv("reach.csv", ["label", "level", "eta", "episode", "wall_minutes"], reach)

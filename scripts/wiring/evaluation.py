@@ -152,10 +152,8 @@ def plot(path: Path, summary: dict, backend: str) -> None:
 
 
 def cell(x) -> str:
-    """A CSV cell: 6 significant digits, empty when undefined (None or NaN); text as it is."""
-    if isinstance(x, str):
-        return x
-    return "" if x is None or not math.isfinite(x) else f"{x:.6g}"
+    """A cell of the evaluation's tables: 6 significant digits (:func:`mjsim.outputs.csv_cell`)."""
+    return outputs.csv_cell(x, digits=6)
 
 
 def check_args(args: Args) -> tuple[list[UavSpec], dict]:

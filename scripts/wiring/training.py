@@ -73,7 +73,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import random
 import time
 from dataclasses import dataclass, field
@@ -92,6 +91,7 @@ from federation.uav_update import UavUpdateConfig
 from federation.virtual_states import DEFAULT_M, DEFAULT_SAMPLER
 from learning.batched import keep_freed_memory
 from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from learning.loop import seed_of
 from learning.schedule import UpdateSchedule
 from learning.sharing import DEFAULT_SHARING, SHARING
 from learning.trainer import BLOCK, Callback, Trainer, block_averages
@@ -406,7 +406,7 @@ def read_init_checkpoint(args, env: FleetEnv) -> dict:
 # ------------------------------------------------------------------ the run
 def episode_seed(seed: int, episode: int) -> int:
     """The reset seed of ``episode`` (0-based) of a run seeded ``seed``: independent streams per pair."""
-    return int(np.random.SeedSequence([seed, episode]).generate_state(1, np.uint64)[0] >> 1)
+    return seed_of(seed, episode)
 
 
 def episode_cities(seed: int, episode: int, n: int):
@@ -421,13 +421,8 @@ def make_env(fleet, args, episode: int | None) -> FleetEnv:
                     power_model=args.power_model, weights=args.reward)
 
 
-def cell(x) -> str:
-    """A CSV cell: exact (repr) for floats so resumed and straight runs compare; empty when undefined."""
-    if x is None:
-        return ""
-    if isinstance(x, float):
-        return "" if not math.isfinite(x) else repr(x)
-    return str(x)
+cell = outputs.csv_cell
+"""metrics.csv's cells: floats exact, so that resumed and straight runs compare."""
 
 
 def write_tables(run_dir: Path, rows: list[dict], uav_rows: list[dict]) -> None:
