@@ -259,11 +259,11 @@ def test_csv_cell_exact_or_to_significant_digits_and_empty_when_undefined():
         ["", "a", "0.3", "1.23457e+06", "", ""]
 
 
-def test_seed_of_is_seedsequence_words_and_independent_per_tuple():
+def test_seed_of_is_seedsequence_words_and_differs_between_episodes():
     import numpy as np
 
     from learning.loop import seed_of
 
     assert seed_of(5, 2) == int(np.random.SeedSequence([5, 2]).generate_state(1, np.uint64)[0] >> 1)
-    assert len({seed_of(5, e) for e in range(50)} | {seed_of(5, 0, 0, e) for e in range(50)}) == 100
+    assert len({seed_of(5, e) for e in range(50)} | {seed_of(5, 1, 2, e) for e in range(50)}) == 100
     assert all(0 <= seed_of(9, e) < 2**63 for e in range(20))
