@@ -1,47 +1,24 @@
 """Policy-similarity outputs: the KL heatmap (Fig. 6), the mean-KL curve (Fig. 8b, 8d), the per-episode NPZ.
 
-Every file is written to a temporary file in its folder and ``os.replace``\\ d
-onto the target, so a reader or a resumed run sees the old file or the new
-one, never a truncated one (``mjsim.outputs`` does the same for the CLIs, but
-``federation`` never imports ``mjsim``).
+The figures and the NPZ come back as objects and bytes; the caller writes
+them (``mjsim.outputs.write_figure`` / ``write_bytes``, atomically), since
+``federation`` never imports ``mjsim``.
 """
 
 from __future__ import annotations
 
-import os
+import io
 import textwrap
 from collections.abc import Mapping, Sequence
-from contextlib import contextmanager, suppress
-from pathlib import Path
 
 import numpy as np
 
 from federation.aggregate import as_numpy
 
-__all__ = ["mean_kl", "kl_heatmap", "mean_kl_curve", "write_kl_npz", "read_kl_npz"]
+__all__ = ["mean_kl", "kl_heatmap", "mean_kl_curve", "kl_npz", "read_kl_npz"]
 
 #: Fig. 6 maps KL 0 to "high similarity" and 10 to "low similarity".
 KL_VMAX = 10.0
-
-
-@contextmanager
-def _atomic(path: str | os.PathLike):
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
-    try:
-        yield tmp
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except OSError as e:
-        if e.errno is None:
-            raise
-        # Name the file asked for, not its temporary (a full disk fails inside the writer).
-        raise OSError(e.errno, e.strerror or os.strerror(e.errno), str(path)) from e
-    finally:
-        with suppress(OSError):
-            tmp.unlink(missing_ok=True)
 
 
 def mean_kl(A) -> float:
@@ -61,8 +38,8 @@ def _pyplot():
     return plt
 
 
-def kl_heatmap(path, A, title: str = "", vmax: float = KL_VMAX) -> Path:
-    """PNG heatmap of A[p, j] = KL(pi_p || pi_j) for all UAV pairs, 1-based indices like Fig. 6.
+def kl_heatmap(A, title: str = "", vmax: float = KL_VMAX):
+    """Heatmap figure of A[p, j] = KL(pi_p || pi_j) for all UAV pairs, 1-based indices like Fig. 6.
 
     Colours are clipped to [0, vmax] (the paper's 0-10); missing pairs (NaN) are grey.
     """
@@ -79,21 +56,12 @@ def kl_heatmap(path, A, title: str = "", vmax: float = KL_VMAX) -> Path:
     # Wrapped: a long caller's title would otherwise run off the figure's left edge.
     ax.set_title(textwrap.fill(title or f"KL(pi_p || pi_j), mean {mean_kl(a):.3g}", 48), fontsize="medium")
     fig.colorbar(im, ax=ax, label="KL divergence (nats), clipped")
-    return _save(plt, fig, path)
-
-
-def _save(plt, fig, path) -> Path:
-    """Lay out, write atomically and close a figure."""
     fig.tight_layout()
-    path = Path(path)
-    with _atomic(path) as tmp:
-        fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    return path
+    return fig
 
 
-def mean_kl_curve(path, curves: Mapping[str, tuple[Sequence, Sequence]], title: str = "") -> Path:
-    """PNG of mean KL against episode, one line per label: ``{label: (episodes, matrices or means)}``.
+def mean_kl_curve(curves: Mapping[str, tuple[Sequence, Sequence]], title: str = ""):
+    """Figure of mean KL against episode, one line per label: ``{label: (episodes, matrices or means)}``.
 
     Each value sequence holds either (U, U) KL matrices (reduced by
     :func:`mean_kl`) or the means already.
@@ -106,23 +74,22 @@ def mean_kl_curve(path, curves: Mapping[str, tuple[Sequence, Sequence]], title: 
     ax.set(xlabel="episode", ylabel="mean KL divergence (nats)", title=title or "policy similarity over training")
     if len(curves) > 1:
         ax.legend(fontsize=8)
-    return _save(plt, fig, path)
+    fig.tight_layout()
+    return fig
 
 
-def write_kl_npz(path, episodes: Sequence[int], matrices: Sequence) -> Path:
-    """Every episode's KL matrix: ``episode`` (N,) int64 and ``kl`` (N, U, U) float64 (NaN: no copy)."""
+def kl_npz(episodes: Sequence[int], matrices: Sequence) -> bytes:
+    """Every episode's KL matrix as NPZ bytes: ``episode`` (N,) int64 and ``kl`` (N, U, U) float64 (NaN: no copy)."""
     ep = np.asarray(episodes, dtype=np.int64)
     kl = np.stack([as_numpy(m, np.float64) for m in matrices]) if len(matrices) else np.zeros((0, 0, 0))
     if kl.shape[0] != ep.shape[0]:
         raise ValueError(f"{ep.shape[0]} episodes but {kl.shape[0]} matrices")
-    path = Path(path)
-    with _atomic(path) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez_compressed(f, episode=ep, kl=kl)
-    return path
+    buf = io.BytesIO()
+    np.savez_compressed(buf, episode=ep, kl=kl)
+    return buf.getvalue()
 
 
 def read_kl_npz(path) -> tuple[np.ndarray, np.ndarray]:
-    """(episodes, matrices) as :func:`write_kl_npz` wrote them."""
+    """(episodes, matrices) from a file of :func:`kl_npz`'s bytes."""
     with np.load(path) as z:
         return z["episode"].copy(), z["kl"].copy()

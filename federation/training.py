@@ -3,20 +3,19 @@
 Algorithm 1, line 29: after every episode the UAVs' federated networks (the
 SAC actor or the SPN) go through the strategy's round (FedAvg or DFRL) over
 the link; the round's seconds count in the episode's. The callback keeps
-the KL history for kl.npz, the heatmap (Fig. 6) and the mean-KL curve
-(Fig. 8b), and its state for an exact resume. It sees the env's spaces and
+the KL history (``episodes``, ``matrices``: kl.npz, the heatmap of Fig. 6 and
+the mean-KL curve of Fig. 8b, which the caller writes) and its state for an
+exact resume. It sees the env's spaces and
 the agent's parameters only.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import torch
 
-from federation import plots as fed_plots
 from federation.link import DEFAULT_LINK_MODE, Link
 from federation.strategy import FederationRuntime, fleet_policy, make_strategy
 from federation.uav_update import UavUpdateConfig
@@ -116,19 +115,6 @@ class FederatedTraining(Callback):
         """config.json's ``federation``: the flags and the strategy's resolved settings."""
         return {**self.settings, "strategy": self.runtime.strategy.config(), "link_mode": self.runtime.link.mode,
                 "sampler": type(self.runtime.sampler).__name__, "seeds": "SeedSequence([seed, 10]) (train.py _seeds)"}
-
-    def write(self, run_dir: Path, title: str, figures: bool) -> None:
-        """kl.npz (every episode so far); with ``figures``, the heatmap of the last and the mean-KL curve."""
-        if not self.episodes:
-            return
-        fed_plots.write_kl_npz(run_dir / "kl.npz", self.episodes, self.matrices)
-        if figures:
-            last = self.matrices[-1]
-            fed_plots.kl_heatmap(run_dir / "kl_heatmap.png", last,
-                                 title=f"{title}, episode {self.episodes[-1]}: mean KL {fed_plots.mean_kl(last):.3g}")
-            fed_plots.mean_kl_curve(run_dir / "mean_kl.png", {self.settings["federation"]: (self.episodes,
-                                                                                             self.matrices)},
-                                    title=f"{title}: policy similarity")
 
     def state_dict(self) -> dict:
         return {"runtime": self.runtime.state_dict(), "batches": self.batches.get_state(),

@@ -110,6 +110,17 @@ def save_figure(fig, path: str | os.PathLike, **kwargs) -> None:
         raise
 
 
+def write_figure(path: str | os.PathLike, fig, **kwargs) -> Path:
+    """Save a matplotlib figure to ``path`` atomically (:func:`save_figure` inside :func:`atomic_path`)
+    and close it."""
+    import matplotlib.pyplot as plt
+
+    with atomic_path(path) as tmp:
+        save_figure(fig, tmp, **kwargs)
+    plt.close(fig)
+    return Path(path)
+
+
 def full_disk_error(path: str | os.PathLike) -> OSError | None:
     """ENOSPC naming ``path`` when its folder's disk has less than :data:`FULL_DISK_BYTES` free, else None:
     for writers that fail without an errno (OpenCV's)."""

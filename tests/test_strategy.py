@@ -245,20 +245,21 @@ def test_fleet_policy_needs_a_sac_and_a_replay():
 
 
 def test_kl_outputs_round_trip_and_draw(tmp_path):
-    from federation.plots import kl_heatmap, mean_kl, mean_kl_curve, read_kl_npz, write_kl_npz
+    from federation.plots import kl_heatmap, kl_npz, mean_kl, mean_kl_curve, read_kl_npz
+    from mjsim.outputs import write_bytes, write_figure
 
     agent, rt = tiny_agent(), runtime(Dfrl(G=2), success=0.5, seed=2)
     mats = []
     for _ in range(3):
         rt.round(agent)
         mats.append(rt.last_kl.copy())
-    write_kl_npz(tmp_path / "kl.npz", [1, 2, 3], mats)
+    write_bytes(tmp_path / "kl.npz", kl_npz([1, 2, 3], mats))
     ep, kl = read_kl_npz(tmp_path / "kl.npz")
     np.testing.assert_array_equal(ep, [1, 2, 3])
     np.testing.assert_array_equal(kl, np.stack(mats))  # NaN where the server held no copy
     assert mean_kl(np.array([[0.0, 1.0], [3.0, 0.0]])) == 2.0 and np.isnan(mean_kl(np.full((2, 2), np.nan)))
-    for png in (kl_heatmap(tmp_path / "kl.png", mats[-1]),
-                mean_kl_curve(tmp_path / "curve.png", {"G = 2": ([1, 2, 3], mats)})):
+    for png in (write_figure(tmp_path / "kl.png", kl_heatmap(mats[-1])),
+                write_figure(tmp_path / "curve.png", mean_kl_curve({"G = 2": ([1, 2, 3], mats)}))):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["curve.png", "kl.npz", "kl.png"]  # no temporaries left
 

@@ -271,9 +271,9 @@ def fig6_report(ctx, cells: list, results: dict, run: outputs.OutputDir) -> dict
     for method in ("shdrln", "sac"):
         m = np.array([[_nan(x) for x in row] for row in kl[LABELS[method]]], float)
         means[LABELS[method]] = fed_plots.mean_kl(m)
-        fed_plots.kl_heatmap(run.path(f"fig6_{method}.png"), m,
-                             title=f"{LABELS[method]}: KL(pi_p || pi_j) on UAV p's decision states, "
-                                   f"mean {means[LABELS[method]]:.3g}")
+        outputs.write_figure(run.path(f"fig6_{method}.png"), fed_plots.kl_heatmap(
+            m, title=f"{LABELS[method]}: KL(pi_p || pi_j) on UAV p's decision states, "
+                     f"mean {means[LABELS[method]]:.3g}"), dpi=100)
         rows += [[LABELS[method], p + 1, j + 1, cell(float(m[p, j]))] for p in range(len(m)) for j in range(len(m))]
     run.write_csv("fig6.csv", ["method", "uav_p", "uav_j", "kl"], rows)
     return {"kl": kl, "mean_kl": means, "definition": KL_DEFINITION}
@@ -326,9 +326,9 @@ def fig8_report(ctx, cells: list, results: dict, run: outputs.OutputDir) -> dict
             per_episode = np.array([[_nan(x) for x in results[i]["curve"]["fed_mean_kl"]] for i in ids], float)
             with np.errstate(all="ignore"):  # an episode whose round held under two copies has no KL in any seed
                 kl_curves[label.split(" ", 1)[1]] = np.nanmean(per_episode, axis=0)
-        fed_plots.mean_kl_curve(run.path(f"fig8_{algo}_kl.png"),
-                                {g: (np.arange(1, len(v) + 1), v) for g, v in kl_curves.items()},
-                                title=f"{LABELS[algo]} (DFRL): mean KL between the UAVs' policies")
+        outputs.write_figure(run.path(f"fig8_{algo}_kl.png"), fed_plots.mean_kl_curve(
+            {g: (np.arange(1, len(v) + 1), v) for g, v in kl_curves.items()},
+            title=f"{LABELS[algo]} (DFRL): mean KL between the UAVs' policies"), dpi=100)
         out["mean_kl_per_episode"][LABELS[algo]] = {g: v.tolist() for g, v in kl_curves.items()}
     return out
 

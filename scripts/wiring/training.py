@@ -473,6 +473,19 @@ def run_config(args, agent, resumes: list[int], fed: FederatedTraining | None = 
             "resumed_at_episodes": resumes}
 
 
+def write_federation(run_dir: Path, fed: FederatedTraining, title: str, figures: bool) -> None:
+    """kl.npz (every round so far); with ``figures``, the heatmap of the last round and the mean-KL curve."""
+    if not fed.episodes:
+        return
+    outputs.write_bytes(run_dir / "kl.npz", fed_plots.kl_npz(fed.episodes, fed.matrices))
+    if figures:
+        last = fed.matrices[-1]
+        outputs.write_figure(run_dir / "kl_heatmap.png", fed_plots.kl_heatmap(
+            last, title=f"{title}, episode {fed.episodes[-1]}: mean KL {fed_plots.mean_kl(last):.3g}"), dpi=100)
+        outputs.write_figure(run_dir / "mean_kl.png", fed_plots.mean_kl_curve(
+            {fed.settings["federation"]: (fed.episodes, fed.matrices)}, title=f"{title}: policy similarity"), dpi=100)
+
+
 class Progress(Callback):
     """The progress bar: a slot per step, the last episode's eta, W_T and c_T (and mean KL) beside it."""
 
@@ -499,7 +512,7 @@ class RunFiles(Callback):
     def on_row(self, trainer, row) -> None:
         write_tables(self.run_dir, trainer.rows, trainer.uav_rows)
         if self.fed is not None:
-            self.fed.write(self.run_dir, self.fed_title, figures=False)
+            write_federation(self.run_dir, self.fed, self.fed_title, figures=False)
         episode, args = row["episode"], self.args
         if episode % args.checkpoint_every == 0 or episode == args.episodes:
             meta = {"algo": args.algo, **fleet_expectation(trainer.env), "episode": episode, "seed": args.seed,
@@ -510,7 +523,7 @@ class RunFiles(Callback):
             if time.perf_counter() - self.plotted > PLOT_EVERY_S and episode < args.episodes:
                 plot_curves(self.run_dir / "learning_curves.png", trainer.rows, self.title)
                 if self.fed is not None:
-                    self.fed.write(self.run_dir, self.fed_title, figures=True)
+                    write_federation(self.run_dir, self.fed, self.fed_title, figures=True)
                 self.plotted = time.perf_counter()
 
 
@@ -577,7 +590,7 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
     plot_curves(run_dir / "learning_curves.png", rows, title)
     written = OUTPUTS
     if fed is not None:
-        fed.write(run_dir, fed_title, figures=True)
+        write_federation(run_dir, fed, fed_title, figures=True)
         written = (*OUTPUTS, *FEDERATION_OUTPUTS)
     outputs.write_json(run_dir / outputs.MANIFEST, {"script": "train.py", "files": sorted(written),
                                                     "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
