@@ -8,10 +8,11 @@ import sys
 from pathlib import Path
 
 import bench
+import bench_common
 import numpy as np
 import pytest
 
-from mjsim.fleet import paper_fleet
+from mjsim.fleet import paper_fleet, paper_spec
 
 SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "bench.py"
 
@@ -22,13 +23,13 @@ def _run(*args: str) -> subprocess.CompletedProcess:
 
 # ---------------------------------------------------------------- statistics
 def test_median_spread_odd_count_hand_values():
-    s = bench.median_spread([3.0, 1.0, 2.0, 5.0, 4.0])
+    s = bench_common.median_spread([3.0, 1.0, 2.0, 5.0, 4.0])
     assert s == {"median": 3.0, "q25": 2.0, "q75": 4.0, "iqr": 2.0, "min": 1.0, "max": 5.0}
 
 
 def test_median_spread_even_count_interpolates():
     # Linear interpolation between order statistics: positions 0.75, 1.5, 2.25.
-    s = bench.median_spread([4.0, 1.0, 3.0, 2.0])
+    s = bench_common.median_spread([4.0, 1.0, 3.0, 2.0])
     assert s["median"] == pytest.approx(2.5)
     assert s["q25"] == pytest.approx(1.75)
     assert s["q75"] == pytest.approx(3.25)
@@ -38,33 +39,34 @@ def test_median_spread_even_count_interpolates():
 
 def test_median_spread_ignores_one_outlier_round():
     # One round hit by a load spike moves the median by at most one order statistic.
-    s = bench.median_spread([1.40, 1.42, 1.41, 3.90, 1.43, 1.39, 1.44])
+    s = bench_common.median_spread([1.40, 1.42, 1.41, 3.90, 1.43, 1.39, 1.44])
     assert s["median"] == pytest.approx(1.42)
     assert s["max"] == 3.90
 
 
 def test_median_spread_single_round_has_zero_spread():
-    assert bench.median_spread([7.0]) == {"median": 7.0, "q25": 7.0, "q75": 7.0, "iqr": 0.0, "min": 7.0, "max": 7.0}
+    assert bench_common.median_spread([7.0]) == {"median": 7.0, "q25": 7.0, "q75": 7.0, "iqr": 0.0, "min": 7.0,
+                                                 "max": 7.0}
 
 
 @pytest.mark.parametrize("bad", [[], [1.0, math.nan], [[1.0, 2.0]], [1.0, math.inf]])
 def test_median_spread_refuses_empty_or_non_finite(bad):
     with pytest.raises(ValueError, match="values"):
-        bench.median_spread(bad)
+        bench_common.median_spread(bad)
 
 
 def test_put_ratio_writes_median_and_spread_keys():
     result = {}
-    bench._put_ratio(result, "overhead_ratio", np.array([1.5, 1.2, 1.3]))
+    bench_common.put_ratio(result, "overhead_ratio", np.array([1.5, 1.2, 1.3]))
     assert result == pytest.approx({"overhead_ratio": 1.3, "overhead_ratio_iqr": 0.15,
                                     "overhead_ratio_min": 1.2, "overhead_ratio_max": 1.5})
 
 
 def test_round_sums_adds_consecutive_items():
-    np.testing.assert_array_equal(bench.round_sums([1, 2, 3, 4, 5, 6], 3), [3, 7, 11])
-    np.testing.assert_array_equal(bench.round_sums([1, 2, 3, 4, 5, 6], 1), [21])
+    np.testing.assert_array_equal(bench_common.round_sums([1, 2, 3, 4, 5, 6], 3), [3, 7, 11])
+    np.testing.assert_array_equal(bench_common.round_sums([1, 2, 3, 4, 5, 6], 1), [21])
     with pytest.raises(ValueError, match="equal rounds"):
-        bench.round_sums([1, 2, 3, 4, 5, 6], 4)
+        bench_common.round_sums([1, 2, 3, 4, 5, 6], 4)
 
 
 def test_interleave_alternates_which_runs_first_and_keeps_items_paired():
@@ -78,19 +80,19 @@ def test_interleave_alternates_which_runs_first_and_keeps_items_paired():
         calls.append(f"b{i}")
         return 20.0 + i
 
-    cand, base = bench.interleave(4, candidate, baseline)
+    cand, base = bench_common.interleave(4, candidate, baseline)
     assert calls == ["c0", "b0", "b1", "c1", "c2", "b2", "b3", "c3"]
     np.testing.assert_array_equal(cand, [10, 11, 12, 13])
     np.testing.assert_array_equal(base, [20, 21, 22, 23])
 
 
 def test_repeated_paper_fleet_is_the_paper_fleet_up_to_20_then_repeats():
-    assert bench.repeated_paper_fleet(7) == paper_fleet(7)
-    assert bench.repeated_paper_fleet(20) == paper_fleet(20)
-    fleet = bench.repeated_paper_fleet(45)
+    assert bench_common.repeated_paper_fleet(7) == paper_fleet(7)
+    assert bench_common.repeated_paper_fleet(20) == paper_fleet(20)
+    fleet = bench_common.repeated_paper_fleet(45)
     assert len(fleet) == 45
-    assert fleet[0] == fleet[20] == fleet[40] == bench.paper_spec(1)
-    assert fleet[19] == fleet[39] == bench.paper_spec(20)
+    assert fleet[0] == fleet[20] == fleet[40] == paper_spec(1)
+    assert fleet[19] == fleet[39] == paper_spec(20)
 
 
 # ----------------------------------------------------------------------- CLI
@@ -157,9 +159,14 @@ def test_bad_argument_exits_2_with_one_line_naming_the_flag():
 @pytest.fixture
 def no_work(monkeypatch):
     """Fail the test if a benchmark got as far as building a simulator."""
+    import bench_env
+    import bench_physics
+    import bench_scaling
+
     def refuse(*args, **kwargs):
         raise AssertionError("a benchmark started work despite a bad argument")
-    monkeypatch.setattr(bench, "FleetSim", refuse)
+    for module in (bench_physics, bench_env, bench_scaling):
+        monkeypatch.setattr(module, "FleetSim", refuse)
 
 
 @pytest.mark.parametrize("argv, flag", [
@@ -196,6 +203,25 @@ def test_json_flag_and_subcommand_dispatch(monkeypatch):
         monkeypatch.setitem(bench.BENCHMARKS, name, (cls, lambda args: seen.setdefault("args", args)))
     bench.main(["env", "--quick", "--json"])
     assert seen["args"] == bench.Env(quick=True, json_out=True)
+
+
+@pytest.mark.parametrize("command", ["physics", "env", "render", "scaling"])
+def test_simulator_benchmarks_get_every_option_but_json_and_print_their_result(command, monkeypatch, capsys):
+    import importlib
+    import inspect
+
+    module = importlib.import_module(f"bench_{command}")
+    real, seen = getattr(module, command), {}
+
+    def record(**kwargs):
+        inspect.signature(real).bind(**kwargs)  # the real function takes exactly these keywords
+        seen.update(kwargs)
+        return {"benchmark": command, "ratio": 1.5}
+    monkeypatch.setattr(module, command, record)
+    assert bench.main([command, "--quick", "--json", "--seed", "3"]) == {"benchmark": command, "ratio": 1.5}
+    assert json.loads(capsys.readouterr().out) == {"benchmark": command, "ratio": 1.5}
+    cls = bench.BENCHMARKS[command][0]
+    assert seen == {k: v for k, v in vars(cls(quick=True, seed=3)).items() if k != "json_out"}
 
 
 @pytest.mark.slow
