@@ -167,8 +167,7 @@ def plot_sweep(path: Path, sweep: dict, specs) -> None:
     sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(1, n))
     fig.colorbar(sm, ax=ax2, label="UAV j (disc area 0.5 + 0.03 j m$^2$)")
     fig.tight_layout()
-    outputs.save_figure(fig, path, dpi=110)
-    plt.close(fig)
+    outputs.write_figure(path, fig, dpi=110)
 
 
 def plot_profile(path: Path, prof: dict) -> None:
@@ -195,8 +194,7 @@ def plot_profile(path: Path, prof: dict) -> None:
         ax2.axhline(y, color="r", lw=0.8, ls="--")
     ax2.set(xlabel="time (s)", ylabel="a_x / alpha_c", title="horizontal acceleration (dotted: alpha_c, red: 1.3)")
     fig.tight_layout()
-    outputs.save_figure(fig, path, dpi=110)
-    plt.close(fig)
+    outputs.write_figure(path, fig, dpi=110)
 
 
 def check_args(args: Args) -> list:

@@ -172,9 +172,7 @@ def learning_curves(ctx, cells: list, results: dict, run: outputs.OutputDir, fig
 
 def _save(plt, fig, path: Path) -> None:
     fig.tight_layout()
-    with outputs.atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100)
-    plt.close(fig)
+    outputs.write_figure(path, fig, dpi=100)
 
 
 def bar_chart(path: Path, rows: dict[str, dict], title: str, paper: dict | None = None) -> None:

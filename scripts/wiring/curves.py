@@ -151,8 +151,7 @@ def main(args: Args) -> dict:
     axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.suptitle(f"learning curves: mean over seeds (line), +- std (band), {args.block}-episode means (dots)")
     fig.tight_layout()
-    outputs.save_figure(fig, run.path("curves.png"), dpi=110)
-    plt.close(fig)
+    outputs.write_figure(run.path("curves.png"), fig, dpi=110)
     run.write_csv("curves.csv", ["label", "episode"] + [f"{k}_mean" for k in METRICS] + [f"{k}_std" for k in METRICS],
                   rows)
     reach = []

@@ -147,8 +147,7 @@ def plot(path: Path, summary: dict, backend: str) -> None:
     axes[0].legend()
     fig.suptitle(f"per-UAV metrics, {backend} backend (mean and std over episodes)")
     fig.tight_layout()
-    outputs.save_figure(fig, path, dpi=110)
-    plt.close(fig)
+    outputs.write_figure(path, fig, dpi=110)
 
 
 def cell(x) -> str:

@@ -458,9 +458,7 @@ def plot_curves(path: Path, rows: list[dict], title: str) -> None:
         ax.set(xlabel="episode", ylabel=LABELS[k])
     axes[0].legend(fontsize=8)
     fig.suptitle(title)
-    with outputs.atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=80)
-    plt.close(fig)
+    outputs.write_figure(path, fig, dpi=80)
 
 
 def run_config(args, agent, resumes: list[int], fed: FederatedTraining | None = None) -> dict:
