@@ -8,9 +8,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import flower_demo
 import numpy as np
 import pytest
+import tiny_fleet
 import torch
+from flower_app.skyfed_nodes import NodeSpec, make_factory
 
 from federation.flower.bridge import ServerCore
 from federation.flower.certs import make_node_key, make_tls
@@ -33,10 +36,6 @@ from federation.virtual_states import BoxSampler
 from learning.batched import FleetMLP
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "scripts"))
-import flower_demo  # noqa: E402
-import tiny_fleet  # noqa: E402
-from flower_app.skyfed_nodes import NodeSpec, make_factory  # noqa: E402
 
 TINY = NodeSpec(horizon=6, n_ues=10, hidden=(8,), buffer_size=64, warmup=4, batch_size=8)
 NODES = make_factory(TINY)
