@@ -8,8 +8,6 @@ airframe numbers, the skills' context); :func:`fleet_spec` makes it from a
   training (random, manual, one shipped skill alone).
 * :func:`build_agent`: a registered algorithm's fleet agent for an env
   (:data:`learning.registry.ALGORITHMS`, also :data:`AGENTS` here).
-* :func:`federated_policy`: what the federation runtime sees of a trained
-  agent (the network it shares, its critics and replay).
 * :func:`read_agent_checkpoint` and :func:`agent_from_checkpoint`: a checkpoint
   written by ``train.py`` (or a shipped model) -> the agent in it, refused
   (one line naming the file) when made for another fleet or layout.
@@ -17,7 +15,6 @@ airframe numbers, the skills' context); :func:`fleet_spec` makes it from a
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -106,22 +103,6 @@ def check_algo(name: str) -> str:
     """``name`` if it is a registered algorithm; ValueError naming ``--algo`` and the valid ones otherwise."""
     registry.algorithm(name)
     return name
-
-
-def federated_policy(agent, generator):
-    """What :class:`federation.strategy.FederationRuntime` sees of ``agent``: its federated network
-    (SAC actor or SPN), critics, temperature and replay, with eq. (28)'s batches drawn by ``generator``.
-
-    The batches come from the agent's own replay, but drawn with the
-    federation's ``generator`` (a ``torch.Generator`` the caller checkpoints),
-    so a round leaves the agent's sampling stream exactly where it was: the
-    agent's own updates draw the same indices with federation on or off.
-    """
-    from federation.strategy import fleet_policy
-
-    fleet = fleet_policy(agent)
-    replay = agent.replay
-    return dataclasses.replace(fleet, sample=lambda batch_size: replay.sample(batch_size, generator=generator))
 
 
 def fleet_expectation(env: FleetEnv) -> dict:
