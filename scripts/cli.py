@@ -209,14 +209,19 @@ def prepare_out(args, names: Sequence[str], script: str) -> OutputDir:
 LOG_PROGRESS_INTERVAL = 5.0
 
 
+#: Terminal control sequences (tqdm moves the cursor up to redraw a nested bar in place).
+_CONTROL = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+
+
 class _LineStream:
-    """A text stream that takes tqdm's carriage-return redraws and writes each as one line."""
+    """A text stream that takes tqdm's carriage-return redraws and writes each as one line, with no
+    cursor movements (a nested bar's would leave escape codes in a log)."""
 
     def __init__(self, stream):
         self.stream = stream
 
     def write(self, text: str) -> None:
-        line = text.replace("\r", "").strip()
+        line = _CONTROL.sub("", text.replace("\r", "")).strip()
         if line:
             self.stream.write(line + "\n")
 

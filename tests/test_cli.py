@@ -333,3 +333,23 @@ def test_progress_writes_lines_at_most_every_few_seconds_outside_a_terminal(monk
     for _ in cli.progress(range(50), desc="work", file=term):
         pass
     assert "\r" in term.getvalue() and term.getvalue().count("\n") <= 1
+
+
+def test_a_nested_progress_bar_leaves_no_cursor_movements_in_a_log(monkeypatch):
+    """experiments.py's cells bar holds train.py's slots bar: in a log, both write plain lines."""
+    import io
+
+    import cli
+
+    log = io.StringIO()
+    monkeypatch.setattr(cli.sys, "stderr", log)
+    monkeypatch.setattr(cli, "LOG_PROGRESS_INTERVAL", 0.0)
+    with cli.progress(total=2, desc="outer") as outer:
+        for _ in range(2):
+            for _ in cli.progress(range(3), desc="inner"):
+                pass
+            outer.update(1)
+    text = log.getvalue()
+    assert "\x1b" not in text and "\r" not in text
+    lines = text.splitlines()
+    assert all(line.startswith(("outer:", "inner:")) for line in lines) and any("inner: 100%" in x for x in lines)
