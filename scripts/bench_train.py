@@ -21,14 +21,13 @@ import time
 import numpy as np
 import torch
 
-from learning.agents import SacAgent
 from learning.batched import keep_freed_memory
 from learning.loop import run_episode
 from learning.sac import SacConfig
-from learning.shdrln import DEFAULT_SPN_CONFIG, ShdrlnAgent
+from learning.shdrln import DEFAULT_SPN_CONFIG
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
-from wiring.policies import skill_context
+from wiring.policies import build_agent
 
 
 def _episode(env: FleetEnv, agent, seed: int) -> float:
@@ -49,16 +48,15 @@ def train(episodes: int = 2, n_uavs: int = 20, backends=("mujoco", "kinematic"),
               "threads": int(threads), "bf16": bool(bf16), "clock": "wall"}
     for backend in backends:
         env = FleetEnv(paper_fleet(n_uavs), backend=backend, seed=0)
-        agent = ShdrlnAgent(env.num_envs, env.layout.slices, config, context=skill_context(env), seed=0)
+        agent = build_agent("shdrln", env, config, seed=0)  # untrained skills: the cost is the same
         _episode(env, agent, seed=0)  # warm-up
         times = [_episode(env, agent, seed=1 + e) for e in range(int(episodes))]
         key = "" if backend == "mujoco" else f"{backend}_"
         result[f"{key}seconds_per_episode"] = float(np.median(times))
         result[f"{key}updates_per_episode"] = env.horizon
         if backend == "kinematic":
-            shared = SacAgent(env.num_envs, env.single_observation_space.shape[0], int(env.single_action_space.n),
-                              SacConfig(hidden=(256, 256), batch_size=256, warmup=1, bf16=bool(bf16)), seed=0,
-                              sharing="shared", airframes=env.airframe_features())
+            shared = build_agent("sac", env, SacConfig(hidden=(256, 256), batch_size=256, warmup=1, bf16=bool(bf16)),
+                                 seed=0, sharing="shared")
             _episode(env, shared, seed=0)
             t = float(np.median([_episode(env, shared, seed=1 + e) for e in range(int(episodes))]))
             result["kinematic_shared_sac_seconds_per_episode"] = t
