@@ -57,8 +57,7 @@ class UavUpdateConfig:
     epochs: int = 2
     """E, passes per round (the paper does not give E). With ``batches`` = 4
     that is 8 steps per round, which alone close 1 - 0.8^8 = 83 % of the gap
-    to theta_bar, at about 8 x 0.55 SAC updates of compute (3 % of a 150-slot
-    episode; scripts/bench_federate.py)."""
+    to theta_bar, for a few percent of an episode's compute (docs/federation.md)."""
     batches: int = 4
     """Batches of ``batch_size`` per epoch, drawn from the S-ER (see the module docstring)."""
     batch_size: int = 128
@@ -112,7 +111,7 @@ def eq28_step(actor: FleetMLP, bar: FleetMLP, obs: Tensor, q1: Tensor, q2: Tenso
     loss.sum().backward()
     with torch.no_grad():
         for theta, theta_bar in zip(actor.parameters(), bar.parameters()):
-            if policy_rate is None:  # as printed; this order of operations keeps earlier runs bit-identical
+            if policy_rate is None:  # as printed; recorded runs depend on this order's rounding
                 step = tau * (2.0 * (theta - theta_bar) + theta_bar.grad)
             else:
                 step = 2.0 * tau * (theta - theta_bar) + float(policy_rate) * theta_bar.grad

@@ -10,22 +10,14 @@ states". Two samplers are offered:
   latest upload is kept), falling back to the Box while nothing has been
   uploaded.
 
-Measured (``python scripts/bench_federate.py --virtual-states``, 20 UAVs,
-D = 6 outputs, 3 x 256 nets, M = 128, README "Federation"): two groups of
-ten policies fine-tuned from one initialisation towards two different
-state-dependent targets on each UAV's own kinematic-episode states, judged
-on another episode's states. Mean KL across groups / mean KL within a
-group: ``recent`` 9.7, ``box`` 4.5; the top-10 group of each UAV holds only
-its own group's UAVs under ``recent`` (precision 1.000) against 0.993 under
-``box``. With independently initialised policies against copies 5 % apart
-the ratios are 701 and 289. Uniform Box states are mostly unlike any
-state a UAV visits (all 75 dwell, covered and processed entries independent,
-UE offsets everywhere), so there the networks' outputs are dominated by
-what the policies did not learn. That measurement is why ``recent``
-exists; the default (:data:`DEFAULT_SAMPLER`) is nevertheless ``box``, the
-paper's reading (states the server generates, not ones the UAVs send), with
-:data:`DEFAULT_M` states. ``recent`` falls back to the Box until the first
-states arrive.
+Uniform Box states are mostly unlike any state a UAV visits (all 75 dwell,
+covered and processed entries independent, UE offsets everywhere), so there
+the networks' outputs are dominated by what the policies did not learn;
+``recent`` separates dissimilar policies better (docs/federation.md,
+"Virtual states"). The default (:data:`DEFAULT_SAMPLER`) is nevertheless
+``box``, the paper's reading (states the server generates, not ones the UAVs
+send), with :data:`DEFAULT_M` states. ``recent`` falls back to the Box until
+the first states arrive.
 
 Both draw from a numpy Generator handed in by the caller (the server's, so
 a resumed run draws the same states).
@@ -43,8 +35,8 @@ __all__ = ["BoxSampler", "RecentSampler", "make_sampler", "DEFAULT_SAMPLER", "DE
 
 #: The paper's server generates its virtual states itself: uniform in the Box.
 DEFAULT_SAMPLER = "box"
-#: M: 128 states keep the server's 20-policy forward pass at about 15 ms on
-#: one core, and the KL ranking's noise below the gaps it has to resolve.
+#: M: few enough states for a cheap forward pass of every policy, enough to keep
+#: the KL ranking's noise below the gaps it has to resolve (docs/federation.md).
 DEFAULT_M = 128
 
 

@@ -3,8 +3,8 @@
 :func:`flwr.simulation.run_simulation` drives the ServerApp and the virtual
 SuperNodes through Flower's own LinkState, Grid and message routing, and
 hands each message to a backend that runs the ClientApp. Flower 1.42 ships
-only a Ray backend (``flwr[simulation]``, Ray 2.55: some 200 MB, and seconds
-of start-up per run). :class:`InlineBackend` implements Flower's
+only a Ray backend (``flwr[simulation]``, heavy to install and to start;
+docs/flower.md). :class:`InlineBackend` implements Flower's
 ``Backend`` interface in this process instead; :func:`simulate` installs
 it for one run. Everything else is Flower's engine unchanged: the messages
 still go through its LinkState and object store, so what a ClientApp

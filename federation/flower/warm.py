@@ -2,10 +2,9 @@
 
 A SuperNode hands every message to a new ``flwr-clientapp`` process, which
 imports flwr, torch and the app, and builds the node before it can work:
-about 4.5 s of CPU per message here (flwr 1 s, torch 1.3 s, torch's
-compiler stack 1.9 s, loaded by the first optimiser, the env's compiled
-kernels 0.3 s) for some 0.1 s of work. Run with ``--isolation process``,
-the SuperNode leaves the launching to a SuperExec started beside it; this
+most of a message's CPU goes to that start-up (docs/flower.md). Run with
+``--isolation process``, the SuperNode leaves the launching to a SuperExec
+started beside it; this
 one imports the modules named by ``--preload``, calls ``--warm-up`` once,
 then runs Flower's own SuperExec loop (``run_superexec``) with an executor
 that forks a child per task and runs Flower's ``run_clientapp`` in it. The
