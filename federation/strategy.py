@@ -132,7 +132,7 @@ def check_upload(vec, n_params: int, dtype=np.float32, max_norm: float = 1e3) ->
 
 
 def _id_order(key):
-    # Integer ids in numeric order (as before), anything else after them: a bad
+    # Integer ids in numeric order, anything else after them: a bad
     # key must not make the sort itself raise.
     if isinstance(key, (int, np.integer)) and not isinstance(key, (bool, np.bool_)):
         return (0, int(key), "")

@@ -207,10 +207,10 @@ def keep_freed_memory() -> bool:
     A fleet update allocates and frees activations and gradients of a few
     MiB each. By default glibc serves such blocks with fresh ``mmap`` pages
     and unmaps them on free, so every update first-touches thousands of pages
-    again; the page faults measured about a quarter of a 20-agent update's
-    CPU time here. Raising the mmap and trim thresholds keeps those blocks in
-    the heap. Process-wide and harmless to other code; a no-op (returning
-    False) where the C library is not glibc. Scripts call it once at start.
+    again (a large share of an update's CPU time, docs/performance.md).
+    Raising the mmap and trim thresholds keeps those blocks in the heap.
+    Process-wide and harmless to other code; a no-op (returning False) where
+    the C library is not glibc. Scripts call it once at start.
     """
     if not sys.platform.startswith("linux"):
         return False

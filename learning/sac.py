@@ -61,9 +61,8 @@ class SacConfig:
     """Replay capacity per agent."""
     warmup: int = 1_000
     """Entries every agent's buffer must hold before updates start. Algorithm 1
-    updates only once the buffer is "full", i.e. 3e4 slots (200 episodes of 150
-    slots) of untrained flight; 1,000 (about 7 episodes) gives batches of 128
-    drawn from enough distinct transitions and starts learning 30 x sooner."""
+    waits for a "full" buffer (3e4 slots of untrained flight); 1,000 already
+    gives batches drawn from enough distinct transitions (docs/learning.md)."""
     init_alpha: float = 0.01
     """Initial temperature."""
     target_entropy: float = -1.0
@@ -80,8 +79,8 @@ class SacConfig:
     """Hidden widths of the actor and of each critic (ReLU after each)."""
     bf16: bool = False
     """Run the networks' matrix multiplies under bfloat16 autocast (losses,
-    targets and parameters stay float32): about 2-3 x faster on CPUs with
-    AMX-BF16, with ~3 significant digits in the Q values and logits."""
+    targets and parameters stay float32): faster on CPUs with AMX-BF16
+    (docs/performance.md), with ~3 significant digits in the Q values and logits."""
 
     def __post_init__(self):
         for name in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha"):

@@ -238,7 +238,8 @@ class SkillAlonePolicy:
 
 DEFAULT_SPN_CONFIG = SacConfig(warmup=128)
 """The SPN's SAC settings: the paper's, with a warm-up of 128 skill transitions
-per UAV (about 4 episodes; 1,000 would take some 30 episodes at ~4 slots a skill)."""
+per UAV (a skill spans several slots, so the flat agents' 1,000 would wait for
+many episodes; docs/learning.md)."""
 
 
 class ShdrlnAgent:
