@@ -8,7 +8,7 @@ and body torques to the four rotor thrusts, clipped to the actuators' range.
 
 The controller runs many times per slot for every UAV, so its arithmetic is
 one compiled kernel (numba) over all UAVs, reading MuJoCo's state arrays in
-place: a numpy version of the same cascade cost about three mj_steps per call.
+place (a numpy cascade would cost more than the step it controls; docs/performance.md).
 """
 
 from __future__ import annotations

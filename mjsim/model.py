@@ -110,7 +110,7 @@ def build_fleet_mjcf(
     ``actuation="rotors"`` keeps the template's four rotor actuators per UAV;
     ``"wrench"`` (default) applies the same forces as their resultant: a
     collective thrust along body z and body-frame roll, pitch, yaw torques
-    (four site transmissions per UAV add about 40 us to a 20-UAV ``mj_step``).
+    (four site transmissions per UAV make each ``mj_step`` dearer; docs/physics.md).
     """
     if actuation not in C.ACTUATIONS:
         raise ValueError(f"unknown actuation {actuation!r}; valid: {', '.join(C.ACTUATIONS)}")

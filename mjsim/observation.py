@@ -259,9 +259,8 @@ def nearest_ues(ue_xy, backlog, rate, observed, uav_xy, n_near):
 @numba.njit(cache=True)
 def _nearest_kernel(ue_xy, backlog, rate, observed, uav_xy, out):
     # One pass per UAV over its K UEs; only the observed few are sorted (a
-    # stable sort, so ties keep the index order), which beats numpy's
-    # argpartition + argsort + gathers on these small arrays by about 20x
-    # (14 us vs 290 us for 20 UAVs x 100 UEs).
+    # stable sort, so ties keep the index order): on arrays this small that is
+    # much cheaper than numpy's argpartition + argsort + gathers (docs/performance.md).
     u, k = observed.shape
     n_near = out.shape[1]
     count = np.zeros(u, np.int64)

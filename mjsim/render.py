@@ -164,8 +164,8 @@ class FleetRenderer:
         msaa: int = 0,
         backlog_cap: float = BACKLOG_CAP,
     ):
-        """``shadows`` and ``msaa`` (samples) default off: on llvmpipe a 640 x 480 chase
-        frame with 100 UEs takes ~190 ms with shadows and 4x MSAA, ~25 ms without."""
+        """``shadows`` and ``msaa`` (samples) default off: on llvmpipe they make a
+        frame several times dearer (docs/rendering.md)."""
         self.width, self.height = _check_side("width", width), _check_side("height", height)
         if isinstance(msaa, bool) or not isinstance(msaa, (int, np.integer)) or msaa < 0:
             raise ValueError(f"msaa must be a non-negative integer, got {msaa!r}")
@@ -184,7 +184,7 @@ class FleetRenderer:
         vis.global_.offheight = max(vis.global_.offheight, self.height)
         vis.quality.offsamples = int(msaa)
         # UE spheres are a few pixels wide: coarse tessellation looks the same and
-        # cuts llvmpipe's frame time by ~20 % with 100 UEs.
+        # renders faster on llvmpipe (docs/performance.md).
         vis.quality.numslices = min(vis.quality.numslices, 12)
         vis.quality.numstacks = min(vis.quality.numstacks, 6)
         self._fovy = float(vis.global_.fovy)
