@@ -41,6 +41,17 @@ class FleetSpec:
     skill_context: Any = None
     """The skills' ``learning.skills.SkillContext`` (SHDRLN's skill ends and rewards need it)."""
 
+    @classmethod
+    def from_env(cls, env) -> FleetSpec:
+        """The spec of a fleet env that describes itself as plain data (``env.agent_spec()``: n_agents,
+        obs_dim, n_actions, layout, airframes, hover_energy_j, penalty_weight)."""
+        from learning.skills import SkillContext
+
+        d = env.agent_spec()
+        context = SkillContext(hover_energy_j=d["hover_energy_j"], penalty_weight=d["penalty_weight"])
+        return cls(env=env, n_agents=int(d["n_agents"]), obs_dim=int(d["obs_dim"]), n_actions=int(d["n_actions"]),
+                   layout=d["layout"], airframes=np.asarray(d["airframes"]), skill_context=context)
+
 
 @dataclass(frozen=True)
 class Algorithm:

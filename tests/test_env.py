@@ -379,3 +379,22 @@ def test_manual_beats_random_on_the_paper_fleet():
         res[name] = env.metrics()
     assert res["manual"]["eta"] > res["random"]["eta"]
     assert res["manual"]["coverage"] > res["random"]["coverage"]
+
+
+def test_agent_spec_is_plain_data_learning_builds_from():
+    """FleetEnv.agent_spec(): sizes, layout, airframes and the skills' numbers, no learning import; the
+    hover energy is eq. (7) at zero speed plus the radio, times one slot."""
+    from learning.registry import FleetSpec
+    from mjsim.power import propulsion_power
+    from mjsim.sim import SLOT
+
+    env = FleetEnv(paper_fleet(3), backend="kinematic", seed=2, n_ues=4, horizon=2)
+    d = env.agent_spec()
+    assert (d["n_agents"], d["obs_dim"], d["n_actions"]) == (3, env.single_observation_space.shape[0], 17)
+    assert d["layout"] == dict(env.layout.slices) and d["airframes"].shape[0] == 3
+    hover = (propulsion_power(np.zeros(3), params=env.sim.power_params) + env.sim.comm_power) * SLOT
+    np.testing.assert_allclose(d["hover_energy_j"], hover)
+    assert d["penalty_weight"] == env.weights.penalty
+    spec = FleetSpec.from_env(env)
+    assert spec.env is env and spec.n_agents == 3 and spec.layout == d["layout"]
+    np.testing.assert_array_equal(spec.skill_context.hover_energy_j, d["hover_energy_j"])

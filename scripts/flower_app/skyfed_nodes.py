@@ -1,7 +1,8 @@
 """The nodes of SkyFed's Flower app: each SuperNode's UAVs, their areas and their agent.
 
 This is the one module of the app that meets ``mjsim`` (the env) and
-``learning`` (the agent); the ClientApp (:mod:`federation.flower.client_app`)
+``learning`` (the agent, built from the env's plain-data description,
+``FleetSpec.from_env``); the ClientApp (:mod:`federation.flower.client_app`)
 names it in the run config (``node-factory = "skyfed_nodes:from_run_config"``)
 and builds its node through it, so ``federation`` never imports ``mjsim``.
 It travels in the app's FAB; scripts import it as ``flower_app.skyfed_nodes``.
@@ -18,7 +19,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 
 from federation.flower.node import NodeTrainer, node_uavs
-from learning.agents import SacAgent
+from learning.registry import FleetSpec, build_agent
 from learning.sac import SacConfig
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
@@ -83,8 +84,7 @@ def make_factory(spec: NodeSpec) -> NodeFactory:
         fleet = paper_fleet(max(20, n_uavs))
         env = FleetEnv([fleet[u] for u in uavs], backend=spec.backend, seed=seed * 1000 + node,
                        horizon=spec.horizon, n_ues=spec.n_ues)
-        agent = SacAgent(len(uavs), env.single_observation_space.shape[0], int(env.single_action_space.n), sac,
-                         seed=seed * 1000 + node)
+        agent = build_agent("sac", FleetSpec.from_env(env), sac, seed=seed * 1000 + node)
         return NodeTrainer(env, agent, uavs, node, seed, int(cfg["episodes"]))
 
     return factory

@@ -87,12 +87,7 @@ POLICIES = {"random": make_random, "manual": make_manual,
 
 def skill_context(env: FleetEnv):
     """What the skills need from the simulator: each UAV's energy of one hover slot, and phi_4."""
-    from learning.skills import SkillContext
-    from mjsim.power import propulsion_power
-    from mjsim.sim import SLOT
-
-    hover_w = propulsion_power(np.zeros(env.num_envs), params=env.sim.power_params) + env.sim.comm_power
-    return SkillContext(hover_energy_j=np.asarray(hover_w, float) * SLOT, penalty_weight=env.weights.penalty)
+    return FleetSpec.from_env(env).skill_context
 
 
 AGENTS = registry.ALGORITHMS
@@ -192,10 +187,8 @@ def checkpoint_n_step(meta: Mapping) -> int:
 
 
 def fleet_spec(env: FleetEnv) -> FleetSpec:
-    """What learning's builders see of ``env``: spaces, layout, airframe numbers and the skills' context."""
-    return FleetSpec(env=env, n_agents=env.num_envs, obs_dim=int(env.single_observation_space.shape[0]),
-                     n_actions=int(env.single_action_space.n), layout=env.layout.slices,
-                     airframes=env.airframe_features(), skill_context=skill_context(env))
+    """What learning's builders see of ``env`` (:meth:`learning.registry.FleetSpec.from_env`)."""
+    return FleetSpec.from_env(env)
 
 
 def build_agent(algo: str, env: FleetEnv, config, seed: int, skills_dir: Path | None = None,
