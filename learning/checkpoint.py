@@ -35,9 +35,10 @@ import json
 import os
 import platform
 import secrets
-from collections.abc import Mapping
-from contextlib import suppress
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager, suppress
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 import torch
@@ -239,12 +240,38 @@ def save_checkpoint(path: str | os.PathLike, state: dict, meta: dict) -> Path:
     encoded = _encode(state, "state")
     payload = {"format": FORMAT, "version": VERSION, "meta": meta_text,
                "digest": _digest(meta_text, encoded), "state": encoded}
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
     sink = None
     try:
-        with open(tmp, "xb") as f:
+        with atomic_file(path) as f:
             sink = _Sink(f)
             torch.save(payload, sink)
+    except RuntimeError as e:
+        # torch's zip writer reports a failed write as a RuntimeError ("enforce fail"); the
+        # OSError underneath says why, and the target is the file the caller asked for.
+        cause = sink.error if sink is not None else None
+        if cause is not None and cause.errno is not None:
+            raise OSError(cause.errno, cause.strerror or os.strerror(cause.errno), str(path)) from e
+        raise
+    return path
+
+
+@contextmanager
+def atomic_file(path: str | os.PathLike, private: bool = False) -> Iterator[BinaryIO]:
+    """A binary file to write ``path`` through: a temporary file beside it, fsynced and renamed onto
+    ``path`` when the block ends (a reader sees the old file or the new one, never a prefix), removed
+    when the block raises. ``private``: readable by its owner only from the start (keys). An OSError
+    names ``path``, not the temporary file.
+
+    The writer of learning and federation (checkpoints, the Flower apps' keys and results), which
+    never import ``mjsim``; ``mjsim.outputs.atomic_path`` is the same for the simulator's side.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+    try:
+        with open(tmp, "xb") as f:
+            if private:
+                os.chmod(tmp, 0o600)
+            yield f
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -256,13 +283,9 @@ def save_checkpoint(path: str | os.PathLike, state: dict, meta: dict) -> Path:
     except BaseException as e:
         with suppress(OSError):  # a read-only or failing disk may refuse the unlink too
             os.unlink(tmp)
-        # torch's zip writer reports a failed write as a RuntimeError ("enforce fail"); the
-        # OSError underneath says why, and the target is the file the caller asked for.
-        cause = e if isinstance(e, OSError) else (sink.error if sink is not None else None)
-        if cause is not None and cause.errno is not None:
-            raise OSError(cause.errno, cause.strerror or os.strerror(cause.errno), str(path)) from e
+        if isinstance(e, OSError) and e.errno is not None:
+            raise OSError(e.errno, e.strerror or os.strerror(e.errno), str(path)) from e
         raise
-    return path
 
 
 class _Sink:

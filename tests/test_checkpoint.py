@@ -172,3 +172,19 @@ def test_every_shipped_checkpoint_meets_the_meta_schema():
     shipped = sorted((Path(__file__).resolve().parent.parent / "assets" / "models").rglob("*.pt"))
     assert len(shipped) >= 7
     assert [meta_problem(read_checkpoint(p)[1]) for p in shipped] == [None] * len(shipped)
+
+
+def test_atomic_file_replaces_whole_or_not_at_all(tmp_path):
+    from learning.checkpoint import atomic_file
+
+    target = tmp_path / "f.bin"
+    target.write_bytes(b"old")
+    with pytest.raises(ValueError):
+        with atomic_file(target) as f:
+            f.write(b"new, half")
+            raise ValueError("the writer failed")
+    assert target.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == ["f.bin"]
+    with atomic_file(target, private=True) as f:
+        f.write(b"new")
+    assert target.read_bytes() == b"new" and (target.stat().st_mode & 0o077) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.bin"]

@@ -17,9 +17,7 @@ from __future__ import annotations
 
 import datetime
 import ipaddress
-import os
 from collections.abc import Sequence
-from contextlib import suppress
 from pathlib import Path
 
 from cryptography import x509
@@ -27,22 +25,15 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
+from learning.checkpoint import atomic_file
+
 __all__ = ["make_tls", "make_node_key"]
 
 
 def _write(path: Path, data: bytes, private: bool = False) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_bytes(data)
-        if private:
-            os.chmod(tmp, 0o600)
-        os.replace(tmp, path)
-    except OSError as e:
-        with suppress(OSError):  # no half-written key or certificate is left behind
-            tmp.unlink(missing_ok=True)
-        if e.errno is None:
-            raise
-        raise OSError(e.errno, e.strerror or os.strerror(e.errno), str(path)) from e
+    """No half-written key or certificate is left behind; a private key is never readable by others."""
+    with atomic_file(path, private=private) as f:
+        f.write(data)
 
 
 def _pem_key(key) -> bytes:

@@ -45,7 +45,6 @@ the query's config and final vectors are not counted).
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import os
@@ -63,6 +62,7 @@ from federation.link import DEFAULT_LINK_MODE
 from federation.strategy import check_uav, make_strategy
 from federation.uav_update import UavUpdateConfig
 from federation.virtual_states import DEFAULT_M, DEFAULT_SAMPLER
+from learning.checkpoint import atomic_file
 
 __all__ = ["FlowerSettings", "FlowerResult", "Owners", "take_reply", "node_strategy", "run_federation",
            "make_server_app", "app"]
@@ -385,30 +385,14 @@ def run_federation(grid: Grid, s: FlowerSettings, result: FlowerResult | None = 
     return result
 
 
-def _replace(tmp: str, target: str, write) -> None:
-    """``write(tmp)`` then rename it onto ``target``; a failed write leaves no temporary file."""
-    try:
-        write(tmp)
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
 def _write(out_dir: str, result: FlowerResult) -> None:
     os.makedirs(out_dir, exist_ok=True)
-
-    def write_json(tmp):
-        with open(tmp, "w") as f:
-            json.dump({"rounds": result.rounds, "nodes": result.nodes}, f, indent=2)
-
     # The parameters first: the demo waits for flower_result.json, then reads both.
     if result.final is not None:
-        _replace(os.path.join(out_dir, "flower_params.tmp.npz"), os.path.join(out_dir, "flower_params.npz"),
-                 lambda tmp: np.savez(tmp, final=result.final))
-    _replace(os.path.join(out_dir, "flower_result.json.tmp"), os.path.join(out_dir, "flower_result.json"),
-             write_json)
+        with atomic_file(os.path.join(out_dir, "flower_params.npz")) as f:
+            np.savez(f, final=result.final)
+    with atomic_file(os.path.join(out_dir, "flower_result.json")) as f:
+        f.write(json.dumps({"rounds": result.rounds, "nodes": result.nodes}, indent=2).encode())
 
 
 def make_server_app(settings: FlowerSettings | None = None, result: FlowerResult | None = None) -> ServerApp:
