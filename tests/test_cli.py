@@ -14,10 +14,10 @@ from pathlib import Path
 
 import fly
 import pytest
-import render_rollout
 
 from mjsim.outputs import MANIFEST
 from wiring import evaluation as evaluate
+from wiring import rendering as render_rollout
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = {
@@ -166,7 +166,7 @@ def _train():
 
 
 def _pretrain():
-    import pretrain_skills
+    from wiring import skills as pretrain_skills
 
     return pretrain_skills.Args
 

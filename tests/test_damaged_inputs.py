@@ -57,7 +57,7 @@ def evaluate_with(policy: str, out: Path, n_uavs: int = 2):
 
 
 def render_with(policy: str, out: Path, n_uavs: int = 2):
-    import render_rollout
+    from wiring import rendering as render_rollout
 
     return lambda: render_rollout.main(render_rollout.Args(policy=policy, backend="kinematic", slots=2, width=32,
                                                            height=24, n_uavs=n_uavs, out=out))

@@ -13,11 +13,11 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-import render_rollout  # noqa: E402
 import test_train as tt  # noqa: E402
 
 from mjsim.env import FleetEnv  # noqa: E402
 from wiring import evaluation as evaluate  # noqa: E402
+from wiring import rendering as render_rollout  # noqa: E402
 from wiring import training as train  # noqa: E402
 
 SLOTS = 12

@@ -303,9 +303,8 @@ def _shdrln_args(run_dir, skills_dir, **kw):
 
 
 def test_pretrain_skills_on_new_cities_every_episode(tmp_path):
-    import pretrain_skills
-
     from learning.sac import SacConfig
+    from wiring import skills as pretrain_skills
 
     def run(name, new):
         out = tmp_path / name

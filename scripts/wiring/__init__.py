@@ -11,4 +11,7 @@ this folder wires them, and the commands in scripts/ are its arguments and a cal
   episodes, their summary, tables and figure.
 * :mod:`wiring.export`: the policy-only model of a run (export_policy.py).
 * :mod:`wiring.curves`: learning curves of several runs (plot_curves.py).
+* :mod:`wiring.skills`: the six SHDRLN skills' pretraining (pretrain_skills.py).
+* :mod:`wiring.rendering`: a rollout's video, still and recording (render_rollout.py).
+* :mod:`wiring.provenance`: what every output folder records about how it was made.
 """
