@@ -467,7 +467,7 @@ def run_config(args, agent, resumes: list[int], fed: FederatedTraining | None = 
     return {**provenance("train.py", args), "args": argv,
             "algo_config": config_to_dict(algo_config(args)), "agent": agent.config(),
             "federation": None if fed is None else fed.config(),
-            "seed": args.seed, "episode_seeds": "numpy SeedSequence([seed, episode]) (train.py episode_seed)",
+            "seed": args.seed, "episode_seeds": "numpy SeedSequence([seed, episode]) (learning.loop.seed_of)",
             "resumed_at_episodes": resumes}
 
 
