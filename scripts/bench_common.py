@@ -29,7 +29,7 @@ ROUNDS, QUICK_ROUNDS = 9, 7
 WARMUP_SLOTS = 3
 """Slots (or frames) run before the timed rounds: kernels compiled, caches warm."""
 KINEMATIC_SLOT_FACTOR = 20
-"""The kinematic backend is about 15x faster: its rounds run this many times more slots."""
+"""The kinematic backend's slots are far cheaper: its rounds run this many times more slots (docs/performance.md)."""
 CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
 """``cpu``: this process's CPU time, all its threads (immune to time lost to
 other processes on a shared machine); ``wall``: elapsed time."""

@@ -92,7 +92,7 @@ class Deployment:
         self.logs = out / "logs"
         self.logs.mkdir(parents=True, exist_ok=True)
         # A SuperExec asks its SuperNode for a task every FLWR_SUPEREXEC_TASK_POLL_INTERVAL seconds
-        # (flwr's default 1 s); 0.2 s takes about 0.4 s off a round for a few requests a second.
+        # (flwr's default 1 s); 0.2 s shortens a round for a few more requests a second (docs/performance.md).
         self.env = {"FLWR_SUPEREXEC_TASK_POLL_INTERVAL": "0.2", **os.environ, "FLWR_HOME": str(out / "flwr_home"),
                     "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1", "FLWR_TELEMETRY_ENABLED": "0",
                     "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}"}

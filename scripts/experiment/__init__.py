@@ -32,9 +32,9 @@ files) is refused unless --overwrite, which removes it first. A finished
 training cell's checkpoint (replay buffers: up to ~800 MB at 20 UAVs) is
 deleted once its model is exported, unless --keep-checkpoints.
 
-The experiments, their cells, the files each writes besides summary.json,
-cells.csv and provenance.json, and the quick preset's expected wall time:
-:mod:`experiment.catalogue`.
+The experiments, their cells and the files each writes besides summary.json,
+cells.csv and provenance.json: :mod:`experiment.catalogue` (their wall
+times: docs/results.md).
 
 Learning hyperparameters are train.py's defaults except
 :data:`experiment.settings.OVERRIDES` (the README's runs: target entropies,
@@ -49,7 +49,7 @@ The modules, each importing only those above it:
 
 * :mod:`experiment.settings`: the learning overrides, the methods and the constants.
 * :mod:`experiment.presets`: the three scales (smoke, quick, paper) and their checks.
-* :mod:`experiment.swaps`: the evaluation policies beyond scripts/policies.py (recording, policy
+* :mod:`experiment.swaps`: the evaluation policies beyond wiring/policies.py (recording, policy
   swapping, the KL of visited states, what a cell records of the shipped skills).
 * :mod:`experiment.cells`: the cell specs, the run's context and the builders of resolved cells.
 * :mod:`experiment.reports`: the tables and figures made from the cells' results.
@@ -57,6 +57,7 @@ The modules, each importing only those above it:
 * :mod:`experiment.catalogue`: every experiment's cells, files and report (:data:`EXPERIMENTS`).
 
 Run from scripts/ (as the commands are: ``scripts/`` is on ``sys.path``), it
-imports the commands it drives (train, evaluate, export_policy, plot_curves)
-and scripts/policies.py as top-level modules.
+drives training, evaluation, export and plotting through the wiring modules
+(:mod:`wiring.training`, :mod:`wiring.evaluation`, :mod:`wiring.export`,
+:mod:`wiring.curves`, :mod:`wiring.policies`) and imports no command.
 """

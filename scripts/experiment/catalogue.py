@@ -51,35 +51,12 @@ cells.csv and provenance.json:
   exceed R); the standard UAV's eta averaged over all its training episodes,
   as the paper's; fig10.png (a)-(d), fig10.csv.
 
-Expected wall time of the quick preset on this 2-core machine (one core
-taken by other work), kinematic backend, from measured costs: 4-UAV
-training episodes 1-1.5 s before the learners' warm-up (SAC, D3QN: 1,000
-transitions, about 7 episodes; SHDRLN: 128 skill transitions, about 4),
-then about 9.5 s (SHDRLN), 8.5 s (SAC), 4 s (D3QN); 20-UAV evaluation
-episodes 0.5-2 s, 4-UAV ones 0.1-0.5 s. The MuJoCo backend adds about
-0.5 s per 4-UAV episode (some 8 minutes over all ten).
-
-    table3   8 evaluations, 20 UAVs x 10 episodes              ~3 min
-    fig4     9 runs x 20 episodes (3 seeds) + 3 evaluations     ~17 min
-    fig5     3 runs x 20 episodes + 1 evaluation                ~6 min
-    fig6     2 runs x 20 episodes + 1 evaluation                ~5 min
-    table4   2 runs x 20 episodes + 2 evaluations               ~5 min
-    fig7     6 runs x 15 episodes (1 seed) + 1 evaluation       ~10 min
-    fig8     6 runs x 15 episodes (1 seed)                      ~10 min
-    table5   9 runs x 3 episodes + 9 timed tests                ~6 min
-    fig9     5 runs x 15 episodes (1 seed) + 1 evaluation       ~10 min
-    fig10    36 runs x 8 episodes (12 fleets x 3 methods)       ~22 min
-    all ten                                                     ~95 min
-
-Measured (docs/results.md, "How long each experiment took"): all ten in 66
-minutes on the kinematic backend and 68 on MuJoCo.
-
 fig4 keeps 3 seeds (its curves are the paper's main learning result); the
-sweeps fig7-fig9 use one seed in quick, since three would triple their ~30
-minutes and break the 2-hour budget: read their curves as single runs. The
-paper preset (20 UAVs, 500 episodes, 3 seeds, the paper's sweep values) is
-the paper's scale: at 25-45 s per 20-UAV episode one run takes 4-6 hours,
-each experiment days to weeks.
+sweeps fig7-fig9 use one seed in quick, to keep the preset within its 2-hour
+budget: read their curves as single runs. The paper preset (20 UAVs, 500
+episodes, 3 seeds, the paper's sweep values) is the paper's scale. What
+each experiment costs, expected and measured: docs/results.md, "How long
+each experiment took".
 """
 
 from __future__ import annotations

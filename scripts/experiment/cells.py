@@ -47,7 +47,7 @@ class EvalSpec:
     """One evaluate.py run over several policies.
 
     ``policies``: (label, source) pairs, a source being ``{"baseline": NAME}``
-    (a name of scripts/policies.py's POLICIES), ``{"model": CELL}`` (the
+    (a name of wiring/policies.py's POLICIES), ``{"model": CELL}`` (the
     model a training cell exported) or ``{"model": CELL, "swap": "all" |
     "top" | "bottom", "kl": [CELL, LABEL]}`` (Table IV: the fleet's decision
     networks swapped at random among all of them, or among each UAV's most /

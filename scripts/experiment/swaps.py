@@ -1,4 +1,4 @@
-"""Evaluation policies that scripts/experiments.py needs beyond scripts/policies.py.
+"""Evaluation policies that scripts/experiments.py needs beyond wiring/policies.py.
 
 * :class:`RecordingPolicy`: a trained fleet acting as in ``evaluate.py``,
   which also keeps the observations it acted on (for the KL heatmaps of

@@ -166,8 +166,8 @@ def main(args: Args) -> dict:
     frames = []
     j = args.uav
     energy = 0.0
-    # evaluate.py's loop (reset with --seed, act, step, observe), shared rather than copied: a copy
-    # here once left out observe, where SHDRLN ends its skills, so each UAV flew its first one throughout.
+    # evaluate.py's loop (reset with --seed, act, step, observe), shared rather than copied, so SHDRLN's
+    # skills end here as they do there (docs/rendering.md).
     slots = fly_episode(policy, env, args.seed, args.slots)
     for t, s in enumerate(cli.progress(slots, total=args.slots, desc=f"render {args.policy}",
                                                    unit="slot"), start=1):

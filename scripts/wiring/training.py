@@ -53,9 +53,7 @@ the checkpoint; a resume with other federation flags is refused.
 ``--new-cities-every-episode`` draws a new city for every UAV at each episode
 (from the seed and the episode number), so a trained fleet can be evaluated
 on cities it never saw (scripts/evaluate.py with another --seed). It builds a
-new environment per episode: about 0.04 s at 20 UAVs on the kinematic backend,
-0.6 s on the mujoco backend (a model compilation), against an episode's
-seconds of flight and updates.
+new environment per episode (its cost: docs/learning.md, "New cities").
 
 ``--sharing shared`` flies the fleet with one network reading each UAV's
 observation and airframe (sac, d3qn, shdrln; docs/learning.md);
@@ -144,7 +142,7 @@ def _config_fields():
 @dataclass
 class _Args:
     algo: str = "shdrln"
-    """Learning algorithm (a name of scripts/policies.py AGENTS: shdrln, sac, d3qn; ppo, dqn: Stable-Baselines3's,
+    """Learning algorithm (a name of learning.registry.ALGORITHMS: shdrln, sac, d3qn; ppo, dqn: Stable-Baselines3's,
     one policy for the fleet)."""
     backend: str = "kinematic"
     """Physics backend: kinematic or mujoco."""
@@ -163,7 +161,7 @@ class _Args:
     overwrite: bool = False
     """Start again in a --run-dir holding an earlier run (its files are removed)."""
     new_cities_every_episode: bool = False
-    """Draw new cities at every episode (a new environment each time: 0.6 s at 20 UAVs on mujoco)."""
+    """Draw new cities at every episode (a new environment each time)."""
     skills_dir: Path = Path("assets/models/skills")
     """Pretrained skill networks (skill_<name>.pt) for shdrln."""
     horizon: int = 150
@@ -517,7 +515,7 @@ class RunFiles(Callback):
                     "config": config_to_dict(algo_config(args)), "run": identity(args),
                     "agent": trainer.agent.config()}
             save_checkpoint(self.run_dir / CHECKPOINT, trainer.state_dict(), meta)
-            # A figure costs about a second: redrawn at checkpoints at most once a minute.
+            # Drawing is slow next to an episode's bookkeeping: redrawn at checkpoints at most once a minute.
             if time.perf_counter() - self.plotted > PLOT_EVERY_S and episode < args.episodes:
                 plot_curves(self.run_dir / "learning_curves.png", trainer.rows, self.title)
                 if self.fed is not None:
