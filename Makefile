@@ -10,6 +10,8 @@ OUT ?= out
 $(BIN)/.installed: pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev]"
+	# A venv made before the env was registered on import holds a start-up hook whose module is gone.
+	rm -f $(VENV)/lib/python3.11/site-packages/skyfed-gymnasium.pth
 	touch $@
 
 # The main job: a short SHDRLN training of the 20-UAV paper fleet, then an evaluation of it,

@@ -114,7 +114,8 @@ class FederatedTraining(Callback):
     def config(self) -> dict:
         """config.json's ``federation``: the flags and the strategy's resolved settings."""
         return {**self.settings, "strategy": self.runtime.strategy.config(), "link_mode": self.runtime.link.mode,
-                "sampler": type(self.runtime.sampler).__name__, "seeds": "SeedSequence([seed, 10]) (federation.training.federation_seeds)"}
+                "sampler": type(self.runtime.sampler).__name__,
+                "seeds": "SeedSequence([seed, 10]) (federation.training.federation_seeds)"}
 
     def state_dict(self) -> dict:
         return {"runtime": self.runtime.state_dict(), "batches": self.batches.get_state(),

@@ -268,9 +268,9 @@ def atomic_file(path: str | os.PathLike, private: bool = False) -> Iterator[Bina
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
     try:
-        with open(tmp, "xb") as f:
-            if private:
-                os.chmod(tmp, 0o600)
+        # Created with its final permissions: a key is never readable by others, not even for a moment.
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600 if private else 0o666)
+        with os.fdopen(fd, "wb") as f:
             yield f
             f.flush()
             os.fsync(f.fileno())

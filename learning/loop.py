@@ -45,6 +45,8 @@ def slots(env, actor, seed: int, n: int | None = None) -> Iterator[Slot]:
 
     Never steps past the horizon, so a vector env's autoreset step is never taken.
     """
+    if n is not None and not 0 <= int(n) <= env.horizon:
+        raise ValueError(f"slots: n must be in [0, {env.horizon}] (the env's horizon), got {n!r}")
     obs, _ = env.reset(seed=seed)
     actor.reset(obs)
     for _ in range(env.horizon if n is None else n):

@@ -115,9 +115,11 @@ def write_figure(path: str | os.PathLike, fig, **kwargs) -> Path:
     and close it."""
     import matplotlib.pyplot as plt
 
-    with atomic_path(path) as tmp:
-        save_figure(fig, tmp, **kwargs)
-    plt.close(fig)
+    try:
+        with atomic_path(path) as tmp:
+            save_figure(fig, tmp, **kwargs)
+    finally:
+        plt.close(fig)
     return Path(path)
 
 

@@ -33,7 +33,7 @@ SKILLS = "assets/models/skills"
 VOLATILE = re.compile(r"(^|_)(seconds|second|wall|time_s|elapsed|commit|versions|machine|command|argv|host|"
                       r"hostname|python|platform|date|started|finished|created|cpu|threads_available)($|_)")
 #: Files whose bytes hold timings or paths (a video's encoder clock, a recording's ids, a checkpoint's pickled meta).
-SKIPPED_SUFFIXES = {".pt", ".mp4", ".rrd", ".npz"}
+SKIPPED_SUFFIXES = {".pt", ".mp4", ".rrd"}
 
 TINY = ["--backend", "kinematic", "--n-uavs", "2", "--horizon", "6", "--episodes", "3", "--seed", "3",
         "--checkpoint-every", "1"]
@@ -82,7 +82,13 @@ def _scrub(obj):
 def digest(path: Path) -> str:
     """sha256 of a file's content, with volatile JSON keys and CSV columns removed."""
     data = path.read_bytes()
-    if path.suffix == ".json":
+    if path.suffix == ".npz":  # the arrays, not the zip's member timestamps
+        import numpy as np
+
+        with np.load(path) as z:
+            data = b"".join(k.encode() + str(z[k].dtype).encode() + str(z[k].shape).encode() + z[k].tobytes()
+                            for k in sorted(z.files))
+    elif path.suffix == ".json":
         data = json.dumps(_scrub(json.loads(data)), sort_keys=True).encode()
     elif path.suffix == ".csv":
         rows = list(csv.reader(io.StringIO(data.decode())))
@@ -111,6 +117,21 @@ def run_all(out: Path) -> dict[str, str]:
             if p.is_file() and p.suffix not in SKIPPED_SUFFIXES and not any(s.startswith(".") for s in p.parts)}
 
 
+def machine() -> dict:
+    """What the recorded bits depend on besides the code: the CPU and the numeric libraries' builds
+    (torch's kernels differ between instruction sets, matplotlib's rasteriser between versions)."""
+    import platform
+    from importlib.metadata import version
+
+    cpu = platform.processor()
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                   if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return {"cpu": cpu, **{p: version(p) for p in ("torch", "numpy", "mujoco", "matplotlib", "numba")}}
+
+
 def main() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     sys.path.insert(0, str(ROOT / "scripts"))
@@ -123,7 +144,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as d:
             digests = run_all(Path(d))
         GOLDEN.parent.mkdir(exist_ok=True)
-        GOLDEN.write_text(json.dumps(digests, indent=1, sort_keys=True) + "\n")
+        GOLDEN.write_text(json.dumps({"machine": machine(), "digests": digests}, indent=1, sort_keys=True) + "\n")
         print(f"written: {GOLDEN} ({len(digests)} files)", file=sys.stderr)
     elif len(sys.argv) == 2:
         digests = run_all(Path(sys.argv[1]))

@@ -39,13 +39,15 @@ SCRIPTS = ROOT / "scripts"
 #: Local modules of scripts/ any command may import: the wiring, the CLI helper.
 SHARED = {"wiring", "cli"}
 #: Besides SHARED, what one command is made of: the experiments engine, bench.py's subcommands.
-OWN_PARTS = {"experiments": {"experiment"}, "bench": {"bench_common", "bench_physics", "bench_env", "bench_render",
-                                                     "bench_scaling", "bench_learn", "bench_federate", "bench_train",
-                                                     "bench_flower"}}
+OWN_PARTS = {"experiments": {"experiment"}, "flower_demo": {"flower_app"},
+             "bench": {"bench_common", "bench_physics", "bench_env", "bench_render", "bench_scaling", "bench_learn",
+                       "bench_federate", "bench_train", "bench_flower"}}
 
 
 def _local_modules() -> set[str]:
-    return {p.stem for p in SCRIPTS.glob("*.py")} | {p.name for p in SCRIPTS.iterdir() if (p / "__init__.py").exists()}
+    """Modules and folders of modules in scripts/ (a folder without ``__init__.py`` imports too)."""
+    return {p.stem for p in SCRIPTS.glob("*.py")} | {p.name for p in SCRIPTS.iterdir()
+                                                     if p.is_dir() and any(p.glob("*.py"))}
 
 
 def _commands() -> list[Path]:

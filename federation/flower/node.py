@@ -48,8 +48,7 @@ def episode_seed(seed: int, node: int, round_: int, episode: int) -> int:
 
 
 def _round_generator(seed: int, node: int, round_: int) -> torch.Generator:
-    s = np.random.SeedSequence([int(seed), int(node), int(round_), 28]).generate_state(1, np.uint64)[0] >> 1
-    return torch.Generator().manual_seed(int(s))
+    return torch.Generator().manual_seed(seed_of(seed, node, round_, 28))
 
 
 class NodeTrainer:

@@ -170,7 +170,7 @@ def learning_curves(ctx, cells: list, results: dict, run: outputs.OutputDir, fig
     return {"curves": curves, "levels": level} if with_levels else {"curves": curves}
 
 
-def _save(plt, fig, path: Path) -> None:
+def _save(fig, path: Path) -> None:
     fig.tight_layout()
     outputs.write_figure(path, fig, dpi=100)
 
@@ -191,7 +191,7 @@ def bar_chart(path: Path, rows: dict[str, dict], title: str, paper: dict | None 
     if paper:
         axes[0].legend(fontsize=8)
     fig.suptitle(title)
-    _save(plt, fig, path)
+    _save(fig, path)
 
 
 def table_rows(rows: dict[str, dict], paper: dict) -> tuple[list[str], list[list[str]]]:
@@ -377,12 +377,12 @@ def table5_report(ctx, cells: list, results: dict, run: outputs.OutputDir) -> di
         ax.set_ylabel(f"{what}ing seconds per episode")
     axes[0].legend(fontsize=8)
     fig.suptitle(f"Table V: {p.n_uavs} UAVs, {ctx.backend}, {describe_machine(mach)}")
-    _save(plt, fig, run.path("table5.png"))
+    _save(fig, run.path("table5.png"))
     return {"rows": rows, "machine": mach, "paper_machine": "NVIDIA RTX 3070, AMD Ryzen 5600X, 32 GB",
             "timing": "train: sum of train.py's per-episode seconds (episode and federation round); test: first "
                       "reset to last slot of evaluate.py's episodes; both scaled to 50 episodes",
             "warmup": "transitions (SHDRLN: skill transitions) before a learner's first update; below 50 timed "
-                      "episodes Table V lowers train.py's default (experiments.TIMING_OVERRIDES) so that a few "
+                      "episodes Table V lowers train.py's default (experiment.settings.TIMING_OVERRIDES) so that a few "
                       "timed episodes measure updates, not the untrained warm-up; at 50 (the paper preset) "
                       "train.py's defaults apply"}
 
@@ -422,7 +422,7 @@ def fig10_report(ctx, cells: list, results: dict, run: outputs.OutputDir) -> dic
         ax.set(xlabel=FIG10_SWEEPS[sweep], ylabel="standard UAV's mean eta (KB/J)", title=f"({tag})")
     axes[0, 0].legend(fontsize=8)
     fig.suptitle(f"Fig. 10: the standard UAV's eta over {p.episodes.fig10} training episodes, {ctx.backend}")
-    _save(plt, fig, run.path("fig10.png"))
+    _save(fig, run.path("fig10.png"))
     su = paper_spec(1)
     return {"sweeps": out, "standard_uav": dataclasses.asdict(su),
             "observe_radius": f"every HuG keeps the standard UAV's observe radius R = {su.observe_radius:g} m, "

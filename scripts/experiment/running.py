@@ -34,7 +34,6 @@ from .cells import Cell, Context, jsonable, train_args
 from .settings import (
     CURVE_KEYS,
     EVALUATION,
-    KL_STATES,
     OVERRIDES,
     SWAP_SEED_WORD,
     TIMING_OVERRIDES,
@@ -129,7 +128,7 @@ def run_eval(ctx: Context, cell: Cell, cell_dir: Path, results: dict) -> dict:
     if choices:
         out["choices"] = choices
     if spec.kl:
-        out["kl"] = {label: visited_kl(p.agent, p.states, KL_STATES, p.decided).tolist()
+        out["kl"] = {label: visited_kl(p.agent, p.states, cell.settings["kl_states"], p.decided).tolist()
                      for label, p in built.items()}
     return out
 

@@ -231,7 +231,7 @@ def registered(factories: dict[str, Callable]) -> Iterator[None]:
     """Offer ``factories`` to evaluate.py as policy names for the duration of the block."""
     clash = sorted(set(factories) & set(policies.POLICIES))
     if clash:
-        raise ValueError(f"policy labels {clash} would hide scripts/policies.py's own")
+        raise ValueError(f"policy labels {clash} would hide wiring/policies.py's own")
     policies.POLICIES.update(factories)
     try:
         yield

@@ -75,8 +75,9 @@ def machine() -> dict:
             "platform": platform.platform(), "gpu": gpu}
 
 
-def provenance(script: str, args, command: str | None = None) -> dict:
+def provenance(script: str, args, command: str | None = None, commit: str | None = None) -> dict:
     """The record every output folder starts from: ``command`` (default: every flag of ``args``),
-    the process's argv, the commit, versions and machine."""
+    the process's argv, the commit (default: now; a long run passes the one it started at), versions
+    and machine."""
     return {"command": command if command is not None else command_line(script, args), "argv": sys.argv,
-            "commit": git_commit(), "versions": versions(), "machine": machine()}
+            "commit": commit if commit is not None else git_commit(), "versions": versions(), "machine": machine()}

@@ -157,7 +157,7 @@ def main(args: Args) -> dict:
     header = [*BASE_COLUMNS, *extra]
     run.write_csv("skills.csv", header, [[cell(r.get(k)) for k in header] for r in rows])
     run.write_json("provenance.json", {
-        **provenance("pretrain_skills.py", args), "seed": args.seed,
+        **provenance("pretrain_skills.py", args, commit=commit), "seed": args.seed,
         "episodes": args.episodes, "skills": args.skills, "backend": args.backend, "n_uavs": args.n_uavs,
         "horizon": args.horizon, "new_cities_every_episode": args.new_cities_every_episode,
         "sac": dataclasses.asdict(args.sac),

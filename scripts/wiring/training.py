@@ -303,13 +303,6 @@ def federation_settings(args) -> dict | None:
     return settings
 
 
-def link_mode(settings: dict) -> str:
-    """The link mode of resolved federation settings (the recorded one, else the one giving the same exchanges)."""
-    if "link_mode" in settings:
-        return settings["link_mode"]
-    return "separate" if 0.0 < settings["link_success"] < 1.0 else DEFAULT_LINK_MODE
-
-
 def algo_config(args):
     """The hyperparameter dataclass of ``args.algo`` (None when it has none)."""
     return getattr(args, args.algo, None) if AGENTS[args.algo].config_type is not None else None
