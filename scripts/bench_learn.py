@@ -28,7 +28,9 @@ Two floors under any fleet update of this math, timed in the same rounds:
 
 ``batched_speedup_ceiling`` (``_bf16``) is the median of the per-round ratios
 separate / (matmul floor + optimizer floor): no fleet update of this math
-can beat the separate agents by more on this machine.
+can beat the separate agents by more on this machine. ``floor_ratio``
+(``_bf16``) is the median of the per-round ratios fleet / (matmul floor +
+optimizer floor): how far the fleet update is above its own floor.
 """
 
 from __future__ import annotations
@@ -224,6 +226,12 @@ def learn(quick: bool = False, json_out: bool = False, n_agents: int = 20, threa
         "optimizer_floor_ms": med["optimizer"],
         "batched_speedup_ceiling": float(np.median(ceiling)),
         "batched_speedup_ceiling_bf16": float(np.median(ceiling_bf16)),
+        # How far the fleet update is above the floors of its own math: 1 would be casts, biases,
+        # activations, losses and allocation for free.
+        "floor_ratio": float(np.median(np.asarray(ms["fleet"]) / (np.asarray(ms["matmul"])
+                                                                   + np.asarray(ms["optimizer"])))),
+        "floor_ratio_bf16": float(np.median(np.asarray(ms["fleet_bf16"]) / (np.asarray(ms["matmul_bf16"])
+                                                                             + np.asarray(ms["optimizer"])))),
     }
     if json_out:
         print(json.dumps(result))

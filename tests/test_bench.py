@@ -278,3 +278,16 @@ def test_optimizer_floor_steps_every_network_and_the_target():
     floor.run()
     after = [*fleet.actor.parameters(), *fleet.critic.parameters(), *fleet.critic_target.parameters()]
     assert all(not torch.equal(a, b) for a, b in zip(before, after))
+
+
+def test_learn_reports_each_update_against_its_floor():
+    """floor_ratio (_bf16): the fleet update over the matmul + optimiser floors of the same rounds; the
+    update does the floors' work and more, so it is not far below 1 even on a noisy machine."""
+    import bench_learn
+
+    r = bench_learn.learn(quick=True, json_out=False, n_agents=2, threads=1)
+    for key, fleet, matmul in (("floor_ratio", "fleet_update_ms", "matmul_floor_ms"),
+                               ("floor_ratio_bf16", "fleet_bf16_update_ms", "matmul_bf16_floor_ms")):
+        assert 0.5 < r[key] < 20 and math.isfinite(r[key])
+        # A median of per-round ratios, near the ratio of the medians.
+        assert r[key] == pytest.approx(r[fleet] / (r[matmul] + r["optimizer_floor_ms"]), rel=0.5)
