@@ -222,7 +222,7 @@ def test_every_tyro_cli_parses_through_cli_run():
     scripts = sorted((ROOT / "scripts").glob("*.py"))
     direct = [p.name for p in scripts if p.name != "cli.py" and "tyro.cli(" in p.read_text()]
     assert direct == []
-    assert sum("cli.run(main, Args" in p.read_text() for p in scripts) >= 10
+    assert sum("cli.run(main, " in p.read_text() for p in scripts) >= 10
     # cli.parse needs tyro's (private) parse-error hook; without it the errors are boxes again.
     from tyro import _errors
 
@@ -232,7 +232,7 @@ def test_every_tyro_cli_parses_through_cli_run():
 
 @pytest.mark.parametrize("script, argv, message", [
     ("train.py", ["--n-uavs", "2.5"], "--n-uavs must be an integer, got '2.5'"),
-    ("train.py", ["--sac.hidden", "0", "64"], "--sac.hidden must hold positive widths"),
+    ("train.py", ["--algo", "sac", "--sac.hidden", "0", "64"], "--sac.hidden must hold positive widths"),
     ("pretrain_skills.py", ["--sac.actor-lr", "-1"], "--sac.actor-lr must be positive, got -1"),
 ])
 def test_a_bad_flag_on_the_real_command_line_is_one_line_and_makes_no_folder(tmp_path, script, argv, message):
@@ -353,3 +353,26 @@ def test_a_nested_progress_bar_leaves_no_cursor_movements_in_a_log(monkeypatch):
     assert "\x1b" not in text and "\r" not in text
     lines = text.splitlines()
     assert all(line.startswith(("outer:", "inner:")) for line in lines) and any("inner: 100%" in x for x in lines)
+
+
+def test_train_offers_the_chosen_algorithms_hyperparameters_only(tmp_path):
+    run = [sys.executable, str(ROOT / "scripts" / "train.py")]
+    env = {**os.environ, "COLUMNS": "200"}
+    help_sac = subprocess.run([*run, "--algo", "sac", "--help"], capture_output=True, text=True, timeout=120,
+                              env=env).stdout
+    assert "--sac.actor-lr" in help_sac and "--d3qn.lr" not in help_sac and "--shdrln.actor-lr" not in help_sac
+    proc = subprocess.run([*run, "--algo", "sac", "--d3qn.lr", "0.1", "--run-dir", str(tmp_path / "r")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "--d3qn.lr" in proc.stderr, proc.stderr
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_one_algorithm_run_records_a_command_that_parses_back():
+    import cli
+    from wiring.provenance import command_line
+    from wiring.training import args_for
+
+    kind = args_for("d3qn")
+    args = cli.parse(kind, ["--algo", "d3qn", "--n-uavs", "3", "--d3qn.lr", "0.002"])
+    words = command_line("train.py", args).split()[2:]
+    assert "--sac.actor-lr" not in words and cli.parse(kind, words) == args

@@ -57,7 +57,8 @@ def write_error(capsys, call) -> str:
 def run_cli(script: str, argv: list[str]):
     import importlib
 
-    module = importlib.import_module(script)
+    # A command's run lives in wiring (train.py picks its flags by --algo; the full set parses the same argv).
+    module = {"train": train}.get(script) or importlib.import_module(script)
     return lambda: cli.run(module.main, module.Args, argv)
 
 

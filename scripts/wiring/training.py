@@ -139,9 +139,13 @@ def _config_fields():
             for name, entry in AGENTS.items() if entry.config_type is not None]
 
 
+#: --algo when none is given.
+DEFAULT_ALGO = "shdrln"
+
+
 @dataclass
 class _Args:
-    algo: str = "shdrln"
+    algo: str = DEFAULT_ALGO
     """Learning algorithm (a name of learning.registry.ALGORITHMS: shdrln, sac, d3qn; ppo, dqn: Stable-Baselines3's,
     one policy for the fleet)."""
     backend: str = "kinematic"
@@ -210,9 +214,20 @@ class _Args:
     the paper: 1)."""
 
 
-# The hyperparameters of every registered algorithm, as nested flags (--sac.actor-lr, ...).
+# The hyperparameters of every registered algorithm, as nested flags (--sac.actor-lr, ...): what the
+# experiments engine and the tests build runs from.
 Args = dataclasses.make_dataclass("Args", _config_fields(), bases=(_Args,))
 Args.__doc__ = __doc__.split("\n")[0]
+
+
+def args_for(algo: str) -> type:
+    """The arguments of a run of ``algo`` alone: the common flags and that algorithm's ``--<algo>.*``
+    (what train.py parses, so that ``--help`` lists one algorithm's hyperparameters and another's
+    flag is refused rather than ignored). An unregistered ``algo`` gets the common flags only, and
+    :func:`check_args` names the valid ones."""
+    kind = dataclasses.make_dataclass("Args", [f for f in _config_fields() if f[0] == algo], bases=(_Args,))
+    kind.__doc__ = f"{Args.__doc__} (--algo NAME --help lists NAME's hyperparameters)"
+    return kind
 
 
 # --------------------------------------------------------------------- checks
