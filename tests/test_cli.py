@@ -376,3 +376,8 @@ def test_a_one_algorithm_run_records_a_command_that_parses_back():
     args = cli.parse(kind, ["--algo", "d3qn", "--n-uavs", "3", "--d3qn.lr", "0.002"])
     words = command_line("train.py", args).split()[2:]
     assert "--sac.actor-lr" not in words and cli.parse(kind, words) == args
+    # A run built with every algorithm's groups (the experiments' cells) records a command train.py takes.
+    from wiring.training import Args
+
+    full = cli.parse(Args, ["--algo", "d3qn", "--n-uavs", "3", "--d3qn.lr", "0.002"])
+    assert command_line("train.py", full).split()[2:] == words

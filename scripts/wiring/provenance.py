@@ -32,11 +32,18 @@ def git_commit() -> str | None:
 
 
 def command_line(script: str, args) -> str:
-    """The command that repeats a run: every field of ``args`` as its flag (nested dataclasses dotted)."""
+    """The command that repeats a run: every field of ``args`` as its flag (nested dataclasses dotted),
+    of the hyperparameter groups only its ``--algo``'s (train.py refuses another algorithm's)."""
+    from learning.registry import ALGORITHMS
+
+    others = set(ALGORITHMS) - {getattr(args, "algo", None)} if hasattr(args, "algo") else set()
+
     def flags(obj, prefix: str) -> list[str]:
         out = []
         for f in dataclasses.fields(obj):
             value, flag = getattr(obj, f.name), f"--{prefix}{f.name.replace('_', '-')}"
+            if not prefix and f.name in others:
+                continue
             if dataclasses.is_dataclass(value):
                 out += flags(value, f"{prefix}{f.name}.")
             elif isinstance(value, bool):
