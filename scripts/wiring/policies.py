@@ -94,12 +94,6 @@ AGENTS = registry.ALGORITHMS
 """The learning algorithms (:data:`learning.registry.ALGORITHMS`)."""
 
 
-def check_algo(name: str) -> str:
-    """``name`` if it is a registered algorithm; ValueError naming ``--algo`` and the valid ones otherwise."""
-    registry.algorithm(name)
-    return name
-
-
 def fleet_expectation(env: FleetEnv) -> dict:
     """What a checkpoint must have been made for to act in ``env``."""
     return {"n_agents": env.num_envs, "obs_dim": int(env.single_observation_space.shape[0]),

@@ -87,6 +87,7 @@ from federation.training import OUTPUTS as FEDERATION_OUTPUTS
 from federation.training import FederatedTraining
 from federation.uav_update import UavUpdateConfig
 from federation.virtual_states import DEFAULT_M, DEFAULT_SAMPLER
+from learning import registry
 from learning.batched import keep_freed_memory
 from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from learning.loop import seed_of
@@ -104,7 +105,6 @@ from wiring.policies import (
     AGENTS,
     CHECKPOINT,
     build_agent,
-    check_algo,
     checkpoint_file,
     config_to_dict,
     fleet_expectation,
@@ -234,7 +234,7 @@ def args_for(algo: str) -> type:
 def check_args(args) -> list[UavSpec]:
     """Every argument, before any work: a bad one exits 2 naming its flag. Returns the fleet."""
     with cli.arguments():
-        check_algo(args.algo)
+        registry.algorithm(args.algo)
         choice("--backend", args.backend, BACKENDS)
         integer("--n-uavs", args.n_uavs, minimum=1)
         integer("--episodes", args.episodes, minimum=1)
