@@ -25,7 +25,7 @@ from collections.abc import Mapping, Sequence
 import torch
 from torch import Tensor, nn
 
-__all__ = ["FleetMLP", "polyak_update", "rows_as_batch", "keep_freed_memory"]
+__all__ = ["FleetMLP", "polyak_update", "rows_as_batch", "keep_freed_memory", "native_bf16"]
 
 
 class FleetMLP(nn.Module):
@@ -221,3 +221,13 @@ def keep_freed_memory() -> bool:
         return False
     ok = mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD_MAX) == 1
     return ok and mallopt(_M_TRIM_THRESHOLD, 1 << 30) == 1
+
+
+def native_bf16() -> bool:
+    """Whether this CPU multiplies bfloat16 natively (AMX tiles or AVX512-BF16).
+
+    Without either, oneDNN emulates bf16 and an autocast update is far slower
+    than float32 (docs/performance.md), so ``bf16`` settings warn there.
+    """
+    probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+    return any(bool(getattr(torch.cpu, name, lambda: False)()) for name in probes)

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import warnings
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 
@@ -36,7 +37,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from learning.batched import FleetMLP, polyak_update, rows_as_batch
+from learning.batched import FleetMLP, native_bf16, polyak_update, rows_as_batch
 
 __all__ = ["SacConfig", "soft_target", "critic_loss", "actor_loss", "alpha_loss", "FleetDiscreteSAC"]
 
@@ -172,6 +173,9 @@ class FleetDiscreteSAC:
     def __init__(self, n_agents: int, obs_dim: int, n_actions: int, config: SacConfig | None = None,
                  seed: int = 0):
         self.config = cfg = config if config is not None else SacConfig()
+        if cfg.bf16 and not native_bf16():
+            warnings.warn("bf16 autocast on a CPU without AMX or AVX512-BF16 is emulated and runs far slower "
+                          "than float32 here; leave bf16 off on this machine", RuntimeWarning, stacklevel=2)
         self.n_agents, self.obs_dim, self.n_actions = int(n_agents), int(obs_dim), int(n_actions)
         init_seed, act_seed = np.random.SeedSequence(seed).generate_state(2)
         g = torch.Generator().manual_seed(int(init_seed))

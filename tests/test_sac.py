@@ -159,3 +159,17 @@ def test_bf16_update_stays_close_to_float32():
     assert lb["critic_loss"] == pytest.approx(la["critic_loss"], rel=0.05)
     assert b.actor.vectors().dtype == torch.float32
     torch.testing.assert_close(b.critic.vectors(), a.critic.vectors(), rtol=0, atol=5e-3)
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_bf16_warns_only_where_the_cpu_emulates_it(monkeypatch, native):
+    import warnings
+
+    import learning.sac as sac_module
+    monkeypatch.setattr(sac_module, "native_bf16", lambda: native)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        FleetDiscreteSAC(1, 3, 2, SacConfig(hidden=(4,), bf16=True), seed=0)
+        FleetDiscreteSAC(1, 3, 2, SacConfig(hidden=(4,)), seed=0)
+    emulated = [w for w in caught if "without AMX" in str(w.message)]
+    assert len(emulated) == (0 if native else 1)

@@ -66,8 +66,11 @@ def versions() -> dict[str, str]:
 
 
 def machine() -> dict:
-    """The CPU (model name from /proc/cpuinfo), cores, torch threads, platform and GPU this runs on."""
+    """The CPU (model name from /proc/cpuinfo, torch's SIMD level, native bf16), cores, torch threads,
+    platform and GPU this runs on: one machine's timings and bf16 results do not carry to another."""
     import torch
+
+    from learning.batched import native_bf16
 
     model = platform.processor() or None
     try:
@@ -78,7 +81,8 @@ def machine() -> dict:
     except OSError:
         pass
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
-    return {"cpu": model, "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+    return {"cpu": model, "simd": torch.backends.cpu.get_cpu_capability(), "native_bf16": native_bf16(),
+            "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
             "platform": platform.platform(), "gpu": gpu}
 
 
