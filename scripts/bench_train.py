@@ -10,7 +10,8 @@ warm-up (numba kernels, allocator, optimiser state); the reported figure is
 the median of the timed episodes, on each backend. The shared SAC fleet
 (the sizes of docs/learning.md's recipe: two hidden layers of 256, batches
 of 256) is timed on the kinematic backend in the same run, with its ratio to
-the SHDRLN episode there.
+the SHDRLN episode there. ``flight_seconds_per_episode`` flies the same SHDRLN
+fleet with no update at all, and ``flight_share`` is its part of an episode.
 """
 
 from __future__ import annotations
@@ -28,6 +29,9 @@ from learning.shdrln import DEFAULT_SPN_CONFIG
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
 from wiring.policies import build_agent
+
+#: A warm-up no run reaches: the SPN never updates.
+NEVER = 10**12
 
 
 def _episode(env: FleetEnv, agent, seed: int) -> float:
@@ -54,6 +58,13 @@ def train(episodes: int = 2, n_uavs: int = 20, backends=("mujoco", "kinematic"),
         key = "" if backend == "mujoco" else f"{backend}_"
         result[f"{key}seconds_per_episode"] = float(np.median(times))
         result[f"{key}updates_per_episode"] = env.horizon
+        # The same fleet and flight with a warm-up it never ends: what an overlap of flight with
+        # updates could hide at best (docs/performance.md).
+        flight_only = build_agent("shdrln", env, dataclasses.replace(config, warmup=NEVER), seed=0)
+        _episode(env, flight_only, seed=0)
+        flights = [_episode(env, flight_only, seed=1 + e) for e in range(int(episodes))]
+        result[f"{key}flight_seconds_per_episode"] = float(np.median(flights))
+        result[f"{key}flight_share"] = result[f"{key}flight_seconds_per_episode"] / result[f"{key}seconds_per_episode"]
         if backend == "kinematic":
             shared = build_agent("sac", env, SacConfig(hidden=(256, 256), batch_size=256, warmup=1, bf16=bool(bf16)),
                                  seed=0, sharing="shared")

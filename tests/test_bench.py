@@ -291,3 +291,23 @@ def test_learn_reports_each_update_against_its_floor():
         assert 0.5 < r[key] < 20 and math.isfinite(r[key])
         # A median of per-round ratios, near the ratio of the medians.
         assert r[key] == pytest.approx(r[fleet] / (r[matmul] + r["optimizer_floor_ms"]), rel=0.5)
+
+
+def test_train_benchmark_times_the_same_fleet_flying_without_updates(monkeypatch):
+    import bench_train
+
+    built = []
+
+    def recording(*args, **kwargs):
+        agent = build_agent(*args, **kwargs)
+        built.append(agent)
+        return agent
+    build_agent = bench_train.build_agent
+    monkeypatch.setattr(bench_train, "build_agent", recording)
+    result = bench_train.train(episodes=1, n_uavs=1, backends=("kinematic",))
+    trained, flight_only = built[0], built[1]
+    # a warm-up episode and a timed one: at most one SPN update per slot, against none
+    assert 0 < trained.spn.updates <= 2 * result["kinematic_updates_per_episode"]
+    assert flight_only.spn.updates == 0
+    assert result["kinematic_flight_share"] == pytest.approx(
+        result["kinematic_flight_seconds_per_episode"] / result["kinematic_seconds_per_episode"])
