@@ -25,7 +25,7 @@ from collections.abc import Mapping, Sequence
 import torch
 from torch import Tensor, nn
 
-__all__ = ["FleetMLP", "polyak_update", "rows_as_batch", "keep_freed_memory", "native_bf16"]
+__all__ = ["FleetMLP", "polyak_update", "rows_as_batch", "keep_freed_memory", "native_bf16", "cpu_numerics"]
 
 
 class FleetMLP(nn.Module):
@@ -231,3 +231,9 @@ def native_bf16() -> bool:
     """
     probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
     return any(bool(getattr(torch.cpu, name, lambda: False)()) for name in probes)
+
+
+def cpu_numerics() -> dict:
+    """torch's SIMD level on this CPU and whether it has native bf16: what a run's timings and bf16
+    results depend on, recorded beside them."""
+    return {"simd": torch.backends.cpu.get_cpu_capability(), "native_bf16": native_bf16()}

@@ -50,7 +50,7 @@ import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
 from torch import nn  # noqa: E402
 
-from learning.batched import keep_freed_memory, native_bf16, polyak_update  # noqa: E402
+from learning.batched import cpu_numerics, keep_freed_memory, polyak_update  # noqa: E402
 from learning.sac import FleetDiscreteSAC, SacConfig, actor_loss, alpha_loss, critic_loss, soft_target  # noqa: E402
 from mjsim import actions as mjsim_actions  # noqa: E402
 from mjsim.observation import ObservationLayout  # noqa: E402
@@ -215,7 +215,7 @@ def learn(quick: bool = False, json_out: bool = False, n_agents: int = 20, threa
     result = {
         "n_agents": int(n_agents), "threads": int(threads), "batch": BATCH, "hidden": list(fleet.config.hidden),
         "obs_dim": OBS_DIM, "n_actions": N_ACTIONS, "clock": "cpu" if int(threads) == 1 else "wall",
-        "simd": torch.backends.cpu.get_cpu_capability(), "native_bf16": native_bf16(),
+        **cpu_numerics(),
         "rounds": rounds, "updates_per_round": per_round,
         "fleet_update_ms": med["fleet"], "fleet_bf16_update_ms": med["fleet_bf16"],
         "separate_update_ms": med["separate"],

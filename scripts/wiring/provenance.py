@@ -70,7 +70,7 @@ def machine() -> dict:
     platform and GPU this runs on: one machine's timings and bf16 results do not carry to another."""
     import torch
 
-    from learning.batched import native_bf16
+    from learning.batched import cpu_numerics
 
     model = platform.processor() or None
     try:
@@ -81,8 +81,7 @@ def machine() -> dict:
     except OSError:
         pass
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
-    return {"cpu": model, "simd": torch.backends.cpu.get_cpu_capability(), "native_bf16": native_bf16(),
-            "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+    return {"cpu": model, **cpu_numerics(), "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
             "platform": platform.platform(), "gpu": gpu}
 
 
