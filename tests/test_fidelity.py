@@ -141,9 +141,9 @@ def test_energy_account_closes_over_random_manoeuvres():
         acc = s.energy_account
         closure = acc["thrust_work"] + acc["drag_work"] - acc["mechanical_change"]
         assert np.all(np.abs(closure[ok]) < 1.0), np.abs(closure[ok]).max()
-        # Each step's drag work is the step-start fluid force times the step's mean velocity, so a
-        # UAV reversing near rest can come out a rounding above 0 (6.9e-53 J seen on an AVX2 CPU);
-        # a sign error would be of the order of joules.
+        # Each step's drag work is the step-start fluid force times the step's mean velocity, so for
+        # a UAV reversing near rest the product can come out just above 0 (6.9e-53 J seen on an
+        # AVX2 CPU); a sign error would be of the order of joules.
         assert np.all(acc["drag_work"] <= 1e-9)
         np.testing.assert_allclose(sum(s.power_terms.values()) * 1.0, s.energy, rtol=1e-12)
         assert np.all(s.power_terms["unrecovered"] >= 0)
