@@ -189,8 +189,9 @@ def airframe_features(specs) -> np.ndarray:
     return (values / scale).astype(np.float32)
 
 
-def paper_fleet(n: int = 20) -> list[UavSpec]:
-    """The paper's heterogeneous fleet, UAVs j = 1..n."""
+def paper_fleet(n: int = 20, first: int = 1) -> list[UavSpec]:
+    """The paper's heterogeneous fleet, UAVs j = first..first + n - 1 (Table II's formulas, which
+    extend past j = 31)."""
     if int(n) != n or n < 1:
         raise ValueError(f"n must be a positive integer, got {n!r}")
-    return [paper_spec(j) for j in range(1, int(n) + 1)]
+    return [paper_spec(j) for j in range(int(first), int(first) + int(n))]

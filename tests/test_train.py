@@ -229,6 +229,26 @@ def test_damaged_or_foreign_checkpoint_on_resume_is_refused(tmp_path, capsys):
     assert "truncated or corrupted" in capsys.readouterr().err
 
 
+def test_first_uav_picks_table_ii_airframes_and_is_part_of_the_identity(tmp_path, capsys):
+    from mjsim.fleet import paper_spec
+
+    args = _args(tmp_path / "r", episodes=1, first_uav=12)
+    assert [s.coverage_radius for s in train.check_args(args)] == [paper_spec(12).coverage_radius,
+                                                                   paper_spec(13).coverage_radius] == [56.0, 56.5]
+    # j = 1 leaves the identity as runs from before the flag recorded it.
+    for default in (None, 1):
+        assert "first_uav" not in train.identity(_args(tmp_path / "x", first_uav=default))
+    assert train.identity(args)["first_uav"] == 12
+    train.main(args)
+    assert json.loads((args.run_dir / "config.json").read_text())["args"]["first_uav"] == 12
+    with pytest.raises(SystemExit):
+        train.main(_args(tmp_path / "r", episodes=2, resume=True))
+    assert "was made with --first-uav 12, this run has None" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train.main(_args(tmp_path / "bad", first_uav=0))
+    assert "--first-uav" in capsys.readouterr().err
+
+
 # ------------------------------------------------------------ evaluate.py with checkpoints
 def test_evaluate_takes_checkpoints_and_acts_greedily(tmp_path):
     from mjsim.env import FleetEnv

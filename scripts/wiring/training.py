@@ -151,7 +151,10 @@ class _Args:
     backend: str = "kinematic"
     """Physics backend: kinematic or mujoco."""
     n_uavs: int = 20
-    """UAVs j = 1..n of the paper fleet."""
+    """UAVs of the paper fleet: Table II's j = --first-uav, ..., --first-uav + n - 1."""
+    first_uav: int | None = None
+    """Table II's index of the fleet's first UAV (default 1; e.g. 12 with --n-uavs 20 trains on j = 12..31).
+    Left out of the recorded command and identity when not given, so that earlier runs and cells still match."""
     episodes: int = 50
     """Episodes to train in total (a resumed run continues up to this many)."""
     seed: int = 0
@@ -237,6 +240,8 @@ def check_args(args) -> list[UavSpec]:
         registry.algorithm(args.algo)
         choice("--backend", args.backend, BACKENDS)
         integer("--n-uavs", args.n_uavs, minimum=1)
+        if args.first_uav is not None:
+            integer("--first-uav", args.first_uav, minimum=1)
         integer("--episodes", args.episodes, minimum=1)
         integer("--seed", args.seed, minimum=0)
         integer("--checkpoint-every", args.checkpoint_every, minimum=1)
@@ -250,7 +255,7 @@ def check_args(args) -> list[UavSpec]:
         if args.algo == "shdrln" and not args.resume and not Path(args.skills_dir).is_dir():
             raise ValueError(f"--skills-dir {args.skills_dir} is not a folder (pretrain the skills with "
                              "scripts/pretrain_skills.py)")
-    return cli.checked("--n-uavs", paper_fleet, args.n_uavs)
+    return cli.checked("--n-uavs", lambda n: paper_fleet(n, args.first_uav or 1), args.n_uavs)
 
 
 def check_federation(args) -> None:
@@ -331,8 +336,11 @@ def identity(args) -> dict:
     out["federation"] = federation_settings(args)
     out["reward"] = args.reward.as_dict()
     out.update({k: getattr(args, k) for k in LEARNING_DEFAULTS})
-    if args.init_from is not None:  # absent otherwise, so earlier runs' identities match
+    # Each absent at its default, so that earlier runs' identities match.
+    if args.init_from is not None:
         out["init_from"] = str(args.init_from)
+    if args.first_uav not in (None, 1):
+        out["first_uav"] = args.first_uav
     return json.loads(json.dumps(out))
 
 
@@ -376,6 +384,7 @@ def read_resume_checkpoint(args, run_dir: Path, env: FleetEnv) -> tuple[dict, di
         run.setdefault("reward", RewardWeights().as_dict())
         for key, value in LEARNING_DEFAULTS.items():
             run.setdefault(key, value)
+        run["config"] = with_later_fields(args, run.get("config"))
         # A setting only recorded where used (--init-from) must be absent from both or present in both.
         refuse_mismatch(path, run, want, [*sorted(set(run) - set(want)), *want], args.algo)
     except CheckpointError as e:
@@ -383,6 +392,16 @@ def read_resume_checkpoint(args, run_dir: Path, env: FleetEnv) -> tuple[dict, di
     if meta["episode"] > args.episodes:
         cli.fail(f"--episodes {args.episodes}: the checkpoint {path} is already at episode {meta['episode']}")
     return state, meta
+
+
+def with_later_fields(args, recorded):
+    """A checkpoint's recorded hyperparameters with the fields added since, at their defaults (which
+    keep the behaviour of the code that wrote it), so that the checkpoint still resumes."""
+    config = algo_config(args)
+    if config is None or not isinstance(recorded, dict):
+        return recorded
+    defaults = config_to_dict(type(config)())
+    return {**{k: v for k, v in defaults.items() if k not in recorded}, **recorded}
 
 
 def refuse_mismatch(path: Path, run: dict, want: dict, keys, algo: str) -> None:
@@ -403,6 +422,7 @@ def read_init_checkpoint(args, env: FleetEnv) -> dict:
             raise CheckpointError(f"checkpoint {path}: holds no training state (an exported model has no critics or "
                                   "optimiser; give the run folder)")
         run = {**LEARNING_DEFAULTS, **dict(meta.get("run", {}))}
+        run["config"] = with_later_fields(args, run.get("config"))
         refuse_mismatch(path, run, identity(args), ("config", *LEARNING_DEFAULTS), args.algo)
     except CheckpointError as e:
         cli.fail(f"--init-from: {e}")
@@ -573,7 +593,8 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
             env = make_env(fleet, args, ep)
         return env
 
-    title = f"{args.algo}, {args.backend} backend, {args.n_uavs} UAVs, seed {args.seed}"
+    airframes = "" if args.first_uav in (None, 1) else f" (j = {args.first_uav}..{args.first_uav + args.n_uavs - 1})"
+    title = f"{args.algo}, {args.backend} backend, {args.n_uavs} UAVs{airframes}, seed {args.seed}"
     fed_title = None if fed is None else f"{args.algo} + {args.federation}, {args.n_uavs} UAVs"
     progress, files = Progress(fed is not None), RunFiles(run_dir, args, fed, title, fed_title)
     trainer = Trainer(agent, env_for, lambda ep: episode_seed(args.seed, ep), args.episodes,
