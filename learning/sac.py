@@ -39,7 +39,8 @@ from torch import Tensor
 
 from learning.batched import FleetMLP, native_bf16, polyak_update, rows_as_batch
 
-__all__ = ["SacConfig", "soft_target", "critic_loss", "actor_loss", "alpha_loss", "FleetDiscreteSAC"]
+__all__ = ["SacConfig", "soft_target", "critic_loss", "actor_loss", "alpha_loss", "scheduled_target_entropy",
+           "FleetDiscreteSAC"]
 
 
 @dataclass
@@ -74,6 +75,14 @@ class SacConfig:
     throughout (under Adam about alpha_lr per update in log alpha) and the
     policy ends reward-greedy. A positive target (e.g. 0.5 ln A) keeps a floor
     of exploration."""
+    target_entropy_start: float | None = None
+    """H0 at the first update, moving linearly to ``target_entropy`` over
+    ``target_entropy_updates`` updates and staying there (None: ``target_entropy``
+    from the first update, the paper's setting). A start near ln A holds the
+    first policies near uniform, and so near the random flight the critics
+    learnt from, while they learn which actions differ."""
+    target_entropy_updates: int = 0
+    """Updates over which H0 moves from ``target_entropy_start`` to ``target_entropy``."""
     autotune: bool = True
     """Learn alpha by eq. (22); False keeps init_alpha fixed."""
     hidden: tuple[int, ...] = (256, 256, 256)
@@ -94,6 +103,11 @@ class SacConfig:
         for name in ("batch_size", "buffer_size", "warmup"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        if self.target_entropy_start is not None and int(self.target_entropy_updates) < 1:
+            raise ValueError("target_entropy_start needs target_entropy_updates >= 1 (the updates it takes to reach "
+                             f"target_entropy), got {self.target_entropy_updates!r}")
+        if int(self.target_entropy_updates) < 0:
+            raise ValueError(f"target_entropy_updates must be >= 0, got {self.target_entropy_updates!r}")
         self.hidden = tuple(int(h) for h in self.hidden)
         if not self.hidden or min(self.hidden) < 1:  # a zero width gives a network that cannot learn
             raise ValueError(f"hidden must hold positive widths, one layer at least; got {self.hidden!r}")
@@ -151,6 +165,15 @@ def alpha_loss(log_alpha: Tensor, probs: Tensor, log_probs: Tensor, target_entro
     """
     alpha = _per_agent(log_alpha.exp())
     return (probs * (-alpha * (log_probs + target_entropy))).sum(-1).mean(-1)
+
+
+def scheduled_target_entropy(config: SacConfig, updates: int) -> float:
+    """H0 for the update after ``updates`` earlier ones: ``target_entropy_start`` moving linearly to
+    ``target_entropy`` over ``target_entropy_updates`` updates, then ``target_entropy``."""
+    if config.target_entropy_start is None:
+        return float(config.target_entropy)
+    done = min(1.0, updates / config.target_entropy_updates)
+    return float(config.target_entropy_start + done * (config.target_entropy - config.target_entropy_start))
 
 
 # --------------------------------------------------------------- the fleet
@@ -266,7 +289,8 @@ class FleetDiscreteSAC:
 
         total = loss_q.sum() + loss_pi.sum()
         if cfg.autotune:
-            loss_alpha = alpha_loss(self.log_alpha, probs.detach(), log_probs.detach(), cfg.target_entropy)
+            loss_alpha = alpha_loss(self.log_alpha, probs.detach(), log_probs.detach(),
+                                    scheduled_target_entropy(cfg, self.updates))
             total = total + loss_alpha.sum()
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()

@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 import torch
 
-from learning.sac import FleetDiscreteSAC, SacConfig, actor_loss, alpha_loss, critic_loss, soft_target
+from learning.sac import (
+    FleetDiscreteSAC,
+    SacConfig,
+    actor_loss,
+    alpha_loss,
+    critic_loss,
+    scheduled_target_entropy,
+    soft_target,
+)
 
 T = torch.tensor
 # One agent, a batch of two states, two actions.
@@ -137,6 +145,47 @@ def test_temperature_with_the_paper_target_only_falls():
     fixed = FleetDiscreteSAC(2, 4, 5, SacConfig(hidden=(8,), autotune=False), seed=0)
     fixed.update(_batch(2, 4, 5, 16, seed=0))
     assert fixed.alpha.tolist() == pytest.approx([0.01, 0.01])
+
+
+def test_target_entropy_schedule_by_hand():
+    paper = SacConfig()
+    assert [scheduled_target_entropy(paper, n) for n in (0, 10**6)] == [-1.0, -1.0]
+    cfg = SacConfig(target_entropy=0.5, target_entropy_start=2.5, target_entropy_updates=100)
+    assert [scheduled_target_entropy(cfg, n) for n in (0, 25, 50, 100, 101, 10**6)] == \
+        pytest.approx([2.5, 2.0, 1.5, 0.5, 0.5, 0.5])
+    with pytest.raises(ValueError, match="target_entropy_updates >= 1"):
+        SacConfig(target_entropy_start=2.0)
+    with pytest.raises(ValueError, match="target_entropy_updates must be >= 0"):
+        SacConfig(target_entropy_updates=-1)
+
+
+def test_update_uses_the_scheduled_target(monkeypatch):
+    import learning.sac as sac_module
+
+    seen = []
+    real = sac_module.alpha_loss
+
+    def recording(log_alpha, probs, log_probs, target_entropy):
+        seen.append(target_entropy)
+        return real(log_alpha, probs, log_probs, target_entropy)
+
+    monkeypatch.setattr(sac_module, "alpha_loss", recording)
+    cfg = SacConfig(hidden=(8,), target_entropy=-1.0, target_entropy_start=3.0, target_entropy_updates=4)
+    sac = FleetDiscreteSAC(2, 4, 5, cfg, seed=0)
+    for step in range(6):
+        sac.update(_batch(2, 4, 5, 16, seed=step))
+    assert seen == pytest.approx([3.0, 2.0, 1.0, 0.0, -1.0, -1.0])
+
+
+def test_a_start_above_ln_a_raises_the_temperature_where_the_paper_target_lowers_it():
+    # 5 actions: every entropy is below ln 5 = 1.61 < 3 and above -1. Adam's first step is the
+    # gradient's sign, alpha (H - H0) per state.
+    up = FleetDiscreteSAC(2, 4, 5, SacConfig(hidden=(8,), target_entropy_start=3.0, target_entropy_updates=10),
+                          seed=0)
+    down = FleetDiscreteSAC(2, 4, 5, SacConfig(hidden=(8,)), seed=0)
+    for sac in (up, down):
+        sac.update(_batch(2, 4, 5, 16, seed=0))
+    assert (up.alpha > 0.01).all() and (down.alpha < 0.01).all()
 
 
 def test_act_shapes_greedy_and_sampling():
