@@ -82,7 +82,13 @@ class SacConfig:
     first policies near uniform, and so near the random flight the critics
     learnt from, while they learn which actions differ."""
     target_entropy_updates: int = 0
-    """Updates over which H0 moves from ``target_entropy_start`` to ``target_entropy``."""
+    """Updates over which H0 moves from ``target_entropy_start`` to ``target_entropy``,
+    counted from the actor's first update."""
+    actor_delay: int = 0
+    """Updates during which only the critics learn: the actor and the temperature stay as
+    initialised (a policy within 0.01 nats of uniform, like the warm-up's flight), so that
+    the policy's first steps follow critics that have settled on the returns' scale
+    rather than ones still rising towards it (0: the paper's joint updates from the start)."""
     autotune: bool = True
     """Learn alpha by eq. (22); False keeps init_alpha fixed."""
     hidden: tuple[int, ...] = (256, 256, 256)
@@ -106,8 +112,9 @@ class SacConfig:
         if self.target_entropy_start is not None and int(self.target_entropy_updates) < 1:
             raise ValueError("target_entropy_start needs target_entropy_updates >= 1 (the updates it takes to reach "
                              f"target_entropy), got {self.target_entropy_updates!r}")
-        if int(self.target_entropy_updates) < 0:
-            raise ValueError(f"target_entropy_updates must be >= 0, got {self.target_entropy_updates!r}")
+        for name in ("target_entropy_updates", "actor_delay"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         self.hidden = tuple(int(h) for h in self.hidden)
         if not self.hidden or min(self.hidden) < 1:  # a zero width gives a network that cannot learn
             raise ValueError(f"hidden must hold positive widths, one layer at least; got {self.hidden!r}")
@@ -168,8 +175,8 @@ def alpha_loss(log_alpha: Tensor, probs: Tensor, log_probs: Tensor, target_entro
 
 
 def scheduled_target_entropy(config: SacConfig, updates: int) -> float:
-    """H0 for the update after ``updates`` earlier ones: ``target_entropy_start`` moving linearly to
-    ``target_entropy`` over ``target_entropy_updates`` updates, then ``target_entropy``."""
+    """H0 for the actor's update after ``updates`` earlier ones: ``target_entropy_start`` moving
+    linearly to ``target_entropy`` over ``target_entropy_updates`` updates, then ``target_entropy``."""
     if config.target_entropy_start is None:
         return float(config.target_entropy)
     done = min(1.0, updates / config.target_entropy_updates)
@@ -287,11 +294,13 @@ class FleetDiscreteSAC:
             probs, log_probs = self.policy(obs)
             loss_pi = actor_loss(probs, log_probs, q1.detach(), q2.detach(), alpha)
 
-        total = loss_q.sum() + loss_pi.sum()
-        if cfg.autotune:
-            loss_alpha = alpha_loss(self.log_alpha, probs.detach(), log_probs.detach(),
-                                    scheduled_target_entropy(cfg, self.updates))
-            total = total + loss_alpha.sum()
+        actor_updates = self.updates - cfg.actor_delay
+        total = loss_q.sum()
+        if actor_updates >= 0:
+            total = total + loss_pi.sum()
+            if cfg.autotune:
+                total = total + alpha_loss(self.log_alpha, probs.detach(), log_probs.detach(),
+                                           scheduled_target_entropy(cfg, actor_updates)).sum()
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         self.optimizer.step()

@@ -1,6 +1,7 @@
 """Discrete SAC: the losses of eqs. 22-25 by hand, the fleet update against
 separate plain agents, determinism, temperature behaviour."""
 
+import dataclasses
 import math
 
 import bench_learn
@@ -157,6 +158,8 @@ def test_target_entropy_schedule_by_hand():
         SacConfig(target_entropy_start=2.0)
     with pytest.raises(ValueError, match="target_entropy_updates must be >= 0"):
         SacConfig(target_entropy_updates=-1)
+    with pytest.raises(ValueError, match="actor_delay must be >= 0"):
+        SacConfig(actor_delay=-1)
 
 
 def test_update_uses_the_scheduled_target(monkeypatch):
@@ -175,6 +178,33 @@ def test_update_uses_the_scheduled_target(monkeypatch):
     for step in range(6):
         sac.update(_batch(2, 4, 5, 16, seed=step))
     assert seen == pytest.approx([3.0, 2.0, 1.0, 0.0, -1.0, -1.0])
+    # With a delay the schedule starts at the actor's first update.
+    seen.clear()
+    delayed = FleetDiscreteSAC(2, 4, 5, dataclasses.replace(cfg, actor_delay=3), seed=0)
+    for step in range(6):
+        delayed.update(_batch(2, 4, 5, 16, seed=step))
+    assert seen == pytest.approx([3.0, 2.0, 1.0])
+
+
+def test_actor_delay_trains_the_critics_alone_then_all_three():
+    sac = FleetDiscreteSAC(2, 4, 5, SacConfig(hidden=(8,), actor_delay=2), seed=0)
+
+    def snapshot():
+        return ([p.detach().clone() for p in sac.actor.parameters()],
+                [p.detach().clone() for p in sac.critic.parameters()], sac.alpha.clone())
+
+    def same(a, b):
+        return all(torch.equal(x, y) for x, y in zip(a, b))
+
+    before = snapshot()
+    for step in range(2):
+        sac.update(_batch(2, 4, 5, 16, seed=step))
+    during = snapshot()
+    assert same(during[0], before[0]) and torch.equal(during[2], before[2])
+    assert not same(during[1], before[1])
+    sac.update(_batch(2, 4, 5, 16, seed=2))
+    after = snapshot()
+    assert not same(after[0], during[0]) and not torch.equal(after[2], during[2])
 
 
 def test_a_start_above_ln_a_raises_the_temperature_where_the_paper_target_lowers_it():
