@@ -34,7 +34,8 @@ METRICS = {"eta": "eta (KB/J)", "waiting_time": "W_T (s)", "coverage": "c_T"}
 @dataclass
 class Args:
     run: list[str] = field(default_factory=list)
-    """LABEL=DIR[,DIR...]: train.py run folders (one per seed) drawn as one curve."""
+    """LABEL=DIR[,DIR...]: train.py run folders (one per seed) drawn as one curve; a DIR may also be a
+    metrics CSV of its own, such as baselines_on_run.py's random.csv (a baseline on a run's cities)."""
     level: list[str] = field(default_factory=list)
     """NAME=VALUE or NAME=summary.json: a horizontal line (evaluate.py's row NAME)."""
     out: Path = Path("out/curves")
@@ -68,11 +69,13 @@ def read_columns(path: Path, keys: Iterable[str]) -> dict[str, np.ndarray]:
 
 
 def _read(run_dir: Path) -> dict[str, np.ndarray]:
-    if not (run_dir / "metrics.csv").is_file():
+    # A .csv file is a metrics table of its own (baselines_on_run.py's random.csv, ...).
+    path = run_dir if run_dir.suffix == ".csv" and run_dir.is_file() else run_dir / "metrics.csv"
+    if not path.is_file():
         raise ValueError(f"--run {run_dir}: no metrics.csv (not a train.py run folder)")
-    columns = read_columns(run_dir / "metrics.csv", (*METRICS, "seconds"))
+    columns = read_columns(path, (*METRICS, "seconds"))
     if not columns:
-        raise ValueError(f"--run {run_dir}: metrics.csv has no episodes")
+        raise ValueError(f"--run {run_dir}: {path.name} has no episodes")
     out = {k: columns[k] for k in METRICS}
     out["seconds"] = columns.get("seconds", np.full(len(out["eta"]), np.nan))
     return out
