@@ -417,3 +417,25 @@ def test_flat_agents_resume_to_the_metrics_of_a_straight_run(tmp_path, algo):
     getattr(other, algo).gamma = 0.9
     with pytest.raises(SystemExit):
         train.main(other)
+
+
+def test_a_checkpoint_recorded_before_a_hyperparameter_existed_resumes(tmp_path, capsys):
+    from learning.sac import SacConfig
+
+    def args(**kw):
+        return _args(tmp_path / "old", algo="sac", sac=SacConfig(**TINY_SAC), **kw)
+
+    train.main(args(episodes=1))
+    path = tmp_path / "old" / "checkpoint.pt"
+    state, meta = load_checkpoint(path, {})
+    for later in ("target_entropy_start", "target_entropy_updates", "actor_delay"):
+        del meta["run"]["config"][later]
+    save_checkpoint(path, state, meta)
+    assert train.main(args(episodes=2, resume=True))["rows"][-1]["episode"] == 2
+    # A recorded value other than the new field's default is still a different run.
+    state, meta = load_checkpoint(path, {})
+    meta["run"]["config"]["actor_delay"] = 7
+    save_checkpoint(path, state, meta)
+    with pytest.raises(SystemExit):
+        train.main(args(episodes=3, resume=True))
+    assert "--sac.*" in capsys.readouterr().err
