@@ -76,7 +76,7 @@ class SacConfig:
     policy ends reward-greedy. A positive target (e.g. 0.5 ln A) keeps a floor
     of exploration."""
     target_entropy_start: float | None = None
-    """H0 at the first update, moving linearly to ``target_entropy`` over
+    """H0 at the actor's first update, moving linearly to ``target_entropy`` over
     ``target_entropy_updates`` updates and staying there (None: ``target_entropy``
     from the first update, the paper's setting). A start near ln A holds the
     first policies near uniform, and so near the random flight the critics
