@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from learning.sharing import DEFAULT_SHARING, SHARING
+from learning.sharing import DEFAULT_SHARING, SHARING, is_shared
 
 __all__ = ["FleetSpec", "Algorithm", "ALGORITHMS", "register", "algorithm", "build_agent", "config_from_dict",
            "config_to_dict", "skill_file", "skill_expectation", "load_skill_dsns"]
@@ -186,7 +186,7 @@ def load_skill_dsns(skills_dir: str | Path, skills, layout) -> dict:
 # ------------------------------------------------------------ the built-in algorithms
 def _sharing(spec: FleetSpec, sharing: str) -> dict:
     """The agents' sharing arguments: a shared network reads every UAV's airframe numbers."""
-    return {"sharing": sharing, "airframes": spec.airframes if sharing == "shared" else None}
+    return {"sharing": sharing, "airframes": spec.airframes if is_shared(sharing) else None}
 
 
 def _build_flat(class_name: str):

@@ -10,15 +10,19 @@ input is the UAV's observation followed by its airframe numbers
 (:class:`AirframeInput`), normalised by the environment; a network that
 reads the airframe rather than a UAV index can fly an airframe it never
 trained with.
+
+``shared-blind``: ``shared`` with the airframe numbers held at zero, so the
+same network, with the same initial weights, cannot tell the airframes apart:
+the ablation that says what reading the airframe is worth.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["SHARING", "DEFAULT_SHARING", "check_sharing", "AirframeInput"]
+__all__ = ["SHARING", "DEFAULT_SHARING", "check_sharing", "is_shared", "AirframeInput"]
 
-SHARING = ("independent", "shared")
+SHARING = ("independent", "shared", "shared-blind")
 DEFAULT_SHARING = "independent"
 
 
@@ -29,19 +33,24 @@ def check_sharing(mode: str) -> str:
     return mode
 
 
+def is_shared(mode: str) -> bool:
+    """Whether ``mode`` flies the fleet with one network (``shared`` or ``shared-blind``)."""
+    return check_sharing(mode) != "independent"
+
+
 class AirframeInput:
     """A fleet's network input: observations (U, D), with each UAV's airframe row appended when shared.
 
     Args:
-        sharing: ``independent`` (the input is the observation) or ``shared``.
+        sharing: ``independent`` (the input is the observation), ``shared`` or ``shared-blind``
+            (the airframe columns appended as zeros).
         airframes: (U, F) airframe numbers, one row per UAV; needed when shared.
         n_uavs: U, checked against the airframes' rows when given.
     """
 
     def __init__(self, sharing: str, airframes=None, n_uavs: int | None = None):
-        self.sharing = check_sharing(sharing)
         self.airframes = None
-        if sharing == "shared":
+        if is_shared(sharing):
             if airframes is None:
                 raise ValueError("a shared network needs the UAVs' airframe numbers (airframes (U, F))")
             a = np.asarray(airframes, np.float32)
@@ -49,7 +58,8 @@ class AirframeInput:
                 raise ValueError(f"airframes must be a finite (U, F) array, got shape {a.shape}")
             if n_uavs is not None and len(a) != int(n_uavs):
                 raise ValueError(f"airframes has {len(a)} rows for {n_uavs} UAVs")
-            self.airframes = a
+            self.airframes = np.zeros_like(a) if sharing == "shared-blind" else a
+        self.sharing = sharing
 
     @property
     def shared(self) -> bool:

@@ -11,7 +11,7 @@ from learning.d3qn import D3qnConfig
 from learning.replay import FleetReplay, SkillReplay
 from learning.sac import SacConfig
 from learning.schedule import UpdateSchedule, mean_stats
-from learning.sharing import AirframeInput
+from learning.sharing import AirframeInput, is_shared
 from mjsim.fleet import AIRFRAME_FEATURES, airframe_features, paper_fleet, paper_spec
 from wiring import training as train
 
@@ -72,6 +72,12 @@ def test_airframe_input_appends_rows_only_when_shared():
         AirframeInput("pooled")
     with pytest.raises(ValueError, match="3 observations"):
         AirframeInput("shared", [[0.5], [0.25]])(np.ones((3, 3)))
+    # Blind: the same width, the airframe columns zero; still checked, still one network.
+    blind = AirframeInput("shared-blind", [[0.5], [0.25]], n_uavs=2)
+    assert blind(obs)[:, 3].tolist() == [0.0, 0.0] and blind.extra_dim == 1 and blind.n_networks(2) == 1
+    with pytest.raises(ValueError, match="airframe"):
+        AirframeInput("shared-blind")
+    assert [is_shared(m) for m in ("independent", "shared", "shared-blind")] == [False, True, True]
 
 
 @pytest.mark.parametrize("algo", ["sac", "d3qn"])
@@ -100,6 +106,19 @@ def test_a_shared_network_tells_airframes_apart(algo):
     assert agent.act(np.full((3, 3), 0.5, np.float32), greedy=True).tolist() == [1, 0, 1]
 
 
+def test_a_blind_shared_network_cannot_tell_airframes_apart():
+    """The task above, blind: both UAVs read the same input, so they always act alike and cannot both be right."""
+    agent = SacAgent(2, 3, 2, SacConfig(hidden=(32,), warmup=16, batch_size=64, buffer_size=512, gamma=0.0,
+                                        actor_lr=3e-3, critic_lr=3e-3), seed=1,
+                     sharing="shared-blind", airframes=np.array([[0.2], [0.9]], np.float32))
+    obs = np.full((2, 3), 0.5, np.float32)
+    for _ in range(100):
+        a = agent.act(obs)
+        agent.observe(obs, a, (a == np.array([0, 1])).astype(float), obs, np.zeros(2), np.zeros(2), {})
+    greedy = agent.act(obs, greedy=True).tolist()
+    assert greedy[0] == greedy[1] and agent.config()["sharing"] == "shared-blind"
+
+
 # ------------------------------------------------------------------ the schedule
 def test_update_schedule_counts_by_hand():
     s = UpdateSchedule(train_freq=3, gradient_steps=2)
@@ -126,12 +145,13 @@ def test_the_agent_updates_as_often_as_its_schedule_says(sharing):
 
 
 # ------------------------------------------------------------------ train.py
-def test_federation_with_a_shared_network_is_refused_with_one_line(tmp_path, capsys):
+@pytest.mark.parametrize("sharing", ["shared", "shared-blind"])
+def test_federation_with_a_shared_network_is_refused_with_one_line(tmp_path, capsys, sharing):
     with pytest.raises(SystemExit) as e:
-        train.main(_flat_args(tmp_path / "r", "sac", sharing="shared", federation="fedavg"))
+        train.main(_flat_args(tmp_path / "r", "sac", sharing=sharing, federation="fedavg"))
     err = capsys.readouterr().err.strip()
     assert e.value.code == 2 and len(err.splitlines()) == 1
-    assert "--federation fedavg" in err and "--sharing shared" in err
+    assert "--federation fedavg" in err and f"--sharing {sharing} " in err
 
 
 def test_sharing_and_schedule_flags_are_checked(tmp_path, capsys):

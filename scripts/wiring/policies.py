@@ -33,7 +33,7 @@ from learning.registry import (  # noqa: F401  (the experiments' names for them)
     skill_expectation,
     skill_file,
 )
-from learning.sharing import DEFAULT_SHARING
+from learning.sharing import DEFAULT_SHARING, is_shared
 from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
 from mjsim.power import least_energy_speed
@@ -125,9 +125,9 @@ def read_agent_checkpoint(path: str | Path, expect: Mapping) -> tuple[dict, dict
     path = checkpoint_file(path)
     state, meta = load_checkpoint(path, {k: v for k, v in expect.items() if k != "n_agents"})
     if "n_agents" in expect:
-        fits_any = checkpoint_sharing(meta) == "shared" and "policy" in state
+        fits_any = is_shared(checkpoint_sharing(meta)) and "policy" in state
         if not fits_any and meta.get("n_agents") != expect["n_agents"]:
-            hint = " (a shared fleet's exported model.pt flies any fleet)" if checkpoint_sharing(meta) == "shared" \
+            hint = " (a shared fleet's exported model.pt flies any fleet)" if is_shared(checkpoint_sharing(meta)) \
                 else ""
             raise CheckpointError(f"checkpoint {path}: was made for n_agents={meta.get('n_agents')!r}, this run "
                                   f"needs n_agents={expect['n_agents']!r}{hint}")

@@ -92,7 +92,7 @@ from learning.batched import keep_freed_memory
 from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from learning.loop import seed_of
 from learning.schedule import UpdateSchedule
-from learning.sharing import DEFAULT_SHARING, SHARING
+from learning.sharing import DEFAULT_SHARING, SHARING, is_shared
 from learning.trainer import BLOCK, Callback, Trainer, block_averages
 from mjsim import outputs
 from mjsim.checks import choice, in_range, integer, positive
@@ -203,7 +203,8 @@ class _Args:
     """phi_1..phi_4 of eq. (20), the reward the agents learn from (default: Table II's)."""
     sharing: str = DEFAULT_SHARING
     """independent: networks and a replay per UAV (the paper's); shared: one network for the fleet, reading each
-    UAV's observation and airframe numbers, and one replay of every UAV's transitions (sac, d3qn, shdrln)."""
+    UAV's observation and airframe numbers, and one replay of every UAV's transitions (sac, d3qn, shdrln);
+    shared-blind: shared with the airframe numbers held at zero (the ablation of reading them)."""
     train_freq: int = 1
     """Update every this many slots once the replay is warm (the paper: 1)."""
     gradient_steps: int = 1
@@ -296,9 +297,9 @@ def check_learning_schedule(args) -> None:
     if args.n_step != 1 and not entry.n_step:
         raise ValueError(f"--n-step {args.n_step}: --algo {args.algo} has no n-step returns "
                          f"(valid with {', '.join(k for k, e in AGENTS.items() if e.n_step)})")
-    if args.sharing == "shared" and args.federation != "none":
-        raise ValueError(f"--federation {args.federation} averages per-UAV networks; --sharing shared has one "
-                         "network for the fleet (use --sharing independent)")
+    if is_shared(args.sharing) and args.federation != "none":
+        raise ValueError(f"--federation {args.federation} averages per-UAV networks; --sharing {args.sharing} has "
+                         "one network for the fleet (use --sharing independent)")
 
 
 #: What a run's learning settings were before they were flags (a checkpoint then records none).
