@@ -93,27 +93,28 @@ def main(args: Args) -> dict[str, list[dict]]:
     episodes = args.episodes or run_args.episodes
     out = cli.prepare_out(args, [*map(file_name, args.policy), "averages.csv"], "baselines_on_run.py")
     env = training.make_env(fleet, run_args, None)
-    results, averages = {}, []
+    results = {name: [] for name in args.policy}
     with cli.progress(total=len(args.policy) * episodes * run_args.horizon, unit="slot",
                       desc=f"baselines on {args.run}", dynamic_ncols=True) as bar:
-        for name in args.policy:
-            rows = []
-            for ep in range(episodes):
-                if run_args.new_cities_every_episode:
-                    env = training.make_env(fleet, run_args, ep)
+        # Episodes outside, so that each episode's cities are built once for all the baselines.
+        for ep in range(episodes):
+            if run_args.new_cities_every_episode:
+                env = training.make_env(fleet, run_args, ep)
+            for name in args.policy:
                 policy = make_policy(name, env, seed_of(run_args.seed, ep, 2))
                 t0, violations = time.perf_counter(), np.zeros(env.num_envs)
                 for s in fly_episode(policy, env, training.episode_seed(run_args.seed, ep)):
                     violations += s.info["slot_violated"]
                     bar.update(1)
                 m = env.metrics()
-                rows.append({"episode": ep + 1, "eta": m["eta"], "waiting_time": m["waiting_time"],
-                             "coverage": m["coverage"], "violations": float(violations.mean()),
-                             "seconds": time.perf_counter() - t0})
-            out.write_csv(file_name(name), COLUMNS, [[training.cell(r[k]) for k in COLUMNS] for r in rows])
-            averages += [[name, b["first_episode"], b["last_episode"]] + [training.cell(b[k]) for k in AVERAGED]
-                         for b in block_averages(rows, AVERAGED)]
-            results[name] = rows
+                results[name].append({"episode": ep + 1, "eta": m["eta"], "waiting_time": m["waiting_time"],
+                                      "coverage": m["coverage"], "violations": float(violations.mean()),
+                                      "seconds": time.perf_counter() - t0})
+    averages = []
+    for name, rows in results.items():
+        out.write_csv(file_name(name), COLUMNS, [[training.cell(r[k]) for k in COLUMNS] for r in rows])
+        averages += [[name, b["first_episode"], b["last_episode"]] + [training.cell(b[k]) for k in AVERAGED]
+                     for b in block_averages(rows, AVERAGED)]
     out.write_csv("averages.csv", ["policy", "first_episode", "last_episode", *AVERAGED], averages)
     out.finish()
     for row in averages:
