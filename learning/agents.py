@@ -83,6 +83,10 @@ class _FlatAgent:
     def reset(self, obs: np.ndarray) -> None:
         pass
 
+    def set_airframes(self, airframes) -> None:
+        """A shared network's next episodes fly these airframes (U, F); the replay keeps the inputs it stored."""
+        self.inputs.set_airframes(airframes)
+
     def act(self, obs: np.ndarray, greedy: bool = False) -> np.ndarray:
         return self.learner.act(self.inputs(obs), greedy=greedy)
 

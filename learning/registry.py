@@ -70,6 +70,8 @@ class Algorithm:
     """The --sharing modes it has; empty: its own learner decides (Stable-Baselines3's: one policy for the fleet)."""
     n_step: bool = False
     """Whether it learns from n-step returns."""
+    new_airframes: bool = False
+    """Whether its shared network can fly other airframes from one episode to the next (``set_airframes``)."""
 
     def make_default(self):
         """The default hyperparameters (None when it has none)."""
@@ -235,8 +237,9 @@ def _register_builtin() -> None:
     register("shdrln", Algorithm(_build_shdrln, SacConfig, lambda: dataclasses.replace(DEFAULT_SPN_CONFIG),
                                  federates="the SPN", sharing=SHARING))
     register("sac", Algorithm(_build_flat("SacAgent"), SacConfig, federates="the SAC actor", sharing=SHARING,
-                              n_step=True))
-    register("d3qn", Algorithm(_build_flat("D3qnAgent"), D3qnConfig, sharing=SHARING, n_step=True))
+                              n_step=True, new_airframes=True))
+    register("d3qn", Algorithm(_build_flat("D3qnAgent"), D3qnConfig, sharing=SHARING, n_step=True,
+                               new_airframes=True))
     # Stable-Baselines3's PPO and DQN (learning/sb3_fleet.py): one policy for the fleet, nothing to federate.
     register("ppo", Algorithm(_build_ppo, PpoConfig))
     register("dqn", Algorithm(_build_dqn, DqnConfig))

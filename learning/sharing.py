@@ -50,16 +50,29 @@ class AirframeInput:
 
     def __init__(self, sharing: str, airframes=None, n_uavs: int | None = None):
         self.airframes = None
+        self.sharing = sharing
         if is_shared(sharing):
             if airframes is None:
                 raise ValueError("a shared network needs the UAVs' airframe numbers (airframes (U, F))")
-            a = np.asarray(airframes, np.float32)
-            if a.ndim != 2 or a.shape[0] < 1 or a.shape[1] < 1 or not np.isfinite(a).all():
-                raise ValueError(f"airframes must be a finite (U, F) array, got shape {a.shape}")
-            if n_uavs is not None and len(a) != int(n_uavs):
-                raise ValueError(f"airframes has {len(a)} rows for {n_uavs} UAVs")
-            self.airframes = np.zeros_like(a) if sharing == "shared-blind" else a
-        self.sharing = sharing
+            self.airframes = self._checked(airframes, n_uavs)
+
+    def _checked(self, airframes, n_uavs) -> np.ndarray:
+        a = np.asarray(airframes, np.float32)
+        if a.ndim != 2 or a.shape[0] < 1 or a.shape[1] < 1 or not np.isfinite(a).all():
+            raise ValueError(f"airframes must be a finite (U, F) array, got shape {a.shape}")
+        if n_uavs is not None and len(a) != int(n_uavs):
+            raise ValueError(f"airframes has {len(a)} rows for {n_uavs} UAVs")
+        return np.zeros_like(a) if self.sharing == "shared-blind" else a
+
+    def set_airframes(self, airframes) -> None:
+        """Fly the next slots with other airframes of the same shape (U, F): a fleet whose airframes
+        change between episodes. Refused when independent (each network is its own UAV's)."""
+        if self.airframes is None:
+            raise ValueError("independent networks belong to their UAVs; only a shared network takes new airframes")
+        a = np.asarray(airframes)
+        if a.shape != self.airframes.shape:
+            raise ValueError(f"airframes must keep the shape {self.airframes.shape}, got {a.shape}")
+        self.airframes = self._checked(a, None)
 
     @property
     def shared(self) -> bool:

@@ -163,6 +163,14 @@ def paper_spec(j: int) -> UavSpec:
     """Table II's parameters of UAV ``j`` (1-based)."""
     if int(j) != j or j < 1:
         raise ValueError(f"UAV index j must be an integer >= 1, got {j!r}")
+    return table2_spec(j)
+
+
+def table2_spec(j: float) -> UavSpec:
+    """Table II's formulas at any real index ``j`` >= 1: the airframe between UAVs floor(j) and
+    ceil(j), every number affine in j (``paper_spec`` at an integer)."""
+    if isinstance(j, bool) or not isinstance(j, numbers.Real) or not math.isfinite(j) or j < 1:
+        raise ValueError(f"Table II index j must be a finite number >= 1, got {j!r}")
     return UavSpec(
         coverage_radius=50.0 + 0.5 * j,
         observe_radius=75.0 + 0.75 * j,
@@ -187,6 +195,18 @@ def airframe_features(specs) -> np.ndarray:
     scale = np.array([max(getattr(s, f) for s in table) for f in AIRFRAME_FEATURES])
     values = np.array([[getattr(s, f) for f in AIRFRAME_FEATURES] for s in specs], float)
     return (values / scale).astype(np.float32)
+
+
+def random_table2_fleet(n: int, low: float, high: float, seed) -> list[UavSpec]:
+    """``n`` airframes of Table II's formulas at indices drawn uniformly from [low, high], each UAV its own
+    draw; ``seed`` (an int or a numpy SeedSequence) fixes them. Training on such fleets shows a shared network
+    the whole range of airframes between Table II's rather than the same ``n`` points every episode."""
+    if int(n) != n or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    if not 1 <= low <= high or not math.isfinite(high):
+        raise ValueError(f"need 1 <= low <= high (finite), got low {low!r}, high {high!r}")
+    j = np.random.default_rng(seed).uniform(float(low), float(high), int(n))
+    return [table2_spec(float(x)) for x in j]
 
 
 def paper_fleet(n: int = 20, first: int = 1) -> list[UavSpec]:

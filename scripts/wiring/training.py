@@ -98,7 +98,7 @@ from mjsim import outputs
 from mjsim.checks import choice, in_range, integer, positive
 from mjsim.city import random_cities
 from mjsim.env import FleetEnv
-from mjsim.fleet import UavSpec, paper_fleet
+from mjsim.fleet import UavSpec, paper_fleet, random_table2_fleet
 from mjsim.reward import RewardWeights
 from mjsim.sim import BACKENDS
 from wiring.policies import (
@@ -216,6 +216,10 @@ class _Args:
     n_step: int = 1
     """Slots per stored return: n-step targets r_t + ... + gamma^(n-1) r_(t+n-1) + gamma^n V(s_(t+n)) (sac, d3qn;
     the paper: 1)."""
+    random_airframes: bool = False
+    """Each episode, every UAV gets an airframe of Table II's formulas at its own index drawn uniformly between the
+    fleet's first and last j (real-valued, so between Table II's rows), instead of the same j every episode (a shared
+    sac or d3qn network). per_uav.csv's rows are then slots, not airframes."""
 
 
 # The hyperparameters of every registered algorithm, as nested flags (--sac.actor-lr, ...): what the
@@ -297,6 +301,11 @@ def check_learning_schedule(args) -> None:
     if args.n_step != 1 and not entry.n_step:
         raise ValueError(f"--n-step {args.n_step}: --algo {args.algo} has no n-step returns "
                          f"(valid with {', '.join(k for k, e in AGENTS.items() if e.n_step)})")
+    if args.random_airframes and not (entry.new_airframes and is_shared(args.sharing)):
+        raise ValueError(f"--random-airframes: needs one network for the fleet that reads the airframes "
+                         f"(--sharing shared or shared-blind with --algo "
+                         f"{' or '.join(k for k, e in AGENTS.items() if e.new_airframes)}); "
+                         f"this run has --algo {args.algo} --sharing {args.sharing}")
     if is_shared(args.sharing) and args.federation != "none":
         raise ValueError(f"--federation {args.federation} averages per-UAV networks; --sharing {args.sharing} has "
                          "one network for the fleet (use --sharing independent)")
@@ -342,6 +351,8 @@ def identity(args) -> dict:
         out["init_from"] = str(args.init_from)
     if args.first_uav not in (None, 1):
         out["first_uav"] = args.first_uav
+    if args.random_airframes:
+        out["random_airframes"] = True
     return json.loads(json.dumps(out))
 
 
@@ -439,6 +450,13 @@ def episode_seed(seed: int, episode: int) -> int:
 def episode_cities(seed: int, episode: int, n: int):
     """The cities of ``episode`` under --new-cities-every-episode (never those of a plain --seed)."""
     return random_cities(np.random.SeedSequence([seed, episode, 1]), n)
+
+
+def episode_airframes(args, episode: int) -> list[UavSpec]:
+    """The fleet of ``episode`` under --random-airframes: every UAV's Table II index drawn in the run's range."""
+    first = args.first_uav or 1
+    return random_table2_fleet(args.n_uavs, first, first + args.n_uavs - 1,
+                               np.random.SeedSequence([args.seed, episode, 2]))
 
 
 def make_env(fleet, args, episode: int | None) -> FleetEnv:
@@ -564,6 +582,8 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
     custom = fleet is not None
     if custom and len(fleet) != args.n_uavs:
         cli.fail(f"--n-uavs {args.n_uavs}: the fleet given has {len(fleet)} UAVs")
+    if custom and args.random_airframes:
+        cli.fail("--random-airframes draws Table II's airframes each episode; it cannot fly a fleet given as specs")
     fleet = list(fleet) if custom else paper
     run_dir = prepare_run_dir(args)
     torch.set_num_threads(args.torch_threads)
@@ -590,11 +610,16 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
 
     def env_for(ep: int) -> FleetEnv:
         nonlocal env
-        if args.new_cities_every_episode and ep > 0:
+        if args.random_airframes:
+            env = make_env(episode_airframes(args, ep), args, ep if args.new_cities_every_episode else None)
+            agent.set_airframes(env.airframe_features())
+        elif args.new_cities_every_episode and ep > 0:
             env = make_env(fleet, args, ep)
         return env
 
     airframes = "" if args.first_uav in (None, 1) else f" (j = {args.first_uav}..{args.first_uav + args.n_uavs - 1})"
+    if args.random_airframes:
+        airframes += ", random airframes"
     title = f"{args.algo}, {args.backend} backend, {args.n_uavs} UAVs{airframes}, seed {args.seed}"
     fed_title = None if fed is None else f"{args.algo} + {args.federation}, {args.n_uavs} UAVs"
     progress, files = Progress(fed is not None), RunFiles(run_dir, args, fed, title, fed_title)
