@@ -280,3 +280,73 @@ def test_init_from_starts_from_another_runs_agent_on_another_backend(tmp_path, c
         again.sac = src.sac
         train.main(again)
     assert "--init-from" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ airframes that change every episode
+def test_table2_spec_is_table2_at_integers_and_affine_between():
+    from mjsim.fleet import table2_spec
+
+    assert table2_spec(7) == paper_spec(7)
+    half = table2_spec(1.5)
+    # Halfway between j = 1 and 2: R = 75 + 0.75 j, R* = 50 + 0.5 j, alpha_c = 5 + 0.25 j, A = 0.5 + 0.03 j.
+    assert (half.observe_radius, half.coverage_radius) == pytest.approx((76.125, 50.75))
+    assert (half.max_accel, half.disc_area) == pytest.approx((5.375, 0.545))
+    for bad in (0.5, float("nan"), True, "3"):
+        with pytest.raises(ValueError, match="index j"):
+            table2_spec(bad)
+
+
+def test_random_table2_fleets_are_drawn_in_their_range_and_fixed_by_their_seed():
+    from mjsim.fleet import random_table2_fleet
+
+    a, b = random_table2_fleet(50, 1, 20, 3), random_table2_fleet(50, 1, 20, 3)
+    assert a == b and a != random_table2_fleet(50, 1, 20, 4)
+    # Every UAV its own index: R_j = 75 + 0.75 j places each in [1, 20] and off Table II's integer rows.
+    j = np.array([(s.observe_radius - 75.0) / 0.75 for s in a])
+    assert j.min() >= 1 and j.max() <= 20 and len(np.unique(j.round(6))) == 50
+    assert not np.allclose(j, j.round())
+    assert {s.disc_area for s in random_table2_fleet(3, 5, 5, 0)} == {paper_spec(5).disc_area}
+    with pytest.raises(ValueError, match="low"):
+        random_table2_fleet(3, 20, 1, 0)
+
+
+def test_a_shared_input_takes_new_airframes_of_its_shape_only():
+    x = AirframeInput("shared", [[0.5], [0.25]])
+    x.set_airframes([[0.1], [0.2]])
+    assert x(np.ones((2, 3), np.float32))[:, 3].tolist() == pytest.approx([0.1, 0.2])
+    with pytest.raises(ValueError, match="shape"):
+        x.set_airframes([[0.1], [0.2], [0.3]])
+    with pytest.raises(ValueError, match="finite"):
+        x.set_airframes([[0.1], [float("nan")]])
+    blind = AirframeInput("shared-blind", [[0.5], [0.25]])
+    blind.set_airframes([[0.1], [0.2]])
+    assert blind(np.ones((2, 3), np.float32))[:, 3].tolist() == [0.0, 0.0]
+    with pytest.raises(ValueError, match="independent"):
+        AirframeInput("independent").set_airframes([[0.1], [0.2]])
+
+
+def test_random_airframes_resume_exactly_and_change_the_fleet_every_episode(tmp_path, capsys):
+    kw = dict(sharing="shared", random_airframes=True, checkpoint_every=2, new_cities_every_episode=True)
+    straight = _flat_args(tmp_path / "s", "sac", episodes=3, **kw)
+    train.main(straight)
+    train.main(_flat_args(tmp_path / "p", "sac", episodes=2, **kw))
+    train.main(_flat_args(tmp_path / "p", "sac", episodes=3, resume=True, **kw))
+    a, b = _comparable(straight.run_dir / "metrics.csv"), _comparable(tmp_path / "p" / "metrics.csv")
+    assert a == b and a[-1].get("q", "") != ""
+    fixed = _flat_args(tmp_path / "f", "sac", episodes=3, **{**kw, "random_airframes": False})
+    train.main(fixed)
+    assert _comparable(fixed.run_dir / "metrics.csv") != a
+    # Each episode its own draw, repeated by the same seed and episode; none is Table II's j = 1, 2.
+    draws = [[s.disc_area for s in train.episode_airframes(straight, ep)] for ep in range(3)]
+    assert draws[0] != draws[1] != draws[2] and draws[0] == [s.disc_area for s in train.episode_airframes(straight, 0)]
+    assert all(0.53 <= d <= 0.56 for row in draws for d in row) and draws[0] != [0.53, 0.56]
+    # Without the flag the checkpoint is another run's.
+    with pytest.raises(SystemExit):
+        train.main(_flat_args(tmp_path / "p", "sac", episodes=4, resume=True, **{**kw, "random_airframes": False}))
+    capsys.readouterr()
+    # Independent networks are their UAVs': refused in one line, as is an algorithm without the switch.
+    for change in ({"algo": "sac", "sharing": "independent"}, {"algo": "shdrln"}):
+        with pytest.raises(SystemExit) as e:
+            train.main(_args(tmp_path / "r", **{**kw, **change}))
+        err = capsys.readouterr().err.strip()
+        assert e.value.code == 2 and len(err.splitlines()) == 1 and "--random-airframes" in err
