@@ -336,10 +336,10 @@ def test_random_airframes_resume_exactly_and_change_the_fleet_every_episode(tmp_
     fixed = _flat_args(tmp_path / "f", "sac", episodes=3, **{**kw, "random_airframes": False})
     train.main(fixed)
     assert _comparable(fixed.run_dir / "metrics.csv") != a
-    # Each episode its own draw, repeated by the same seed and episode; none is Table II's j = 1, 2.
+    # Each episode its own draw, repeated by the same seed and episode; none is Table II's j = 1 or 2.
     draws = [[s.disc_area for s in train.episode_airframes(straight, ep)] for ep in range(3)]
     assert draws[0] != draws[1] != draws[2] and draws[0] == [s.disc_area for s in train.episode_airframes(straight, 0)]
-    assert all(0.53 <= d <= 0.56 for row in draws for d in row) and draws[0] != [0.53, 0.56]
+    assert all(0.53 < d < 0.56 for row in draws for d in row)
     # Without the flag the checkpoint is another run's.
     with pytest.raises(SystemExit):
         train.main(_flat_args(tmp_path / "p", "sac", episodes=4, resume=True, **{**kw, "random_airframes": False}))
