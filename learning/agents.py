@@ -66,10 +66,11 @@ class _FlatAgent:
     name = ""
 
     def __init__(self, make_learner, cfg, n_agents: int, obs_dim: int, n_actions: int, seed: int, replay_seed: int,
-                 sharing: str, airframes, schedule: UpdateSchedule | None, n_step: int = 1):
+                 sharing: str, airframes, schedule: UpdateSchedule | None, n_step: int = 1, speed=None):
         self._cfg = cfg
         self.n_agents, self.obs_dim, self.n_actions, self.seed = int(n_agents), int(obs_dim), int(n_actions), seed
-        self.inputs = AirframeInput(sharing, airframes, self.n_agents)
+        velocity, speed_scale = (None, None) if speed is None else speed
+        self.inputs = AirframeInput(sharing, airframes, self.n_agents, velocity, speed_scale)
         self.schedule = schedule if schedule is not None else UpdateSchedule()
         nets, dim = self.inputs.n_networks(n_agents), self.obs_dim + self.inputs.extra_dim
         self.learner = make_learner(nets, dim)
@@ -153,18 +154,19 @@ class SacAgent(_FlatAgent):
             (one for the fleet; :mod:`learning.sharing`). airframes: (U, F) airframe
             numbers the shared network reads. schedule: when updates happen.
         n_step: slots per stored return (:mod:`learning.nstep`; 1, the paper's, stores one-step transitions).
+        speed: ``shared-speed``'s (velocity slice, (U,) V_max / V_me) (:class:`~learning.sharing.AirframeInput`).
     """
 
     name = "sac"
 
     def __init__(self, n_agents: int, obs_dim: int, n_actions: int = 17, config: SacConfig | None = None,
                  seed: int = 0, sharing: str = DEFAULT_SHARING, airframes=None,
-                 schedule: UpdateSchedule | None = None, n_step: int = 1):
+                 schedule: UpdateSchedule | None = None, n_step: int = 1, speed=None):
         keep_freed_memory()
         cfg = config if config is not None else SacConfig()
         learner_seed, replay_seed = _seeds(seed)
         super().__init__(lambda nets, dim: FleetDiscreteSAC(nets, dim, n_actions, cfg, seed=learner_seed), cfg,
-                         n_agents, obs_dim, n_actions, seed, replay_seed, sharing, airframes, schedule, n_step)
+                         n_agents, obs_dim, n_actions, seed, replay_seed, sharing, airframes, schedule, n_step, speed)
 
 
 class D3qnAgent(_FlatAgent):
@@ -177,9 +179,9 @@ class D3qnAgent(_FlatAgent):
 
     def __init__(self, n_agents: int, obs_dim: int, n_actions: int = 17, config: D3qnConfig | None = None,
                  seed: int = 0, sharing: str = DEFAULT_SHARING, airframes=None,
-                 schedule: UpdateSchedule | None = None, n_step: int = 1):
+                 schedule: UpdateSchedule | None = None, n_step: int = 1, speed=None):
         keep_freed_memory()
         cfg = config if config is not None else D3qnConfig()
         learner_seed, replay_seed = _seeds(seed)
         super().__init__(lambda nets, dim: FleetD3QN(nets, dim, n_actions, cfg, seed=learner_seed), cfg,
-                         n_agents, obs_dim, n_actions, seed, replay_seed, sharing, airframes, schedule, n_step)
+                         n_agents, obs_dim, n_actions, seed, replay_seed, sharing, airframes, schedule, n_step, speed)

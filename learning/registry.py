@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from learning.sharing import DEFAULT_SHARING, SHARING, is_shared
+from learning.sharing import DEFAULT_SHARING, SHARING, SPEED_SHARING, is_shared
 
 __all__ = ["FleetSpec", "Algorithm", "ALGORITHMS", "register", "algorithm", "build_agent", "config_from_dict",
            "config_to_dict", "skill_file", "skill_expectation", "load_skill_dsns"]
@@ -38,19 +38,27 @@ class FleetSpec:
     """The observation layout: part name -> slice of an observation row."""
     airframes: np.ndarray
     """(U, F) each UAV's airframe numbers (a shared network reads them beside the observation)."""
+    speed_scale: np.ndarray | None = None
+    """(U,) V_max / V_me: the observed velocity (over V_max) in units of each UAV's least-energy speed
+    (``--sharing shared-speed`` reads it); None: the env does not say."""
     skill_context: Any = None
     """The skills' ``learning.skills.SkillContext`` (SHDRLN's skill ends and rewards need it)."""
 
     @classmethod
     def from_env(cls, env) -> FleetSpec:
         """The spec of a fleet env that describes itself as plain data (``env.agent_spec()``: n_agents,
-        obs_dim, n_actions, layout, airframes, hover_energy_j, penalty_weight)."""
+        obs_dim, n_actions, layout, airframes, hover_energy_j, penalty_weight; velocity_unit and
+        least_energy_speed, each (U,) m/s, when it has them)."""
         from learning.skills import SkillContext
 
         d = env.agent_spec()
         context = SkillContext(hover_energy_j=d["hover_energy_j"], penalty_weight=d["penalty_weight"])
+        speed_scale = None
+        if "least_energy_speed" in d:
+            speed_scale = np.asarray(d["velocity_unit"], float) / np.asarray(d["least_energy_speed"], float)
         return cls(env=env, n_agents=int(d["n_agents"]), obs_dim=int(d["obs_dim"]), n_actions=int(d["n_actions"]),
-                   layout=d["layout"], airframes=np.asarray(d["airframes"]), skill_context=context)
+                   layout=d["layout"], airframes=np.asarray(d["airframes"]), skill_context=context,
+                   speed_scale=speed_scale)
 
 
 @dataclass(frozen=True)
@@ -188,7 +196,13 @@ def load_skill_dsns(skills_dir: str | Path, skills, layout) -> dict:
 # ------------------------------------------------------------ the built-in algorithms
 def _sharing(spec: FleetSpec, sharing: str) -> dict:
     """The agents' sharing arguments: a shared network reads every UAV's airframe numbers."""
-    return {"sharing": sharing, "airframes": spec.airframes if is_shared(sharing) else None}
+    out = {"sharing": sharing, "airframes": spec.airframes if is_shared(sharing) else None}
+    if sharing == SPEED_SHARING:
+        if spec.speed_scale is None or "velocity" not in spec.layout:
+            raise ValueError("--sharing shared-speed needs an env whose observation has a velocity part and that "
+                             "gives each UAV's least-energy speed (agent_spec's least_energy_speed)")
+        out["speed"] = (spec.layout["velocity"], spec.speed_scale)
+    return out
 
 
 def _build_flat(class_name: str):
@@ -235,7 +249,7 @@ def _register_builtin() -> None:
     from learning.shdrln import DEFAULT_SPN_CONFIG
 
     register("shdrln", Algorithm(_build_shdrln, SacConfig, lambda: dataclasses.replace(DEFAULT_SPN_CONFIG),
-                                 federates="the SPN", sharing=SHARING))
+                                 federates="the SPN", sharing=tuple(m for m in SHARING if m != SPEED_SHARING)))
     register("sac", Algorithm(_build_flat("SacAgent"), SacConfig, federates="the SAC actor", sharing=SHARING,
                               n_step=True, new_airframes=True))
     register("d3qn", Algorithm(_build_flat("D3qnAgent"), D3qnConfig, sharing=SHARING, n_step=True,

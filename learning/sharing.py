@@ -14,15 +14,24 @@ trained with.
 ``shared-blind``: ``shared`` with the airframe numbers held at zero, so the
 same network, with the same initial weights, cannot tell the airframes apart:
 the ablation that says what reading the airframe is worth.
+
+``shared-speed``: ``shared`` with one more input, the UAV's speed over its own
+least-energy speed V_me (eq. (7)'s minimum of energy per metre). Flying at
+V_max costs 1.01 x the least energy per metre for Table II's j = 1 and
+1.22 x for j = 31, so the speed a UAV should fly at falls with j; read in
+units of V_me, one behaviour ("cruise near V_me") is the same input for
+every airframe, including airframes the network never flew.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["SHARING", "DEFAULT_SHARING", "check_sharing", "is_shared", "AirframeInput"]
+__all__ = ["SHARING", "SPEED_SHARING", "DEFAULT_SHARING", "check_sharing", "is_shared", "AirframeInput"]
 
-SHARING = ("independent", "shared", "shared-blind")
+SHARING = ("independent", "shared", "shared-blind", "shared-speed")
+#: The mode whose input also holds the speed over the least-energy speed.
+SPEED_SHARING = "shared-speed"
 DEFAULT_SHARING = "independent"
 
 
@@ -34,7 +43,7 @@ def check_sharing(mode: str) -> str:
 
 
 def is_shared(mode: str) -> bool:
-    """Whether ``mode`` flies the fleet with one network (``shared`` or ``shared-blind``)."""
+    """Whether ``mode`` flies the fleet with one network (every mode but ``independent``)."""
     return check_sharing(mode) != "independent"
 
 
@@ -42,19 +51,34 @@ class AirframeInput:
     """A fleet's network input: observations (U, D), with each UAV's airframe row appended when shared.
 
     Args:
-        sharing: ``independent`` (the input is the observation), ``shared`` or ``shared-blind``
-            (the airframe columns appended as zeros).
+        sharing: ``independent`` (the input is the observation), ``shared``, ``shared-blind``
+            (the airframe columns appended as zeros) or ``shared-speed`` (one more column:
+            |velocity| x ``speed_scale``).
         airframes: (U, F) airframe numbers, one row per UAV; needed when shared.
         n_uavs: U, checked against the airframes' rows when given.
+        velocity: the observation's velocity part (a slice of a row); needed by ``shared-speed``.
+        speed_scale: (U,) V_max / V_me, which turns the observed velocity (over V_max) into units of
+            the UAV's least-energy speed; needed by ``shared-speed``.
     """
 
-    def __init__(self, sharing: str, airframes=None, n_uavs: int | None = None):
+    def __init__(self, sharing: str, airframes=None, n_uavs: int | None = None, velocity: slice | None = None,
+                 speed_scale=None):
         self.airframes = None
         self.sharing = sharing
+        self.velocity, self.speed_scale = None, None
         if is_shared(sharing):
             if airframes is None:
                 raise ValueError("a shared network needs the UAVs' airframe numbers (airframes (U, F))")
             self.airframes = self._checked(airframes, n_uavs)
+        if sharing == SPEED_SHARING:
+            if not isinstance(velocity, slice) or speed_scale is None:
+                raise ValueError("shared-speed needs the observation's velocity slice and each UAV's "
+                                 "speed_scale (V_max / V_me)")
+            scale = np.asarray(speed_scale, np.float32)
+            if scale.shape != (len(self.airframes),) or not np.isfinite(scale).all() or np.any(scale <= 0):
+                raise ValueError(f"speed_scale must be {len(self.airframes)} positive finite numbers, "
+                                 f"got {speed_scale!r}")
+            self.velocity, self.speed_scale = velocity, scale
 
     def _checked(self, airframes, n_uavs) -> np.ndarray:
         a = np.asarray(airframes, np.float32)
@@ -69,6 +93,9 @@ class AirframeInput:
         change between episodes. Refused when independent (each network is its own UAV's)."""
         if self.airframes is None:
             raise ValueError("independent networks belong to their UAVs; only a shared network takes new airframes")
+        if self.speed_scale is not None:
+            raise ValueError("shared-speed reads each UAV's least-energy speed, fixed when the agent is built; "
+                             "it does not take new airframes")
         a = np.asarray(airframes)
         if a.shape != self.airframes.shape:
             raise ValueError(f"airframes must keep the shape {self.airframes.shape}, got {a.shape}")
@@ -80,8 +107,10 @@ class AirframeInput:
 
     @property
     def extra_dim(self) -> int:
-        """F, the features appended to every observation (0 when independent)."""
-        return 0 if self.airframes is None else int(self.airframes.shape[1])
+        """F, the features appended to every observation (0 when independent; F + 1 with the speed)."""
+        if self.airframes is None:
+            return 0
+        return int(self.airframes.shape[1]) + (self.speed_scale is not None)
 
     def n_networks(self, n_uavs: int) -> int:
         """Networks the fleet holds: one per UAV, or one."""
@@ -94,4 +123,7 @@ class AirframeInput:
             return obs
         if obs.shape[0] != self.airframes.shape[0]:
             raise ValueError(f"{obs.shape[0]} observations for a fleet of {self.airframes.shape[0]} airframes")
-        return np.concatenate([obs, self.airframes], axis=1)
+        parts = [obs, self.airframes]
+        if self.speed_scale is not None:
+            parts.append((np.linalg.norm(obs[:, self.velocity], axis=1) * self.speed_scale)[:, None])
+        return np.concatenate(parts, axis=1)

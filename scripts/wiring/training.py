@@ -92,7 +92,7 @@ from learning.batched import keep_freed_memory
 from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from learning.loop import seed_of
 from learning.schedule import UpdateSchedule
-from learning.sharing import DEFAULT_SHARING, SHARING, is_shared
+from learning.sharing import DEFAULT_SHARING, SHARING, SPEED_SHARING, is_shared
 from learning.trainer import BLOCK, Callback, Trainer, block_averages
 from mjsim import outputs
 from mjsim.checks import choice, in_range, integer, positive
@@ -204,7 +204,8 @@ class _Args:
     sharing: str = DEFAULT_SHARING
     """independent: networks and a replay per UAV (the paper's); shared: one network for the fleet, reading each
     UAV's observation and airframe numbers, and one replay of every UAV's transitions (sac, d3qn, shdrln);
-    shared-blind: shared with the airframe numbers held at zero (the ablation of reading them)."""
+    shared-blind: shared with the airframe numbers held at zero (the ablation of reading them); shared-speed: shared
+    with the UAV's speed over its own least-energy speed as one more input (sac, d3qn)."""
     train_freq: int = 1
     """Update every this many slots once the replay is warm (the paper: 1)."""
     gradient_steps: int = 1
@@ -286,7 +287,9 @@ def check_learning_schedule(args) -> None:
     """--sharing, --train-freq, --gradient-steps, --n-step and --init-from (ValueError naming the flag)."""
     entry = AGENTS[args.algo]
     choice("--sharing", args.sharing, SHARING)
-    if args.sharing != DEFAULT_SHARING and args.sharing not in entry.sharing:
+    if args.sharing != DEFAULT_SHARING and entry.sharing and args.sharing not in entry.sharing:
+        raise ValueError(f"--sharing {args.sharing}: --algo {args.algo} has {', '.join(entry.sharing)}")
+    if args.sharing != DEFAULT_SHARING and not entry.sharing:
         raise ValueError(f"--sharing {args.sharing}: --algo {args.algo} has one policy for the fleet already "
                          f"(--sharing is for {', '.join(k for k, e in AGENTS.items() if e.sharing)})")
     integer("--train-freq", args.train_freq, minimum=1)
@@ -301,6 +304,9 @@ def check_learning_schedule(args) -> None:
     if args.n_step != 1 and not entry.n_step:
         raise ValueError(f"--n-step {args.n_step}: --algo {args.algo} has no n-step returns "
                          f"(valid with {', '.join(k for k, e in AGENTS.items() if e.n_step)})")
+    if args.random_airframes and args.sharing == SPEED_SHARING:
+        raise ValueError("--random-airframes with --sharing shared-speed: the speed input reads each UAV's "
+                         "least-energy speed, fixed when the agent is built (use --sharing shared)")
     if args.random_airframes and not (entry.new_airframes and is_shared(args.sharing)):
         raise ValueError(f"--random-airframes: needs one network for the fleet that reads the airframes "
                          f"(--sharing shared or shared-blind with --algo "
