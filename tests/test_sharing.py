@@ -350,3 +350,63 @@ def test_random_airframes_resume_exactly_and_change_the_fleet_every_episode(tmp_
             train.main(_args(tmp_path / "r", **{**kw, **change}))
         err = capsys.readouterr().err.strip()
         assert e.value.code == 2 and len(err.splitlines()) == 1 and "--random-airframes" in err
+
+
+# ------------------------------------------------------------------ shared-speed
+def test_a_speed_input_appends_the_speed_over_the_least_energy_speed():
+    obs = np.zeros((2, 4), np.float32)
+    obs[:, 1:3] = [[0.3, 0.4], [0.0, -0.6]]       # velocities over V_max: |v| 0.5 and 0.6
+    x = AirframeInput("shared-speed", [[0.5], [0.25]], n_uavs=2, velocity=slice(1, 3), speed_scale=[1.2, 1.5])
+    out = x(obs)
+    assert x.extra_dim == 2 and x.n_networks(2) == 1 and out.shape == (2, 6)
+    assert out[:, 4].tolist() == [0.5, 0.25] and out[:, 5].tolist() == pytest.approx([0.6, 0.9])
+    assert is_shared("shared-speed")
+    for bad in ({}, {"velocity": slice(1, 3)}, {"velocity": slice(1, 3), "speed_scale": [1.0]},
+                {"velocity": slice(1, 3), "speed_scale": [1.0, 0.0]}, {"velocity": (1, 3), "speed_scale": [1.0, 1.0]}):
+        with pytest.raises(ValueError, match="speed"):
+            AirframeInput("shared-speed", [[0.5], [0.25]], **bad)
+    with pytest.raises(ValueError, match="least-energy"):
+        x.set_airframes([[0.1], [0.2]])
+
+
+def test_the_env_gives_each_uav_its_least_energy_speed():
+    from learning.registry import FleetSpec
+    from mjsim.env import FleetEnv
+    from mjsim.power import propulsion_power
+
+    env = FleetEnv(specs=[paper_spec(1), paper_spec(20), paper_spec(31)], seed=0)
+    spec = FleetSpec.from_env(env)
+    v_me = 20.0 / spec.speed_scale           # V_max = 20 m/s for all of Table II
+    # Larger discs pay more parasite power at speed, so the least-energy speed falls with j.
+    assert v_me[0] > v_me[1] > v_me[2] and 10 < v_me[2] and v_me[0] < 20
+    p = env.sim.power_params
+    per_metre = [(propulsion_power(v, params=p) + env.sim.comm_power) / v for v in (v_me - 0.5, v_me, v_me + 0.5)]
+    assert np.all(per_metre[1] < per_metre[0]) and np.all(per_metre[1] < per_metre[2])
+
+
+def test_a_shared_speed_run_resumes_exactly_and_its_model_flies_other_airframes(tmp_path, capsys):
+    from wiring import evaluation as evaluate
+    from wiring import export as export_policy
+
+    kw = dict(sharing="shared-speed", checkpoint_every=2)
+    straight = _flat_args(tmp_path / "s", "sac", episodes=3, **kw)
+    train.main(straight)
+    train.main(_flat_args(tmp_path / "p", "sac", episodes=2, **kw))
+    train.main(_flat_args(tmp_path / "p", "sac", episodes=3, resume=True, **kw))
+    a, b = _comparable(straight.run_dir / "metrics.csv"), _comparable(tmp_path / "p" / "metrics.csv")
+    assert a == b and a[-1].get("q", "") != ""
+    plain = _flat_args(tmp_path / "f", "sac", episodes=3, sharing="shared", checkpoint_every=2)
+    train.main(plain)
+    assert _comparable(plain.run_dir / "metrics.csv") != a
+    export_policy.main(export_policy.Args(checkpoint=tmp_path / "p", out=tmp_path / "model"))
+    out = evaluate.main(evaluate.Args(policy=[str(tmp_path / "model")], n_uavs=3, first_uav=21, episodes=1,
+                                      horizon=8, out=tmp_path / "eval"))
+    assert len(out[str(tmp_path / "model")]["per_uav"]["eta"]) == 3
+    capsys.readouterr()
+    # SHDRLN's SPN has no speed input, and the speed is fixed per airframe: both refused in one line.
+    for change, words in (({"algo": "shdrln"}, "--sharing shared-speed: --algo shdrln has"),
+                          ({"algo": "sac", "random_airframes": True}, "--random-airframes with --sharing shared-speed")):
+        with pytest.raises(SystemExit) as e:
+            train.main(_args(tmp_path / "r", **{**kw, **change}))
+        err = capsys.readouterr().err.strip()
+        assert e.value.code == 2 and len(err.splitlines()) == 1 and words in err
