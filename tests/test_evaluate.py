@@ -35,10 +35,15 @@ def test_summary_reports_each_constraint_and_the_covered_waiting_time_as_measure
 
     env = FleetEnv(paper_fleet(2), backend="kinematic", seed=4, horizon=60)
     pol = policies.make_manual(env, 4)
-    covered, met = [], []
+    covered, met, flown = [], [], []
     for ep in range(3):
+        start, path = None, np.zeros(2)
         for _ in fly_episode(pol, env, 4 + ep):
-            pass
+            if start is None:
+                start = env.state.position.copy()
+            path += np.linalg.norm(env.state.position - start, axis=1)   # a straight-line check below
+            start = env.state.position.copy()
+        flown.append(path)
         m = env.metrics()
         n_cov = m["coverage"] * 2 * env.mec.n_ues
         covered.append((m["waiting_time"] * 2 * env.mec.n_ues - 60.0 * (2 * env.mec.n_ues - n_cov)) / n_cov)
@@ -49,3 +54,12 @@ def test_summary_reports_each_constraint_and_the_covered_waiting_time_as_measure
     assert got["waiting_max"] == pytest.approx(np.mean([w for w, _ in met]))
     assert got["coverage_min"] == pytest.approx(np.mean([c for _, c in met]))
     assert got["cpu_min"] == 1.0  # W_j tasks share f_max, so none gets less than f_max / W_j
+    # The ground speed is the path flown over the horizon (the kinematic UAVs start at rest, so the first
+    # slot, left out of ``path``, moves none of them; per-UAV figures are rounded to 5 decimals).
+    speed = np.array(summary["manual"]["per_uav"]["speed"])
+    assert speed == pytest.approx(np.mean(flown, axis=0) / 60.0, abs=1e-5)
+    assert summary["manual"]["speed"][0] == pytest.approx(speed.mean())
+    # Manual never flies faster than its cruise, each airframe's least-energy speed (it slows for turns and users).
+    assert np.all(speed < policies.manual_cruise_speed(env)) and np.all(speed > 0)
+    per_uav = (tmp_path / "ev" / "per_uav.csv").read_text().splitlines()
+    assert per_uav[0].split(",")[-1] == "speed" and len(per_uav) == 1 + 2 * 2

@@ -10,7 +10,7 @@ learns nothing; one made for another fleet size or observation layout is
 refused with one line naming the file, before any work.
 
 Writes DIR/summary.json ({policy: {"eta": [mean, std], "waiting_time": [...],
-"coverage": [...], "waiting_time_covered": [...], "constraints_met": {"cpu_min":
+"coverage": [...], "speed": [...] (mean ground speed, m/s), "waiting_time_covered": [...], "constraints_met": {"cpu_min":
 fraction of episodes, "waiting_max": ..., "coverage_min": ...}, "per_uav": {...}}}),
 DIR/table.csv, DIR/per_uav.csv and
 DIR/per_uav.png, and prints the table. Means and standard deviations are over
@@ -43,11 +43,14 @@ from wiring import curves as plot_curves
 from wiring.policies import POLICIES, check_policy, make_policy, read_policy_checkpoints
 
 METRICS = ("eta", "waiting_time", "coverage")
-UNITS = {"eta": "KB/J", "waiting_time": "s", "coverage": ""}
+UNITS = {"eta": "KB/J", "waiting_time": "s", "coverage": "", "speed": "m/s"}
 COVERED_WAITING = "waiting_time_covered"
 """Eq. (14)'s task time averaged over the covered UEs only, reported beside W_T: eq. (14) counts
 every never-covered UE with the whole horizon, so W_T >= (1 - c_T) T, below which most of the
 paper's Tables III-IV lie."""
+SPEED = "speed"
+"""Mean ground speed, m/s: each slot's displacement over Delta t, averaged over slots and UAVs; eq. (7)'s
+energy per metre is least at each airframe's own speed, so this says where a policy's energy goes."""
 WAITING_MAX_S = 50.0
 """W_T^max of (17h), Table II."""
 COVERAGE_MIN = 0.6
@@ -99,10 +102,13 @@ def run_policy(name: str, env: FleetEnv, args: Args, bar, loaded=None) -> dict:
     policy = make_policy(name, env, args.seed, loaded, sample=args.sample_actions)
     fleet = {m: [] for m in METRICS}
     per_uav = {m: [] for m in METRICS}
-    covered_waiting, met = [], {c: [] for c in CONSTRAINTS}
+    covered_waiting, met, speed = [], {c: [] for c in CONSTRAINTS}, []
     for ep in range(args.episodes):
+        distance = np.zeros(env.num_envs)
         for _ in fly_episode(policy, env, args.seed + ep):
+            distance += np.linalg.norm(env.state.mean_velocity, axis=1)
             bar.update(1)
+        speed.append(distance / args.horizon)
         m = env.metrics()
         for k in METRICS:
             fleet[k].append(m[k])
@@ -114,7 +120,9 @@ def run_policy(name: str, env: FleetEnv, args: Args, bar, loaded=None) -> dict:
     w = np.array(covered_waiting)
     w = w[np.isfinite(w)]  # an episode that covered no UE has no covered waiting time
     out[COVERED_WAITING] = [float(np.mean(w)), float(np.std(w))] if len(w) else [math.nan, math.nan]
+    out[SPEED] = [float(np.mean([s.mean() for s in speed])), float(np.std([s.mean() for s in speed]))]
     out["constraints_met"] = {c: float(np.mean(v)) for c, v in met.items()}
+    per_uav[SPEED] = speed
     out["per_uav"] = {k: np.mean(v, axis=0).round(5).tolist() for k, v in per_uav.items()}
     out["per_uav_std"] = {k: np.std(v, axis=0).round(5).tolist() for k, v in per_uav.items()}
     return out
@@ -133,10 +141,10 @@ def constraints_met(metrics: dict, min_cpu_hz: np.ndarray) -> dict[str, bool]:
 
 def plot(path: Path, summary: dict, backend: str) -> None:
     plt = plot_curves.pyplot()
-    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    fig, axes = plt.subplots(1, 4, figsize=(18, 3.8))
     names = list(summary)
     width = 0.8 / len(names)
-    for ax, m in zip(axes, METRICS):
+    for ax, m in zip(axes, METRICS + (SPEED,)):
         for i, name in enumerate(names):
             y = np.array(summary[name]["per_uav"][m])
             err = np.array(summary[name]["per_uav_std"][m])
@@ -192,13 +200,13 @@ def main(args: Args) -> dict:
             summary[name] = run_policy(name, env, args, bar, loaded)
             # Rewritten after every policy, so a crash keeps what was measured (in the staging folder).
             run.write_json("summary.json", summary)
-    columns = METRICS + (COVERED_WAITING,)
+    columns = METRICS + (SPEED, COVERED_WAITING)
     run.write_csv("table.csv", ["policy"] + [f"{m}_{s}" for m in columns for s in ("mean", "std")]
                   + [f"met_{c}" for c in CONSTRAINTS],
                   [[name] + [cell(x) for m in columns for x in r[m]]
                    + [cell(r["constraints_met"][c]) for c in CONSTRAINTS] for name, r in summary.items()])
-    run.write_csv("per_uav.csv", ["policy", "uav"] + list(METRICS),
-                  [[name, args.first_uav + j] + [cell(r["per_uav"][m][j]) for m in METRICS]
+    run.write_csv("per_uav.csv", ["policy", "uav"] + list(METRICS) + [SPEED],
+                  [[name, args.first_uav + j] + [cell(r["per_uav"][m][j]) for m in METRICS + (SPEED,)]
                    for name, r in summary.items() for j in range(args.n_uavs)])
     plot(run.path("per_uav.png"), summary, args.backend)
     run.finish()
@@ -208,7 +216,7 @@ def main(args: Args) -> dict:
           "(paper's Table III in brackets)")
     w = max(8, *map(len, summary))
     print(f"{'policy':>{w}} | {'eta (KB/J)':>18} | {'W_T (s)':>18} | {'c_T':>16} | {'W_T covered':>14} | "
-          f"{'met f_min, W_T<=50, c_T>=0.6':>28}")
+          f"{'met f_min, W_T<=50, c_T>=0.6':>28} | {'speed (m/s)':>12}")
     for name, r in summary.items():
         paper = PAPER_TABLE_III.get(name)
         cells = []
@@ -217,7 +225,9 @@ def main(args: Args) -> dict:
             cells.append(f"{r[m][0]:.3g} +- {r[m][1]:.2g}{ref}")
         covered = f"{r[COVERED_WAITING][0]:.3g} +- {r[COVERED_WAITING][1]:.2g}"
         met = ", ".join(f"{r['constraints_met'][c]:.0%}" for c in CONSTRAINTS)
-        print(f"{name:>{w}} | {cells[0]:>18} | {cells[1]:>18} | {cells[2]:>16} | {covered:>14} | {met:>28}")
+        speed = f"{r[SPEED][0]:.3g} +- {r[SPEED][1]:.2g}"
+        print(f"{name:>{w}} | {cells[0]:>18} | {cells[1]:>18} | {cells[2]:>16} | {covered:>14} | {met:>28} | "
+              f"{speed:>12}")
     print(f"written: {args.out}/{', '.join(OUTPUTS)}, manifest.json")
     return summary
 
