@@ -404,8 +404,9 @@ def test_a_shared_speed_run_resumes_exactly_and_its_model_flies_other_airframes(
     assert len(out[str(tmp_path / "model")]["per_uav"]["eta"]) == 3
     capsys.readouterr()
     # SHDRLN's SPN has no speed input, and the speed is fixed per airframe: both refused in one line.
-    for change, words in (({"algo": "shdrln"}, "--sharing shared-speed: --algo shdrln has"),
-                          ({"algo": "sac", "random_airframes": True}, "--random-airframes with --sharing shared-speed")):
+    refusals = (({"algo": "shdrln"}, "--sharing shared-speed: --algo shdrln has"),
+                ({"algo": "sac", "random_airframes": True}, "--random-airframes with --sharing shared-speed"))
+    for change, words in refusals:
         with pytest.raises(SystemExit) as e:
             train.main(_args(tmp_path / "r", **{**kw, **change}))
         err = capsys.readouterr().err.strip()

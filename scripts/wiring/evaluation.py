@@ -10,8 +10,8 @@ learns nothing; one made for another fleet size or observation layout is
 refused with one line naming the file, before any work.
 
 Writes DIR/summary.json ({policy: {"eta": [mean, std], "waiting_time": [...],
-"coverage": [...], "speed": [...] (mean ground speed, m/s), "waiting_time_covered": [...], "constraints_met": {"cpu_min":
-fraction of episodes, "waiting_max": ..., "coverage_min": ...}, "per_uav": {...}}}),
+"coverage": [...], "speed": [...] (mean ground speed, m/s), "waiting_time_covered": [...],
+"constraints_met": {"cpu_min": fraction of episodes, "waiting_max": ..., "coverage_min": ...}, "per_uav": {...}}}),
 DIR/table.csv, DIR/per_uav.csv and
 DIR/per_uav.png, and prints the table. Means and standard deviations are over
 episodes of the whole fleet. summary.json is strict JSON: a metric that is
