@@ -16,6 +16,15 @@ from mjsim.fleet import AIRFRAME_FEATURES, airframe_features, paper_fleet, paper
 from wiring import training as train
 
 
+def _straight_and_resumed(tmp_path, algo, **kw):
+    """The metrics rows of a 3-episode run straight through (tmp_path/s) and of one stopped after 2 and
+    resumed (tmp_path/p)."""
+    train.main(_flat_args(tmp_path / "s", algo, episodes=3, **kw))
+    train.main(_flat_args(tmp_path / "p", algo, episodes=2, **kw))
+    train.main(_flat_args(tmp_path / "p", algo, episodes=3, resume=True, **kw))
+    return _comparable(tmp_path / "s" / "metrics.csv"), _comparable(tmp_path / "p" / "metrics.csv")
+
+
 # ------------------------------------------------------------------ the shared ring
 def test_shared_ring_appends_the_stored_rows_in_uav_order_and_wraps():
     r = FleetReplay(1, 5, 2, seed=0, shared_by=3)
@@ -168,11 +177,7 @@ def test_sharing_and_schedule_flags_are_checked(tmp_path, capsys):
 @pytest.mark.parametrize("algo", ["sac", "d3qn"])
 def test_shared_and_scheduled_runs_resume_exactly(tmp_path, algo):
     kw = dict(sharing="shared", train_freq=2, gradient_steps=3, checkpoint_every=2)
-    straight = _flat_args(tmp_path / "s", algo, episodes=3, **kw)
-    train.main(straight)
-    train.main(_flat_args(tmp_path / "p", algo, episodes=2, **kw))
-    train.main(_flat_args(tmp_path / "p", algo, episodes=3, resume=True, **kw))
-    a, b = _comparable(straight.run_dir / "metrics.csv"), _comparable(tmp_path / "p" / "metrics.csv")
+    a, b = _straight_and_resumed(tmp_path, algo, **kw)
     assert a == b and a[-1].get("q", "") != ""
     # Another sharing mode or schedule is another run: refused on resume.
     for change in ({"sharing": "independent"}, {"gradient_steps": 1}):
@@ -240,11 +245,7 @@ def test_n_step_returns_by_hand():
 @pytest.mark.parametrize("algo", ["sac", "d3qn"])
 def test_n_step_runs_resume_exactly_and_differ_from_one_step(tmp_path, algo):
     kw = dict(sharing="shared", n_step=3, checkpoint_every=2)
-    straight = _flat_args(tmp_path / "s", algo, episodes=3, **kw)
-    train.main(straight)
-    train.main(_flat_args(tmp_path / "p", algo, episodes=2, **kw))
-    train.main(_flat_args(tmp_path / "p", algo, episodes=3, resume=True, **kw))
-    a, b = _comparable(straight.run_dir / "metrics.csv"), _comparable(tmp_path / "p" / "metrics.csv")
+    a, b = _straight_and_resumed(tmp_path, algo, **kw)
     assert a == b
     one = _flat_args(tmp_path / "one", algo, episodes=3, sharing="shared", checkpoint_every=2)
     train.main(one)
@@ -327,16 +328,13 @@ def test_a_shared_input_takes_new_airframes_of_its_shape_only():
 
 def test_random_airframes_resume_exactly_and_change_the_fleet_every_episode(tmp_path, capsys):
     kw = dict(sharing="shared", random_airframes=True, checkpoint_every=2, new_cities_every_episode=True)
-    straight = _flat_args(tmp_path / "s", "sac", episodes=3, **kw)
-    train.main(straight)
-    train.main(_flat_args(tmp_path / "p", "sac", episodes=2, **kw))
-    train.main(_flat_args(tmp_path / "p", "sac", episodes=3, resume=True, **kw))
-    a, b = _comparable(straight.run_dir / "metrics.csv"), _comparable(tmp_path / "p" / "metrics.csv")
+    a, b = _straight_and_resumed(tmp_path, "sac", **kw)
     assert a == b and a[-1].get("q", "") != ""
     fixed = _flat_args(tmp_path / "f", "sac", episodes=3, **{**kw, "random_airframes": False})
     train.main(fixed)
     assert _comparable(fixed.run_dir / "metrics.csv") != a
     # Each episode its own draw, repeated by the same seed and episode; none is Table II's j = 1 or 2.
+    straight = _flat_args(tmp_path / "s", "sac", episodes=3, **kw)
     draws = [[s.disc_area for s in train.episode_airframes(straight, ep)] for ep in range(3)]
     assert draws[0] != draws[1] != draws[2] and draws[0] == [s.disc_area for s in train.episode_airframes(straight, 0)]
     assert all(0.53 < d < 0.56 for row in draws for d in row)
@@ -389,11 +387,7 @@ def test_a_shared_speed_run_resumes_exactly_and_its_model_flies_other_airframes(
     from wiring import export as export_policy
 
     kw = dict(sharing="shared-speed", checkpoint_every=2)
-    straight = _flat_args(tmp_path / "s", "sac", episodes=3, **kw)
-    train.main(straight)
-    train.main(_flat_args(tmp_path / "p", "sac", episodes=2, **kw))
-    train.main(_flat_args(tmp_path / "p", "sac", episodes=3, resume=True, **kw))
-    a, b = _comparable(straight.run_dir / "metrics.csv"), _comparable(tmp_path / "p" / "metrics.csv")
+    a, b = _straight_and_resumed(tmp_path, "sac", **kw)
     assert a == b and a[-1].get("q", "") != ""
     plain = _flat_args(tmp_path / "f", "sac", episodes=3, sharing="shared", checkpoint_every=2)
     train.main(plain)
