@@ -29,9 +29,9 @@ import numpy as np
 
 __all__ = ["SHARING", "SPEED_SHARING", "DEFAULT_SHARING", "check_sharing", "is_shared", "AirframeInput"]
 
-SHARING = ("independent", "shared", "shared-blind", "shared-speed")
 #: The mode whose input also holds the speed over the least-energy speed.
 SPEED_SHARING = "shared-speed"
+SHARING = ("independent", "shared", "shared-blind", SPEED_SHARING)
 DEFAULT_SHARING = "independent"
 
 

@@ -236,20 +236,26 @@ class FleetEnv(VectorEnv):
         what a fleet-shared network reads beside the observation."""
         return airframe_features(self.specs)
 
+    def least_energy_speed(self) -> np.ndarray:
+        """(U,) each UAV's speed of least energy per metre by eq. (7) with its backend's constants (MuJoCo:
+        the physical ones), P_c included, at most V_max (:func:`mjsim.power.least_energy_speed`), m/s."""
+        from mjsim.power import least_energy_speed
+
+        return least_energy_speed(self.sim.power_params, self.sim.comm_power, self.sim.max_speed)
+
     def agent_spec(self) -> dict[str, Any]:
         """What a learner is built from, as plain data (``learning.registry.FleetSpec.from_env`` reads it):
         the sizes, the observation layout, the airframe numbers, what the skills' rewards need of the
         simulator (each UAV's energy of one slot of hovering, J; phi_4), and each UAV's least-energy speed
         with the speed the observed velocity is divided by (both m/s)."""
-        from mjsim.power import least_energy_speed, propulsion_power
+        from mjsim.power import propulsion_power
 
         hover_w = propulsion_power(np.zeros(self.num_envs), params=self.sim.power_params) + self.sim.comm_power
         return {"n_agents": self.num_envs, "obs_dim": int(self.single_observation_space.shape[0]),
                 "n_actions": int(self.single_action_space.n), "layout": dict(self.layout.slices),
                 "airframes": self.airframe_features(), "hover_energy_j": np.asarray(hover_w, float) * SLOT,
                 "penalty_weight": float(self.weights.penalty), "velocity_unit": np.array(self.scale.max_speed),
-                "least_energy_speed": least_energy_speed(self.sim.power_params, self.sim.comm_power,
-                                                         self.sim.max_speed)}
+                "least_energy_speed": self.least_energy_speed()}
 
 
 class UavMecEnv(gym.Env):

@@ -37,13 +37,8 @@ def test_summary_reports_each_constraint_and_the_covered_waiting_time_as_measure
     pol = policies.make_manual(env, 4)
     covered, met, flown = [], [], []
     for ep in range(3):
-        start, path = None, np.zeros(2)
-        for _ in fly_episode(pol, env, 4 + ep):
-            if start is None:
-                start = env.state.position.copy()
-            path += np.linalg.norm(env.state.position - start, axis=1)   # a straight-line check below
-            start = env.state.position.copy()
-        flown.append(path)
+        positions = np.array([env.state.position.copy() for _ in fly_episode(pol, env, 4 + ep)])
+        flown.append(np.linalg.norm(np.diff(positions, axis=0), axis=2).sum(axis=0))
         m = env.metrics()
         n_cov = m["coverage"] * 2 * env.mec.n_ues
         covered.append((m["waiting_time"] * 2 * env.mec.n_ues - 60.0 * (2 * env.mec.n_ues - n_cov)) / n_cov)
@@ -55,7 +50,7 @@ def test_summary_reports_each_constraint_and_the_covered_waiting_time_as_measure
     assert got["coverage_min"] == pytest.approx(np.mean([c for _, c in met]))
     assert got["cpu_min"] == 1.0  # W_j tasks share f_max, so none gets less than f_max / W_j
     # The ground speed is the path flown over the horizon (the kinematic UAVs start at rest, so the first
-    # slot, left out of ``path``, moves none of them; per-UAV figures are rounded to 5 decimals).
+    # slot, left out of the positions' differences, moves none of them; per-UAV figures are rounded to 5 decimals).
     speed = np.array(summary["manual"]["per_uav"]["speed"])
     assert speed == pytest.approx(np.mean(flown, axis=0) / 60.0, abs=1e-5)
     assert summary["manual"]["speed"][0] == pytest.approx(speed.mean())

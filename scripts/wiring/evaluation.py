@@ -104,11 +104,11 @@ def run_policy(name: str, env: FleetEnv, args: Args, bar, loaded=None) -> dict:
     per_uav = {m: [] for m in METRICS}
     covered_waiting, met, speed = [], {c: [] for c in CONSTRAINTS}, []
     for ep in range(args.episodes):
-        distance = np.zeros(env.num_envs)
+        speed_sum = np.zeros(env.num_envs)
         for _ in fly_episode(policy, env, args.seed + ep):
-            distance += np.linalg.norm(env.state.mean_velocity, axis=1)
+            speed_sum += np.linalg.norm(env.state.mean_velocity, axis=1)
             bar.update(1)
-        speed.append(distance / args.horizon)
+        speed.append(speed_sum / args.horizon)
         m = env.metrics()
         for k in METRICS:
             fleet[k].append(m[k])
@@ -120,7 +120,8 @@ def run_policy(name: str, env: FleetEnv, args: Args, bar, loaded=None) -> dict:
     w = np.array(covered_waiting)
     w = w[np.isfinite(w)]  # an episode that covered no UE has no covered waiting time
     out[COVERED_WAITING] = [float(np.mean(w)), float(np.std(w))] if len(w) else [math.nan, math.nan]
-    out[SPEED] = [float(np.mean([s.mean() for s in speed])), float(np.std([s.mean() for s in speed]))]
+    fleet_speed = [s.mean() for s in speed]
+    out[SPEED] = [float(np.mean(fleet_speed)), float(np.std(fleet_speed))]
     out["constraints_met"] = {c: float(np.mean(v)) for c, v in met.items()}
     per_uav[SPEED] = speed
     out["per_uav"] = {k: np.mean(v, axis=0).round(5).tolist() for k, v in per_uav.items()}

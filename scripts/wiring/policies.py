@@ -36,7 +36,6 @@ from learning.registry import (  # noqa: F401  (the experiments' names for them)
 from learning.sharing import DEFAULT_SHARING, is_shared
 from mjsim.constants import RAY_DIRECTIONS
 from mjsim.env import FleetEnv
-from mjsim.power import least_energy_speed
 
 #: The file a train.py run folder keeps its latest checkpoint in.
 CHECKPOINT = "checkpoint.pt"
@@ -49,9 +48,9 @@ def make_random(env: FleetEnv, seed: int):
 
 
 def manual_cruise_speed(env: FleetEnv) -> np.ndarray:
-    """(U,) each UAV's speed of least energy per metre by eq. (7) with its backend's constants
-    (MuJoCo: the physical ones), P_c included: the lawnmower flies a fixed route, so this is its best."""
-    return least_energy_speed(env.sim.power_params, env.sim.comm_power, env.sim.max_speed)
+    """(U,) each UAV's speed of least energy per metre (:meth:`FleetEnv.least_energy_speed`): the lawnmower
+    flies a fixed route, so this is its best."""
+    return env.least_energy_speed()
 
 
 def make_manual(env: FleetEnv, seed: int):

@@ -287,11 +287,12 @@ def check_learning_schedule(args) -> None:
     """--sharing, --train-freq, --gradient-steps, --n-step and --init-from (ValueError naming the flag)."""
     entry = AGENTS[args.algo]
     choice("--sharing", args.sharing, SHARING)
-    if args.sharing != DEFAULT_SHARING and entry.sharing and args.sharing not in entry.sharing:
-        raise ValueError(f"--sharing {args.sharing}: --algo {args.algo} has {', '.join(entry.sharing)}")
-    if args.sharing != DEFAULT_SHARING and not entry.sharing:
-        raise ValueError(f"--sharing {args.sharing}: --algo {args.algo} has one policy for the fleet already "
-                         f"(--sharing is for {', '.join(k for k, e in AGENTS.items() if e.sharing)})")
+    if args.sharing != DEFAULT_SHARING:
+        if not entry.sharing:
+            raise ValueError(f"--sharing {args.sharing}: --algo {args.algo} has one policy for the fleet already "
+                             f"(--sharing is for {', '.join(k for k, e in AGENTS.items() if e.sharing)})")
+        if args.sharing not in entry.sharing:
+            raise ValueError(f"--sharing {args.sharing}: --algo {args.algo} has {', '.join(entry.sharing)}")
     integer("--train-freq", args.train_freq, minimum=1)
     integer("--gradient-steps", args.gradient_steps, minimum=1)
     if not entry.sharing and (args.train_freq, args.gradient_steps) != (1, 1):
