@@ -58,3 +58,14 @@ def test_summary_reports_each_constraint_and_the_covered_waiting_time_as_measure
     assert np.all(speed < policies.manual_cruise_speed(env)) and np.all(speed > 0)
     per_uav = (tmp_path / "ev" / "per_uav.csv").read_text().splitlines()
     assert per_uav[0].split(",")[-1] == "speed" and len(per_uav) == 1 + 2 * 2
+
+
+def test_per_uav_figure_numbers_its_bars_by_table_ii_index(tmp_path, monkeypatch):
+    """With --first-uav 21 the bars stand at j = 21, 22, 23, not at 1, 2, 3."""
+    figures = []
+    monkeypatch.setattr(evaluate.outputs, "write_figure", lambda path, fig, **kw: figures.append(fig))
+    stats = {m: [1.0, 2.0, 3.0] for m in evaluate.METRICS + (evaluate.SPEED,)}
+    evaluate.plot(tmp_path / "p.png", {"manual": {"per_uav": stats, "per_uav_std": stats}}, "kinematic", first_uav=21)
+    for ax in figures[0].axes:
+        assert [round(p.get_x() + p.get_width() / 2, 6) for p in ax.patches] == [21.0, 22.0, 23.0]
+        assert list(ax.get_xticks()) == [21, 23]

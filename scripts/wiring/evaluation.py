@@ -140,7 +140,8 @@ def constraints_met(metrics: dict, min_cpu_hz: np.ndarray) -> dict[str, bool]:
             "coverage_min": bool(metrics["coverage"] >= COVERAGE_MIN)}
 
 
-def plot(path: Path, summary: dict, backend: str) -> None:
+def plot(path: Path, summary: dict, backend: str, first_uav: int = 1) -> None:
+    """Bars of every per-UAV metric, the x axis Table II's index j (from ``first_uav``)."""
     plt = plot_curves.pyplot()
     fig, axes = plt.subplots(1, 4, figsize=(18, 3.8))
     names = list(summary)
@@ -149,10 +150,10 @@ def plot(path: Path, summary: dict, backend: str) -> None:
         for i, name in enumerate(names):
             y = np.array(summary[name]["per_uav"][m])
             err = np.array(summary[name]["per_uav_std"][m])
-            x = np.arange(1, len(y) + 1) + (i - (len(names) - 1) / 2) * width
+            x = np.arange(first_uav, first_uav + len(y)) + (i - (len(names) - 1) / 2) * width
             ax.bar(x, y, width, yerr=err, label=name, capsize=1.5)
         ax.set(xlabel="UAV j", ylabel=f"{m} ({UNITS[m]})" if UNITS[m] else m)
-        ax.set_xticks(range(1, len(y) + 1, 2))
+        ax.set_xticks(range(first_uav, first_uav + len(y), 2))
     axes[0].legend()
     fig.suptitle(f"per-UAV metrics, {backend} backend (mean and std over episodes)")
     fig.tight_layout()
@@ -209,7 +210,7 @@ def main(args: Args) -> dict:
     run.write_csv("per_uav.csv", ["policy", "uav"] + list(METRICS) + [SPEED],
                   [[name, args.first_uav + j] + [cell(r["per_uav"][m][j]) for m in METRICS + (SPEED,)]
                    for name, r in summary.items() for j in range(args.n_uavs)])
-    plot(run.path("per_uav.png"), summary, args.backend)
+    plot(run.path("per_uav.png"), summary, args.backend, args.first_uav)
     run.finish()
     constants = f", {args.power_model} power constants" if args.power_model else ""
     print(f"\n{args.backend} backend{constants}, {args.n_uavs} UAVs (j = {args.first_uav}.."
