@@ -28,7 +28,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from mjsim import actions as act
-from mjsim import checks
+from mjsim import checks, power
 from mjsim import sim as _sim
 from mjsim.city import City, random_cities
 from mjsim.fleet import UavSpec, airframe_features, paper_fleet
@@ -239,18 +239,14 @@ class FleetEnv(VectorEnv):
     def least_energy_speed(self) -> np.ndarray:
         """(U,) each UAV's speed of least energy per metre by eq. (7) with its backend's constants (MuJoCo:
         the physical ones), P_c included, at most V_max (:func:`mjsim.power.least_energy_speed`), m/s."""
-        from mjsim.power import least_energy_speed
-
-        return least_energy_speed(self.sim.power_params, self.sim.comm_power, self.sim.max_speed)
+        return power.least_energy_speed(self.sim.power_params, self.sim.comm_power, self.sim.max_speed)
 
     def agent_spec(self) -> dict[str, Any]:
         """What a learner is built from, as plain data (``learning.registry.FleetSpec.from_env`` reads it):
         the sizes, the observation layout, the airframe numbers, what the skills' rewards need of the
         simulator (each UAV's energy of one slot of hovering, J; phi_4), and each UAV's least-energy speed
         with the speed the observed velocity is divided by (both m/s)."""
-        from mjsim.power import propulsion_power
-
-        hover_w = propulsion_power(np.zeros(self.num_envs), params=self.sim.power_params) + self.sim.comm_power
+        hover_w = power.propulsion_power(np.zeros(self.num_envs), params=self.sim.power_params) + self.sim.comm_power
         return {"n_agents": self.num_envs, "obs_dim": int(self.single_observation_space.shape[0]),
                 "n_actions": int(self.single_action_space.n), "layout": dict(self.layout.slices),
                 "airframes": self.airframe_features(), "hover_energy_j": np.asarray(hover_w, float) * SLOT,

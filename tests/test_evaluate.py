@@ -64,7 +64,7 @@ def test_per_uav_figure_numbers_its_bars_by_table_ii_index(tmp_path, monkeypatch
     """With --first-uav 21 the bars stand at j = 21, 22, 23, not at 1, 2, 3."""
     figures = []
     monkeypatch.setattr(evaluate.outputs, "write_figure", lambda path, fig, **kw: figures.append(fig))
-    stats = {m: [1.0, 2.0, 3.0] for m in evaluate.METRICS + (evaluate.SPEED,)}
+    stats = {m: [1.0, 2.0, 3.0] for m in evaluate.PER_UAV_METRICS}
     evaluate.plot(tmp_path / "p.png", {"manual": {"per_uav": stats, "per_uav_std": stats}}, "kinematic", first_uav=21)
     for ax in figures[0].axes:
         assert [round(p.get_x() + p.get_width() / 2, 6) for p in ax.patches] == [21.0, 22.0, 23.0]

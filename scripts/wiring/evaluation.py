@@ -51,6 +51,8 @@ paper's Tables III-IV lie."""
 SPEED = "speed"
 """Mean ground speed, m/s: each slot's displacement over Delta t, averaged over slots and UAVs; eq. (7)'s
 energy per metre is least at each airframe's own speed, so this says where a policy's energy goes."""
+PER_UAV_METRICS = METRICS + (SPEED,)
+"""What per_uav.csv and per_uav.png give for each UAV."""
 WAITING_MAX_S = 50.0
 """W_T^max of (17h), Table II."""
 COVERAGE_MIN = 0.6
@@ -143,10 +145,10 @@ def constraints_met(metrics: dict, min_cpu_hz: np.ndarray) -> dict[str, bool]:
 def plot(path: Path, summary: dict, backend: str, first_uav: int = 1) -> None:
     """Bars of every per-UAV metric, the x axis Table II's index j (from ``first_uav``)."""
     plt = plot_curves.pyplot()
-    fig, axes = plt.subplots(1, 4, figsize=(18, 3.8))
+    fig, axes = plt.subplots(1, len(PER_UAV_METRICS), figsize=(18, 3.8))
     names = list(summary)
     width = 0.8 / len(names)
-    for ax, m in zip(axes, METRICS + (SPEED,)):
+    for ax, m in zip(axes, PER_UAV_METRICS):
         for i, name in enumerate(names):
             y = np.array(summary[name]["per_uav"][m])
             err = np.array(summary[name]["per_uav_std"][m])
@@ -207,8 +209,8 @@ def main(args: Args) -> dict:
                   + [f"met_{c}" for c in CONSTRAINTS],
                   [[name] + [cell(x) for m in columns for x in r[m]]
                    + [cell(r["constraints_met"][c]) for c in CONSTRAINTS] for name, r in summary.items()])
-    run.write_csv("per_uav.csv", ["policy", "uav"] + list(METRICS) + [SPEED],
-                  [[name, args.first_uav + j] + [cell(r["per_uav"][m][j]) for m in METRICS + (SPEED,)]
+    run.write_csv("per_uav.csv", ["policy", "uav"] + list(PER_UAV_METRICS),
+                  [[name, args.first_uav + j] + [cell(r["per_uav"][m][j]) for m in PER_UAV_METRICS]
                    for name, r in summary.items() for j in range(args.n_uavs)])
     plot(run.path("per_uav.png"), summary, args.backend, args.first_uav)
     run.finish()
