@@ -14,15 +14,17 @@ is not a terminal state of the task, so its value is bootstrapped.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from dataclasses import asdict
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from learning.batched import keep_freed_memory
+from learning.batched import FleetMLP, keep_freed_memory
 from learning.d3qn import D3qnConfig, FleetD3QN
 from learning.nstep import NStepReturns
+from learning.outcome import FleetOutcomeMLP
 from learning.replay import FleetReplay
 from learning.sac import FleetDiscreteSAC, SacConfig
 from learning.schedule import UpdateSchedule
@@ -66,11 +68,12 @@ class _FlatAgent:
     name = ""
 
     def __init__(self, make_learner, cfg, n_agents: int, obs_dim: int, n_actions: int, seed: int, replay_seed: int,
-                 sharing: str, airframes, schedule: UpdateSchedule | None, n_step: int = 1, speed=None):
+                 sharing: str, airframes, schedule: UpdateSchedule | None, n_step: int = 1, speed=None,
+                 velocity_step=None):
         self._cfg = cfg
         self.n_agents, self.obs_dim, self.n_actions, self.seed = int(n_agents), int(obs_dim), int(n_actions), seed
         velocity, speed_scale = (None, None) if speed is None else speed
-        self.inputs = AirframeInput(sharing, airframes, self.n_agents, velocity, speed_scale)
+        self.inputs = AirframeInput(sharing, airframes, self.n_agents, velocity, speed_scale, velocity_step)
         self.schedule = schedule if schedule is not None else UpdateSchedule()
         nets, dim = self.inputs.n_networks(n_agents), self.obs_dim + self.inputs.extra_dim
         self.learner = make_learner(nets, dim)
@@ -155,18 +158,35 @@ class SacAgent(_FlatAgent):
             numbers the shared network reads. schedule: when updates happen.
         n_step: slots per stored return (:mod:`learning.nstep`; 1, the paper's, stores one-step transitions).
         speed: ``shared-speed``'s (velocity slice, (U,) V_max / V_me) (:class:`~learning.sharing.AirframeInput`).
+        outcome: ``shared-outcome``'s (velocity slice, (A, 2) action table per unit alpha_c, (U,) velocity
+            step): the networks score each action by the velocity it leads to (:mod:`learning.outcome`).
     """
 
     name = "sac"
 
     def __init__(self, n_agents: int, obs_dim: int, n_actions: int = 17, config: SacConfig | None = None,
                  seed: int = 0, sharing: str = DEFAULT_SHARING, airframes=None,
-                 schedule: UpdateSchedule | None = None, n_step: int = 1, speed=None):
+                 schedule: UpdateSchedule | None = None, n_step: int = 1, speed=None, outcome=None):
         keep_freed_memory()
         cfg = config if config is not None else SacConfig()
         learner_seed, replay_seed = _seeds(seed)
-        super().__init__(lambda nets, dim: FleetDiscreteSAC(nets, dim, n_actions, cfg, seed=learner_seed), cfg,
-                         n_agents, obs_dim, n_actions, seed, replay_seed, sharing, airframes, schedule, n_step, speed)
+        velocity, table, step = (None, None, None) if outcome is None else outcome
+
+        def make_learner(nets, dim):
+            network = FleetMLP
+            if outcome is not None:  # the step is the input row's last column (AirframeInput appends it)
+                network = functools.partial(_outcome_network, table=table, velocity=velocity, step_column=dim - 1)
+            return FleetDiscreteSAC(nets, dim, n_actions, cfg, seed=learner_seed, network=network)
+
+        super().__init__(make_learner, cfg, n_agents, obs_dim, n_actions, seed, replay_seed, sharing, airframes,
+                         schedule, n_step, speed, step)
+
+
+def _outcome_network(n_nets, in_dim, n_actions, hidden, generator=None, *, table, velocity, step_column):
+    net = FleetOutcomeMLP(n_nets, in_dim, table, velocity, step_column, hidden, generator)
+    if net.n_actions != n_actions:
+        raise ValueError(f"the action table has {net.n_actions} actions, the agent {n_actions}")
+    return net
 
 
 class D3qnAgent(_FlatAgent):

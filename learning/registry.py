@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from learning.sharing import DEFAULT_SHARING, SHARING, SPEED_SHARING, is_shared
+from learning.sharing import DEFAULT_SHARING, OUTCOME_SHARING, SHARING, SPEED_SHARING, is_shared
 
 __all__ = ["FleetSpec", "Algorithm", "ALGORITHMS", "register", "algorithm", "build_agent", "config_from_dict",
            "config_to_dict", "skill_file", "skill_expectation", "load_skill_dsns"]
@@ -41,6 +41,11 @@ class FleetSpec:
     speed_scale: np.ndarray | None = None
     """(U,) V_max / V_me: the observed velocity (over V_max) in units of each UAV's least-energy speed
     (``--sharing shared-speed`` reads it); None: the env does not say."""
+    action_table: np.ndarray | None = None
+    """(A, 2) each action's acceleration per unit alpha_c; None: the env does not say."""
+    velocity_step: np.ndarray | None = None
+    """(U,) alpha_c x slot over the observed velocity's unit: what a full-thrust action adds to the
+    observed velocity (``--sharing shared-outcome`` reads it and the table); None: the env does not say."""
     skill_context: Any = None
     """The skills' ``learning.skills.SkillContext`` (SHDRLN's skill ends and rewards need it)."""
 
@@ -48,7 +53,7 @@ class FleetSpec:
     def from_env(cls, env) -> FleetSpec:
         """The spec of a fleet env that describes itself as plain data (``env.agent_spec()``: n_agents,
         obs_dim, n_actions, layout, airframes, hover_energy_j, penalty_weight; velocity_unit and
-        least_energy_speed, each (U,) m/s, when it has them)."""
+        least_energy_speed, each (U,) m/s, action_table and velocity_step, when it has them)."""
         from learning.skills import SkillContext
 
         d = env.agent_spec()
@@ -56,9 +61,10 @@ class FleetSpec:
         speed_scale = None
         if "least_energy_speed" in d:
             speed_scale = np.asarray(d["velocity_unit"], float) / np.asarray(d["least_energy_speed"], float)
+        optional = {k: np.asarray(d[k], float) for k in ("action_table", "velocity_step") if k in d}
         return cls(env=env, n_agents=int(d["n_agents"]), obs_dim=int(d["obs_dim"]), n_actions=int(d["n_actions"]),
                    layout=d["layout"], airframes=np.asarray(d["airframes"]), skill_context=context,
-                   speed_scale=speed_scale)
+                   speed_scale=speed_scale, **optional)
 
 
 @dataclass(frozen=True)
@@ -202,6 +208,11 @@ def _sharing(spec: FleetSpec, sharing: str) -> dict:
             raise ValueError("--sharing shared-speed needs an env whose observation has a velocity part and that "
                              "gives each UAV's least-energy speed (agent_spec's least_energy_speed)")
         out["speed"] = (spec.layout["velocity"], spec.speed_scale)
+    if sharing == OUTCOME_SHARING:
+        if spec.action_table is None or spec.velocity_step is None or "velocity" not in spec.layout:
+            raise ValueError("--sharing shared-outcome needs an env whose observation has a velocity part and that "
+                             "says what each action does to it (agent_spec's action_table and velocity_step)")
+        out["outcome"] = (spec.layout["velocity"], spec.action_table, spec.velocity_step)
     return out
 
 
@@ -249,10 +260,13 @@ def _register_builtin() -> None:
     from learning.shdrln import DEFAULT_SPN_CONFIG
 
     register("shdrln", Algorithm(_build_shdrln, SacConfig, lambda: dataclasses.replace(DEFAULT_SPN_CONFIG),
-                                 federates="the SPN", sharing=tuple(m for m in SHARING if m != SPEED_SHARING)))
+                                 federates="the SPN",
+                                 sharing=tuple(m for m in SHARING if m not in (SPEED_SHARING, OUTCOME_SHARING))))
     register("sac", Algorithm(_build_flat("SacAgent"), SacConfig, federates="the SAC actor", sharing=SHARING,
                               n_step=True, new_airframes=True))
-    register("d3qn", Algorithm(_build_flat("D3qnAgent"), D3qnConfig, sharing=SHARING, n_step=True,
+    # D3QN's dueling streams score action indices: it has no outcome-scored networks.
+    register("d3qn", Algorithm(_build_flat("D3qnAgent"), D3qnConfig,
+                               sharing=tuple(m for m in SHARING if m != OUTCOME_SHARING), n_step=True,
                                new_airframes=True))
     # Stable-Baselines3's PPO and DQN (learning/sb3_fleet.py): one policy for the fleet, nothing to federate.
     register("ppo", Algorithm(_build_ppo, PpoConfig))

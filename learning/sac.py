@@ -29,7 +29,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -198,10 +198,12 @@ class FleetDiscreteSAC:
         n_actions: A, discrete actions (17 atomic actions, or the 6 skills).
         config: hyperparameters.
         seed: seeds the initial weights and the action sampling.
+        network: builds the actor and the critics, ``network(n_nets, obs_dim, n_actions, hidden, generator)``
+            -> a module (n_nets, B, obs_dim) -> (n_nets, B, n_actions) (default: :class:`FleetMLP`).
     """
 
     def __init__(self, n_agents: int, obs_dim: int, n_actions: int, config: SacConfig | None = None,
-                 seed: int = 0):
+                 seed: int = 0, network: Callable[..., torch.nn.Module] = FleetMLP):
         self.config = cfg = config if config is not None else SacConfig()
         if cfg.bf16 and not native_bf16():
             warnings.warn("bf16 autocast on a CPU without AMX or AVX512-BF16 is emulated and runs far slower "
@@ -210,8 +212,8 @@ class FleetDiscreteSAC:
         init_seed, act_seed = np.random.SeedSequence(seed).generate_state(2)
         g = torch.Generator().manual_seed(int(init_seed))
         U = self.n_agents
-        self.actor = FleetMLP(U, obs_dim, n_actions, cfg.hidden, generator=g)
-        self.critic = FleetMLP(2 * U, obs_dim, n_actions, cfg.hidden, generator=g)
+        self.actor = network(U, obs_dim, n_actions, cfg.hidden, generator=g)
+        self.critic = network(2 * U, obs_dim, n_actions, cfg.hidden, generator=g)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.full((U,), float(np.log(cfg.init_alpha)), requires_grad=cfg.autotune)
         groups = [{"params": list(self.actor.parameters()), "lr": cfg.actor_lr},

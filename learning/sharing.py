@@ -21,17 +21,27 @@ V_max costs 1.01 x the least energy per metre for Table II's j = 1 and
 1.22 x for j = 31, so the speed a UAV should fly at falls with j; read in
 units of V_me, one behaviour ("cruise near V_me") is the same input for
 every airframe, including airframes the network never flew.
+
+``shared-outcome``: ``shared`` with one more input, the velocity one
+full-thrust slot adds (alpha_c x slot / V_max), which the SAC networks
+(:class:`~learning.outcome.FleetOutcomeMLP`) use to score each action by the
+velocity it leads to rather than by its index: an action's index means a
+different change of velocity on every airframe, its outcome does not.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["SHARING", "SPEED_SHARING", "DEFAULT_SHARING", "check_sharing", "is_shared", "AirframeInput"]
+__all__ = ["SHARING", "SPEED_SHARING", "OUTCOME_SHARING", "FIXED_COLUMN_SHARING", "DEFAULT_SHARING", "check_sharing", "is_shared", "AirframeInput"]
 
 #: The mode whose input also holds the speed over the least-energy speed.
 SPEED_SHARING = "shared-speed"
-SHARING = ("independent", "shared", "shared-blind", SPEED_SHARING)
+#: The mode whose networks score actions by the velocity they lead to.
+OUTCOME_SHARING = "shared-outcome"
+SHARING = ("independent", "shared", "shared-blind", SPEED_SHARING, OUTCOME_SHARING)
+#: The modes whose extra input column is fixed per UAV when the agent is built (no new airframes).
+FIXED_COLUMN_SHARING = (SPEED_SHARING, OUTCOME_SHARING)
 DEFAULT_SHARING = "independent"
 
 
@@ -52,20 +62,22 @@ class AirframeInput:
 
     Args:
         sharing: ``independent`` (the input is the observation), ``shared``, ``shared-blind``
-            (the airframe columns appended as zeros) or ``shared-speed`` (one more column:
-            |velocity| x ``speed_scale``).
+            (the airframe columns appended as zeros), ``shared-speed`` (one more column:
+            |velocity| x ``speed_scale``) or ``shared-outcome`` (one more column: ``velocity_step``).
         airframes: (U, F) airframe numbers, one row per UAV; needed when shared.
         n_uavs: U, checked against the airframes' rows when given.
         velocity: the observation's velocity part (a slice of a row); needed by ``shared-speed``.
         speed_scale: (U,) V_max / V_me, which turns the observed velocity (over V_max) into units of
             the UAV's least-energy speed; needed by ``shared-speed``.
+        velocity_step: (U,) alpha_c x slot / V_max, the velocity (over V_max) one full-thrust slot adds;
+            needed by ``shared-outcome``.
     """
 
     def __init__(self, sharing: str, airframes=None, n_uavs: int | None = None, velocity: slice | None = None,
-                 speed_scale=None):
+                 speed_scale=None, velocity_step=None):
         self.airframes = None
         self.sharing = sharing
-        self.velocity, self.speed_scale = None, None
+        self.velocity, self.speed_scale, self.velocity_step = None, None, None
         if is_shared(sharing):
             if airframes is None:
                 raise ValueError("a shared network needs the UAVs' airframe numbers (airframes (U, F))")
@@ -79,6 +91,12 @@ class AirframeInput:
                 raise ValueError(f"speed_scale must be {len(self.airframes)} positive finite numbers, "
                                  f"got {speed_scale!r}")
             self.velocity, self.speed_scale = velocity, scale
+        if sharing == OUTCOME_SHARING:
+            step = np.asarray(velocity_step if velocity_step is not None else np.nan, np.float32)
+            if step.shape != (len(self.airframes),) or not np.isfinite(step).all() or np.any(step <= 0):
+                raise ValueError(f"shared-outcome needs each UAV's velocity step (alpha_c x slot / V_max): "
+                                 f"{len(self.airframes)} positive finite numbers, got {velocity_step!r}")
+            self.velocity_step = step
 
     def _checked(self, airframes, n_uavs) -> np.ndarray:
         a = np.asarray(airframes, np.float32)
@@ -93,9 +111,9 @@ class AirframeInput:
         change between episodes. Refused when independent (each network is its own UAV's)."""
         if self.airframes is None:
             raise ValueError("independent networks belong to their UAVs; only a shared network takes new airframes")
-        if self.speed_scale is not None:
-            raise ValueError("shared-speed reads each UAV's least-energy speed, fixed when the agent is built; "
-                             "it does not take new airframes")
+        if self.sharing in FIXED_COLUMN_SHARING:
+            raise ValueError(f"{self.sharing} reads a number of each UAV's airframe fixed when the agent is built "
+                             "(its least-energy speed or its velocity step); it does not take new airframes")
         a = np.asarray(airframes)
         if a.shape != self.airframes.shape:
             raise ValueError(f"airframes must keep the shape {self.airframes.shape}, got {a.shape}")
@@ -107,10 +125,11 @@ class AirframeInput:
 
     @property
     def extra_dim(self) -> int:
-        """F, the features appended to every observation (0 when independent; F + 1 with the speed)."""
+        """F, the features appended to every observation (0 when independent; F + 1 with the speed or the
+        velocity step)."""
         if self.airframes is None:
             return 0
-        return int(self.airframes.shape[1]) + (self.speed_scale is not None)
+        return int(self.airframes.shape[1]) + (self.sharing in FIXED_COLUMN_SHARING)
 
     def n_networks(self, n_uavs: int) -> int:
         """Networks the fleet holds: one per UAV, or one."""
@@ -126,4 +145,6 @@ class AirframeInput:
         parts = [obs, self.airframes]
         if self.speed_scale is not None:
             parts.append((np.linalg.norm(obs[:, self.velocity], axis=1) * self.speed_scale)[:, None])
+        if self.velocity_step is not None:
+            parts.append(self.velocity_step[:, None])
         return np.concatenate(parts, axis=1)

@@ -244,14 +244,17 @@ class FleetEnv(VectorEnv):
     def agent_spec(self) -> dict[str, Any]:
         """What a learner is built from, as plain data (``learning.registry.FleetSpec.from_env`` reads it):
         the sizes, the observation layout, the airframe numbers, what the skills' rewards need of the
-        simulator (each UAV's energy of one slot of hovering, J; phi_4), and each UAV's least-energy speed
-        with the speed the observed velocity is divided by (both m/s)."""
+        simulator (each UAV's energy of one slot of hovering, J; phi_4), each UAV's least-energy speed
+        with the speed the observed velocity is divided by (both m/s), and what an action does to the
+        velocity: the action table (A, 2) per unit alpha_c and each UAV's alpha_c x slot in units of that
+        speed (eqs. (4)-(5))."""
         hover_w = power.propulsion_power(np.zeros(self.num_envs), params=self.sim.power_params) + self.sim.comm_power
         return {"n_agents": self.num_envs, "obs_dim": int(self.single_observation_space.shape[0]),
                 "n_actions": int(self.single_action_space.n), "layout": dict(self.layout.slices),
                 "airframes": self.airframe_features(), "hover_energy_j": np.asarray(hover_w, float) * SLOT,
                 "penalty_weight": float(self.weights.penalty), "velocity_unit": np.array(self.scale.max_speed),
-                "least_energy_speed": self.least_energy_speed()}
+                "least_energy_speed": self.least_energy_speed(), "action_table": np.array(self.action_table),
+                "velocity_step": np.asarray(self.sim.max_accel, float) * SLOT / np.asarray(self.scale.max_speed)}
 
 
 class UavMecEnv(gym.Env):

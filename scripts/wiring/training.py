@@ -92,7 +92,7 @@ from learning.batched import keep_freed_memory
 from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from learning.loop import seed_of
 from learning.schedule import UpdateSchedule
-from learning.sharing import DEFAULT_SHARING, SHARING, SPEED_SHARING, is_shared
+from learning.sharing import DEFAULT_SHARING, FIXED_COLUMN_SHARING, SHARING, is_shared
 from learning.trainer import BLOCK, Callback, Trainer, block_averages
 from mjsim import outputs
 from mjsim.checks import choice, in_range, integer, positive
@@ -205,7 +205,8 @@ class _Args:
     """independent: networks and a replay per UAV (the paper's); shared: one network for the fleet, reading each
     UAV's observation and airframe numbers, and one replay of every UAV's transitions (sac, d3qn, shdrln);
     shared-blind: shared with the airframe numbers held at zero (the ablation of reading them); shared-speed: shared
-    with the UAV's speed over its own least-energy speed as one more input (sac, d3qn)."""
+    with the UAV's speed over its own least-energy speed as one more input (sac, d3qn); shared-outcome: shared with
+    networks that score each action by the velocity it leads to (sac)."""
     train_freq: int = 1
     """Update every this many slots once the replay is warm (the paper: 1)."""
     gradient_steps: int = 1
@@ -305,9 +306,9 @@ def check_learning_schedule(args) -> None:
     if args.n_step != 1 and not entry.n_step:
         raise ValueError(f"--n-step {args.n_step}: --algo {args.algo} has no n-step returns "
                          f"(valid with {', '.join(k for k, e in AGENTS.items() if e.n_step)})")
-    if args.random_airframes and args.sharing == SPEED_SHARING:
-        raise ValueError("--random-airframes with --sharing shared-speed: the speed input reads each UAV's "
-                         "least-energy speed, fixed when the agent is built (use --sharing shared)")
+    if args.random_airframes and args.sharing in FIXED_COLUMN_SHARING:
+        raise ValueError(f"--random-airframes with --sharing {args.sharing}: its extra input (the least-energy "
+                         "speed or the velocity step) is fixed per UAV when the agent is built (use --sharing shared)")
     if args.random_airframes and not (entry.new_airframes and is_shared(args.sharing)):
         raise ValueError(f"--random-airframes: needs one network for the fleet that reads the airframes "
                          f"(--sharing shared or shared-blind with --algo "

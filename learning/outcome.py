@@ -1,0 +1,101 @@
+"""Networks that score each atomic action by the velocity it leads to.
+
+An atomic action is an acceleration in units of the UAV's alpha_c (eq. (4)),
+so the same action index means a change of 5.25 m/s in one slot for Table
+II's j = 1 and 12.75 m/s for j = 31. A network with one output per action
+index must learn, airframe by airframe, what each index does, and on an
+airframe it never flew it has to extrapolate that. The manual route does not:
+it takes the action whose next velocity (eqs. (4)-(5)) is closest to the one
+it wants. :class:`FleetOutcomeMLP` gives a learner the same view: the state
+goes through the hidden layers once, and one more layer, narrower, reads
+with it, action by action, the next velocity that action gives:
+
+    h(s)      = relu(MLP(s))                              (the usual hidden layers)
+    v'_a      = clip(v + table[a] * step, |v'| <= 1)      (eqs. (4)-(5), in units of V_max)
+    z_a       = relu(W_s h(s) + W_v f(v'_a) + b),  f(v') = (v'_x, v'_y, |v'|)
+    out(s, a) = w . z_a + c
+
+``step`` is alpha_c x slot / V_max, the velocity one full-thrust slot adds,
+read from an input column; v is the observed velocity (over V_max). The
+action index enters only through v'_a, so two airframes with the same
+reachable velocities are scored alike. Everything else about the airframe
+(its power curve) still comes from the airframe numbers in the input.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from learning.batched import FleetMLP
+
+__all__ = ["OUTCOME_FEATURES", "OUTCOME_WIDTH", "next_velocity_features", "FleetOutcomeMLP"]
+
+OUTCOME_FEATURES = 3
+"""f(v'): the next velocity's two components and its norm."""
+
+OUTCOME_WIDTH = 64
+"""Width of the layer that reads the state with each action's next velocity. It is evaluated once per
+action (17 times a state), so it is kept narrower than the hidden layers."""
+
+def next_velocity_features(velocity: Tensor, step: Tensor, table: Tensor) -> Tensor:
+    """f(v'_a) for every action: (..., 2) velocities over V_max, (...,) steps, (A, 2) table -> (..., A, 3).
+
+    v'_a = v + table[a] * step, scaled back onto the unit disc when longer than 1 (eq. (5) with V_max = 1).
+    """
+    v_next = velocity.unsqueeze(-2) + table * step[..., None, None]
+    norm = v_next.norm(dim=-1, keepdim=True)
+    scale = torch.where(norm > 1.0, 1.0 / norm.clamp_min(1e-12), torch.ones_like(norm))
+    return torch.cat([v_next * scale, (norm * scale)], dim=-1)
+
+
+class FleetOutcomeMLP(nn.Module):
+    """N networks (U, B, in_dim) -> (U, B, A), each action scored through the velocity it leads to.
+
+    Args:
+        n_agents: N, networks stacked on the leading axis (as :class:`~learning.batched.FleetMLP`).
+        in_dim: input features per row; the row holds the velocity at ``velocity`` and the step
+            (alpha_c x slot / V_max) at column ``step_column``.
+        action_table: (A, 2) acceleration of each action per unit alpha_c.
+        velocity: the slice of an input row holding the velocity over V_max.
+        step_column: the input column holding the step.
+        hidden: the hidden widths the state goes through (at least one), before the outcome layer.
+        generator: seeds the initial weights (drawn like ``torch.nn.Linear``).
+    """
+
+    def __init__(self, n_agents: int, in_dim: int, action_table, velocity: slice, step_column: int,
+                 hidden: Sequence[int] = (256, 256), generator: torch.Generator | None = None):
+        super().__init__()
+        hidden = tuple(int(h) for h in hidden)
+        table = torch.as_tensor(action_table, dtype=torch.float32)
+        if not hidden or min(hidden) < 1:
+            raise ValueError(f"hidden must hold positive widths, one layer at least; got {hidden!r}")
+        if table.ndim != 2 or table.shape[1] != 2 or table.shape[0] < 1:
+            raise ValueError(f"action_table must be (A, 2), got {tuple(table.shape)}")
+        cols = range(int(in_dim))
+        if not isinstance(velocity, slice) or len(cols[velocity]) != 2 or int(step_column) not in cols \
+                or int(step_column) in cols[velocity]:
+            raise ValueError(f"velocity must be a slice of two input columns and step_column another column "
+                             f"of the {in_dim} inputs; got {velocity!r} and {step_column!r}")
+        self.n_agents, self.in_dim, self.n_actions = int(n_agents), int(in_dim), int(table.shape[0])
+        self.velocity, self.step_column = velocity, int(step_column)
+        self.register_buffer("table", table)
+        self.trunk = FleetMLP(n_agents, in_dim, hidden[-1], hidden[:-1], generator)
+        self.fuse = FleetMLP(n_agents, hidden[-1], OUTCOME_WIDTH, (), generator)
+        bound = 1.0 / math.sqrt(hidden[-1] + OUTCOME_FEATURES)
+        self.outcome_weight = nn.Parameter(
+            torch.empty(n_agents, OUTCOME_FEATURES, OUTCOME_WIDTH).uniform_(-bound, bound, generator=generator))
+        self.head = FleetMLP(n_agents, OUTCOME_WIDTH, 1, (), generator)
+
+    def forward(self, x: Tensor) -> Tensor:
+        if x.dim() != 3 or x.shape[0] != self.n_agents or x.shape[2] != self.in_dim:
+            raise ValueError(f"input must be (n_agents={self.n_agents}, B, {self.in_dim}), got {tuple(x.shape)}")
+        n, b = x.shape[:2]
+        s = self.fuse(self.trunk(x).relu())                                  # (N, B, K): W_s h(s) + b
+        f = next_velocity_features(x[..., self.velocity].float(), x[..., self.step_column].float(), self.table)
+        v = torch.bmm(f.reshape(n, -1, OUTCOME_FEATURES).to(s.dtype), self.outcome_weight.to(s.dtype))
+        z = (s.unsqueeze(2) + v.view(n, b, self.n_actions, OUTCOME_WIDTH)).relu()
+        return self.head(z.view(n, b * self.n_actions, OUTCOME_WIDTH)).view(n, b, self.n_actions)
