@@ -33,7 +33,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["SHARING", "SPEED_SHARING", "OUTCOME_SHARING", "FIXED_COLUMN_SHARING", "DEFAULT_SHARING", "check_sharing", "is_shared", "AirframeInput"]
+__all__ = ["SHARING", "SPEED_SHARING", "OUTCOME_SHARING", "FIXED_COLUMN_SHARING", "DEFAULT_SHARING", "check_sharing",
+           "is_shared", "AirframeInput"]
 
 #: The mode whose input also holds the speed over the least-energy speed.
 SPEED_SHARING = "shared-speed"

@@ -1,0 +1,161 @@
+"""--sharing shared-outcome: networks that score each atomic action by the velocity it leads to."""
+
+import numpy as np
+import pytest
+import torch
+from test_sharing import _straight_and_resumed
+from test_train import _args, _comparable, _flat_args
+
+from learning.outcome import FleetOutcomeMLP, next_velocity_features
+from learning.sharing import AirframeInput
+from mjsim import actions as act
+from mjsim.fleet import paper_spec
+from wiring import training as train
+
+TABLE = torch.tensor([[0.0, 0.0], [0.5, 0.0], [1.0, 0.0], [0.0, 1.0]])
+
+
+def test_next_velocities_by_hand_with_eq5s_clip_at_vmax():
+    v = torch.tensor([[0.5, 0.0], [0.9, 0.0], [0.8, 0.6]])
+    step = torch.tensor([0.25, 0.25, 0.5])
+    f = next_velocity_features(v, step, TABLE)
+    assert f.shape == (3, 4, 3)
+    hand = [[0.5, 0, 0.5], [0.625, 0, 0.625], [0.75, 0, 0.75], [0.5, 0.25, np.hypot(0.5, 0.25)]]
+    assert f[0].numpy() == pytest.approx(np.array(hand))
+    # 0.9 + 0.25 along +x passes V_max: back onto the unit circle, direction kept.
+    assert f[1, 2].tolist() == pytest.approx([1.0, 0.0, 1.0])
+    assert f[1, 1].tolist() == pytest.approx([1.0, 0.0, 1.0])       # 0.9 + 0.125 = 1.025 -> 1
+    n = np.hypot(0.8, 1.1)
+    assert f[2, 3].tolist() == pytest.approx([0.8 / n, 1.1 / n, 1.0])
+    assert f[2, 0].tolist() == pytest.approx([0.8, 0.6, 1.0])        # already at V_max, no action: kept
+
+
+def test_the_kinematic_env_flies_the_velocity_the_network_predicts():
+    from learning.registry import FleetSpec
+    from mjsim.env import FleetEnv
+
+    env = FleetEnv(backend="kinematic", specs=[paper_spec(1), paper_spec(20), paper_spec(31)], seed=0)
+    spec = FleetSpec.from_env(env)
+    assert spec.action_table.tolist() == act.ACTION_TABLE.tolist()
+    assert spec.velocity_step.tolist() == pytest.approx([5.25 / 20, 10.0 / 20, 12.75 / 20])
+    velocity = spec.layout["velocity"]
+    obs, _ = env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    checked = 0
+    for _ in range(12):
+        a = rng.integers(0, act.N_ACTIONS, 3)
+        f = next_velocity_features(torch.as_tensor(obs[:, velocity]), torch.as_tensor(spec.velocity_step),
+                                   torch.as_tensor(spec.action_table))
+        obs, _, _, _, info = env.step(a)
+        ok = ~info["slot_violated"]                      # a hit stops the UAV instead
+        got = obs[ok][:, velocity]
+        assert got == pytest.approx(f[ok, a[ok], :2].numpy(), abs=1e-6)
+        checked += int(ok.sum())
+    assert checked >= 20
+
+
+def _net(table=TABLE, seed=0, hidden=(16,)):
+    return FleetOutcomeMLP(1, 3, table, slice(0, 2), 2, hidden, torch.Generator().manual_seed(seed))
+
+
+def test_the_action_index_enters_only_through_its_next_velocity():
+    x = torch.tensor([[[0.1, -0.2, 0.3], [0.0, 0.5, 0.2]]])
+    out = _net()(x)
+    assert out.shape == (1, 2, 4)
+    # Listing the actions in another order lists the scores in that order; a repeated action scores the same.
+    order = [3, 0, 2, 1, 2]
+    assert _net(TABLE[order])(x).detach().numpy() == pytest.approx(out[..., order].detach().numpy(), abs=1e-6)
+    # From rest with step s, full thrust reaches what half thrust reaches with step 2 s.
+    rest = torch.zeros(1, 1, 3)
+    net = FleetOutcomeMLP(1, 3, TABLE, slice(0, 2), 2, (16,), torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        net.trunk.weights[0][:, 2] = 0.0      # the state path blind to the step: only the outcome path reads it
+    small, big = rest.clone(), rest.clone()
+    small[..., 2], big[..., 2] = 0.2, 0.4
+    assert net(small)[0, 0, 2].item() == pytest.approx(net(big)[0, 0, 1].item(), abs=1e-6)
+    with pytest.raises(ValueError, match="velocity must be a slice"):
+        FleetOutcomeMLP(1, 3, TABLE, slice(1, 3), 2)
+    with pytest.raises(ValueError, match="action_table"):
+        FleetOutcomeMLP(1, 3, TABLE[:, :1], slice(0, 2), 2)
+
+
+def _values_and_regret(net, step_range, table, target, n, seed, train_steps=0):
+    """Fit ``net`` (when ``train_steps``) to Q(s, a) = -|v'_a - v*|^2 over velocities in the disc and
+    steps in ``step_range``; returns the mean regret of its greedy action on a fresh draw of ``n`` states."""
+    g = torch.Generator().manual_seed(seed)
+
+    def draw(size):
+        r, th = torch.rand(size, generator=g).sqrt() * 0.95, torch.rand(size, generator=g) * 2 * np.pi
+        v = torch.stack([r * th.cos(), r * th.sin()], -1)
+        step = step_range[0] + (step_range[1] - step_range[0]) * torch.rand(size, generator=g)
+        q = -((next_velocity_features(v, step, table)[..., :2] - target) ** 2).sum(-1)
+        return torch.cat([v, step[:, None]], -1)[None], q
+
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3) if train_steps else None
+    for _ in range(train_steps):
+        x, q = draw(256)
+        loss = ((net(x)[0] - q) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    x, q = draw(n)
+    with torch.no_grad():
+        pick = net(x)[0].argmax(-1, keepdim=True)
+    return float((q.max(-1).values - q.gather(-1, pick).squeeze(-1)).mean())
+
+
+def test_it_keeps_choosing_well_on_thrusts_it_never_trained_with():
+    """Values -|v'_a - v*|^2 learnt with steps 0.26-0.5 (Table II's j = 1..20 over V_max) and flown with
+    0.7: scored by outcome, the greedy action loses no more than on the trained steps; scored by index
+    (a plain MLP fitted alike), it loses several times as much."""
+    from learning.batched import FleetMLP
+
+    table = torch.tensor([[0.0, 0.0], [0.5, 0.0], [1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -0.5]])
+    target = torch.tensor([0.4, 0.1])
+    regret = {}
+    for kind in ("outcome", "index"):
+        torch.manual_seed(0)
+        gen = torch.Generator().manual_seed(0)
+        net = FleetOutcomeMLP(1, 3, table, slice(0, 2), 2, (64, 64), gen) if kind == "outcome" \
+            else FleetMLP(1, 3, len(table), (64, 64), gen)
+        trained = _values_and_regret(net, (0.26, 0.5), table, target, 2000, seed=1, train_steps=600)
+        regret[kind] = (trained, _values_and_regret(net, (0.7, 0.7), table, target, 2000, seed=2))
+    assert regret["outcome"][1] < 2 * regret["outcome"][0] + 1e-3
+    assert regret["outcome"][1] * 3 < regret["index"][1]
+
+
+def test_its_input_appends_the_velocity_step_and_refuses_new_airframes():
+    x = AirframeInput("shared-outcome", [[0.5], [0.25]], n_uavs=2, velocity_step=[0.3, 0.6])
+    out = x(np.zeros((2, 4), np.float32))
+    assert x.extra_dim == 2 and out.shape == (2, 6) and out[:, 5].tolist() == pytest.approx([0.3, 0.6])
+    for bad in (None, [0.3], [0.3, 0.0], [0.3, np.nan]):
+        with pytest.raises(ValueError, match="velocity step"):
+            AirframeInput("shared-outcome", [[0.5], [0.25]], velocity_step=bad)
+    with pytest.raises(ValueError, match="velocity step"):
+        x.set_airframes([[0.1], [0.2]])
+
+
+def test_a_shared_outcome_run_resumes_exactly_and_its_model_flies_other_airframes(tmp_path, capsys):
+    from wiring import evaluation as evaluate
+    from wiring import export as export_policy
+
+    kw = dict(sharing="shared-outcome", checkpoint_every=2)
+    a, b = _straight_and_resumed(tmp_path, "sac", **kw)
+    assert a == b and a[-1].get("q", "") != ""
+    plain = _flat_args(tmp_path / "f", "sac", episodes=3, sharing="shared", checkpoint_every=2)
+    train.main(plain)
+    assert _comparable(plain.run_dir / "metrics.csv") != a
+    export_policy.main(export_policy.Args(checkpoint=tmp_path / "p", out=tmp_path / "model"))
+    out = evaluate.main(evaluate.Args(policy=[str(tmp_path / "model")], n_uavs=3, first_uav=21, episodes=1,
+                                      horizon=8, out=tmp_path / "eval"))
+    assert len(out[str(tmp_path / "model")]["per_uav"]["eta"]) == 3
+    capsys.readouterr()
+    # D3QN's and the SPN's heads score action indices, and the step is fixed per airframe: refused in one line.
+    refusals = (({"algo": "shdrln"}, "--sharing shared-outcome: --algo shdrln has"),
+                ({"algo": "d3qn"}, "--sharing shared-outcome: --algo d3qn has"),
+                ({"algo": "sac", "random_airframes": True}, "--random-airframes with --sharing shared-outcome"))
+    for change, words in refusals:
+        with pytest.raises(SystemExit) as e:
+            train.main(_args(tmp_path / "r", **{**kw, **change}))
+        err = capsys.readouterr().err.strip()
+        assert e.value.code == 2 and len(err.splitlines()) == 1 and words in err
