@@ -14,7 +14,6 @@ is not a terminal state of the task, so its value is bootstrapped.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Mapping
 from dataclasses import asdict
 from typing import Protocol, runtime_checkable
@@ -24,11 +23,11 @@ import numpy as np
 from learning.batched import FleetMLP, keep_freed_memory
 from learning.d3qn import D3qnConfig, FleetD3QN
 from learning.nstep import NStepReturns
-from learning.outcome import FleetOutcomeMLP
+from learning.outcome import outcome_network
 from learning.replay import FleetReplay
 from learning.sac import FleetDiscreteSAC, SacConfig
 from learning.schedule import UpdateSchedule
-from learning.sharing import DEFAULT_SHARING, AirframeInput
+from learning.sharing import DEFAULT_SHARING, OUTCOME_SHARING, AirframeInput
 
 __all__ = ["FleetAgent", "SacAgent", "D3qnAgent"]
 
@@ -68,12 +67,11 @@ class _FlatAgent:
     name = ""
 
     def __init__(self, make_learner, cfg, n_agents: int, obs_dim: int, n_actions: int, seed: int, replay_seed: int,
-                 sharing: str, airframes, schedule: UpdateSchedule | None, n_step: int = 1, speed=None,
-                 velocity_step=None):
+                 sharing: str, airframes, schedule: UpdateSchedule | None, n_step: int = 1, columns=None):
         self._cfg = cfg
         self.n_agents, self.obs_dim, self.n_actions, self.seed = int(n_agents), int(obs_dim), int(n_actions), seed
-        velocity, speed_scale = (None, None) if speed is None else speed
-        self.inputs = AirframeInput(sharing, airframes, self.n_agents, velocity, speed_scale, velocity_step)
+        # columns: AirframeInput's keywords for the modes that append one more column (velocity, speed_scale, ...).
+        self.inputs = AirframeInput(sharing, airframes, self.n_agents, **(columns or {}))
         self.schedule = schedule if schedule is not None else UpdateSchedule()
         nets, dim = self.inputs.n_networks(n_agents), self.obs_dim + self.inputs.extra_dim
         self.learner = make_learner(nets, dim)
@@ -170,23 +168,26 @@ class SacAgent(_FlatAgent):
         keep_freed_memory()
         cfg = config if config is not None else SacConfig()
         learner_seed, replay_seed = _seeds(seed)
-        velocity, table, step = (None, None, None) if outcome is None else outcome
+        if (outcome is not None) != (sharing == OUTCOME_SHARING):
+            raise ValueError(f"outcome (velocity slice, action table, velocity step) goes with sharing "
+                             f"{OUTCOME_SHARING!r} and only with it; got sharing {sharing!r} and outcome {outcome!r}")
+        columns = _speed_columns(speed)
+        if outcome is not None:
+            columns["velocity_step"] = outcome[2]
 
         def make_learner(nets, dim):
             network = FleetMLP
             if outcome is not None:  # the step is the input row's last column (AirframeInput appends it)
-                network = functools.partial(_outcome_network, table=table, velocity=velocity, step_column=dim - 1)
+                network = outcome_network(outcome[1], outcome[0], step_column=dim - 1)
             return FleetDiscreteSAC(nets, dim, n_actions, cfg, seed=learner_seed, network=network)
 
         super().__init__(make_learner, cfg, n_agents, obs_dim, n_actions, seed, replay_seed, sharing, airframes,
-                         schedule, n_step, speed, step)
+                         schedule, n_step, columns)
 
 
-def _outcome_network(n_nets, in_dim, n_actions, hidden, generator=None, *, table, velocity, step_column):
-    net = FleetOutcomeMLP(n_nets, in_dim, table, velocity, step_column, hidden, generator)
-    if net.n_actions != n_actions:
-        raise ValueError(f"the action table has {net.n_actions} actions, the agent {n_actions}")
-    return net
+def _speed_columns(speed) -> dict:
+    """AirframeInput's keywords for ``shared-speed``'s (velocity slice, speed scale), or none."""
+    return {} if speed is None else {"velocity": speed[0], "speed_scale": speed[1]}
 
 
 class D3qnAgent(_FlatAgent):
@@ -204,4 +205,5 @@ class D3qnAgent(_FlatAgent):
         cfg = config if config is not None else D3qnConfig()
         learner_seed, replay_seed = _seeds(seed)
         super().__init__(lambda nets, dim: FleetD3QN(nets, dim, n_actions, cfg, seed=learner_seed), cfg,
-                         n_agents, obs_dim, n_actions, seed, replay_seed, sharing, airframes, schedule, n_step, speed)
+                         n_agents, obs_dim, n_actions, seed, replay_seed, sharing, airframes, schedule, n_step,
+                         _speed_columns(speed))

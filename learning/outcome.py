@@ -32,7 +32,7 @@ from torch import Tensor, nn
 
 from learning.batched import FleetMLP
 
-__all__ = ["OUTCOME_FEATURES", "OUTCOME_WIDTH", "next_velocity_features", "FleetOutcomeMLP"]
+__all__ = ["OUTCOME_FEATURES", "OUTCOME_WIDTH", "next_velocity_features", "FleetOutcomeMLP", "outcome_network"]
 
 OUTCOME_FEATURES = 3
 """f(v'): the next velocity's two components and its norm."""
@@ -40,6 +40,7 @@ OUTCOME_FEATURES = 3
 OUTCOME_WIDTH = 64
 """Width of the layer that reads the state with each action's next velocity. It is evaluated once per
 action (17 times a state), so it is kept narrower than the hidden layers."""
+
 
 def next_velocity_features(velocity: Tensor, step: Tensor, table: Tensor) -> Tensor:
     """f(v'_a) for every action: (..., 2) velocities over V_max, (...,) steps, (A, 2) table -> (..., A, 3).
@@ -49,7 +50,7 @@ def next_velocity_features(velocity: Tensor, step: Tensor, table: Tensor) -> Ten
     v_next = velocity.unsqueeze(-2) + table * step[..., None, None]
     norm = v_next.norm(dim=-1, keepdim=True)
     scale = torch.where(norm > 1.0, 1.0 / norm.clamp_min(1e-12), torch.ones_like(norm))
-    return torch.cat([v_next * scale, (norm * scale)], dim=-1)
+    return torch.cat([v_next * scale, norm * scale], dim=-1)
 
 
 class FleetOutcomeMLP(nn.Module):
@@ -82,7 +83,8 @@ class FleetOutcomeMLP(nn.Module):
                              f"of the {in_dim} inputs; got {velocity!r} and {step_column!r}")
         self.n_agents, self.in_dim, self.n_actions = int(n_agents), int(in_dim), int(table.shape[0])
         self.velocity, self.step_column = velocity, int(step_column)
-        self.register_buffer("table", table)
+        # Not saved with the weights: the env gives it exactly, and a float16 export would round it.
+        self.register_buffer("table", table, persistent=False)
         self.trunk = FleetMLP(n_agents, in_dim, hidden[-1], hidden[:-1], generator)
         self.fuse = FleetMLP(n_agents, hidden[-1], OUTCOME_WIDTH, (), generator)
         bound = 1.0 / math.sqrt(hidden[-1] + OUTCOME_FEATURES)
@@ -91,6 +93,7 @@ class FleetOutcomeMLP(nn.Module):
         self.head = FleetMLP(n_agents, OUTCOME_WIDTH, 1, (), generator)
 
     def forward(self, x: Tensor) -> Tensor:
+        """(N, B, in_dim) -> (N, B, A): network n's rows through network n, one score per action."""
         if x.dim() != 3 or x.shape[0] != self.n_agents or x.shape[2] != self.in_dim:
             raise ValueError(f"input must be (n_agents={self.n_agents}, B, {self.in_dim}), got {tuple(x.shape)}")
         n, b = x.shape[:2]
@@ -99,3 +102,14 @@ class FleetOutcomeMLP(nn.Module):
         v = torch.bmm(f.reshape(n, -1, OUTCOME_FEATURES).to(s.dtype), self.outcome_weight.to(s.dtype))
         z = (s.unsqueeze(2) + v.view(n, b, self.n_actions, OUTCOME_WIDTH)).relu()
         return self.head(z.view(n, b * self.n_actions, OUTCOME_WIDTH)).view(n, b, self.n_actions)
+
+
+def outcome_network(table, velocity: slice, step_column: int):
+    """A ``network`` factory for :class:`~learning.sac.FleetDiscreteSAC`: its actor and critics as
+    :class:`FleetOutcomeMLP` over ``table``, reading the velocity at ``velocity`` and the step at ``step_column``."""
+    def build(n_nets: int, in_dim: int, n_actions: int, hidden, generator=None) -> FleetOutcomeMLP:
+        net = FleetOutcomeMLP(n_nets, in_dim, table, velocity, step_column, hidden, generator)
+        if net.n_actions != n_actions:
+            raise ValueError(f"the action table has {net.n_actions} actions, the agent {n_actions}")
+        return net
+    return build

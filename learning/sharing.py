@@ -33,8 +33,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["SHARING", "SPEED_SHARING", "OUTCOME_SHARING", "FIXED_COLUMN_SHARING", "DEFAULT_SHARING", "check_sharing",
-           "is_shared", "AirframeInput"]
+__all__ = ["SHARING", "SPEED_SHARING", "OUTCOME_SHARING", "FIXED_COLUMN_SHARING", "FIXED_COLUMN_REASON",
+           "DEFAULT_SHARING", "check_sharing", "is_shared", "AirframeInput"]
 
 #: The mode whose input also holds the speed over the least-energy speed.
 SPEED_SHARING = "shared-speed"
@@ -43,6 +43,9 @@ OUTCOME_SHARING = "shared-outcome"
 SHARING = ("independent", "shared", "shared-blind", SPEED_SHARING, OUTCOME_SHARING)
 #: The modes whose extra input column is fixed per UAV when the agent is built (no new airframes).
 FIXED_COLUMN_SHARING = (SPEED_SHARING, OUTCOME_SHARING)
+FIXED_COLUMN_REASON = ("its extra input (each UAV's least-energy speed, or its velocity step) is fixed per UAV "
+                       "when the agent is built")
+"""Why a :data:`FIXED_COLUMN_SHARING` network takes no new airframes."""
 DEFAULT_SHARING = "independent"
 
 
@@ -113,8 +116,7 @@ class AirframeInput:
         if self.airframes is None:
             raise ValueError("independent networks belong to their UAVs; only a shared network takes new airframes")
         if self.sharing in FIXED_COLUMN_SHARING:
-            raise ValueError(f"{self.sharing} reads a number of each UAV's airframe fixed when the agent is built "
-                             "(its least-energy speed or its velocity step); it does not take new airframes")
+            raise ValueError(f"{self.sharing} takes no new airframes: {FIXED_COLUMN_REASON}")
         a = np.asarray(airframes)
         if a.shape != self.airframes.shape:
             raise ValueError(f"airframes must keep the shape {self.airframes.shape}, got {a.shape}")

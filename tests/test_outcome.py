@@ -6,6 +6,7 @@ import torch
 from test_sharing import _straight_and_resumed
 from test_train import _args, _comparable, _flat_args
 
+from learning.agents import SacAgent
 from learning.outcome import FleetOutcomeMLP, next_velocity_features
 from learning.sharing import AirframeInput
 from mjsim import actions as act
@@ -106,8 +107,8 @@ def _values_and_regret(net, step_range, table, target, n, seed, train_steps=0):
 
 def test_it_keeps_choosing_well_on_thrusts_it_never_trained_with():
     """Values -|v'_a - v*|^2 learnt with steps 0.26-0.5 (Table II's j = 1..20 over V_max) and flown with
-    0.7: scored by outcome, the greedy action loses no more than on the trained steps; scored by index
-    (a plain MLP fitted alike), it loses several times as much."""
+    0.7: scored by outcome, the greedy action loses within twice (+ 0.001) what it loses on the trained
+    steps; scored by index (a plain MLP fitted alike), at least three times what the outcome-scored one does."""
     from learning.batched import FleetMLP
 
     table = torch.tensor([[0.0, 0.0], [0.5, 0.0], [1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -0.5]])
@@ -122,6 +123,13 @@ def test_it_keeps_choosing_well_on_thrusts_it_never_trained_with():
         regret[kind] = (trained, _values_and_regret(net, (0.7, 0.7), table, target, 2000, seed=2))
     assert regret["outcome"][1] < 2 * regret["outcome"][0] + 1e-3
     assert regret["outcome"][1] * 3 < regret["index"][1]
+
+
+def test_an_outcome_network_goes_with_shared_outcome_only():
+    outcome = (slice(0, 2), act.ACTION_TABLE, np.full(2, 0.3))
+    for sharing, given in (("shared", outcome), ("independent", outcome), ("shared-outcome", None)):
+        with pytest.raises(ValueError, match="goes with sharing 'shared-outcome'"):
+            SacAgent(2, 6, sharing=sharing, airframes=np.ones((2, 1)), outcome=given)
 
 
 def test_its_input_appends_the_velocity_step_and_refuses_new_airframes():
@@ -149,6 +157,13 @@ def test_a_shared_outcome_run_resumes_exactly_and_its_model_flies_other_airframe
     out = evaluate.main(evaluate.Args(policy=[str(tmp_path / "model")], n_uavs=3, first_uav=21, episodes=1,
                                       horizon=8, out=tmp_path / "eval"))
     assert len(out[str(tmp_path / "model")]["per_uav"]["eta"]) == 3
+    # The model rebuilt for j = 21..23 reads their steps, alpha_c = 5 + 0.25 j over V_max = 20, not the trained ones.
+    from mjsim.env import FleetEnv
+    from wiring.policies import make_policy
+
+    env = FleetEnv(backend="kinematic", specs=[paper_spec(j) for j in (21, 22, 23)], seed=0, n_ues=4, horizon=8)
+    agent = make_policy(str(tmp_path / "model"), env, 0).agent
+    assert agent.inputs.velocity_step.tolist() == pytest.approx([(5 + 0.25 * j) / 20 for j in (21, 22, 23)])
     capsys.readouterr()
     # D3QN's and the SPN's heads score action indices, and the step is fixed per airframe: refused in one line.
     refusals = (({"algo": "shdrln"}, "--sharing shared-outcome: --algo shdrln has"),

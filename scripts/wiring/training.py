@@ -92,7 +92,7 @@ from learning.batched import keep_freed_memory
 from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from learning.loop import seed_of
 from learning.schedule import UpdateSchedule
-from learning.sharing import DEFAULT_SHARING, FIXED_COLUMN_SHARING, SHARING, is_shared
+from learning.sharing import DEFAULT_SHARING, FIXED_COLUMN_REASON, FIXED_COLUMN_SHARING, SHARING, is_shared
 from learning.trainer import BLOCK, Callback, Trainer, block_averages
 from mjsim import outputs
 from mjsim.checks import choice, in_range, integer, positive
@@ -307,8 +307,8 @@ def check_learning_schedule(args) -> None:
         raise ValueError(f"--n-step {args.n_step}: --algo {args.algo} has no n-step returns "
                          f"(valid with {', '.join(k for k, e in AGENTS.items() if e.n_step)})")
     if args.random_airframes and args.sharing in FIXED_COLUMN_SHARING:
-        raise ValueError(f"--random-airframes with --sharing {args.sharing}: its extra input (the least-energy "
-                         "speed or the velocity step) is fixed per UAV when the agent is built (use --sharing shared)")
+        raise ValueError(f"--random-airframes with --sharing {args.sharing}: {FIXED_COLUMN_REASON} (use --sharing "
+                         "shared)")
     if args.random_airframes and not (entry.new_airframes and is_shared(args.sharing)):
         raise ValueError(f"--random-airframes: needs one network for the fleet that reads the airframes "
                          f"(--sharing shared or shared-blind with --algo "
