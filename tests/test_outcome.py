@@ -3,15 +3,13 @@
 import numpy as np
 import pytest
 import torch
-from test_sharing import _straight_and_resumed
-from test_train import _args, _comparable, _flat_args
+from test_sharing import refused_in_one_line, resumed_exported_and_flown
 
 from learning.agents import SacAgent
 from learning.outcome import FleetOutcomeMLP, next_velocity_features
 from learning.sharing import AirframeInput
 from mjsim import actions as act
 from mjsim.fleet import paper_spec
-from wiring import training as train
 
 TABLE = torch.tensor([[0.0, 0.0], [0.5, 0.0], [1.0, 0.0], [0.0, 1.0]])
 
@@ -144,33 +142,17 @@ def test_its_input_appends_the_velocity_step_and_refuses_new_airframes():
 
 
 def test_a_shared_outcome_run_resumes_exactly_and_its_model_flies_other_airframes(tmp_path, capsys):
-    from wiring import evaluation as evaluate
-    from wiring import export as export_policy
-
-    kw = dict(sharing="shared-outcome", checkpoint_every=2)
-    a, b = _straight_and_resumed(tmp_path, "sac", **kw)
-    assert a == b and a[-1].get("q", "") != ""
-    plain = _flat_args(tmp_path / "f", "sac", episodes=3, sharing="shared", checkpoint_every=2)
-    train.main(plain)
-    assert _comparable(plain.run_dir / "metrics.csv") != a
-    export_policy.main(export_policy.Args(checkpoint=tmp_path / "p", out=tmp_path / "model"))
-    out = evaluate.main(evaluate.Args(policy=[str(tmp_path / "model")], n_uavs=3, first_uav=21, episodes=1,
-                                      horizon=8, out=tmp_path / "eval"))
-    assert len(out[str(tmp_path / "model")]["per_uav"]["eta"]) == 3
-    # The model rebuilt for j = 21..23 reads their steps, alpha_c = 5 + 0.25 j over V_max = 20, not the trained ones.
     from mjsim.env import FleetEnv
     from wiring.policies import make_policy
 
+    model = resumed_exported_and_flown(tmp_path, "shared-outcome")
+    # The model rebuilt for j = 21..23 reads their steps, alpha_c = 5 + 0.25 j over V_max = 20, not the trained ones.
     env = FleetEnv(backend="kinematic", specs=[paper_spec(j) for j in (21, 22, 23)], seed=0, n_ues=4, horizon=8)
-    agent = make_policy(str(tmp_path / "model"), env, 0).agent
+    agent = make_policy(str(model), env, 0).agent
     assert agent.inputs.velocity_step.tolist() == pytest.approx([(5 + 0.25 * j) / 20 for j in (21, 22, 23)])
-    capsys.readouterr()
     # D3QN's and the SPN's heads score action indices, and the step is fixed per airframe: refused in one line.
-    refusals = (({"algo": "shdrln"}, "--sharing shared-outcome: --algo shdrln has"),
-                ({"algo": "d3qn"}, "--sharing shared-outcome: --algo d3qn has"),
-                ({"algo": "sac", "random_airframes": True}, "--random-airframes with --sharing shared-outcome"))
-    for change, words in refusals:
-        with pytest.raises(SystemExit) as e:
-            train.main(_args(tmp_path / "r", **{**kw, **change}))
-        err = capsys.readouterr().err.strip()
-        assert e.value.code == 2 and len(err.splitlines()) == 1 and words in err
+    mode = "shared-outcome"
+    refused_in_one_line(tmp_path, capsys, mode,
+                        (({"algo": "shdrln"}, f"--sharing {mode}: --algo shdrln has"),
+                         ({"algo": "d3qn"}, f"--sharing {mode}: --algo d3qn has"),
+                         ({"algo": "sac", "random_airframes": True}, f"--random-airframes with --sharing {mode}")))

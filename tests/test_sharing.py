@@ -382,11 +382,13 @@ def test_the_env_gives_each_uav_its_least_energy_speed():
     assert np.all(per_metre[1] < per_metre[0]) and np.all(per_metre[1] < per_metre[2])
 
 
-def test_a_shared_speed_run_resumes_exactly_and_its_model_flies_other_airframes(tmp_path, capsys):
+def resumed_exported_and_flown(tmp_path, sharing):
+    """A tiny sac run with ``sharing``: resumed runs match a straight one and differ from ``shared``; its
+    exported model flies j = 21..23. Returns the model's folder."""
     from wiring import evaluation as evaluate
     from wiring import export as export_policy
 
-    kw = dict(sharing="shared-speed", checkpoint_every=2)
+    kw = dict(sharing=sharing, checkpoint_every=2)
     a, b = _straight_and_resumed(tmp_path, "sac", **kw)
     assert a == b and a[-1].get("q", "") != ""
     plain = _flat_args(tmp_path / "f", "sac", episodes=3, sharing="shared", checkpoint_every=2)
@@ -396,12 +398,22 @@ def test_a_shared_speed_run_resumes_exactly_and_its_model_flies_other_airframes(
     out = evaluate.main(evaluate.Args(policy=[str(tmp_path / "model")], n_uavs=3, first_uav=21, episodes=1,
                                       horizon=8, out=tmp_path / "eval"))
     assert len(out[str(tmp_path / "model")]["per_uav"]["eta"]) == 3
+    return tmp_path / "model"
+
+
+def refused_in_one_line(tmp_path, capsys, sharing, refusals):
+    """Each (change of train.py's arguments, words) in ``refusals`` exits with code 2 and one line holding the words."""
     capsys.readouterr()
-    # SHDRLN's SPN has no speed input, and the speed is fixed per airframe: both refused in one line.
-    refusals = (({"algo": "shdrln"}, "--sharing shared-speed: --algo shdrln has"),
-                ({"algo": "sac", "random_airframes": True}, "--random-airframes with --sharing shared-speed"))
     for change, words in refusals:
         with pytest.raises(SystemExit) as e:
-            train.main(_args(tmp_path / "r", **{**kw, **change}))
+            train.main(_args(tmp_path / "r", **{"sharing": sharing, "checkpoint_every": 2, **change}))
         err = capsys.readouterr().err.strip()
         assert e.value.code == 2 and len(err.splitlines()) == 1 and words in err
+
+
+def test_a_shared_speed_run_resumes_exactly_and_its_model_flies_other_airframes(tmp_path, capsys):
+    resumed_exported_and_flown(tmp_path, "shared-speed")
+    # SHDRLN's SPN has no speed input, and the speed is fixed per airframe: both refused in one line.
+    refused_in_one_line(tmp_path, capsys, "shared-speed",
+                        (({"algo": "shdrln"}, "--sharing shared-speed: --algo shdrln has"),
+                         ({"algo": "sac", "random_airframes": True}, "--random-airframes with --sharing shared-speed")))
