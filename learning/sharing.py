@@ -90,17 +90,19 @@ class AirframeInput:
             if not isinstance(velocity, slice) or speed_scale is None:
                 raise ValueError("shared-speed needs the observation's velocity slice and each UAV's "
                                  "speed_scale (V_max / V_me)")
-            scale = np.asarray(speed_scale, np.float32)
-            if scale.shape != (len(self.airframes),) or not np.isfinite(scale).all() or np.any(scale <= 0):
-                raise ValueError(f"speed_scale must be {len(self.airframes)} positive finite numbers, "
-                                 f"got {speed_scale!r}")
-            self.velocity, self.speed_scale = velocity, scale
+            self.velocity = velocity
+            self.speed_scale = self._per_uav(speed_scale, "speed_scale must be")
         if sharing == OUTCOME_SHARING:
-            step = np.asarray(velocity_step if velocity_step is not None else np.nan, np.float32)
-            if step.shape != (len(self.airframes),) or not np.isfinite(step).all() or np.any(step <= 0):
-                raise ValueError(f"shared-outcome needs each UAV's velocity step (alpha_c x slot / V_max): "
-                                 f"{len(self.airframes)} positive finite numbers, got {velocity_step!r}")
-            self.velocity_step = step
+            self.velocity_step = self._per_uav(
+                velocity_step, "shared-outcome needs each UAV's velocity step (alpha_c x slot / V_max):")
+
+    def _per_uav(self, values, problem: str) -> np.ndarray:
+        """``values`` as (U,) float32 positive finite numbers, one per airframe row; ValueError opening with
+        ``problem`` otherwise."""
+        a = np.asarray(np.nan if values is None else values, np.float32)
+        if a.shape != (len(self.airframes),) or not np.isfinite(a).all() or np.any(a <= 0):
+            raise ValueError(f"{problem} {len(self.airframes)} positive finite numbers, got {values!r}")
+        return a
 
     def _checked(self, airframes, n_uavs) -> np.ndarray:
         a = np.asarray(airframes, np.float32)

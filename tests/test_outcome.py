@@ -66,7 +66,7 @@ def test_the_action_index_enters_only_through_its_next_velocity():
     assert _net(TABLE[order])(x).detach().numpy() == pytest.approx(out[..., order].detach().numpy(), abs=1e-6)
     # From rest with step s, full thrust reaches what half thrust reaches with step 2 s.
     rest = torch.zeros(1, 1, 3)
-    net = FleetOutcomeMLP(1, 3, TABLE, slice(0, 2), 2, (16,), torch.Generator().manual_seed(0))
+    net = _net()
     with torch.no_grad():
         net.trunk.weights[0][:, 2] = 0.0      # the state path blind to the step: only the outcome path reads it
     small, big = rest.clone(), rest.clone()
@@ -78,7 +78,7 @@ def test_the_action_index_enters_only_through_its_next_velocity():
         FleetOutcomeMLP(1, 3, TABLE[:, :1], slice(0, 2), 2)
 
 
-def _values_and_regret(net, step_range, table, target, n, seed, train_steps=0):
+def _fit_and_regret(net, step_range, table, target, n, seed, train_steps=0):
     """Fit ``net`` (when ``train_steps``) to Q(s, a) = -|v'_a - v*|^2 over velocities in the disc and
     steps in ``step_range``; returns the mean regret of its greedy action on a fresh draw of ``n`` states."""
     g = torch.Generator().manual_seed(seed)
@@ -117,8 +117,8 @@ def test_it_keeps_choosing_well_on_thrusts_it_never_trained_with():
         gen = torch.Generator().manual_seed(0)
         net = FleetOutcomeMLP(1, 3, table, slice(0, 2), 2, (64, 64), gen) if kind == "outcome" \
             else FleetMLP(1, 3, len(table), (64, 64), gen)
-        trained = _values_and_regret(net, (0.26, 0.5), table, target, 2000, seed=1, train_steps=600)
-        regret[kind] = (trained, _values_and_regret(net, (0.7, 0.7), table, target, 2000, seed=2))
+        trained = _fit_and_regret(net, (0.26, 0.5), table, target, 2000, seed=1, train_steps=600)
+        regret[kind] = (trained, _fit_and_regret(net, (0.7, 0.7), table, target, 2000, seed=2))
     assert regret["outcome"][1] < 2 * regret["outcome"][0] + 1e-3
     assert regret["outcome"][1] * 3 < regret["index"][1]
 
