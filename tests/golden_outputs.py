@@ -123,13 +123,19 @@ def machine() -> dict:
     import platform
     from importlib.metadata import version
 
+    import torch
+
     cpu = platform.processor()
     try:
-        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                   if line.startswith("model name"))
-    except (OSError, StopIteration):
+        # "AMD EPYC" names several generations with different instruction sets: the family and model tell them apart.
+        info = dict(line.split(":", 1) for line in Path("/proc/cpuinfo").read_text().split("\n\n")[0].splitlines()
+                    if ":" in line)
+        info = {k.strip(): v.strip() for k, v in info.items()}
+        cpu = f"{info['model name']} (family {info['cpu family']}, model {info['model']})"
+    except (OSError, KeyError):
         pass
-    return {"cpu": cpu, **{p: version(p) for p in ("torch", "numpy", "mujoco", "matplotlib", "numba")}}
+    return {"cpu": cpu, "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            **{p: version(p) for p in ("torch", "numpy", "mujoco", "matplotlib", "numba")}}
 
 
 def main() -> None:
