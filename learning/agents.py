@@ -171,6 +171,9 @@ class SacAgent(_FlatAgent):
         if (outcome is not None) != (sharing == OUTCOME_SHARING):
             raise ValueError(f"outcome (velocity slice, action table, velocity step) goes with sharing "
                              f"{OUTCOME_SHARING!r} and only with it; got sharing {sharing!r} and outcome {outcome!r}")
+        if outcome is None and cfg.outcome_head != "mlp":
+            raise ValueError(f"outcome head {cfg.outcome_head!r} goes with sharing {OUTCOME_SHARING!r}, "
+                             f"not {sharing!r}")
         columns = _speed_columns(speed)
         if outcome is not None:
             columns["velocity_step"] = outcome[2]
@@ -178,7 +181,7 @@ class SacAgent(_FlatAgent):
         def make_learner(nets, dim):
             network = FleetMLP
             if outcome is not None:  # the step is the input row's last column (AirframeInput appends it)
-                network = outcome_network(outcome[1], outcome[0], step_column=dim - 1)
+                network = outcome_network(outcome[1], outcome[0], step_column=dim - 1, head=cfg.outcome_head)
             return FleetDiscreteSAC(nets, dim, n_actions, cfg, seed=learner_seed, network=network)
 
         super().__init__(make_learner, cfg, n_agents, obs_dim, n_actions, seed, replay_seed, sharing, airframes,

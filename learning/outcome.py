@@ -20,6 +20,18 @@ read from an input column; v is the observed velocity (over V_max). The
 action index enters only through v'_a, so two airframes with the same
 reachable velocities are scored alike. Everything else about the airframe
 (its power curve) still comes from the airframe numbers in the input.
+
+:class:`FleetLegendreOutcomeMLP` is the same idea with the action's outcome
+entering linearly: the hidden layers end in K weights, and an action's score
+is their sum against K fixed functions of its next velocity,
+
+    out(s, a) = sum_k w_k(s) phi_k(v'_a),   phi = P_m(v'_x) P_n(v'_y), m + n <= degree
+
+(Legendre polynomials, orthogonal on [-1, 1]^2, which holds the unit disc).
+For one airframe this is the index network's last layer seen through a fixed
+(A, K) matrix, so it learns like that network; across airframes the matrix
+follows alpha_c, and a larger airframe's next velocities are points of the
+disc the fleet has already flown through.
 """
 
 from __future__ import annotations
@@ -32,7 +44,8 @@ from torch import Tensor, nn
 
 from learning.batched import FleetMLP
 
-__all__ = ["OUTCOME_FEATURES", "OUTCOME_WIDTH", "next_velocity_features", "FleetOutcomeMLP", "outcome_network"]
+__all__ = ["OUTCOME_FEATURES", "OUTCOME_WIDTH", "OUTCOME_HEADS", "LEGENDRE_DEGREE", "next_velocity_features",
+           "legendre_features", "FleetOutcomeMLP", "FleetLegendreOutcomeMLP", "outcome_network"]
 
 OUTCOME_FEATURES = 3
 """f(v'): the next velocity's two components and its norm."""
@@ -40,6 +53,14 @@ OUTCOME_FEATURES = 3
 OUTCOME_WIDTH = 64
 """Width of the layer that reads the state with each action's next velocity. It is evaluated once per
 action (17 times a state), so it is kept narrower than the hidden layers."""
+
+OUTCOME_HEADS = ("mlp", "legendre")
+"""How an outcome network reads each action's next velocity: :class:`FleetOutcomeMLP` or
+:class:`FleetLegendreOutcomeMLP`."""
+
+LEGENDRE_DEGREE = 5
+"""Highest total degree m + n of :class:`FleetLegendreOutcomeMLP`'s basis: 21 functions, more than the
+17 actions, so that on one airframe it can tell every pair of distinct next velocities apart."""
 
 
 def next_velocity_features(velocity: Tensor, step: Tensor, table: Tensor) -> Tensor:
@@ -51,6 +72,35 @@ def next_velocity_features(velocity: Tensor, step: Tensor, table: Tensor) -> Ten
     norm = v_next.norm(dim=-1, keepdim=True)
     scale = torch.where(norm > 1.0, 1.0 / norm.clamp_min(1e-12), torch.ones_like(norm))
     return torch.cat([v_next * scale, norm * scale], dim=-1)
+
+
+def legendre_features(points: Tensor, degree: int = LEGENDRE_DEGREE) -> Tensor:
+    """(..., 2) points of [-1, 1]^2 -> (..., K) the products P_m(x) P_n(y), m + n <= ``degree``, ordered by m
+    then n; K = (degree + 1)(degree + 2) / 2."""
+    def legendre(t: Tensor) -> list[Tensor]:
+        p = [torch.ones_like(t), t]
+        for n in range(1, degree):  # Bonnet: (n + 1) P_{n+1} = (2n + 1) t P_n - n P_{n-1}
+            p.append(((2 * n + 1) * t * p[n] - n * p[n - 1]) / (n + 1))
+        return p[:degree + 1]
+
+    px, py = legendre(points[..., 0]), legendre(points[..., 1])
+    return torch.stack([px[m] * py[n] for m in range(degree + 1) for n in range(degree + 1 - m)], dim=-1)
+
+
+def _checked_outcome_args(in_dim: int, action_table, velocity: slice, step_column: int, hidden) -> tuple:
+    """(hidden, table) of an outcome network, ValueError naming what is wrong otherwise."""
+    hidden = tuple(int(h) for h in hidden)
+    table = torch.as_tensor(action_table, dtype=torch.float32)
+    if not hidden or min(hidden) < 1:
+        raise ValueError(f"hidden must hold positive widths, one layer at least; got {hidden!r}")
+    if table.ndim != 2 or table.shape[1] != 2 or table.shape[0] < 1:
+        raise ValueError(f"action_table must be (A, 2), got {tuple(table.shape)}")
+    cols = range(int(in_dim))
+    if not isinstance(velocity, slice) or len(cols[velocity]) != 2 or int(step_column) not in cols \
+            or int(step_column) in cols[velocity]:
+        raise ValueError(f"velocity must be a slice of two input columns and step_column another column "
+                         f"of the {in_dim} inputs; got {velocity!r} and {step_column!r}")
+    return hidden, table
 
 
 class FleetOutcomeMLP(nn.Module):
@@ -70,17 +120,7 @@ class FleetOutcomeMLP(nn.Module):
     def __init__(self, n_agents: int, in_dim: int, action_table, velocity: slice, step_column: int,
                  hidden: Sequence[int] = (256, 256), generator: torch.Generator | None = None):
         super().__init__()
-        hidden = tuple(int(h) for h in hidden)
-        table = torch.as_tensor(action_table, dtype=torch.float32)
-        if not hidden or min(hidden) < 1:
-            raise ValueError(f"hidden must hold positive widths, one layer at least; got {hidden!r}")
-        if table.ndim != 2 or table.shape[1] != 2 or table.shape[0] < 1:
-            raise ValueError(f"action_table must be (A, 2), got {tuple(table.shape)}")
-        cols = range(int(in_dim))
-        if not isinstance(velocity, slice) or len(cols[velocity]) != 2 or int(step_column) not in cols \
-                or int(step_column) in cols[velocity]:
-            raise ValueError(f"velocity must be a slice of two input columns and step_column another column "
-                             f"of the {in_dim} inputs; got {velocity!r} and {step_column!r}")
+        hidden, table = _checked_outcome_args(in_dim, action_table, velocity, step_column, hidden)
         self.n_agents, self.in_dim, self.n_actions = int(n_agents), int(in_dim), int(table.shape[0])
         self.velocity, self.step_column = velocity, int(step_column)
         # Not saved with the weights: the env gives it exactly, and a float16 export would round it.
@@ -104,11 +144,45 @@ class FleetOutcomeMLP(nn.Module):
         return self.head(z.view(n, b * self.n_actions, OUTCOME_WIDTH)).view(n, b, self.n_actions)
 
 
-def outcome_network(table, velocity: slice, step_column: int):
+class FleetLegendreOutcomeMLP(nn.Module):
+    """N networks (U, B, in_dim) -> (U, B, A), each action's score linear in Legendre polynomials of the
+    velocity it leads to, weighted by the state (the module docstring's second form).
+
+    Args: those of :class:`FleetOutcomeMLP`; ``hidden`` are all the hidden layers, the last one followed by
+    the linear layer to the K weights.
+    """
+
+    def __init__(self, n_agents: int, in_dim: int, action_table, velocity: slice, step_column: int,
+                 hidden: Sequence[int] = (256, 256), generator: torch.Generator | None = None):
+        super().__init__()
+        hidden, table = _checked_outcome_args(in_dim, action_table, velocity, step_column, hidden)
+        self.n_agents, self.in_dim, self.n_actions = int(n_agents), int(in_dim), int(table.shape[0])
+        self.velocity, self.step_column = velocity, int(step_column)
+        self.register_buffer("table", table, persistent=False)
+        self.n_basis = (LEGENDRE_DEGREE + 1) * (LEGENDRE_DEGREE + 2) // 2
+        self.trunk = FleetMLP(n_agents, in_dim, self.n_basis, hidden, generator)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """(N, B, in_dim) -> (N, B, A): network n's rows through network n, one score per action."""
+        if x.dim() != 3 or x.shape[0] != self.n_agents or x.shape[2] != self.in_dim:
+            raise ValueError(f"input must be (n_agents={self.n_agents}, B, {self.in_dim}), got {tuple(x.shape)}")
+        w = self.trunk(x)                                                    # (N, B, K)
+        v_next = next_velocity_features(x[..., self.velocity].float(), x[..., self.step_column].float(),
+                                        self.table)[..., :2]
+        phi = legendre_features(v_next).to(w.dtype)                         # (N, B, A, K)
+        return torch.matmul(phi, w.unsqueeze(-1)).squeeze(-1)
+
+
+def outcome_network(table, velocity: slice, step_column: int, head: str = "mlp"):
     """A ``network`` factory for :class:`~learning.sac.FleetDiscreteSAC`: its actor and critics as
-    :class:`FleetOutcomeMLP` over ``table``, reading the velocity at ``velocity`` and the step at ``step_column``."""
-    def build(n_nets: int, in_dim: int, n_actions: int, hidden, generator=None) -> FleetOutcomeMLP:
-        net = FleetOutcomeMLP(n_nets, in_dim, table, velocity, step_column, hidden, generator)
+    outcome networks over ``table`` (``head``: one of :data:`OUTCOME_HEADS`), reading the velocity at
+    ``velocity`` and the step at ``step_column``."""
+    if head not in OUTCOME_HEADS:
+        raise ValueError(f"unknown outcome head {head!r}; valid: {', '.join(OUTCOME_HEADS)}")
+    kind = FleetOutcomeMLP if head == "mlp" else FleetLegendreOutcomeMLP
+
+    def build(n_nets: int, in_dim: int, n_actions: int, hidden, generator=None) -> nn.Module:
+        net = kind(n_nets, in_dim, table, velocity, step_column, hidden, generator)
         if net.n_actions != n_actions:
             raise ValueError(f"the action table has {net.n_actions} actions, the agent {n_actions}")
         return net

@@ -232,6 +232,9 @@ def _build_shdrln(spec: FleetSpec, config, seed: int, skills_dir: Path | None, s
     from learning.shdrln import ShdrlnAgent
     from learning.skills import SkillSet
 
+    if config.outcome_head != "mlp":
+        raise ValueError(f"outcome head {config.outcome_head!r}: SHDRLN's SPN scores skill indices and has no "
+                         "outcome head")
     skills = SkillSet()
     agent = ShdrlnAgent(spec.n_agents, spec.layout, config, skills, context=spec.skill_context, seed=seed,
                         schedule=schedule, **_sharing(spec, sharing))

@@ -38,6 +38,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from learning.batched import FleetMLP, native_bf16, polyak_update, rows_as_batch
+from learning.outcome import OUTCOME_HEADS
 
 __all__ = ["SacConfig", "soft_target", "critic_loss", "actor_loss", "alpha_loss", "scheduled_target_entropy",
            "FleetDiscreteSAC"]
@@ -93,6 +94,10 @@ class SacConfig:
     """Learn alpha by eq. (22); False keeps init_alpha fixed."""
     hidden: tuple[int, ...] = (256, 256, 256)
     """Hidden widths of the actor and of each critic (ReLU after each)."""
+    outcome_head: str = "mlp"
+    """How ``--sharing shared-outcome``'s networks read each action's next velocity (learning/outcome.py):
+    'mlp', a layer of 64 reading it with the state, or 'legendre', the state's weights on Legendre
+    polynomials of it. Any other sharing mode refuses 'legendre'."""
     bf16: bool = False
     """Run the networks' matrix multiplies under bfloat16 autocast (losses,
     targets and parameters stay float32): faster on CPUs with AMX-BF16
@@ -115,6 +120,8 @@ class SacConfig:
         for name in ("target_entropy_updates", "actor_delay"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.outcome_head not in OUTCOME_HEADS:
+            raise ValueError(f"outcome_head must be one of {', '.join(OUTCOME_HEADS)}, got {self.outcome_head!r}")
         self.hidden = tuple(int(h) for h in self.hidden)
         if not self.hidden or min(self.hidden) < 1:  # a zero width gives a network that cannot learn
             raise ValueError(f"hidden must hold positive widths, one layer at least; got {self.hidden!r}")

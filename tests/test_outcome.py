@@ -1,4 +1,5 @@
-"""--sharing shared-outcome: networks that score each atomic action by the velocity it leads to."""
+"""--sharing shared-outcome: networks that score each atomic action by the velocity it leads to, through a
+layer that reads it (the 'mlp' head) or linearly through Legendre polynomials of it (the 'legendre' head)."""
 
 import numpy as np
 import pytest
@@ -6,7 +7,14 @@ import torch
 from test_sharing import refused_in_one_line, resumed_exported_and_flown
 
 from learning.agents import SacAgent
-from learning.outcome import FleetOutcomeMLP, next_velocity_features
+from learning.outcome import (
+    LEGENDRE_DEGREE,
+    FleetLegendreOutcomeMLP,
+    FleetOutcomeMLP,
+    legendre_features,
+    next_velocity_features,
+)
+from learning.sac import SacConfig
 from learning.sharing import AirframeInput
 from mjsim import actions as act
 from mjsim.fleet import paper_spec
@@ -53,29 +61,52 @@ def test_the_kinematic_env_flies_the_velocity_the_network_predicts():
     assert checked >= 20
 
 
-def _net(table=TABLE, seed=0, hidden=(16,)):
-    return FleetOutcomeMLP(1, 3, table, slice(0, 2), 2, hidden, torch.Generator().manual_seed(seed))
+HEADS = {"mlp": FleetOutcomeMLP, "legendre": FleetLegendreOutcomeMLP}
 
 
-def test_the_action_index_enters_only_through_its_next_velocity():
+def _net(table=TABLE, seed=0, hidden=(16,), head="mlp"):
+    return HEADS[head](1, 3, table, slice(0, 2), 2, hidden, torch.Generator().manual_seed(seed))
+
+
+def test_legendre_features_by_hand_and_orthogonal_on_the_square():
+    f = legendre_features(torch.tensor([[0.5, -1.0]]), degree=3)[0]
+    p_x = [1.0, 0.5, (3 * 0.25 - 1) / 2, (5 * 0.125 - 3 * 0.5) / 2]       # P_0..P_3 at 0.5
+    p_y = [1.0, -1.0, 1.0, -1.0]                                          # P_n(-1) = (-1)^n
+    hand = [p_x[m] * p_y[n] for m in range(4) for n in range(4 - m)]
+    assert f.tolist() == pytest.approx(hand)
+    # Gauss-Legendre quadrature on [-1, 1]^2 (exact to degree 2 x 8 - 1 per axis): the Gram matrix is
+    # diag(4 / ((2m + 1)(2n + 1))), so the 21 functions are independent.
+    t, w = np.polynomial.legendre.leggauss(8)
+    x, y = np.meshgrid(t, t, indexing="ij")
+    phi = legendre_features(torch.tensor(np.stack([x, y], -1).reshape(-1, 2)), LEGENDRE_DEGREE).numpy()
+    gram = phi.T @ (phi * np.outer(w, w).reshape(-1, 1))
+    orders = [(m, n) for m in range(LEGENDRE_DEGREE + 1) for n in range(LEGENDRE_DEGREE + 1 - m)]
+    assert phi.shape[1] == 21
+    assert gram == pytest.approx(np.diag([4 / ((2 * m + 1) * (2 * n + 1)) for m, n in orders]), abs=1e-9)
+
+
+@pytest.mark.parametrize("head", HEADS)
+def test_the_action_index_enters_only_through_its_next_velocity(head):
     x = torch.tensor([[[0.1, -0.2, 0.3], [0.0, 0.5, 0.2]]])
-    out = _net()(x)
+    out = _net(head=head)(x)
     assert out.shape == (1, 2, 4)
     # Listing the actions in another order lists the scores in that order; a repeated action scores the same.
     order = [3, 0, 2, 1, 2]
-    assert _net(TABLE[order])(x).detach().numpy() == pytest.approx(out[..., order].detach().numpy(), abs=1e-6)
+    got = _net(TABLE[order], head=head)(x).detach().numpy()
+    assert got == pytest.approx(out[..., order].detach().numpy(), abs=1e-6)
     # From rest with step s, full thrust reaches what half thrust reaches with step 2 s.
     rest = torch.zeros(1, 1, 3)
-    net = _net()
+    net = _net(head=head)
     with torch.no_grad():
         net.trunk.weights[0][:, 2] = 0.0      # the state path blind to the step: only the outcome path reads it
     small, big = rest.clone(), rest.clone()
     small[..., 2], big[..., 2] = 0.2, 0.4
     assert net(small)[0, 0, 2].item() == pytest.approx(net(big)[0, 0, 1].item(), abs=1e-6)
+    assert net(small)[0, 0, 2].item() != pytest.approx(net(small)[0, 0, 1].item(), abs=1e-6)
     with pytest.raises(ValueError, match="velocity must be a slice"):
-        FleetOutcomeMLP(1, 3, TABLE, slice(1, 3), 2)
+        HEADS[head](1, 3, TABLE, slice(1, 3), 2)
     with pytest.raises(ValueError, match="action_table"):
-        FleetOutcomeMLP(1, 3, TABLE[:, :1], slice(0, 2), 2)
+        HEADS[head](1, 3, TABLE[:, :1], slice(0, 2), 2)
 
 
 def _fit_and_regret(net, step_range, table, target, n, seed, train_steps=0):
@@ -112,15 +143,16 @@ def test_it_keeps_choosing_well_on_thrusts_it_never_trained_with():
     table = torch.tensor([[0.0, 0.0], [0.5, 0.0], [1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -0.5]])
     target = torch.tensor([0.4, 0.1])
     regret = {}
-    for kind in ("outcome", "index"):
+    for kind in (*HEADS, "index"):
         torch.manual_seed(0)
         gen = torch.Generator().manual_seed(0)
-        net = FleetOutcomeMLP(1, 3, table, slice(0, 2), 2, (64, 64), gen) if kind == "outcome" \
+        net = HEADS[kind](1, 3, table, slice(0, 2), 2, (64, 64), gen) if kind in HEADS \
             else FleetMLP(1, 3, len(table), (64, 64), gen)
         trained = _fit_and_regret(net, (0.26, 0.5), table, target, 2000, seed=1, train_steps=600)
         regret[kind] = (trained, _fit_and_regret(net, (0.7, 0.7), table, target, 2000, seed=2))
-    assert regret["outcome"][1] < 2 * regret["outcome"][0] + 1e-3
-    assert regret["outcome"][1] * 3 < regret["index"][1]
+    for kind in HEADS:
+        assert regret[kind][1] < 2 * regret[kind][0] + 1e-3, (kind, regret)
+        assert regret[kind][1] * 3 < regret["index"][1], (kind, regret)
 
 
 def test_an_outcome_network_goes_with_shared_outcome_only():
@@ -156,3 +188,20 @@ def test_a_shared_outcome_run_resumes_exactly_and_its_model_flies_other_airframe
                         (({"algo": "shdrln"}, f"--sharing {mode}: --algo shdrln has"),
                          ({"algo": "d3qn"}, f"--sharing {mode}: --algo d3qn has"),
                          ({"algo": "sac", "random_airframes": True}, f"--random-airframes with --sharing {mode}")))
+
+
+def test_a_legendre_outcome_run_resumes_exactly_and_other_modes_refuse_the_head(tmp_path, capsys):
+    from test_train import TINY_SAC
+
+    from mjsim.env import FleetEnv
+    from wiring.policies import make_policy
+
+    legendre = SacConfig(**TINY_SAC, outcome_head="legendre")
+    model = resumed_exported_and_flown(tmp_path, "shared-outcome", sac=legendre)
+    env = FleetEnv(backend="kinematic", specs=[paper_spec(j) for j in (21, 22, 23)], seed=0, n_ues=4, horizon=8)
+    agent = make_policy(str(model), env, 0).agent
+    assert isinstance(agent.learner.actor, FleetLegendreOutcomeMLP)
+    refused_in_one_line(tmp_path, capsys, "shared", (({"algo": "sac", "sac": legendre},
+                                                      "--sac.outcome-head legendre: only --sharing shared-outcome"),))
+    with pytest.raises(ValueError, match="outcome_head must be one of mlp, legendre"):
+        SacConfig(outcome_head="rbf")

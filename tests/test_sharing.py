@@ -382,13 +382,13 @@ def test_the_env_gives_each_uav_its_least_energy_speed():
     assert np.all(per_metre[1] < per_metre[0]) and np.all(per_metre[1] < per_metre[2])
 
 
-def resumed_exported_and_flown(tmp_path, sharing):
-    """A tiny sac run with ``sharing``: resumed runs match a straight one and differ from ``shared``; its
-    exported model flies j = 21..23. Returns the model's folder."""
+def resumed_exported_and_flown(tmp_path, sharing, **kw):
+    """A tiny sac run with ``sharing`` (and train.py's arguments ``kw``): resumed runs match a straight one and
+    differ from ``shared``; its exported model flies j = 21..23. Returns the model's folder."""
     from wiring import evaluation as evaluate
     from wiring import export as export_policy
 
-    kw = dict(sharing=sharing, checkpoint_every=2)
+    kw = dict(sharing=sharing, checkpoint_every=2, **kw)
     a, b = _straight_and_resumed(tmp_path, "sac", **kw)
     assert a == b and a[-1].get("q", "") != ""
     plain = _flat_args(tmp_path / "f", "sac", episodes=3, sharing="shared", checkpoint_every=2)

@@ -396,7 +396,7 @@ def _flat_args(run_dir, algo, **kw):
     if algo == "sac":
         from learning.sac import SacConfig
 
-        return _args(run_dir, algo="sac", sac=SacConfig(**TINY_SAC), **kw)
+        return _args(run_dir, **{"algo": "sac", "sac": SacConfig(**TINY_SAC), **kw})
     from learning.d3qn import D3qnConfig
 
     return _args(run_dir, algo="d3qn", d3qn=D3qnConfig(hidden=(8, 8), warmup=2, batch_size=4, buffer_size=64,

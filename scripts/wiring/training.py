@@ -92,7 +92,14 @@ from learning.batched import keep_freed_memory
 from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from learning.loop import seed_of
 from learning.schedule import UpdateSchedule
-from learning.sharing import DEFAULT_SHARING, FIXED_COLUMN_REASON, FIXED_COLUMN_SHARING, SHARING, is_shared
+from learning.sharing import (
+    DEFAULT_SHARING,
+    FIXED_COLUMN_REASON,
+    FIXED_COLUMN_SHARING,
+    OUTCOME_SHARING,
+    SHARING,
+    is_shared,
+)
 from learning.trainer import BLOCK, Callback, Trainer, block_averages
 from mjsim import outputs
 from mjsim.checks import choice, in_range, integer, positive
@@ -206,7 +213,7 @@ class _Args:
     UAV's observation and airframe numbers, and one replay of every UAV's transitions (sac, d3qn, shdrln);
     shared-blind: shared with the airframe numbers held at zero (the ablation of reading them); shared-speed: shared
     with the UAV's speed over its own least-energy speed as one more input (sac, d3qn); shared-outcome: shared with
-    networks that score each action by the velocity it leads to (sac)."""
+    networks that score each action by the velocity it leads to (sac; --sac.outcome-head picks how)."""
     train_freq: int = 1
     """Update every this many slots once the replay is warm (the paper: 1)."""
     gradient_steps: int = 1
@@ -314,6 +321,10 @@ def check_learning_schedule(args) -> None:
                          f"(--sharing shared or shared-blind with --algo "
                          f"{' or '.join(k for k, e in AGENTS.items() if e.new_airframes)}); "
                          f"this run has --algo {args.algo} --sharing {args.sharing}")
+    head = getattr(algo_config(args), "outcome_head", "mlp")
+    if head != "mlp" and args.sharing != OUTCOME_SHARING:
+        raise ValueError(f"--{args.algo}.outcome-head {head}: only --sharing {OUTCOME_SHARING}'s networks score "
+                         f"actions by the velocity they lead to; this run has --sharing {args.sharing}")
     if is_shared(args.sharing) and args.federation != "none":
         raise ValueError(f"--federation {args.federation} averages per-UAV networks; --sharing {args.sharing} has "
                          "one network for the fleet (use --sharing independent)")
