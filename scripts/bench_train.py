@@ -10,7 +10,9 @@ warm-up (numba kernels, allocator, optimiser state); the reported figure is
 the median of the timed episodes, on each backend. The shared SAC fleet
 (the sizes of docs/learning.md's recipe: two hidden layers of 256, batches
 of 256) is timed on the kinematic backend in the same run, with its ratio to
-the SHDRLN episode there. ``flight_seconds_per_episode`` flies the same SHDRLN
+the SHDRLN episode there, and so is the same fleet with the Legendre outcome
+head (``--sharing shared-outcome --sac.outcome-head legendre``), with its ratio
+to the shared one. ``flight_seconds_per_episode`` flies the same SHDRLN
 fleet with no update at all, and ``flight_share`` is its part of an episode.
 """
 
@@ -40,6 +42,13 @@ def _episode(env: FleetEnv, agent, seed: int) -> float:
     return time.perf_counter() - t0
 
 
+def _shared_episode(env: FleetEnv, config: SacConfig, sharing: str, episodes: int) -> float:
+    """Median seconds per episode of a fleet-shared SAC agent, after a warm-up episode."""
+    agent = build_agent("sac", env, config, seed=0, sharing=sharing)
+    _episode(env, agent, seed=0)
+    return float(np.median([_episode(env, agent, seed=1 + e) for e in range(int(episodes))]))
+
+
 def train(episodes: int = 2, n_uavs: int = 20, backends=("mujoco", "kinematic"), threads: int = 1,
           bf16: bool = False) -> dict:
     """Seconds per SHDRLN training episode (wall clock, the figure a user waits for)."""
@@ -66,11 +75,13 @@ def train(episodes: int = 2, n_uavs: int = 20, backends=("mujoco", "kinematic"),
         result[f"{key}flight_seconds_per_episode"] = float(np.median(flights))
         result[f"{key}flight_share"] = result[f"{key}flight_seconds_per_episode"] / result[f"{key}seconds_per_episode"]
         if backend == "kinematic":
-            shared = build_agent("sac", env, SacConfig(hidden=(256, 256), batch_size=256, warmup=1, bf16=bool(bf16)),
-                                 seed=0, sharing="shared")
-            _episode(env, shared, seed=0)
-            t = float(np.median([_episode(env, shared, seed=1 + e) for e in range(int(episodes))]))
+            recipe = SacConfig(hidden=(256, 256), batch_size=256, warmup=1, bf16=bool(bf16))
+            t = _shared_episode(env, recipe, "shared", episodes)
             result["kinematic_shared_sac_seconds_per_episode"] = t
             result["shared_sac_over_shdrln"] = t / result["kinematic_seconds_per_episode"]
+            legendre = _shared_episode(env, dataclasses.replace(recipe, outcome_head="legendre"), "shared-outcome",
+                                       episodes)
+            result["kinematic_legendre_sac_seconds_per_episode"] = legendre
+            result["legendre_over_shared_sac"] = legendre / t
     return result
 

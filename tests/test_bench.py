@@ -308,5 +308,11 @@ def test_train_benchmark_times_the_same_fleet_flying_without_updates(monkeypatch
     # a warm-up episode and a timed one: at most one SPN update per slot, against none
     assert 0 < trained.spn.updates <= 2 * result["kinematic_updates_per_episode"]
     assert flight_only.spn.updates == 0
+    # the shared SAC fleet and its Legendre-head twin: one update per slot from the first (a warm-up of one)
+    shared, legendre = built[2], built[3]
+    assert type(legendre.learner.actor).__name__ == "FleetLegendreOutcomeMLP"
+    assert shared.learner.updates == legendre.learner.updates == 2 * result["kinematic_updates_per_episode"]
+    assert result["legendre_over_shared_sac"] == pytest.approx(
+        result["kinematic_legendre_sac_seconds_per_episode"] / result["kinematic_shared_sac_seconds_per_episode"])
     assert result["kinematic_flight_share"] == pytest.approx(
         result["kinematic_flight_seconds_per_episode"] / result["kinematic_seconds_per_episode"])
