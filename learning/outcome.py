@@ -87,23 +87,36 @@ def legendre_features(points: Tensor, degree: int = LEGENDRE_DEGREE) -> Tensor:
     return torch.stack([px[m] * py[n] for m in range(degree + 1) for n in range(degree + 1 - m)], dim=-1)
 
 
-def _checked_outcome_args(in_dim: int, action_table, velocity: slice, step_column: int, hidden) -> tuple:
-    """(hidden, table) of an outcome network, ValueError naming what is wrong otherwise."""
-    hidden = tuple(int(h) for h in hidden)
-    table = torch.as_tensor(action_table, dtype=torch.float32)
-    if not hidden or min(hidden) < 1:
-        raise ValueError(f"hidden must hold positive widths, one layer at least; got {hidden!r}")
-    if table.ndim != 2 or table.shape[1] != 2 or table.shape[0] < 1:
-        raise ValueError(f"action_table must be (A, 2), got {tuple(table.shape)}")
-    cols = range(int(in_dim))
-    if not isinstance(velocity, slice) or len(cols[velocity]) != 2 or int(step_column) not in cols \
-            or int(step_column) in cols[velocity]:
-        raise ValueError(f"velocity must be a slice of two input columns and step_column another column "
-                         f"of the {in_dim} inputs; got {velocity!r} and {step_column!r}")
-    return hidden, table
+class _OutcomeNetwork(nn.Module):
+    """What both outcome networks share: their checked arguments, the action table, and each action's
+    next velocity read from an input row."""
+
+    def __init__(self, n_agents: int, in_dim: int, action_table, velocity: slice, step_column: int, hidden):
+        super().__init__()
+        hidden = tuple(int(h) for h in hidden)
+        table = torch.as_tensor(action_table, dtype=torch.float32)
+        if not hidden or min(hidden) < 1:
+            raise ValueError(f"hidden must hold positive widths, one layer at least; got {hidden!r}")
+        if table.ndim != 2 or table.shape[1] != 2 or table.shape[0] < 1:
+            raise ValueError(f"action_table must be (A, 2), got {tuple(table.shape)}")
+        cols = range(int(in_dim))
+        if not isinstance(velocity, slice) or len(cols[velocity]) != 2 or int(step_column) not in cols \
+                or int(step_column) in cols[velocity]:
+            raise ValueError(f"velocity must be a slice of two input columns and step_column another column "
+                             f"of the {in_dim} inputs; got {velocity!r} and {step_column!r}")
+        self.n_agents, self.in_dim, self.n_actions = int(n_agents), int(in_dim), int(table.shape[0])
+        self.velocity, self.step_column, self.hidden = velocity, int(step_column), hidden
+        # Not saved with the weights: the env gives it exactly, and a float16 export would round it.
+        self.register_buffer("table", table, persistent=False)
+
+    def next_velocities(self, x: Tensor) -> Tensor:
+        """f(v'_a) of every action for the rows of x (N, B, in_dim): (N, B, A, 3)."""
+        if x.dim() != 3 or x.shape[0] != self.n_agents or x.shape[2] != self.in_dim:
+            raise ValueError(f"input must be (n_agents={self.n_agents}, B, {self.in_dim}), got {tuple(x.shape)}")
+        return next_velocity_features(x[..., self.velocity].float(), x[..., self.step_column].float(), self.table)
 
 
-class FleetOutcomeMLP(nn.Module):
+class FleetOutcomeMLP(_OutcomeNetwork):
     """N networks (U, B, in_dim) -> (U, B, A), each action scored through the velocity it leads to.
 
     Args:
@@ -119,12 +132,8 @@ class FleetOutcomeMLP(nn.Module):
 
     def __init__(self, n_agents: int, in_dim: int, action_table, velocity: slice, step_column: int,
                  hidden: Sequence[int] = (256, 256), generator: torch.Generator | None = None):
-        super().__init__()
-        hidden, table = _checked_outcome_args(in_dim, action_table, velocity, step_column, hidden)
-        self.n_agents, self.in_dim, self.n_actions = int(n_agents), int(in_dim), int(table.shape[0])
-        self.velocity, self.step_column = velocity, int(step_column)
-        # Not saved with the weights: the env gives it exactly, and a float16 export would round it.
-        self.register_buffer("table", table, persistent=False)
+        super().__init__(n_agents, in_dim, action_table, velocity, step_column, hidden)
+        hidden = self.hidden
         self.trunk = FleetMLP(n_agents, in_dim, hidden[-1], hidden[:-1], generator)
         self.fuse = FleetMLP(n_agents, hidden[-1], OUTCOME_WIDTH, (), generator)
         bound = 1.0 / math.sqrt(hidden[-1] + OUTCOME_FEATURES)
@@ -134,17 +143,15 @@ class FleetOutcomeMLP(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         """(N, B, in_dim) -> (N, B, A): network n's rows through network n, one score per action."""
-        if x.dim() != 3 or x.shape[0] != self.n_agents or x.shape[2] != self.in_dim:
-            raise ValueError(f"input must be (n_agents={self.n_agents}, B, {self.in_dim}), got {tuple(x.shape)}")
+        f = self.next_velocities(x)
         n, b = x.shape[:2]
         s = self.fuse(self.trunk(x).relu())                                  # (N, B, K): W_s h(s) + b
-        f = next_velocity_features(x[..., self.velocity].float(), x[..., self.step_column].float(), self.table)
         v = torch.bmm(f.reshape(n, -1, OUTCOME_FEATURES).to(s.dtype), self.outcome_weight.to(s.dtype))
         z = (s.unsqueeze(2) + v.view(n, b, self.n_actions, OUTCOME_WIDTH)).relu()
         return self.head(z.view(n, b * self.n_actions, OUTCOME_WIDTH)).view(n, b, self.n_actions)
 
 
-class FleetLegendreOutcomeMLP(nn.Module):
+class FleetLegendreOutcomeMLP(_OutcomeNetwork):
     """N networks (U, B, in_dim) -> (U, B, A), each action's score linear in Legendre polynomials of the
     velocity it leads to, weighted by the state (the module docstring's second form).
 
@@ -154,23 +161,15 @@ class FleetLegendreOutcomeMLP(nn.Module):
 
     def __init__(self, n_agents: int, in_dim: int, action_table, velocity: slice, step_column: int,
                  hidden: Sequence[int] = (256, 256), generator: torch.Generator | None = None):
-        super().__init__()
-        hidden, table = _checked_outcome_args(in_dim, action_table, velocity, step_column, hidden)
-        self.n_agents, self.in_dim, self.n_actions = int(n_agents), int(in_dim), int(table.shape[0])
-        self.velocity, self.step_column = velocity, int(step_column)
-        self.register_buffer("table", table, persistent=False)
+        super().__init__(n_agents, in_dim, action_table, velocity, step_column, hidden)
         self.n_basis = (LEGENDRE_DEGREE + 1) * (LEGENDRE_DEGREE + 2) // 2
-        self.trunk = FleetMLP(n_agents, in_dim, self.n_basis, hidden, generator)
+        self.trunk = FleetMLP(n_agents, in_dim, self.n_basis, self.hidden, generator)
 
     def forward(self, x: Tensor) -> Tensor:
         """(N, B, in_dim) -> (N, B, A): network n's rows through network n, one score per action."""
-        if x.dim() != 3 or x.shape[0] != self.n_agents or x.shape[2] != self.in_dim:
-            raise ValueError(f"input must be (n_agents={self.n_agents}, B, {self.in_dim}), got {tuple(x.shape)}")
+        phi = legendre_features(self.next_velocities(x)[..., :2])           # (N, B, A, K)
         w = self.trunk(x)                                                    # (N, B, K)
-        v_next = next_velocity_features(x[..., self.velocity].float(), x[..., self.step_column].float(),
-                                        self.table)[..., :2]
-        phi = legendre_features(v_next).to(w.dtype)                         # (N, B, A, K)
-        return torch.matmul(phi, w.unsqueeze(-1)).squeeze(-1)
+        return torch.matmul(phi.to(w.dtype), w.unsqueeze(-1)).squeeze(-1)
 
 
 def outcome_network(table, velocity: slice, step_column: int, head: str = "mlp"):
