@@ -15,13 +15,13 @@ $(BIN)/.installed: pyproject.toml constraints.txt
 	touch $@
 
 # The main job: a short SHDRLN training of the 20-UAV paper fleet, then an evaluation of it,
-# the shipped fleets (SHDRLN; flat SAC with one network for the fleet), random and manual on unseen cities and episodes, both backends.
+# the shipped fleets (SHDRLN; flat SAC with one network for the fleet, by action index and by Legendre head), random and manual on unseen cities and episodes, both backends.
 EPISODES ?= 3
 DEMO_EPISODES ?= 8
 demo: $(BIN)/.installed
 	$(BIN)/python scripts/train.py --algo shdrln --backend kinematic --n-uavs 20 --episodes $(DEMO_EPISODES) --seed 1 --run-dir $(OUT)/demo/shdrln --skills-dir assets/models/skills --shdrln.target-entropy 0.896 --shdrln.init-alpha 1.0 --shdrln.alpha-lr 0.003 --new-cities-every-episode --overwrite
-	$(BIN)/python scripts/evaluate.py --policy random manual $(OUT)/demo/shdrln assets/models/shdrln-fleet20 assets/models/sac-shared-fleet20 --backend kinematic --episodes $(EPISODES) --seed 1000 --out $(OUT)/eval/kinematic --overwrite
-	$(BIN)/python scripts/evaluate.py --policy random manual $(OUT)/demo/shdrln assets/models/shdrln-fleet20 assets/models/sac-shared-fleet20 --backend mujoco --episodes $(EPISODES) --seed 1000 --out $(OUT)/eval/mujoco --overwrite
+	$(BIN)/python scripts/evaluate.py --policy random manual $(OUT)/demo/shdrln assets/models/shdrln-fleet20 assets/models/sac-shared-fleet20 assets/models/sac-legendre-fleet20 --backend kinematic --episodes $(EPISODES) --seed 1000 --out $(OUT)/eval/kinematic --overwrite
+	$(BIN)/python scripts/evaluate.py --policy random manual $(OUT)/demo/shdrln assets/models/shdrln-fleet20 assets/models/sac-shared-fleet20 assets/models/sac-legendre-fleet20 --backend mujoco --episodes $(EPISODES) --seed 1000 --out $(OUT)/eval/mujoco --overwrite
 
 fly: $(BIN)/.installed
 	$(BIN)/python scripts/fly.py --out $(OUT)/fly --overwrite
