@@ -23,7 +23,7 @@ import numpy as np
 from learning.batched import FleetMLP, keep_freed_memory
 from learning.d3qn import D3qnConfig, FleetD3QN
 from learning.nstep import NStepReturns
-from learning.outcome import outcome_network
+from learning.outcome import DEFAULT_OUTCOME_HEAD, outcome_network
 from learning.replay import FleetReplay
 from learning.sac import FleetDiscreteSAC, SacConfig
 from learning.schedule import UpdateSchedule
@@ -171,7 +171,7 @@ class SacAgent(_FlatAgent):
         if (outcome is not None) != (sharing == OUTCOME_SHARING):
             raise ValueError(f"outcome (velocity slice, action table, velocity step) goes with sharing "
                              f"{OUTCOME_SHARING!r} and only with it; got sharing {sharing!r} and outcome {outcome!r}")
-        if outcome is None and cfg.outcome_head != "mlp":
+        if outcome is None and cfg.outcome_head != DEFAULT_OUTCOME_HEAD:
             raise ValueError(f"outcome head {cfg.outcome_head!r} goes with sharing {OUTCOME_SHARING!r}, "
                              f"not {sharing!r}")
         columns = _speed_columns(speed)

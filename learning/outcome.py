@@ -44,7 +44,8 @@ from torch import Tensor, nn
 
 from learning.batched import FleetMLP
 
-__all__ = ["OUTCOME_FEATURES", "OUTCOME_WIDTH", "OUTCOME_HEADS", "LEGENDRE_DEGREE", "next_velocity_features",
+__all__ = ["OUTCOME_FEATURES", "OUTCOME_WIDTH", "DEFAULT_OUTCOME_HEAD", "OUTCOME_HEADS", "LEGENDRE_DEGREE",
+           "next_velocity_features",
            "legendre_features", "FleetOutcomeMLP", "FleetLegendreOutcomeMLP", "outcome_network"]
 
 OUTCOME_FEATURES = 3
@@ -54,7 +55,10 @@ OUTCOME_WIDTH = 64
 """Width of the layer that reads the state with each action's next velocity. It is evaluated once per
 action (17 times a state), so it is kept narrower than the hidden layers."""
 
-OUTCOME_HEADS = ("mlp", "legendre")
+DEFAULT_OUTCOME_HEAD = "mlp"
+"""The outcome head of a config that names none, and the only one modes other than shared-outcome take."""
+
+OUTCOME_HEADS = (DEFAULT_OUTCOME_HEAD, "legendre")
 """How an outcome network reads each action's next velocity: :class:`FleetOutcomeMLP` or
 :class:`FleetLegendreOutcomeMLP`."""
 
@@ -68,10 +72,15 @@ def next_velocity_features(velocity: Tensor, step: Tensor, table: Tensor) -> Ten
 
     v'_a = v + table[a] * step, scaled back onto the unit disc when longer than 1 (eq. (5) with V_max = 1).
     """
+    return torch.cat(_next_velocities(velocity, step, table), dim=-1)
+
+
+def _next_velocities(velocity: Tensor, step: Tensor, table: Tensor) -> tuple[Tensor, Tensor]:
+    """(v'_a (..., A, 2), |v'_a| (..., A, 1)) of :func:`next_velocity_features`, apart."""
     v_next = velocity.unsqueeze(-2) + table * step[..., None, None]
     norm = v_next.norm(dim=-1, keepdim=True)
     scale = torch.where(norm > 1.0, 1.0 / norm.clamp_min(1e-12), torch.ones_like(norm))
-    return torch.cat([v_next * scale, norm * scale], dim=-1)
+    return v_next * scale, norm * scale
 
 
 def legendre_features(points: Tensor, degree: int = LEGENDRE_DEGREE) -> Tensor:
@@ -109,11 +118,11 @@ class _OutcomeNetwork(nn.Module):
         # Not saved with the weights: the env gives it exactly, and a float16 export would round it.
         self.register_buffer("table", table, persistent=False)
 
-    def next_velocities(self, x: Tensor) -> Tensor:
-        """f(v'_a) of every action for the rows of x (N, B, in_dim): (N, B, A, 3)."""
+    def next_velocities(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """Every action's v'_a (N, B, A, 2) and |v'_a| (N, B, A, 1) for the rows of x (N, B, in_dim)."""
         if x.dim() != 3 or x.shape[0] != self.n_agents or x.shape[2] != self.in_dim:
             raise ValueError(f"input must be (n_agents={self.n_agents}, B, {self.in_dim}), got {tuple(x.shape)}")
-        return next_velocity_features(x[..., self.velocity].float(), x[..., self.step_column].float(), self.table)
+        return _next_velocities(x[..., self.velocity].float(), x[..., self.step_column].float(), self.table)
 
 
 class FleetOutcomeMLP(_OutcomeNetwork):
@@ -143,7 +152,7 @@ class FleetOutcomeMLP(_OutcomeNetwork):
 
     def forward(self, x: Tensor) -> Tensor:
         """(N, B, in_dim) -> (N, B, A): network n's rows through network n, one score per action."""
-        f = self.next_velocities(x)
+        f = torch.cat(self.next_velocities(x), dim=-1)                     # f(v'_a), (N, B, A, 3)
         n, b = x.shape[:2]
         s = self.fuse(self.trunk(x).relu())                                  # (N, B, K): W_s h(s) + b
         v = torch.bmm(f.reshape(n, -1, OUTCOME_FEATURES).to(s.dtype), self.outcome_weight.to(s.dtype))
@@ -167,18 +176,18 @@ class FleetLegendreOutcomeMLP(_OutcomeNetwork):
 
     def forward(self, x: Tensor) -> Tensor:
         """(N, B, in_dim) -> (N, B, A): network n's rows through network n, one score per action."""
-        phi = legendre_features(self.next_velocities(x)[..., :2])           # (N, B, A, K)
+        phi = legendre_features(self.next_velocities(x)[0])                 # (N, B, A, K)
         w = self.trunk(x)                                                    # (N, B, K)
         return torch.matmul(phi.to(w.dtype), w.unsqueeze(-1)).squeeze(-1)
 
 
-def outcome_network(table, velocity: slice, step_column: int, head: str = "mlp"):
+def outcome_network(table, velocity: slice, step_column: int, head: str = DEFAULT_OUTCOME_HEAD):
     """A ``network`` factory for :class:`~learning.sac.FleetDiscreteSAC`: its actor and critics as
     outcome networks over ``table`` (``head``: one of :data:`OUTCOME_HEADS`), reading the velocity at
     ``velocity`` and the step at ``step_column``."""
     if head not in OUTCOME_HEADS:
         raise ValueError(f"unknown outcome head {head!r}; valid: {', '.join(OUTCOME_HEADS)}")
-    kind = FleetOutcomeMLP if head == "mlp" else FleetLegendreOutcomeMLP
+    kind = {"mlp": FleetOutcomeMLP, "legendre": FleetLegendreOutcomeMLP}[head]
 
     def build(n_nets: int, in_dim: int, n_actions: int, hidden, generator=None) -> nn.Module:
         net = kind(n_nets, in_dim, table, velocity, step_column, hidden, generator)

@@ -229,10 +229,11 @@ def _build_flat(class_name: str):
 
 def _build_shdrln(spec: FleetSpec, config, seed: int, skills_dir: Path | None, sharing: str = DEFAULT_SHARING,
                   schedule=None):
+    from learning.outcome import DEFAULT_OUTCOME_HEAD
     from learning.shdrln import ShdrlnAgent
     from learning.skills import SkillSet
 
-    if config.outcome_head != "mlp":
+    if config.outcome_head != DEFAULT_OUTCOME_HEAD:
         raise ValueError(f"outcome head {config.outcome_head!r}: SHDRLN's SPN scores skill indices and has no "
                          "outcome head")
     skills = SkillSet()

@@ -38,7 +38,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from learning.batched import FleetMLP, native_bf16, polyak_update, rows_as_batch
-from learning.outcome import OUTCOME_HEADS
+from learning.outcome import DEFAULT_OUTCOME_HEAD, OUTCOME_HEADS
 
 __all__ = ["SacConfig", "soft_target", "critic_loss", "actor_loss", "alpha_loss", "scheduled_target_entropy",
            "FleetDiscreteSAC"]
@@ -94,7 +94,7 @@ class SacConfig:
     """Learn alpha by eq. (22); False keeps init_alpha fixed."""
     hidden: tuple[int, ...] = (256, 256, 256)
     """Hidden widths of the actor and of each critic (ReLU after each)."""
-    outcome_head: str = "mlp"
+    outcome_head: str = DEFAULT_OUTCOME_HEAD
     """How ``--sharing shared-outcome``'s networks read each action's next velocity (learning/outcome.py):
     'mlp', a layer of 64 reading it with the state, or 'legendre', the state's weights on Legendre
     polynomials of it. Any other sharing mode refuses 'legendre'."""

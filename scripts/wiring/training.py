@@ -91,6 +91,7 @@ from learning import registry
 from learning.batched import keep_freed_memory
 from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from learning.loop import seed_of
+from learning.outcome import DEFAULT_OUTCOME_HEAD
 from learning.schedule import UpdateSchedule
 from learning.sharing import (
     DEFAULT_SHARING,
@@ -321,8 +322,8 @@ def check_learning_schedule(args) -> None:
                          f"(--sharing shared or shared-blind with --algo "
                          f"{' or '.join(k for k, e in AGENTS.items() if e.new_airframes)}); "
                          f"this run has --algo {args.algo} --sharing {args.sharing}")
-    head = getattr(algo_config(args), "outcome_head", "mlp")
-    if head != "mlp" and args.sharing != OUTCOME_SHARING:
+    head = getattr(algo_config(args), "outcome_head", DEFAULT_OUTCOME_HEAD)
+    if head != DEFAULT_OUTCOME_HEAD and args.sharing != OUTCOME_SHARING:
         raise ValueError(f"--{args.algo}.outcome-head {head}: only --sharing {OUTCOME_SHARING}'s networks score "
                          f"actions by the velocity they lead to; this run has --sharing {args.sharing}")
     if is_shared(args.sharing) and args.federation != "none":
