@@ -171,6 +171,9 @@ class SacAgent(_FlatAgent):
         if (outcome is not None) != (sharing == OUTCOME_SHARING):
             raise ValueError(f"outcome (velocity slice, action table, velocity step) goes with sharing "
                              f"{OUTCOME_SHARING!r} and only with it; got sharing {sharing!r} and outcome {outcome!r}")
+        if cfg.skill_return != "discounted" or cfg.shardable:
+            raise ValueError("skill_return and shardable are SHDRLN's S-ER settings; flat SAC stores one-slot "
+                             "transitions and draws per UAV already")
         if outcome is None and cfg.outcome_head != DEFAULT_OUTCOME_HEAD:
             raise ValueError(f"outcome head {cfg.outcome_head!r} goes with sharing {OUTCOME_SHARING!r}, "
                              f"not {sharing!r}")

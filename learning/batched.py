@@ -25,7 +25,8 @@ from collections.abc import Mapping, Sequence
 import torch
 from torch import Tensor, nn
 
-__all__ = ["FleetMLP", "polyak_update", "rows_as_batch", "keep_freed_memory", "native_bf16", "cpu_numerics"]
+__all__ = ["FleetMLP", "polyak_update", "rows_as_batch", "keep_freed_memory", "native_bf16", "cpu_numerics",
+           "PRECISIONS", "resolve_precision"]
 
 
 class FleetMLP(nn.Module):
@@ -231,6 +232,20 @@ def native_bf16() -> bool:
     """
     probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
     return any(bool(getattr(torch.cpu, name, lambda: False)()) for name in probes)
+
+
+#: A run's precision: float32, bf16 (autocast of the matrix multiplies) or auto (bf16 only where native).
+PRECISIONS = ("float32", "bf16", "auto")
+
+
+def resolve_precision(precision: str) -> str:
+    """``precision`` (one of :data:`PRECISIONS`) as it runs here: auto is bf16 on a CPU with native
+    bf16 (:func:`native_bf16`), float32 elsewhere, where torch emulates bf16 far slower."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision == "auto":
+        return "bf16" if native_bf16() else "float32"
+    return precision
 
 
 def cpu_numerics() -> dict:

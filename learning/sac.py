@@ -40,8 +40,12 @@ from torch import Tensor
 from learning.batched import FleetMLP, native_bf16, polyak_update, rows_as_batch
 from learning.outcome import DEFAULT_OUTCOME_HEAD, OUTCOME_HEADS
 
-__all__ = ["SacConfig", "soft_target", "critic_loss", "actor_loss", "alpha_loss", "scheduled_target_entropy",
+__all__ = ["SacConfig", "SKILL_RETURNS", "soft_target", "critic_loss", "actor_loss", "alpha_loss", "scheduled_target_entropy",
            "FleetDiscreteSAC"]
+
+
+#: SHDRLN's S-ER returns (:attr:`SacConfig.skill_return`).
+SKILL_RETURNS = ("discounted", "sum")
 
 
 @dataclass
@@ -98,6 +102,17 @@ class SacConfig:
     """How ``--sharing shared-outcome``'s networks read each action's next velocity (learning/outcome.py):
     'mlp', a layer of 64 reading it with the state, or 'legendre', the state's weights on Legendre
     polynomials of it. Any other sharing mode refuses 'legendre'."""
+    skill_return: str = "discounted"
+    """SHDRLN only: the return R_* an S-ER entry stores for a skill of k slots. 'discounted':
+    r_t + gamma r_(t+1) + ... + gamma^(k-1) r_(t+k-1), the SMDP paragraph's, consistent with the
+    target's gamma^k bootstrap; 'sum': r_t + ... + r_(t+k-1), Algorithm 1 line 19's R_* <- R_* + r_t
+    (docs/learning.md)."""
+    shardable: bool = False
+    """SHDRLN only: each UAV's draws and warm-up depend on its own flight alone, so that it learns
+    exactly as in a fleet of any size and a fleet can run as UAV shards. The SPN draws for every UAV
+    every slot (not only in slots where some UAV picks a skill), and updates start at the slot by
+    which every UAV's S-ER surely holds ``warmup`` entries (warmup x the longest skill) instead of
+    when the fleet's emptiest S-ER first does. False: as earlier runs drew and warmed up."""
     bf16: bool = False
     """Run the networks' matrix multiplies under bfloat16 autocast (losses,
     targets and parameters stay float32): faster on CPUs with AMX-BF16
@@ -120,6 +135,8 @@ class SacConfig:
         for name in ("target_entropy_updates", "actor_delay"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.skill_return not in SKILL_RETURNS:
+            raise ValueError(f"skill_return must be one of {', '.join(SKILL_RETURNS)}, got {self.skill_return!r}")
         if self.outcome_head not in OUTCOME_HEADS:
             raise ValueError(f"outcome_head must be one of {', '.join(OUTCOME_HEADS)}, got {self.outcome_head!r}")
         self.hidden = tuple(int(h) for h in self.hidden)

@@ -291,6 +291,9 @@ class ShdrlnAgent:
         self.replay = SkillReplay(nets, self.sac_config.buffer_size, spn_dim, seed=seed + 1,
                                   shared_by=self.n_uavs if self.inputs.shared else None)
         self.warm_slots = 0  # slots observed with a warm S-ER: the update schedule's clock
+        self.slots_seen = 0  # training slots observed: the shardable warm-up's clock
+        # By then every UAV has finished ``warmup`` skills, each of at most max_slots slots.
+        self.warm_at = self.sac_config.warmup * max(s.max_slots for s in self.skills)
         g = torch.Generator().manual_seed(seed + 3)
         self.dsns = [FleetMLP(1, dim, N_ATOMIC, tuple(dsn_hidden), generator=g).requires_grad_(False)
                      for dim in self.skills.local_dims(self.layout)]
@@ -358,7 +361,8 @@ class ShdrlnAgent:
         """(U,) atomic actions: new skills from the SPN where needed, then each skill's DSN."""
         obs = np.asarray(obs, np.float32)
         need = ~self.active
-        if need.any():
+        # Shardable: a draw every slot, so that no UAV's stream depends on when the others pick skills.
+        if need.any() or (self.sac_config.shardable and not greedy):
             spn_in = self.inputs(obs)
             chosen = self.spn.act(spn_in, greedy=greedy)
             self.skill[need] = chosen[need]
@@ -389,7 +393,8 @@ class ShdrlnAgent:
         if not self.active.all():
             raise RuntimeError("observe() needs act() first in every slot")
         terminated, truncated = np.asarray(terminated, bool), np.asarray(truncated, bool)
-        self.ret += self.gamma ** self.steps * np.asarray(reward, np.float64)
+        weight = 1.0 if self.sac_config.skill_return == "sum" else self.gamma ** self.steps
+        self.ret += weight * np.asarray(reward, np.float64)
         self.steps += 1
         ended = self.skills.done(self.skill, self.steps, next_obs, info, self.layout, self.context)
         ended = ended | terminated | truncated
@@ -398,11 +403,19 @@ class ShdrlnAgent:
             self.replay.add(self.start_obs, self.skill, self.ret, self.inputs(next_obs), terminated.astype(np.float32),
                             mask=ended, duration=self.steps)
         self.active[ended] = False
-        if self.training and self.replay.sizes().min() >= self.sac_config.warmup:
+        if self.training:
+            self.slots_seen += 1
+        if self.training and self._warm():
             out.update(self.schedule.round(self.warm_slots,
                                            lambda: self.spn.update(self.replay.sample(self.sac_config.batch_size))))
             self.warm_slots += 1
         return out
+
+    def _warm(self) -> bool:
+        """Whether SPN updates have started: at a fixed slot when shardable, else once every S-ER holds warmup."""
+        if self.sac_config.shardable:
+            return self.slots_seen >= self.warm_at
+        return bool(self.replay.sizes().min() >= self.sac_config.warmup)
 
     # ------------------------------------------------------------- resume
     def state_dict(self) -> dict:
@@ -411,7 +424,8 @@ class ShdrlnAgent:
                 "dsns": [{k: v.clone() for k, v in net.state_dict().items()} for net in self.dsns],
                 "rng": self._gen.get_state(), "skill": self.skill.copy(), "active": self.active.copy(),
                 "steps": self.steps.copy(), "ret": self.ret.copy(), "start_obs": self.start_obs.copy(),
-                "usage": self.usage.copy(), "training": self.training, "warm_slots": self.warm_slots}
+                "usage": self.usage.copy(), "training": self.training, "warm_slots": self.warm_slots,
+                "slots_seen": self.slots_seen}
 
     def load_state_dict(self, d: Mapping) -> None:
         self.spn.load_state_dict(d["spn"])
@@ -424,6 +438,7 @@ class ShdrlnAgent:
             getattr(self, name)[...] = np.asarray(d[name])
         self.training = bool(d["training"])
         self.warm_slots = int(d.get("warm_slots", 0))  # absent: a run from before the schedule (every slot)
+        self.slots_seen = int(d.get("slots_seen", 0))  # absent: a run from before the shardable warm-up
 
     def policy_state(self) -> dict:
         """What acting needs: the SPNs' actors and the DSNs (no S-ER, critics or optimiser)."""

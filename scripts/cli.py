@@ -241,3 +241,10 @@ def progress(iterable=None, **kwargs):
         kwargs["file"] = _LineStream(stream)
         kwargs.setdefault("ncols", 100)
     return tqdm(iterable, **kwargs)
+
+
+def note(message: str) -> None:
+    """One line on stderr beside a progress bar (tqdm.write keeps a terminal's bar intact)."""
+    from tqdm import tqdm
+
+    tqdm.write(message, file=sys.stderr)

@@ -26,7 +26,7 @@ from experiment.catalogue import COMMON_FILES, EXPERIMENTS, Experiment
 from experiment.cells import Context, jsonable
 from experiment.presets import PRESETS, check_preset
 from experiment.running import check_timing_machine, chosen_cells, prepare, run_cells, run_some
-from experiment.settings import EVALUATION, OVERRIDES, SKILLS_DIR
+from experiment.settings import EVALUATION, OVERRIDE_SETS, SKILLS_DIR
 from experiment.swaps import dsn_depth, skills_digest
 from mjsim.checks import choice, in_range, integer
 from mjsim.sim import BACKENDS
@@ -139,7 +139,8 @@ def main(args: Args) -> dict:
             check_timing_machine(ctx, cells)
     results, log = run_cells(ctx, cells, f"{ctx.name} ({ctx.preset_name}, {ctx.backend})")
     summary = {"experiment": ctx.name, "description": exp.description, "preset": ctx.preset_name,
-               "backend": ctx.backend, "preset_values": dataclasses.asdict(ctx.preset), "overrides": OVERRIDES,
+               "backend": ctx.backend, "preset_values": dataclasses.asdict(ctx.preset),
+               "overrides": OVERRIDE_SETS[ctx.preset.hyperparameters],
                "evaluation": EVALUATION, "policy_rate": ctx.policy_rate, "cells": {c.id: c.settings for c in cells},
                "results": exp.report(ctx, cells, results, run)}
     run.write_json("summary.json", summary)

@@ -228,7 +228,47 @@ def test_paper_preset_is_the_papers_scale():
     assert p.sweeps.table5_L == (6, 7, 8)
     assert p.fig10.coverage == (60.0, 70.0, 80.0, 90.0, 100.0) and p.fig10.group_sizes == (4, 9, 14, 19, 24)
     assert p.fig10.speed == (10.0, 15.0, 20.0, 25.0, 30.0) and p.fig10.compute_ghz == (6.0, 7.0, 8.0, 9.0, 10.0)
-    assert (p.fig10.group, p.fig10.group_G, p.dfrl_G) == (19, 5, 10)
+    assert (p.fig10.group, p.fig10.group_G, p.dfrl_G) == (19, 5, None)
+    assert (p.hyperparameters, p.precision) == ("section-v", "auto")
+
+
+#: Section V's SHDRLN and SAC settings, typed from the paper: 3 x 256 networks, actor lr 1e-4, critic
+#: lr 1e-3, (S-)ER 3e4, batch 128, tau 0.05, alpha* 0.01, H0 = -1, gamma 0.98, one update per slot.
+SECTION_V = {"hidden": [256, 256, 256], "actor_lr": 1e-4, "critic_lr": 1e-3, "buffer_size": 30_000,
+             "batch_size": 128, "tau": 0.05, "init_alpha": 0.01, "target_entropy": -1.0, "gamma": 0.98,
+             "autotune": True, "target_entropy_start": None, "actor_delay": 0}
+
+
+@pytest.mark.parametrize("name", ["fig4", "fig7", "fig8", "fig9", "fig10"])
+def test_every_training_cell_of_the_paper_preset_has_section_v_settings(tmp_path, name):
+    ctx = _ctx(tmp_path, name, "paper")
+    trained = [c for c in catalogue.EXPERIMENTS[name].cells(ctx) if c.kind == "train"]
+    assert trained
+    for c in trained:
+        algo, h = c.settings["algo"], c.settings["hyperparameters"]
+        if algo == "d3qn":
+            continue
+        assert {k: h[k] for k in SECTION_V} == SECTION_V, c.id
+        assert "--precision auto" in c.settings["command"], c.id
+        assert h["shardable"] is (algo == "shdrln") and h["skill_return"] == "discounted", c.id
+        assert h["bf16"] is False, c.id  # --precision auto decides in train.py, on the machine that runs it
+        fed = c.settings["federation"]
+        if fed is not None and name in ("fig7", "fig9"):
+            assert fed["G"] == c.settings["n_uavs"] == 20, c.id  # G = U: Fig. 7's server aggregates all UAVs
+        if fed is not None:
+            assert fed["epochs"] >= 1 and fed["link_success"] <= 1.0
+
+
+def test_the_tuned_temperature_preset_differs_from_paper_only_in_its_temperature(tmp_path):
+    cells = {p: {c.id: c for c in catalogue.fig4_cells(_ctx(tmp_path, "fig4", p)) if c.kind == "train"}
+             for p in ("paper", "paper-tuned-temperature")}
+    assert cells["paper"].keys() == cells["paper-tuned-temperature"].keys()
+    for cid, c in cells["paper"].items():
+        a, b = c.settings["hyperparameters"], cells["paper-tuned-temperature"][cid].settings["hyperparameters"]
+        changed = {k for k in a if a[k] != b[k]}
+        want = {"sac": {"target_entropy", "init_alpha", "alpha_lr"},
+                "shdrln": {"target_entropy", "init_alpha", "alpha_lr"}}.get(c.settings["algo"], set())
+        assert changed == want, cid
 
 
 def test_a_dfrl_group_of_one_is_refused():
@@ -288,7 +328,7 @@ def test_an_evaluation_reruns_after_a_model_or_kl_matrix_it_reads_reruns(tmp_pat
     assert _run_all(ctx, catalogue.table4_cells(ctx)) == ids
     assert _run_all(ctx, catalogue.table4_cells(ctx)) == []
     # SAC retrained: its evaluations rerun (eval-swap also through eval-normal's KL matrix), SHDRLN stays.
-    monkeypatch.setitem(settings.OVERRIDES, "sac", {"target_entropy": 1.0})
+    monkeypatch.setitem(settings.OVERRIDE_SETS["tuned-temperature"], "sac", {"target_entropy": 1.0})
     assert _run_all(ctx, catalogue.table4_cells(ctx)) == ["train-sac-s0", "eval-normal", "eval-swap",
                                                            "eval-normal-sampled", "eval-swap-sampled"]
     monkeypatch.setattr(cellmod, "KL_STATES", 7)

@@ -23,7 +23,7 @@ cells.csv and provenance.json:
   (2) among its ceil(U/2) most similar by row j of the SAC fleet's matrix
   (its own first), in SAC (3) among the rest; table4.csv (with the change
   against the normal fleet, and the paper's numbers), table4.png.
-* fig7: SHDRLN and SAC with no sharing, FedAvg and DFRL (G = dfrl_G), per
+* fig7: SHDRLN and SAC with no sharing, FedAvg and DFRL (G = dfrl_G, the whole fleet by default), per
   sweep seed, plus the levels; fig7_shdrln.png/.csv, fig7_sac.png/.csv,
   fig7_blocks.csv.
 * fig8: DFRL for every G of fig8_G, SHDRLN and SAC (every G >= 2: DFRL's
@@ -222,7 +222,7 @@ def fig10_cells(ctx: Context) -> list[Cell]:
     for sweep, values in fig10_values(p).items():
         for v in values:
             fleet = fig10_fleet(sweep, v, p.fig10.group)
-            G = min(p.fig10.group_G if sweep == "group" else p.dfrl_G, len(fleet))
+            G = min(p.fig10.group_G if sweep == "group" else (p.dfrl_G or len(fleet)), len(fleet))
             for m in p.fig10.methods:
                 kw = {"G": G} if METHODS[m][1] == "dfrl" else {}
                 cells.append(method_cell(ctx, m, seed, p.episodes.fig10, fleet=fleet, tag=f"{sweep}{v:g}", **kw))

@@ -21,7 +21,7 @@ from wiring import training as train
 from wiring.provenance import command_line
 
 from .presets import Preset
-from .settings import EVALUATION, KL_STATES, METHODS, OVERRIDES, ROOT, SKILLS_DIR
+from .settings import EVALUATION, KL_STATES, METHODS, OVERRIDE_SETS, ROOT, SKILLS_DIR
 from .swaps import dsn_depth, skills_digest
 
 
@@ -37,7 +37,7 @@ class TrainSpec:
     G: int | None = None
     link_success: float = 1.0
     config: tuple[tuple[str, object], ...] = ()
-    """Hyperparameters set on top of OVERRIDES (table5's depth and warm-up)."""
+    """Hyperparameters set on top of the preset's overrides (table5's depth and warm-up)."""
     fleet: tuple[UavSpec, ...] | None = None
     """Custom UAVs (fig10); None: paper_fleet(n_uavs)."""
 
@@ -104,12 +104,13 @@ def jsonable(obj) -> dict:
     return json.loads(outputs.dumps_json(obj, indent=None))
 
 
-def hyperparameters(algo: str, changes: dict | None = None):
-    """train.py's default hyperparameters of ``algo`` with OVERRIDES and ``changes`` applied (None if it has none)."""
+def hyperparameters(algo: str, changes: dict | None = None, overrides: str = "tuned-temperature"):
+    """train.py's default hyperparameters of ``algo`` with the set ``overrides`` of OVERRIDE_SETS and
+    ``changes`` applied (None if it has none)."""
     default = policies.AGENTS[algo].make_default()
     if default is None:
         return None
-    return dataclasses.replace(default, **{**OVERRIDES.get(algo, {}), **(changes or {})})
+    return dataclasses.replace(default, **{**OVERRIDE_SETS[overrides].get(algo, {}), **(changes or {})})
 
 
 def train_args(ctx: Context, spec: TrainSpec, run_dir: Path, resume: bool = False, skills_dir: Path = SKILLS_DIR):
@@ -118,10 +119,11 @@ def train_args(ctx: Context, spec: TrainSpec, run_dir: Path, resume: bool = Fals
               run_dir=Path(run_dir), checkpoint_every=min(ctx.preset.checkpoint_every, spec.episodes),
               resume=resume, overwrite=not resume, skills_dir=Path(skills_dir), horizon=ctx.preset.horizon,
               torch_threads=ctx.torch_threads, federation=spec.federation, G=spec.G,
-              link_success=float(spec.link_success))
+              link_success=float(spec.link_success), precision=ctx.preset.precision)
     if spec.federation == "dfrl":
         kw["policy_rate"] = ctx.policy_rate
-    config = hyperparameters(spec.algo, dict(spec.config))
+    changes = {"shardable": True} if ctx.preset.shardable and spec.algo == "shdrln" else {}
+    config = hyperparameters(spec.algo, {**changes, **dict(spec.config)}, ctx.preset.hyperparameters)
     if config is not None:
         kw[spec.algo] = config
     return train.Args(**kw)
@@ -183,7 +185,7 @@ def method_cell(ctx: Context, method: str, seed: int, episodes: int, **kw) -> Ce
     fleet = kw.pop("fleet", None)
     n = len(fleet) if fleet is not None else ctx.preset.n_uavs
     if federation == "dfrl" and kw.get("G") is None:
-        kw["G"] = min(ctx.preset.dfrl_G, n)
+        kw["G"] = n if ctx.preset.dfrl_G is None else min(ctx.preset.dfrl_G, n)
     spec = TrainSpec(algo, seed, episodes, n, federation=federation, fleet=fleet, **kw)
     return train_cell(ctx, f"train-{method}{'-' + tag if tag else ''}-s{seed}", spec)
 

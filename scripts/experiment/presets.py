@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 from mjsim.checks import choice, in_range, integer
 
-from .settings import METHODS
+from .settings import METHODS, OVERRIDE_SETS, PRECISIONS
 
 
 @dataclass(frozen=True)
@@ -74,34 +74,51 @@ class Preset:
     """Seeds of fig4's curves (each seed its own cities); the first also seeds every single-seed cell."""
     checkpoint_every: int
     """Episodes between a training cell's checkpoints (what a killed cell loses at most)."""
-    dfrl_G: int
-    """DFRL's group size G (eq. 27) wherever the experiment does not sweep it (the paper's 10 of 20)."""
+    dfrl_G: int | None
+    """DFRL's group size G (eq. 27) wherever the experiment does not sweep it; None: the whole fleet
+    (G = U: for Fig. 7 the paper's server "aggregates all UAVs' SPN model parameters")."""
     episodes: Episodes
     sweeps: Sweeps
     fig10: Fig10
+    hyperparameters: str = "tuned-temperature"
+    """The learning overrides on top of train.py's defaults (a key of experiment.settings.OVERRIDE_SETS):
+    section-v (the paper's values as printed) or tuned-temperature (the README's temperature)."""
+    shardable: bool = False
+    """SHDRLN cells draw as SacConfig.shardable says (each UAV's draws and warm-up its own), so that a
+    cell without federation runs as UAV shards (``--shards``); the smaller presets keep the earlier
+    draws, which their documented results came from."""
+    precision: str = "float32"
+    """train.py --precision of every training cell: float32, bf16 or auto (bf16 autocast only where the
+    CPU multiplies bf16 natively; each cell records which it got)."""
 
+
+#: Section V as printed: 20 UAVs, 500 episodes, 3 seeds, the paper's sweeps and hyperparameters.
+_PAPER = Preset(n_uavs=20, baseline_uavs=20, horizon=150, seeds=(0, 1, 2), checkpoint_every=25, dfrl_G=None,
+                episodes=Episodes(train=500, sweep=500, fig10=500, timing=50, test=100),
+                sweeps=Sweeps(seeds=(0, 1, 2), fig8_G=(20, 15, 10, 5), fig9_V=(0.0, 0.1, 0.25, 0.5, 1.0),
+                              table5_L=(6, 7, 8)),
+                fig10=Fig10(methods=("shdrln-dfrl", "shdrln-fedavg", "shdrln", "sac-dfrl", "sac"), group=19,
+                            coverage=(60.0, 70.0, 80.0, 90.0, 100.0), group_sizes=(4, 9, 14, 19, 24),
+                            group_G=5, speed=(10.0, 15.0, 20.0, 25.0, 30.0),
+                            compute_ghz=(6.0, 7.0, 8.0, 9.0, 10.0)),
+                hyperparameters="section-v", shardable=True, precision="auto")
 
 PRESETS = {
-    "smoke": Preset(n_uavs=2, baseline_uavs=2, horizon=5, seeds=(0,), checkpoint_every=1, dfrl_G=2,
+    "smoke": Preset(n_uavs=2, baseline_uavs=2, horizon=5, seeds=(0,), checkpoint_every=1, dfrl_G=None,
                     episodes=Episodes(train=2, sweep=2, fig10=1, timing=1, test=1),
                     sweeps=Sweeps(seeds=(0,), fig8_G=(2,), fig9_V=(0.0, 1.0), table5_L=(6,)),
                     fig10=Fig10(methods=("shdrln-dfrl", "sac"), group=1, coverage=(100.0,), group_sizes=(1,),
                                 group_G=2, speed=(30.0,), compute_ghz=(10.0,))),
-    "quick": Preset(n_uavs=4, baseline_uavs=20, horizon=150, seeds=(0, 1, 2), checkpoint_every=5, dfrl_G=2,
+    "quick": Preset(n_uavs=4, baseline_uavs=20, horizon=150, seeds=(0, 1, 2), checkpoint_every=5, dfrl_G=None,
                     episodes=Episodes(train=20, sweep=15, fig10=8, timing=3, test=10),
                     sweeps=Sweeps(seeds=(0,), fig8_G=(4, 3, 2), fig9_V=(0.0, 0.1, 0.25, 0.5, 1.0),
                                   table5_L=(6, 7, 8)),
                     fig10=Fig10(methods=("shdrln-dfrl", "shdrln", "sac"), group=3, coverage=(60.0, 80.0, 100.0),
                                 group_sizes=(1, 3, 5), group_G=2, speed=(10.0, 20.0, 30.0),
                                 compute_ghz=(6.0, 8.0, 10.0))),
-    "paper": Preset(n_uavs=20, baseline_uavs=20, horizon=150, seeds=(0, 1, 2), checkpoint_every=25, dfrl_G=10,
-                    episodes=Episodes(train=500, sweep=500, fig10=500, timing=50, test=100),
-                    sweeps=Sweeps(seeds=(0, 1, 2), fig8_G=(20, 15, 10, 5), fig9_V=(0.0, 0.1, 0.25, 0.5, 1.0),
-                                  table5_L=(6, 7, 8)),
-                    fig10=Fig10(methods=("shdrln-dfrl", "shdrln-fedavg", "shdrln", "sac-dfrl", "sac"), group=19,
-                                coverage=(60.0, 70.0, 80.0, 90.0, 100.0), group_sizes=(4, 9, 14, 19, 24),
-                                group_G=5, speed=(10.0, 15.0, 20.0, 25.0, 30.0),
-                                compute_ghz=(6.0, 7.0, 8.0, 9.0, 10.0))),
+    "paper": _PAPER,
+    # The paper's scale with the README's temperature, so that both settings can run and be compared.
+    "paper-tuned-temperature": dataclasses.replace(_PAPER, hyperparameters="tuned-temperature"),
 }
 
 
@@ -124,7 +141,10 @@ def check_preset(name: str, p: Preset) -> None:
     for s in (*p.seeds, *p.sweeps.seeds):
         integer(f"{where} seeds", s, minimum=0)
     # DFRL's group holds each UAV itself first (federation.aggregate.top_g): G = 1 shares nothing.
-    integer(f"{where} dfrl_G", p.dfrl_G, minimum=2, maximum=p.n_uavs)
+    if p.dfrl_G is not None:
+        integer(f"{where} dfrl_G", p.dfrl_G, minimum=2, maximum=p.n_uavs)
+    choice(f"{where} hyperparameters", p.hyperparameters, OVERRIDE_SETS)
+    choice(f"{where} precision", p.precision, PRECISIONS)
     integer(f"{where} fig10.group_G", p.fig10.group_G, minimum=2)
     for g in p.sweeps.fig8_G:
         integer(f"{where} sweeps.fig8_G", g, minimum=2, maximum=p.n_uavs)

@@ -34,7 +34,7 @@ from .cells import Cell, Context, jsonable, train_args
 from .settings import (
     CURVE_KEYS,
     EVALUATION,
-    OVERRIDES,
+    OVERRIDE_SETS,
     SWAP_SEED_WORD,
     TIMING_OVERRIDES,
     TIMING_OVERRIDES_BELOW,
@@ -188,7 +188,7 @@ IDENTITY_FILE = "experiment.json"
 def identity(ctx: Context) -> dict:
     """What the cells of DIR are made for: experiment, preset (name and values), backend, the overrides."""
     return jsonable({"experiment": ctx.name, "preset": ctx.preset_name, "backend": ctx.backend,
-                     "preset_values": dataclasses.asdict(ctx.preset), "overrides": OVERRIDES,
+                     "preset_values": dataclasses.asdict(ctx.preset), "overrides": OVERRIDE_SETS[ctx.preset.hyperparameters],
                      "timing_overrides": TIMING_OVERRIDES, "timing_overrides_below": TIMING_OVERRIDES_BELOW,
                      "evaluation": EVALUATION})
 

@@ -9,23 +9,34 @@ from __future__ import annotations
 from pathlib import Path
 
 from wiring import evaluation as evaluate
+from learning.batched import PRECISIONS as PRECISION_CHOICES
 from wiring import policies
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 SKILLS_DIR = policies.SKILLS_DIR
 
-#: Learning hyperparameters that differ from train.py's defaults, per algorithm: the
-#: README's temperature setting. Target entropy 0.5 ln 17 (SAC) or 0.5 ln 6 (the SPN),
-#: since with the paper's -1 the temperature only falls; and alpha starting at 1 with
-#: a 10 x faster learning rate, since from the paper's 0.01 at 3e-4 alpha needs some
-#: 50 episodes to reach a level that matters against Q values in the hundreds, and
-#: the policy collapses first. Change them here; every cell records what it used.
-OVERRIDES: dict[str, dict] = {
-    "sac": {"target_entropy": 1.417, "init_alpha": 1.0, "alpha_lr": 3e-3},
-    "shdrln": {"target_entropy": 0.896, "init_alpha": 1.0, "alpha_lr": 3e-3},
-    "d3qn": {},
+#: Learning hyperparameters that differ from train.py's defaults, per set and algorithm; a
+#: preset names its set (:attr:`experiment.presets.Preset.hyperparameters`).
+#:
+#: * ``section-v``: none. train.py's defaults are section V's values (3 x 256 networks, actor lr
+#:   1e-4, critic lr 1e-3, S-ER 3e4, batch 128, tau 0.05, alpha* 0.01, H0 = -1, gamma 0.98, one
+#:   update per slot).
+#: * ``tuned-temperature``: the README's temperature: target entropy 0.5 ln 17 (SAC) or 0.5 ln 6
+#:   (the SPN), since with the paper's -1 the temperature only falls; and alpha starting at 1
+#:   with a 10 x faster learning rate, since from the paper's 0.01 at 3e-4 alpha needs some 50
+#:   episodes to reach a level that matters against Q values in the hundreds, and the policy
+#:   collapses first.
+#:
+#: Every cell records what it used.
+OVERRIDE_SETS: dict[str, dict[str, dict]] = {
+    "section-v": {"sac": {}, "shdrln": {}, "d3qn": {}},
+    "tuned-temperature": {"sac": {"target_entropy": 1.417, "init_alpha": 1.0, "alpha_lr": 3e-3},
+                          "shdrln": {"target_entropy": 0.896, "init_alpha": 1.0, "alpha_lr": 3e-3},
+                          "d3qn": {}},
 }
-#: Table V's cells only, on top of OVERRIDES: learn from the first slots on, so
+#: train.py --precision's values (a preset's ``precision``).
+PRECISIONS = PRECISION_CHOICES
+#: Table V's cells only, on top of the preset's overrides: learn from the first slots on, so
 #: that a few timed episodes measure training (updates) rather than the warm-up's
 #: untrained flight (SAC: batches of 128 from 128 transitions; the SPN: from 8
 #: skill transitions, some 30 slots).

@@ -88,7 +88,7 @@ from federation.training import FederatedTraining
 from federation.uav_update import UavUpdateConfig
 from federation.virtual_states import DEFAULT_M, DEFAULT_SAMPLER
 from learning import registry
-from learning.batched import keep_freed_memory
+from learning.batched import PRECISIONS, keep_freed_memory, resolve_precision
 from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from learning.loop import seed_of
 from learning.outcome import DEFAULT_OUTCOME_HEAD
@@ -133,8 +133,6 @@ FEDERATION_FLAGS = ("G", "M", "epochs", "tau", "policy_rate", "link_success", "l
 #: What a federation setting missing from a checkpoint's identity was: runs from before --link-mode
 #: drew uploads and downloads separately (see :func:`federation_settings`).
 IMPLIED_SETTINGS = {"link_mode": "separate"}
-#: The paper's group size (Table II), capped at the fleet size when --G is not given.
-DEFAULT_G = 10
 #: Least wall time between two redraws of learning_curves.png during a run (s).
 PLOT_EVERY_S = 60.0
 #: Arguments a resumed run must share with its checkpoint (the rest may change).
@@ -185,10 +183,15 @@ class _Args:
     """Kinematic backend's eq. (7) constants: paper (default) or physical."""
     torch_threads: int = 1
     """torch intra-op threads (more than one stalls when another process holds a core)."""
+    precision: str | None = None
+    """Matrix multiplies in float32, bf16 (autocast) or auto (bf16 only on a CPU with native bf16, AMX or
+    AVX512-BF16, float32 elsewhere); config.json records what it resolved to. None: as the algorithm's
+    --<algo>.bf16 says (off by default)."""
     federation: str = "none"
     """Federation after every episode: none (no runtime), fedavg or dfrl (sac and shdrln only)."""
     G: int | None = None
-    """DFRL group size: the G most similar policies each UAV's aggregate averages (default min(10, n_uavs))."""
+    """DFRL group size: the G most similar policies each UAV's aggregate averages (default: the whole fleet, G = U,
+    as Fig. 7's server aggregates all UAVs' SPNs)."""
     M: int = DEFAULT_M
     """Virtual states on which the server compares policies (eq. 26)."""
     epochs: int = UavUpdateConfig.epochs
@@ -267,6 +270,7 @@ def check_args(args) -> list[UavSpec]:
             raise ValueError("--resume and --overwrite exclude each other (continue the run, or start again)")
         check_federation(args)
         check_learning_schedule(args)
+        apply_precision(args)
         if args.algo == "shdrln" and not args.resume and not Path(args.skills_dir).is_dir():
             raise ValueError(f"--skills-dir {args.skills_dir} is not a folder (pretrain the skills with "
                              "scripts/pretrain_skills.py)")
@@ -331,6 +335,31 @@ def check_learning_schedule(args) -> None:
                          "one network for the fleet (use --sharing independent)")
 
 
+def apply_precision(args) -> None:
+    """--precision into the algorithm's ``bf16`` field (ValueError naming the flag where it cannot be)."""
+    if args.precision is None:
+        return
+    choice("--precision", args.precision, PRECISIONS)
+    resolved = resolve_precision(args.precision)
+    config = algo_config(args)
+    if config is None or not hasattr(config, "bf16"):
+        # auto is the best this machine and algorithm have: float32 for one without a bf16 setting.
+        if args.precision == "bf16":
+            raise ValueError(f"--precision {args.precision}: --algo {args.algo} has no bf16 setting "
+                             f"(it runs in float32; valid with {', '.join(_bf16_algos())})")
+        return
+    setattr(args, args.algo, dataclasses.replace(config, bf16=resolved == "bf16"))
+
+
+def _bf16_algos() -> list[str]:
+    return [k for k, e in AGENTS.items() if e.config_type is not None and hasattr(e.make_default(), "bf16")]
+
+
+def run_precision(args) -> str:
+    """What the run's matrix multiplies run in: bf16 or float32."""
+    return "bf16" if getattr(algo_config(args), "bf16", False) else "float32"
+
+
 #: What a run's learning settings were before they were flags (a checkpoint then records none).
 LEARNING_DEFAULTS = {"sharing": DEFAULT_SHARING, "train_freq": 1, "gradient_steps": 1, "n_step": 1}
 
@@ -339,7 +368,9 @@ def federation_settings(args) -> dict | None:
     """The resolved federation flags (None for --federation none): config.json's and the checkpoint's."""
     if args.federation == "none":
         return None
-    G = args.G if args.G is not None else min(DEFAULT_G, args.n_uavs)
+    # No G given: the whole fleet, as Fig. 7's server "aggregates all UAVs' SPN model parameters"
+    # (Table II has no G; Fig. 8 sweeps it).
+    G = args.G if args.G is not None else args.n_uavs
     settings = {"federation": args.federation, "G": int(G), "M": int(args.M), "epochs": int(args.epochs),
                 "tau": float(args.tau), "link_success": float(args.link_success),
                 "virtual_states": args.virtual_states, "upload_max_norm": float(args.upload_max_norm)}
@@ -529,7 +560,7 @@ def plot_curves(path: Path, rows: list[dict], title: str) -> None:
 def run_config(args, agent, resumes: list[int], fed: FederatedTraining | None = None) -> dict:
     """config.json: what the run was, precisely enough to repeat it."""
     argv = {k: v for k, v in dataclasses.asdict(args).items() if k not in AGENTS}
-    return {**provenance("train.py", args), "args": argv,
+    return {**provenance("train.py", args), "args": argv, "precision": run_precision(args),
             "algo_config": config_to_dict(algo_config(args)), "agent": agent.config(),
             "federation": None if fed is None else fed.config(),
             "seed": args.seed, "episode_seeds": "numpy SeedSequence([seed, episode]) (learning.loop.seed_of)",
@@ -562,6 +593,26 @@ class Progress(Callback):
         live = {"KL": f"{row['fed_mean_kl']:.3g}"} if self.federated else {}
         self.bar.set_postfix(eta=f"{row['eta']:.3g}", W_T=f"{row['waiting_time']:.3g}",
                              c_T=f"{row['coverage']:.3g}", **live, refresh=False)
+
+
+class Estimate(Callback):
+    """One line on stderr after the first ``after`` episodes this process trained: seconds per episode
+    and the estimated time left and in total, so that a long run says early what it will cost."""
+
+    def __init__(self, title: str, episodes: int, after: int = 10):
+        self.title, self.episodes, self.after, self.seconds = title, episodes, after, []
+
+    def on_row(self, trainer, row) -> None:
+        self.seconds.append(float(row["seconds"]))
+        if len(self.seconds) != self.after:
+            return
+        per = float(np.mean(self.seconds))
+        left = (self.episodes - int(row["episode"])) * per
+        total = self.episodes * per
+        ends = time.strftime("%H:%M", time.localtime(time.time() + left))
+        cli.note(f"{self.title}: {per:.3g} s per episode over episodes {int(row['episode']) - self.after + 1}-"
+                 f"{int(row['episode'])}; {self.episodes} episodes take about {total / 60:.1f} min, "
+                 f"{left / 60:.1f} min left (ends about {ends})")
 
 
 class RunFiles(Callback):
@@ -644,7 +695,7 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
     fed_title = None if fed is None else f"{args.algo} + {args.federation}, {args.n_uavs} UAVs"
     progress, files = Progress(fed is not None), RunFiles(run_dir, args, fed, title, fed_title)
     trainer = Trainer(agent, env_for, lambda ep: episode_seed(args.seed, ep), args.episodes,
-                      [c for c in (fed, progress, files) if c is not None])
+                      [c for c in (fed, progress, files, Estimate(title, args.episodes)) if c is not None])
     if initial is not None:
         agent.load_state_dict(initial["agent"])
     if resumed is not None:
