@@ -67,7 +67,8 @@ class _FlatAgent:
     name = ""
 
     def __init__(self, make_learner, cfg, n_agents: int, obs_dim: int, n_actions: int, seed: int, replay_seed: int,
-                 sharing: str, airframes, schedule: UpdateSchedule | None, n_step: int = 1, columns=None):
+                 sharing: str, airframes, schedule: UpdateSchedule | None, n_step: int = 1, columns=None,
+                 rows=None):
         self._cfg = cfg
         self.n_agents, self.obs_dim, self.n_actions, self.seed = int(n_agents), int(obs_dim), int(n_actions), seed
         # columns: AirframeInput's keywords for the modes that append one more column (velocity, speed_scale, ...).
@@ -79,7 +80,7 @@ class _FlatAgent:
         self.nstep = None if int(n_step) == 1 else NStepReturns(n_step, cfg.gamma)
         self.replay = FleetReplay(nets, cfg.buffer_size, dim, seed=replay_seed,
                                   shared_by=self.n_agents if self.inputs.shared else None,
-                                  extra=None if self.nstep is None else {"duration": np.int64})
+                                  extra=None if self.nstep is None else {"duration": np.int64}, rows=rows)
         self.warm_slots = 0  # slots observed with a warm replay: the update schedule's clock
 
     def reset(self, obs: np.ndarray) -> None:
@@ -164,9 +165,11 @@ class SacAgent(_FlatAgent):
 
     def __init__(self, n_agents: int, obs_dim: int, n_actions: int = 17, config: SacConfig | None = None,
                  seed: int = 0, sharing: str = DEFAULT_SHARING, airframes=None,
-                 schedule: UpdateSchedule | None = None, n_step: int = 1, speed=None, outcome=None):
+                 schedule: UpdateSchedule | None = None, n_step: int = 1, speed=None, outcome=None, rows=None):
         keep_freed_memory()
         cfg = config if config is not None else SacConfig()
+        if rows is not None and sharing != DEFAULT_SHARING:
+            raise ValueError(f"a shard of a fleet (rows) needs independent networks, got sharing {sharing!r}")
         learner_seed, replay_seed = _seeds(seed)
         if (outcome is not None) != (sharing == OUTCOME_SHARING):
             raise ValueError(f"outcome (velocity slice, action table, velocity step) goes with sharing "
@@ -185,10 +188,10 @@ class SacAgent(_FlatAgent):
             network = FleetMLP
             if outcome is not None:  # the step is the input row's last column (AirframeInput appends it)
                 network = outcome_network(outcome[1], outcome[0], step_column=dim - 1, head=cfg.outcome_head)
-            return FleetDiscreteSAC(nets, dim, n_actions, cfg, seed=learner_seed, network=network)
+            return FleetDiscreteSAC(nets, dim, n_actions, cfg, seed=learner_seed, network=network, rows=rows)
 
         super().__init__(make_learner, cfg, n_agents, obs_dim, n_actions, seed, replay_seed, sharing, airframes,
-                         schedule, n_step, columns)
+                         schedule, n_step, columns, rows)
 
 
 def _speed_columns(speed) -> dict:

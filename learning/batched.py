@@ -21,12 +21,58 @@ import ctypes.util
 import math
 import sys
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 
 __all__ = ["FleetMLP", "polyak_update", "rows_as_batch", "keep_freed_memory", "native_bf16", "cpu_numerics",
-           "PRECISIONS", "resolve_precision"]
+           "PRECISIONS", "resolve_precision", "FleetRows"]
+
+
+@dataclass(frozen=True)
+class FleetRows:
+    """Which UAVs of a fleet an agent holds: ``count`` of them from ``first`` on, in a fleet of ``total``.
+
+    A shard of a fleet learns exactly what those UAVs learn in the whole fleet
+    when every random draw is made at the whole fleet's shape and the shard
+    keeps its rows: the initial weights, the replay's sample indices, the
+    sampled actions. Each UAV's computation is its own (batched matrix
+    products and Adam are per agent), so nothing else couples them.
+    """
+
+    total: int
+    first: int
+    count: int
+
+    def __post_init__(self):
+        if not (1 <= int(self.count) and 0 <= int(self.first) and int(self.first) + int(self.count) <= int(self.total)):
+            raise ValueError(f"fleet rows need 1 <= count and 0 <= first <= first + count <= total, got "
+                             f"total={self.total!r}, first={self.first!r}, count={self.count!r}")
+
+    @classmethod
+    def whole(cls, n: int) -> FleetRows:
+        """All ``n`` UAVs of a fleet of ``n``."""
+        return cls(int(n), 0, int(n))
+
+    @property
+    def rows(self) -> slice:
+        """The shard's rows of a (total, ...) array."""
+        return slice(self.first, self.first + self.count)
+
+    def rand(self, cols: int, generator: torch.Generator, dtype=torch.float32) -> Tensor:
+        """(count, cols) uniforms: the shard's rows of a (total, cols) draw."""
+        return torch.rand((self.total, int(cols)), generator=generator, dtype=dtype)[self.rows]
+
+    def multinomial(self, probs: Tensor, generator: torch.Generator) -> Tensor:
+        """(count,) one draw per row of (count, A) ``probs``: the shard's rows of a draw for the whole fleet,
+        whose other rows are uniform (a draw's stream depends only on the shape)."""
+        full = torch.full((self.total, probs.shape[-1]), 1.0 / probs.shape[-1], dtype=probs.dtype)
+        full[self.rows] = probs
+        return torch.multinomial(full, 1, generator=generator).squeeze(-1)[self.rows]
+
+    def as_dict(self) -> dict:
+        return {"total": self.total, "first": self.first, "count": self.count}
 
 
 class FleetMLP(nn.Module):
@@ -71,6 +117,16 @@ class FleetMLP(nn.Module):
     @property
     def n_layers(self) -> int:
         return len(self.weights)
+
+    @torch.no_grad()
+    def take(self, agents: Sequence[int]) -> FleetMLP:
+        """A new FleetMLP of these agents (copies of their parameters, in this order)."""
+        index = torch.as_tensor(list(agents), dtype=torch.int64)
+        out = FleetMLP(len(index), self.dims[0], self.dims[-1], self.dims[1:-1], generator=torch.Generator())
+        for mine, theirs in ((out.weights, self.weights), (out.biases, self.biases)):
+            for a, b in zip(mine, theirs):
+                a.copy_(b[index])
+        return out
 
     def forward(self, x: Tensor) -> Tensor:
         """(U, B, in_dim) -> (U, B, out_dim): agent j's rows through agent j's net."""

@@ -48,6 +48,8 @@ class FleetSpec:
     observed velocity (``--sharing shared-outcome`` reads it and the table); None: the env does not say."""
     skill_context: Any = None
     """The skills' ``learning.skills.SkillContext`` (SHDRLN's skill ends and rewards need it)."""
+    rows: Any = None
+    """The UAVs are these rows of a larger fleet (``learning.batched.FleetRows``: a shard); None: the whole fleet."""
 
     @classmethod
     def from_env(cls, env) -> FleetSpec:
@@ -62,6 +64,10 @@ class FleetSpec:
         if "least_energy_speed" in d:
             speed_scale = np.asarray(d["velocity_unit"], float) / np.asarray(d["least_energy_speed"], float)
         optional = {k: np.asarray(d[k], float) for k in ("action_table", "velocity_step") if k in d}
+        if "fleet_rows" in d:
+            from learning.batched import FleetRows
+
+            optional["rows"] = FleetRows(**d["fleet_rows"])
         return cls(env=env, n_agents=int(d["n_agents"]), obs_dim=int(d["obs_dim"]), n_actions=int(d["n_actions"]),
                    layout=d["layout"], airframes=np.asarray(d["airframes"]), skill_context=context,
                    speed_scale=speed_scale, **optional)
@@ -216,6 +222,19 @@ def _sharing(spec: FleetSpec, sharing: str) -> dict:
     return out
 
 
+#: The agents that can fly a shard of a fleet (FleetSpec.rows).
+SHARDABLE = ("SacAgent",)
+
+
+def _rows(spec: FleetSpec, class_name: str) -> dict:
+    """The ``rows`` keyword of a shard's agent; ValueError for an agent that cannot fly one."""
+    if spec.rows is None:
+        return {}
+    if class_name not in SHARDABLE:
+        raise ValueError(f"{class_name} cannot fly a shard of a fleet (its draws are not made per UAV row)")
+    return {"rows": spec.rows}
+
+
 def _build_flat(class_name: str):
     """The builder of a flat agent class of learning.agents (SacAgent, D3qnAgent): the same arguments for both."""
     def build(spec: FleetSpec, config, seed: int, skills_dir: Path | None, sharing: str = DEFAULT_SHARING,
@@ -223,7 +242,8 @@ def _build_flat(class_name: str):
         import learning.agents
 
         return getattr(learning.agents, class_name)(spec.n_agents, spec.obs_dim, spec.n_actions, config, seed,
-                                                    schedule=schedule, n_step=n_step, **_sharing(spec, sharing))
+                                                    schedule=schedule, n_step=n_step, **_sharing(spec, sharing),
+                                                    **_rows(spec, class_name))
     return build
 
 
@@ -238,7 +258,7 @@ def _build_shdrln(spec: FleetSpec, config, seed: int, skills_dir: Path | None, s
                          "outcome head")
     skills = SkillSet()
     agent = ShdrlnAgent(spec.n_agents, spec.layout, config, skills, context=spec.skill_context, seed=seed,
-                        schedule=schedule, **_sharing(spec, sharing))
+                        schedule=schedule, rows=spec.rows, **_sharing(spec, sharing))
     # A checkpoint carries its DSNs: only a new run reads them from skills_dir.
     if skills_dir is not None:
         agent.load_skills(load_skill_dsns(skills_dir, skills, spec.layout))

@@ -52,10 +52,12 @@ class FleetReplay:
             torch), e.g. ``{"duration": torch.int64}``.
         shared_by: None (one ring per agent), or the number of UAVs feeding one
             ring (``n_agents`` must then be 1, and ``capacity`` at least this).
+        rows: the agents are these rows of a larger fleet (``learning.batched.FleetRows``, ``count`` =
+            ``n_agents``): each sample's indices are the shard's rows of the whole fleet's draw.
     """
 
     def __init__(self, n_agents: int, capacity: int, obs_dim: int, seed: int | None = None,
-                 extra: Mapping[str, object] | None = None, shared_by: int | None = None):
+                 extra: Mapping[str, object] | None = None, shared_by: int | None = None, rows=None):
         if int(n_agents) < 1 or int(capacity) < 1 or int(obs_dim) < 1:
             raise ValueError(f"n_agents, capacity and obs_dim must be positive, got "
                              f"{n_agents!r}, {capacity!r}, {obs_dim!r}")
@@ -63,6 +65,9 @@ class FleetReplay:
             raise ValueError(f"a shared ring has n_agents 1 and 1 <= shared_by <= capacity, got n_agents "
                              f"{n_agents!r}, shared_by {shared_by!r}, capacity {capacity!r}")
         self.shared_by = None if shared_by is None else int(shared_by)
+        if rows is not None and (rows.count != int(n_agents) or shared_by is not None):
+            raise ValueError(f"rows {rows} must count the {n_agents} agents of per-agent rings")
+        self.fleet_rows = rows
         extra = dict(extra or {})
         clash = set(extra) & set(_CORE)
         if clash:
@@ -160,7 +165,10 @@ class FleetReplay:
             empty = torch.nonzero(self._size == 0).flatten().tolist()
             raise ValueError(f"cannot sample: agents {empty} have no entries")
         g = self._rng if generator is None else generator
-        u = torch.rand((self.n_agents, int(batch_size)), generator=g, dtype=torch.float64)
+        if self.fleet_rows is None:
+            u = torch.rand((self.n_agents, int(batch_size)), generator=g, dtype=torch.float64)
+        else:
+            u = self.fleet_rows.rand(int(batch_size), g, torch.float64)
         idx = (u * self._size.unsqueeze(1).to(torch.float64)).long()
         idx = torch.minimum(idx, (self._size - 1).unsqueeze(1))
         rows = torch.arange(self.n_agents).unsqueeze(1)
@@ -202,9 +210,9 @@ class SkillReplay(FleetReplay):
     """
 
     def __init__(self, n_agents: int, capacity: int, obs_dim: int, seed: int | None = None,
-                 extra: Mapping[str, object] | None = None, shared_by: int | None = None):
+                 extra: Mapping[str, object] | None = None, shared_by: int | None = None, rows=None):
         super().__init__(n_agents, capacity, obs_dim, seed=seed, extra={"duration": torch.int64, **(extra or {})},
-                         shared_by=shared_by)
+                         shared_by=shared_by, rows=rows)
 
     def add(self, obs, action, reward, next_obs, done, mask=None, **extra) -> None:
         if "duration" in extra:

@@ -37,11 +37,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from learning.batched import FleetMLP, native_bf16, polyak_update, rows_as_batch
+from learning.batched import FleetMLP, FleetRows, native_bf16, polyak_update, rows_as_batch
 from learning.outcome import DEFAULT_OUTCOME_HEAD, OUTCOME_HEADS
 
-__all__ = ["SacConfig", "SKILL_RETURNS", "soft_target", "critic_loss", "actor_loss", "alpha_loss", "scheduled_target_entropy",
-           "FleetDiscreteSAC"]
+__all__ = ["SacConfig", "SKILL_RETURNS", "soft_target", "critic_loss", "actor_loss", "alpha_loss",
+           "scheduled_target_entropy", "FleetDiscreteSAC"]
 
 
 #: SHDRLN's S-ER returns (:attr:`SacConfig.skill_return`).
@@ -224,10 +224,13 @@ class FleetDiscreteSAC:
         seed: seeds the initial weights and the action sampling.
         network: builds the actor and the critics, ``network(n_nets, obs_dim, n_actions, hidden, generator)``
             -> a module (n_nets, B, obs_dim) -> (n_nets, B, n_actions) (default: :class:`FleetMLP`).
+        rows: the agents are these rows of a larger fleet (:class:`FleetRows`, ``count`` = U): the
+            initial weights and the action draws are the whole fleet's, the shard's rows kept
+            (default: the agents are the whole fleet). Only with the default network.
     """
 
     def __init__(self, n_agents: int, obs_dim: int, n_actions: int, config: SacConfig | None = None,
-                 seed: int = 0, network: Callable[..., torch.nn.Module] = FleetMLP):
+                 seed: int = 0, network: Callable[..., torch.nn.Module] = FleetMLP, rows: FleetRows | None = None):
         self.config = cfg = config if config is not None else SacConfig()
         if cfg.bf16 and not native_bf16():
             warnings.warn("bf16 autocast on a CPU without AMX or AVX512-BF16 is emulated and runs far slower "
@@ -236,8 +239,17 @@ class FleetDiscreteSAC:
         init_seed, act_seed = np.random.SeedSequence(seed).generate_state(2)
         g = torch.Generator().manual_seed(int(init_seed))
         U = self.n_agents
-        self.actor = network(U, obs_dim, n_actions, cfg.hidden, generator=g)
-        self.critic = network(2 * U, obs_dim, n_actions, cfg.hidden, generator=g)
+        if rows is not None and (rows.count != U or network is not FleetMLP):
+            raise ValueError(f"rows {rows} must count the {U} agents, with the default network")
+        self.fleet_rows = rows
+        if rows is None:
+            self.actor = network(U, obs_dim, n_actions, cfg.hidden, generator=g)
+            self.critic = network(2 * U, obs_dim, n_actions, cfg.hidden, generator=g)
+        else:  # the whole fleet's draws, then this shard's agents (critics: q1 rows, then q2 rows)
+            n, mine = rows.total, range(rows.first, rows.first + U)
+            self.actor = network(n, obs_dim, n_actions, cfg.hidden, generator=g).take(mine)
+            self.critic = network(2 * n, obs_dim, n_actions, cfg.hidden, generator=g).take(
+                [*mine, *(n + j for j in mine)])
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.full((U,), float(np.log(cfg.init_alpha)), requires_grad=cfg.autotune)
         groups = [{"params": list(self.actor.parameters()), "lr": cfg.actor_lr},
@@ -287,6 +299,8 @@ class FleetDiscreteSAC:
         probs = probs[0] if self.n_agents == 1 else probs[:, 0]
         if greedy:
             return probs.argmax(-1).numpy()
+        if self.fleet_rows is not None:
+            return self.fleet_rows.multinomial(probs, self.rng).numpy()
         return torch.multinomial(probs, 1, generator=self.rng).squeeze(-1).numpy()
 
     def update(self, batch: Mapping[str, Tensor]) -> dict[str, float]:

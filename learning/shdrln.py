@@ -265,16 +265,26 @@ class ShdrlnAgent:
             ``shared`` (one SPN reading each UAV's state and airframe, one ring).
         airframes: (U, F) airframe numbers the shared SPN reads.
         schedule: when SPN updates happen (default one per slot).
+        rows: the UAVs are these rows of a larger fleet (``learning.batched.FleetRows``): a shard, which
+            needs ``config.shardable`` and independent networks; its draws are the whole fleet's, its
+            rows kept, so it learns exactly what those UAVs learn in the whole fleet.
     """
 
     name = "shdrln"
+    #: Statistics of observe() that are sums over the UAVs (the others are means).
+    SUMMED_STATS = ("skills_ended",)
 
     def __init__(self, n_uavs: int, layout, config: SacConfig | None = None, skills: SkillSet | None = None,
                  dsn_hidden: Sequence[int] = (256, 256, 256), context: SkillContext | None = None,
                  seed: int = 0, dsn_greedy: bool = False, sharing: str = DEFAULT_SHARING, airframes=None,
-                 schedule: UpdateSchedule | None = None):
+                 schedule: UpdateSchedule | None = None, rows=None):
         if int(n_uavs) < 1:
             raise ValueError(f"n_uavs must be >= 1, got {n_uavs!r}")
+        if rows is not None and not ((config or DEFAULT_SPN_CONFIG).shardable and sharing == DEFAULT_SHARING):
+            raise ValueError("a shard of a fleet (rows) needs the shardable draws (config.shardable) and "
+                             f"independent networks; got shardable={(config or DEFAULT_SPN_CONFIG).shardable}, "
+                             f"sharing {sharing!r}")
+        self.fleet_rows = rows
         self.n_uavs, self.layout = int(n_uavs), getattr(layout, "slices", layout)
         # A copy: SacConfig is mutable, and the default is shared.
         keep_freed_memory()  # the SPN's fleet update re-faults its freed blocks otherwise
@@ -287,9 +297,9 @@ class ShdrlnAgent:
         self.inputs = AirframeInput(sharing, airframes, self.n_uavs)
         self.schedule = schedule if schedule is not None else UpdateSchedule()
         nets, spn_dim = self.inputs.n_networks(self.n_uavs), self.obs_dim + self.inputs.extra_dim
-        self.spn = FleetDiscreteSAC(nets, spn_dim, len(self.skills), self.sac_config, seed)
+        self.spn = FleetDiscreteSAC(nets, spn_dim, len(self.skills), self.sac_config, seed, rows=rows)
         self.replay = SkillReplay(nets, self.sac_config.buffer_size, spn_dim, seed=seed + 1,
-                                  shared_by=self.n_uavs if self.inputs.shared else None)
+                                  shared_by=self.n_uavs if self.inputs.shared else None, rows=rows)
         self.warm_slots = 0  # slots observed with a warm S-ER: the update schedule's clock
         self.slots_seen = 0  # training slots observed: the shardable warm-up's clock
         # By then every UAV has finished ``warmup`` skills, each of at most max_slots slots.
@@ -380,7 +390,12 @@ class ShdrlnAgent:
             padded = torch.cat([torch.as_tensor(obs), torch.zeros(self.n_uavs, 1)], dim=1)
             logits = net(padded[:, index].transpose(0, 1))  # (D, U, A)
             mine = logits[torch.as_tensor(self.skill), torch.arange(self.n_uavs)]
+            if self.fleet_rows is not None and not greedy:
+                return self.fleet_rows.multinomial(torch.softmax(mine, -1), self._gen).numpy()
             return _sample(mine, greedy, self._gen).numpy()
+        if self.fleet_rows is not None:
+            raise ValueError("a shard of a fleet needs DSNs of one hidden shape (its draws are made for all "
+                             "UAVs at once)")
         actions = np.empty(self.n_uavs, np.int64)
         for d in np.unique(self.skill):
             rows = np.flatnonzero(self.skill == d)

@@ -67,11 +67,13 @@ class Trainer:
         seed_of: episode index -> its reset seed.
         episodes: the run's length.
         callbacks: called in order at each hook.
+        first_uav: the fleet index (1-based) of the env's first UAV in the per-UAV rows (a shard's).
     """
 
     def __init__(self, agent, env_for: Callable[[int], object], seed_of: Callable[[int], int], episodes: int,
-                 callbacks: Sequence[Callback] = ()):
+                 callbacks: Sequence[Callback] = (), first_uav: int = 1):
         self.agent, self.env_for, self.seed_of = agent, env_for, seed_of
+        self.first_uav = int(first_uav)
         self.episodes = int(episodes)
         self.callbacks = list(callbacks)
         self.start = 0
@@ -101,8 +103,9 @@ class Trainer:
             row = {"episode": ep + 1, **result.fleet(), "seconds": time.perf_counter() - t0, **extra,
                    **result.stats}
             self.rows.append(row)
-            self.uav_rows += [{"episode": ep + 1, "uav": j + 1, **{k: float(v[j]) for k, v in result.per_uav().items()}}
-                              for j in range(len(result.returns))]
+            per_uav = result.per_uav()
+            self.uav_rows += [{"episode": ep + 1, "uav": self.first_uav + j,
+                               **{k: float(v[j]) for k, v in per_uav.items()}} for j in range(len(result.returns))]
             for c in self.callbacks:
                 c.on_row(self, row)
         for c in self.callbacks:

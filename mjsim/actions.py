@@ -14,6 +14,8 @@ from mjsim.constants import RAY_DIRECTIONS
 
 N_ACTIONS = 17
 N_DIRECTIONS = 8
+#: The action of no acceleration: a UAV that starts at rest and takes only it stays where it is.
+NO_ACCELERATION = 0
 
 
 def _table() -> np.ndarray:

@@ -738,6 +738,13 @@ class MecModel:
         uncovered = self.n_ues - self._covered_ever.sum(axis=1)
         return (self._task_time + horizon_s * uncovered) / self.n_ues
 
+    def episode_parts(self) -> dict[str, np.ndarray]:
+        """Each UAV's (U,) sums of the episode so far that :meth:`metrics` makes eqs. (13)-(16) of: KB
+        processed, J spent, the summed T_task of completed tasks (s) and the UEs ever covered (count)."""
+        self._require_reset()
+        return {"processed_kb": self._processed / KB, "energy_j": self._energy.copy(),
+                "task_time_s": self._task_time.copy(), "covered_ues": self._covered_ever.sum(axis=1)}
+
     def metrics(self) -> dict:
         """Eqs. (13)-(16) so far: fleet values and ``per_uav`` arrays ``(U,)``.
 

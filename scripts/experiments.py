@@ -44,7 +44,8 @@ class Args:
     name: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="NAME")]
     """The experiment: table3, fig4, fig5, fig6, table4, fig7, fig8, table5, fig9 or fig10."""
     preset: str = "quick"
-    """Scale: smoke, quick or paper."""
+    """Scale: smoke, quick, paper (section V as printed) or paper-tuned-temperature (the paper's scale with
+    the README's temperature)."""
     backend: str = "kinematic"
     """Physics backend of every cell: kinematic or mujoco."""
     out: Path | None = None
@@ -64,6 +65,13 @@ class Args:
     """Step size of eq. (28)'s policy term in every DFRL cell (train.py --policy-rate; default: tau, as
     printed, which saturates the SPN's softmax within a round). Only the DFRL cells depend on it, so
     a copy of an as-printed run resumed with a rate reruns those alone."""
+    shards: int = 1
+    """Train every cell that can be sharded (no federation; sac, or shdrln with shardable draws, as the
+    paper presets have) as this many UAV shards, each a resumable train.py run in CELL/shard-I/, merged
+    into the cell's run and model (wiring/shards.py); the others run whole."""
+    only_shard: int | None = None
+    """With --shards and --cells: train only this shard of each sharded cell and leave the cells
+    unfinished, so that shards can run in separate processes; a later run without it merges them."""
 
 
 def out_dir(args: Args) -> Path:
@@ -85,6 +93,13 @@ def check_args(args: Args) -> tuple[Experiment, Context]:
             in_range("--policy-rate", args.policy_rate, 0.0, 1.0)
         if args.resume and args.overwrite:
             raise ValueError("--resume and --overwrite exclude each other (continue the run, or start again)")
+        integer("--shards", args.shards, minimum=1, maximum=PRESETS[args.preset].n_uavs
+                if args.preset in PRESETS else None)
+        if args.only_shard is not None:
+            integer("--only-shard", args.only_shard, minimum=0, maximum=args.shards - 1)
+            if args.shards == 1 or args.cells is None:
+                raise ValueError("--only-shard trains one shard of the cells --cells names: give --shards N "
+                                 "and --cells")
         out = out_dir(args)
         if any(c in str(out) for c in ",="):
             raise ValueError(f"--out {out}: the path must not contain ',' or '=' "
@@ -102,7 +117,7 @@ def check_args(args: Args) -> tuple[Experiment, Context]:
             raise ValueError(f"--preset {args.preset}: sweeps.table5_L {preset.sweeps.table5_L} must exceed the "
                              f"DSNs' {depth} hidden layers")
     return exp, Context(args.name, args.preset, preset, args.backend, out, args.torch_threads, args.keep_checkpoints,
-                        args.policy_rate)
+                        args.policy_rate, args.shards, args.only_shard)
 
 
 def command(args: Args, ctx: Context) -> str:
@@ -114,6 +129,10 @@ def command(args: Args, ctx: Context) -> str:
         flags.append(f"--torch-threads {args.torch_threads}")
     if args.policy_rate is not None:
         flags.append(f"--policy-rate {args.policy_rate:g}")
+    if args.shards != 1:
+        flags.append(f"--shards {args.shards}")
+    if args.only_shard is not None:
+        flags.append(f"--only-shard {args.only_shard}")
     if args.cells is not None:
         flags.append("--cells " + " ".join(args.cells))
     return " ".join(["python scripts/experiments.py", ctx.name, *flags])

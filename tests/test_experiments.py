@@ -6,6 +6,7 @@ import csv
 import dataclasses
 import json
 import math
+import re
 import shutil
 import time
 
@@ -630,3 +631,43 @@ def test_cells_runs_one_cell_alone_and_a_resume_finishes_the_rest(tmp_path, caps
     err = _usage_error(capsys, _args(tmp_path / "t3b", "table3", cells=["eval-nobody"]))
     assert "--cells eval-nobody" in err and "eval-random" in err
     assert not (tmp_path / "t3b").exists()  # refused before any work
+
+
+# ------------------------------------------------------------ UAV shards
+def test_a_sharded_fig4_writes_the_cells_and_files_of_a_whole_one(tmp_path):
+    # smoke: SAC cells run as 2 shards (SAC draws per UAV row), SHDRLN whole (smoke keeps the earlier
+    # draws), D3QN whole; every cell and file as an unsharded run, the SAC fleets' numbers equal.
+    whole = experiments.main(_args(tmp_path / "whole", name="fig4"))
+    sharded = experiments.main(_args(tmp_path / "sharded", name="fig4", shards=2))
+    cells = tmp_path / "sharded" / "cells"
+    record = json.loads((cells / "train-sac-s0" / "cell.json").read_text())
+    assert record["result"]["shards"] == 2 and (cells / "train-sac-s0" / "shard-1" / "run" / "parts.csv").is_file()
+    assert json.loads((cells / "train-shdrln-s0" / "cell.json").read_text())["result"]["shards"] == 1
+    assert not list(cells.glob("*/shard-*/run/checkpoint.pt"))  # removed once merged, as whole runs' are
+    assert sharded["results"] == whole["results"]
+    for name in ("fig4.csv", "fig4_blocks.csv"):
+        assert (tmp_path / "sharded" / name).read_text() == (tmp_path / "whole" / name).read_text()
+    a, b = (tmp_path / d / "cells" / "train-sac-s0" / "run" / "per_uav.csv" for d in ("sharded", "whole"))
+    assert a.read_text() == b.read_text()
+
+
+def test_only_shard_trains_one_shard_and_leaves_the_cell_unfinished(tmp_path):
+    out = tmp_path / "x"
+    experiments.main(_args(out, name="fig4", shards=2, only_shard=1, cells=["train-sac-s0"]))
+    cell = out / "cells" / "train-sac-s0"
+    assert (cell / "shard-1" / "run" / MANIFEST).is_file() and not (cell / "shard-0").exists()
+    assert not (cell / "cell.json").exists()
+    experiments.main(_args(out, name="fig4", shards=2, resume=True, cells=["train-sac-s0"]))
+    assert (cell / "cell.json").is_file() and (cell / "shard-0" / "run" / MANIFEST).is_file()
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"shards": 2, "only_shard": 0}, "--only-shard trains one shard of the cells --cells names"),
+    ({"shards": 3}, r"--shards must be an integer in \[1, 2\]"),
+    ({"shards": 2, "only_shard": 2, "cells": ["train-sac-s0"]}, r"--only-shard must be an integer in \[0, 1\]"),
+])
+def test_shard_flags_of_experiments_are_checked(tmp_path, capsys, kw, message):
+    with pytest.raises(SystemExit) as e:
+        experiments.main(_args(tmp_path / "x", name="fig4", **kw))
+    assert e.value.code == 2
+    assert re.search(message, capsys.readouterr().err)

@@ -252,3 +252,49 @@ def test_fused_dsns_give_each_skills_own_network_output():
     assert agent._fused_dsns() is None
     looped = agent._dsn_actions(obs, greedy=True)
     assert looped[0] == 16 and np.array_equal(looped[1:], greedy[1:])
+
+
+def test_skill_return_sum_is_algorithm_1s_plain_sum_by_hand():
+    obs, reward = scripted_env()
+    agent = make_agent(warmup=1000, skill_return="sum")
+    agent.reset(obs[0])
+    run(agent, obs, reward, T)
+    for j, runs in RUNS.items():
+        for n, (first, last) in enumerate(runs):
+            assert stored(agent, j)["reward"][n] == pytest.approx(reward[first:last + 1, j].sum(), rel=1e-6)
+    # UAV 1's first run, slots 0-3: 11 + 12 + 13 + 14 (discounted it was 11 + 6 + 3.25 + 1.75).
+    assert stored(agent, 1)["reward"][0] == 50.0
+    with pytest.raises(ValueError, match="skill_return must be one of discounted, sum"):
+        tiny_config(skill_return="mean")
+
+
+def test_shardable_warm_up_starts_at_warmup_times_the_longest_skill(monkeypatch):
+    # Every UAV ends its skill every slot: with warmup 2 every S-ER holds 2 entries after slot 1, where
+    # the earlier rule starts; the shardable one waits for warmup x 4 (the skills' limit) = 8 slots,
+    # the slot by which any fleet's UAVs surely hold 2, so no UAV's start depends on the others.
+    monkeypatch.setitem(globals(), "END", np.ones((T, U), bool))
+    obs, reward = scripted_env()
+    for shardable, first_update in ((True, 7), (False, 1)):
+        agent = make_agent(shardable=shardable)
+        agent.reset(obs[0])
+        _, _, losses = run(agent, obs, reward, T)
+        assert ["critic_loss" in x for x in losses].index(True) == first_update, shardable
+        assert agent.slots_seen == T
+
+
+def test_shardable_spn_draws_every_slot_so_a_uavs_stream_ignores_the_others(monkeypatch):
+    # No cue ends a skill: every UAV's 4-slot runs end together after slots 3 and 7 (and the episode
+    # after 9), so the earlier agent draws only where they all pick (slots 0, 4, 8); a shardable one
+    # draws every slot, so its generator's position never depends on when the other UAVs pick.
+    monkeypatch.setitem(globals(), "END", np.zeros((T, U), bool))
+    obs, reward = scripted_env()
+    draws = {}
+    for shardable in (True, False):
+        agent = make_agent(shardable=shardable, warmup=1000)
+        agent.reset(obs[0])
+        calls = []
+        real = agent.spn.act
+        agent.spn.act = lambda x, greedy=False, real=real, calls=calls: calls.append(1) or real(x, greedy=greedy)
+        run(agent, obs, reward, T)
+        draws[shardable] = len(calls)
+    assert draws == {True: T, False: 3}

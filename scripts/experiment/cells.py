@@ -92,6 +92,10 @@ class Context:
     keep_checkpoints: bool = False
     policy_rate: float | None = None
     """train.py --policy-rate of every DFRL cell (None: eq. (28) as printed)."""
+    shards: int = 1
+    """Shardable training cells run as this many UAV shards (experiments.py --shards)."""
+    only_shard: int | None = None
+    """Train only this shard of each sharded cell and leave it unfinished (--only-shard)."""
 
     @property
     def cells_dir(self) -> Path:
@@ -113,13 +117,16 @@ def hyperparameters(algo: str, changes: dict | None = None, overrides: str = "tu
     return dataclasses.replace(default, **{**OVERRIDE_SETS[overrides].get(algo, {}), **(changes or {})})
 
 
-def train_args(ctx: Context, spec: TrainSpec, run_dir: Path, resume: bool = False, skills_dir: Path = SKILLS_DIR):
-    """The train.Args of a training cell."""
+def train_args(ctx: Context, spec: TrainSpec, run_dir: Path, resume: bool = False, skills_dir: Path = SKILLS_DIR,
+               shard: int | None = None):
+    """The train.Args of a training cell (of its shard ``shard`` of ``ctx.shards``)."""
     kw = dict(algo=spec.algo, backend=ctx.backend, n_uavs=spec.n_uavs, episodes=spec.episodes, seed=spec.seed,
               run_dir=Path(run_dir), checkpoint_every=min(ctx.preset.checkpoint_every, spec.episodes),
               resume=resume, overwrite=not resume, skills_dir=Path(skills_dir), horizon=ctx.preset.horizon,
               torch_threads=ctx.torch_threads, federation=spec.federation, G=spec.G,
               link_success=float(spec.link_success), precision=ctx.preset.precision)
+    if shard is not None:
+        kw.update(shard=shard, shards=ctx.shards)
     if spec.federation == "dfrl":
         kw["policy_rate"] = ctx.policy_rate
     changes = {"shardable": True} if ctx.preset.shardable and spec.algo == "shdrln" else {}
@@ -127,6 +134,15 @@ def train_args(ctx: Context, spec: TrainSpec, run_dir: Path, resume: bool = Fals
     if config is not None:
         kw[spec.algo] = config
     return train.Args(**kw)
+
+
+def shardable(ctx: Context, spec: TrainSpec) -> bool:
+    """Whether a training cell runs as ``ctx.shards`` UAV shards: no federation, an algorithm whose agent draws
+    per UAV row, SHDRLN with the shardable draws, the paper fleet."""
+    if ctx.shards == 1 or spec.federation != "none" or spec.fleet is not None or spec.algo not in train.SHARDABLE_ALGOS:
+        return False
+    return spec.algo != "shdrln" or bool(hyperparameters(spec.algo, dict(spec.config), ctx.preset.hyperparameters)
+                                          .shardable or ctx.preset.shardable)
 
 
 def skills_settings() -> dict:

@@ -25,12 +25,12 @@ from mjsim import outputs
 from wiring import curves as plot_curves
 from wiring import evaluation as evaluate
 from wiring import export as export_policy
-from wiring import policies
+from wiring import policies, shards
 from wiring import training as train
 from wiring.provenance import machine
 
 from . import reports
-from .cells import Cell, Context, jsonable, train_args
+from .cells import Cell, Context, jsonable, shardable, train_args
 from .settings import (
     CURVE_KEYS,
     EVALUATION,
@@ -73,25 +73,55 @@ def cell_log(cell_dir: Path) -> Iterator[None]:
         yield
 
 
-def run_train(ctx: Context, cell: Cell, cell_dir: Path, results: dict) -> dict:
-    """Train (continuing a checkpoint that run_cell kept), export the model; the per-episode metrics."""
-    spec = cell.spec
-    run_dir = cell_dir / "run"
+def _train_run(ctx: Context, cell: Cell, run_dir: Path, shard: int | None = None) -> None:
+    """train.py into ``run_dir``, continuing a checkpoint there."""
     resume = (run_dir / policies.CHECKPOINT).is_file()
     if not resume:
         shutil.rmtree(run_dir, ignore_errors=True)
+    fleet = None if cell.spec.fleet is None else list(cell.spec.fleet)
+    train.main(train_args(ctx, cell.spec, run_dir, resume=resume, shard=shard), fleet=fleet)
+
+
+def _export(run_dir: Path, out: Path) -> None:
+    # float32: the evaluations fly exactly the trained weights.
+    export_policy.main(export_policy.Args(checkpoint=run_dir, out=out, dtype="float32", overwrite=True))
+
+
+def shard_dir(cell_dir: Path, shard: int) -> Path:
+    """CELL/shard-I: shard I's train.py run (run/) and exported model (model/)."""
+    return cell_dir / f"shard-{shard}"
+
+
+def run_train(ctx: Context, cell: Cell, cell_dir: Path, results: dict) -> dict | None:
+    """Train (continuing a checkpoint that run_cell kept; as ctx.shards shards where the cell can be
+    sharded), export the model; the per-episode metrics. None: only --only-shard's shard ran."""
+    spec = cell.spec
+    run_dir = cell_dir / "run"
+    sharded = shardable(ctx, spec)
     with cell_log(cell_dir):
-        fleet = None if spec.fleet is None else list(spec.fleet)
-        train.main(train_args(ctx, spec, run_dir, resume=resume), fleet=fleet)
-        # float32: the evaluations fly exactly the trained weights.
-        export_policy.main(export_policy.Args(checkpoint=run_dir, out=cell_dir / "model", dtype="float32",
-                                              overwrite=True))
+        if not sharded:
+            _train_run(ctx, cell, run_dir)
+            _export(run_dir, cell_dir / "model")
+        else:
+            todo = range(ctx.shards) if ctx.only_shard is None else [ctx.only_shard]
+            for i in todo:
+                _train_run(ctx, cell, shard_dir(cell_dir, i) / "run", shard=i)
+                _export(shard_dir(cell_dir, i) / "run", shard_dir(cell_dir, i) / "model")
+            if ctx.only_shard is not None:
+                return None
+            runs = [shard_dir(cell_dir, i) / "run" for i in range(ctx.shards)]
+            shards.merge_runs(runs, run_dir, overwrite=True)
+            shards.merge_models([shard_dir(cell_dir, i) / "model" / policies.SHIPPED for i in range(ctx.shards)],
+                                cell_dir / "model", [json.loads((r / "config.json").read_text())["shard"]
+                                                     for r in runs])
     metrics = plot_curves.read_columns(run_dir / "metrics.csv", (*CURVE_KEYS, "seconds"))
     per_uav = plot_curves.read_columns(run_dir / "per_uav.csv", ("episode", "eta"))
     episode = per_uav["episode"].astype(np.int64)
+    config = json.loads((run_dir / "config.json").read_text())
     return {"curve": {k: metrics[k].tolist() for k in CURVE_KEYS if k in metrics},
             "per_uav_eta": [per_uav["eta"][episode == e].tolist() for e in np.unique(episode)],
-            "seconds": metrics["seconds"].tolist(), "machine": machine()}
+            "seconds": metrics["seconds"].tolist(), "machine": machine(), "precision": config.get("precision"),
+            "shards": ctx.shards if sharded else 1}
 
 
 def swap_choices(source: dict, results: dict, n: int) -> list[list[int]]:
@@ -155,12 +185,15 @@ def run_cell(ctx: Context, cell: Cell, results: dict) -> tuple[dict, str]:
     outputs.write_json(cell_dir / STARTED, cell.settings)
     t0 = time.perf_counter()
     result = RUNNERS[cell.kind](ctx, cell, cell_dir, results)
+    if result is None:  # --only-shard: one shard trained, the cell is not finished
+        return None, "shard"
     record = {"cell": cell.id, "kind": cell.kind, "settings": cell.settings, "result": result,
               "seconds": time.perf_counter() - t0, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     outputs.write_json(cell_dir / MARKER, record)
     if cell.kind == "train" and not ctx.keep_checkpoints:
         # The model is exported and the marker written: the checkpoint (replay, optimisers) is no longer needed.
-        (cell_dir / "run" / policies.CHECKPOINT).unlink(missing_ok=True)
+        for run in (cell_dir / "run", *cell_dir.glob("shard-*/run")):
+            (run / policies.CHECKPOINT).unlink(missing_ok=True)
     # What a resumed run reads, so that both build the same summary (NaN as null, tuples as lists).
     return read_marker(cell_dir), "ran"
 
@@ -188,7 +221,8 @@ IDENTITY_FILE = "experiment.json"
 def identity(ctx: Context) -> dict:
     """What the cells of DIR are made for: experiment, preset (name and values), backend, the overrides."""
     return jsonable({"experiment": ctx.name, "preset": ctx.preset_name, "backend": ctx.backend,
-                     "preset_values": dataclasses.asdict(ctx.preset), "overrides": OVERRIDE_SETS[ctx.preset.hyperparameters],
+                     "preset_values": dataclasses.asdict(ctx.preset),
+                     "overrides": OVERRIDE_SETS[ctx.preset.hyperparameters],
                      "timing_overrides": TIMING_OVERRIDES, "timing_overrides_below": TIMING_OVERRIDES_BELOW,
                      "evaluation": EVALUATION})
 
@@ -246,6 +280,10 @@ def run_cells(ctx: Context, cells: Sequence[Cell], desc: str) -> tuple[dict, lis
         for cell in cells:
             bar.set_postfix_str(cell.id)
             record, status = run_cell(ctx, cell, results)
+            if record is None:  # a shard of it trained (--only-shard)
+                log.append([cell.id, cell.kind, status, ""])
+                bar.update(1)
+                continue
             results[cell.id] = record["result"]
             log.append([cell.id, cell.kind, status, reports.cell(float(record["seconds"]))])
             bar.update(1)
@@ -256,6 +294,10 @@ def run_some(ctx: Context, cells: Sequence[Cell], wanted: Sequence[Cell], run: o
     """--cells: run ``wanted`` (finished ones are skipped) and write none of the experiment's files."""
     results, _ = run_cells(ctx, wanted, f"{ctx.name} ({ctx.preset_name}, {ctx.backend}), cells")
     run.discard()
+    if ctx.only_shard is not None:
+        print(f"{ctx.name}: shard {ctx.only_shard} of {ctx.shards} of cells {', '.join(c.id for c in wanted)} "
+              f"trained in {ctx.cells_dir}; a run without --only-shard trains the others and merges them")
+        return jsonable({"cells": {c.id: results.get(c.id) for c in wanted}})
     left = [c.id for c in cells if (read_marker(ctx.cells_dir / c.id) or {}).get("settings") != c.settings]
     print(f"{ctx.name}: cells {', '.join(c.id for c in wanted)} finished in {ctx.cells_dir}; "
           + (f"{len(left)} of {len(cells)} still to run" if left else "all cells finished")

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from wiring import evaluation as evaluate
 from learning.batched import PRECISIONS as PRECISION_CHOICES
+from wiring import evaluation as evaluate
 from wiring import policies
 
 ROOT = Path(__file__).resolve().parent.parent.parent

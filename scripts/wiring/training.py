@@ -108,6 +108,7 @@ from mjsim.city import random_cities
 from mjsim.env import FleetEnv
 from mjsim.fleet import UavSpec, paper_fleet, random_table2_fleet
 from mjsim.reward import RewardWeights
+from mjsim.shard import PARTS, FleetShard, shard_range
 from mjsim.sim import BACKENDS
 from wiring.policies import (
     AGENTS,
@@ -125,6 +126,8 @@ LABELS = {"eta": "eta (KB/J)", "waiting_time": "W_T (s)", "coverage": "c_T", "re
 BASE_COLUMNS = ("episode", "eta", "waiting_time", "coverage", "reward", "violations", "seconds")
 PER_UAV_COLUMNS = ("episode", "uav", "eta", "waiting_time", "coverage", "reward", "violations")
 OUTPUTS = ("metrics.csv", "per_uav.csv", "averages.csv", "learning_curves.png", "config.json", CHECKPOINT)
+#: A shard's extra file (--shard): the per-UAV sums its merge rebuilds the fleet's metrics from.
+SHARD_PARTS = "parts.csv"
 FEDERATIONS = ("none", "fedavg", "dfrl")
 VIRTUAL_STATES = ("box", "recent")
 #: The federation settings a resume must repeat, after --federation itself.
@@ -229,6 +232,14 @@ class _Args:
     n_step: int = 1
     """Slots per stored return: n-step targets r_t + ... + gamma^(n-1) r_(t+n-1) + gamma^n V(s_(t+n)) (sac, d3qn;
     the paper: 1)."""
+    shard: int | None = None
+    """Train only shard --shard (0-based) of --shards near-equal consecutive parts of the fleet, flown inside
+    the whole fleet's env (mjsim/shard.py), so that its UAVs learn exactly what they learn in the whole fleet:
+    per_uav.csv names their fleet indices, parts.csv holds what the merge (experiments.py --shards, or
+    wiring.shards.merge_runs) rebuilds the fleet's metrics from. Independent sac, or shdrln with
+    --shdrln.shardable; no federation."""
+    shards: int = 1
+    """The parts --shard counts in (1: the whole fleet)."""
     random_airframes: bool = False
     """Each episode, every UAV gets an airframe of Table II's formulas at its own index drawn uniformly between the
     fleet's first and last j (real-valued, so between Table II's rows), instead of the same j every episode (a shared
@@ -271,6 +282,7 @@ def check_args(args) -> list[UavSpec]:
         check_federation(args)
         check_learning_schedule(args)
         apply_precision(args)
+        check_shard(args)
         if args.algo == "shdrln" and not args.resume and not Path(args.skills_dir).is_dir():
             raise ValueError(f"--skills-dir {args.skills_dir} is not a folder (pretrain the skills with "
                              "scripts/pretrain_skills.py)")
@@ -333,6 +345,39 @@ def check_learning_schedule(args) -> None:
     if is_shared(args.sharing) and args.federation != "none":
         raise ValueError(f"--federation {args.federation} averages per-UAV networks; --sharing {args.sharing} has "
                          "one network for the fleet (use --sharing independent)")
+
+
+#: The algorithms whose fleets can run as shards (their agents draw per UAV row).
+SHARDABLE_ALGOS = ("sac", "shdrln")
+
+
+def check_shard(args) -> None:
+    """--shard and --shards (ValueError naming the flag): shardable learning only."""
+    integer("--shards", args.shards, minimum=1, maximum=args.n_uavs)
+    if args.shard is None:
+        if args.shards != 1:
+            raise ValueError(f"--shards {args.shards}: give --shard, the part to train (0 to {args.shards - 1})")
+        return
+    integer("--shard", args.shard, minimum=0, maximum=args.shards - 1)
+    if args.federation != "none":
+        raise ValueError(f"--shard: --federation {args.federation} couples the UAVs (each round aggregates them "
+                         "all), so a federated fleet cannot run as shards")
+    if args.algo not in SHARDABLE_ALGOS:
+        raise ValueError(f"--shard: --algo {args.algo} cannot run as shards (valid with "
+                         f"{', '.join(SHARDABLE_ALGOS)})")
+    if args.sharing != DEFAULT_SHARING:
+        raise ValueError(f"--shard: --sharing {args.sharing} trains one network on every UAV; shards need "
+                         f"--sharing {DEFAULT_SHARING}")
+    if args.algo == "shdrln" and not algo_config(args).shardable:
+        raise ValueError("--shard with --algo shdrln needs --shdrln.shardable (the SPN's draws and warm-up "
+                         "per UAV, so that a shard learns what its UAVs learn in the whole fleet)")
+    if args.random_airframes or args.init_from is not None:
+        raise ValueError("--shard: --random-airframes and --init-from are not offered with shards")
+
+
+def shard_of(args) -> tuple[int, int] | None:
+    """(first, count): the fleet rows --shard trains, or None for the whole fleet."""
+    return None if args.shard is None else shard_range(args.n_uavs, args.shard, args.shards)
 
 
 def apply_precision(args) -> None:
@@ -404,6 +449,8 @@ def identity(args) -> dict:
         out["first_uav"] = args.first_uav
     if args.random_airframes:
         out["random_airframes"] = True
+    if args.shard is not None:
+        out["shard"] = [args.shard, args.shards]
     return json.loads(json.dumps(out))
 
 
@@ -431,8 +478,8 @@ def prepare_run_dir(args) -> Path:
             if not (run_dir / CHECKPOINT).is_file():
                 raise ValueError(f"--resume: --run-dir {run_dir} holds no {CHECKPOINT} to continue from")
         else:
-            outputs.prepare_out(run_dir, args.overwrite, (*OUTPUTS, *FEDERATION_OUTPUTS), script="train.py",
-                                flag="--run-dir")
+            outputs.prepare_out(run_dir, args.overwrite, (*OUTPUTS, *FEDERATION_OUTPUTS, SHARD_PARTS),
+                                script="train.py", flag="--run-dir")
     return run_dir
 
 
@@ -510,11 +557,14 @@ def episode_airframes(args, episode: int) -> list[UavSpec]:
                                np.random.SeedSequence([args.seed, episode, 2]))
 
 
-def make_env(fleet, args, episode: int | None) -> FleetEnv:
-    """The run's env; with ``episode`` given (new cities per episode), that episode's cities."""
+def make_env(fleet, args, episode: int | None) -> FleetEnv | FleetShard:
+    """The run's env (a shard's rows of it under --shard); with ``episode`` given (new cities per
+    episode), that episode's cities."""
     cities = None if episode is None else episode_cities(args.seed, episode, len(fleet))
-    return FleetEnv(fleet, backend=args.backend, seed=args.seed, cities=cities, horizon=args.horizon,
-                    power_model=args.power_model, weights=args.reward)
+    env = FleetEnv(fleet, backend=args.backend, seed=args.seed, cities=cities, horizon=args.horizon,
+                   power_model=args.power_model, weights=args.reward)
+    rows = shard_of(args)
+    return env if rows is None else FleetShard(env, *rows)
 
 
 cell = outputs.csv_cell
@@ -595,24 +645,57 @@ class Progress(Callback):
                              c_T=f"{row['coverage']:.3g}", **live, refresh=False)
 
 
-class Estimate(Callback):
-    """One line on stderr after the first ``after`` episodes this process trained: seconds per episode
-    and the estimated time left and in total, so that a long run says early what it will cost."""
+class ShardParts(Callback):
+    """A shard's parts.csv: each episode's per-UAV sums (mjsim.shard.PARTS) that the merge rebuilds the
+    fleet's eta, W_T and c_T from; in the checkpoint, so that a resumed shard writes them all."""
 
-    def __init__(self, title: str, episodes: int, after: int = 10):
-        self.title, self.episodes, self.after, self.seconds = title, episodes, after, []
+    name = "shard_parts"
+    COLUMNS = ("episode", "uav", *PARTS)
+
+    def __init__(self, run_dir: Path, first_uav: int):
+        self.run_dir, self.first_uav, self.rows = run_dir, first_uav, []
+
+    def on_episode(self, trainer, episode: int, result) -> dict:
+        parts = result.metrics["parts"]
+        self.rows += [[episode, self.first_uav + j, *(parts[k][j].item() for k in PARTS)]
+                      for j in range(len(parts["energy_j"]))]
+        return {}
 
     def on_row(self, trainer, row) -> None:
-        self.seconds.append(float(row["seconds"]))
-        if len(self.seconds) != self.after:
+        outputs.write_csv(self.run_dir / SHARD_PARTS, self.COLUMNS, [[cell(v) for v in r] for r in self.rows])
+
+    def state_dict(self) -> dict:
+        return {"rows": [list(r) for r in self.rows]}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.rows = [list(r) for r in state["rows"]]
+
+
+class Estimate(Callback):
+    """One line on stderr after the first ``after`` trained episodes this process flew (episodes whose row
+    holds the agent's update statistics; all episodes for an agent that reports none): seconds per
+    episode and the estimated time left and in total, so that a long run says early what it costs. The
+    warm-up's episodes, which update nothing, would make the estimate too short."""
+
+    def __init__(self, title: str, episodes: int, after: int = 10):
+        self.title, self.episodes, self.after = title, episodes, after
+        self.seconds, self.flown, self.said = [], 0, False
+
+    def on_row(self, trainer, row) -> None:
+        self.flown += 1
+        trained = any(k not in BASE_COLUMNS and k not in FEDERATION_COLUMNS for k in row)
+        if self.said or not (trained or self.flown > 2 * self.after):
             return
+        self.seconds.append(float(row["seconds"]))
+        if len(self.seconds) < self.after:
+            return
+        self.said = True
         per = float(np.mean(self.seconds))
         left = (self.episodes - int(row["episode"])) * per
-        total = self.episodes * per
-        ends = time.strftime("%H:%M", time.localtime(time.time() + left))
-        cli.note(f"{self.title}: {per:.3g} s per episode over episodes {int(row['episode']) - self.after + 1}-"
-                 f"{int(row['episode'])}; {self.episodes} episodes take about {total / 60:.1f} min, "
-                 f"{left / 60:.1f} min left (ends about {ends})")
+        ends = time.strftime("%H:%M %Z", time.localtime(time.time() + left))
+        cli.note(f"{self.title}: {per:.3g} s per trained episode over episodes {int(row['episode']) - self.after + 1}-"
+                 f"{int(row['episode'])}; {left / 60:.1f} min left for the {self.episodes - int(row['episode'])} "
+                 f"to go (ends about {ends})")
 
 
 class RunFiles(Callback):
@@ -676,7 +759,7 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
     settings = federation_settings(args)
     fed = None if settings is None else FederatedTraining(settings, env, agent, args.seed)
     # Start clean: no earlier checkpoint a later --resume could pick up by mistake.
-    for name in (outputs.MANIFEST,) if args.resume else (*OUTPUTS, *FEDERATION_OUTPUTS, outputs.MANIFEST):
+    for name in (outputs.MANIFEST,) if args.resume else (*OUTPUTS, *FEDERATION_OUTPUTS, SHARD_PARTS, outputs.MANIFEST):
         (run_dir / name).unlink(missing_ok=True)
 
     def env_for(ep: int) -> FleetEnv:
@@ -693,14 +776,23 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
         airframes += ", random airframes"
     title = f"{args.algo}, {args.backend} backend, {args.n_uavs} UAVs{airframes}, seed {args.seed}"
     fed_title = None if fed is None else f"{args.algo} + {args.federation}, {args.n_uavs} UAVs"
+    rows = shard_of(args)
+    if rows is not None:
+        title += f", shard {args.shard} of {args.shards} (UAVs {rows[0] + 1}..{rows[0] + rows[1]})"
+    parts = None if rows is None else ShardParts(run_dir, rows[0] + 1)
     progress, files = Progress(fed is not None), RunFiles(run_dir, args, fed, title, fed_title)
-    trainer = Trainer(agent, env_for, lambda ep: episode_seed(args.seed, ep), args.episodes,
-                      [c for c in (fed, progress, files, Estimate(title, args.episodes)) if c is not None])
+    callbacks = [c for c in (fed, parts, progress, files, Estimate(title, args.episodes)) if c is not None]
+    trainer = Trainer(agent, env_for, lambda ep: episode_seed(args.seed, ep), args.episodes, callbacks,
+                      first_uav=1 if rows is None else rows[0] + 1)
     if initial is not None:
         agent.load_state_dict(initial["agent"])
     if resumed is not None:
         trainer.load_state_dict(resumed[0])
     config = run_config(args, agent, trainer.resumes, fed)
+    if rows is not None:  # what the merge (wiring/shards.py) needs beside the shard's files
+        config["shard"] = {"shard": args.shard, "shards": args.shards, "first": rows[0], "count": rows[1],
+                           "n_uavs": args.n_uavs, "n_ues": env.fleet.mec.n_ues,
+                           "horizon_s": args.horizon * env.fleet.mec.dt}
     if custom:  # the recorded command cannot repeat it: the specs themselves
         config["fleet"] = [dataclasses.asdict(s) for s in fleet]
     outputs.write_json(run_dir / "config.json", config)
@@ -710,7 +802,7 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
         rows = trainer.run()
     write_tables(run_dir, rows, trainer.uav_rows)
     plot_curves(run_dir / "learning_curves.png", rows, title)
-    written = OUTPUTS
+    written = OUTPUTS if parts is None else (*OUTPUTS, SHARD_PARTS)
     if fed is not None:
         write_federation(run_dir, fed, fed_title, figures=True)
         written = (*OUTPUTS, *FEDERATION_OUTPUTS)
