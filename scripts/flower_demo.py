@@ -266,7 +266,8 @@ def check_args(a) -> tuple[int, tuple[int, int] | None]:
     if nodes > uavs:
         raise ValueError(f"--nodes must be at most --uavs ({uavs}: one UAV at least per node), got {nodes}")
     rounds = integer("--rounds", a.rounds, minimum=1)
-    integer("--G", a.G, minimum=1, maximum=uavs)
+    if a.G is not None:
+        integer("--G", a.G, minimum=1, maximum=uavs)
     integer("--M", a.M, minimum=1)
     in_range("--link-success", a.link_success, 0.0, 1.0)
     if a.policy_rate is not None:
@@ -289,7 +290,8 @@ def main(argv=None) -> int:
     p.add_argument("--uavs", type=int, default=None, help="UAVs in the fleet (default: one per node)")
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--strategy", choices=["dfrl", "fedavg", "none"], default="dfrl")
-    p.add_argument("--G", type=int, default=2, help="DFRL group size")
+    p.add_argument("--G", type=int, default=None,
+                   help="DFRL group size (default: the whole fleet, G = U, as Fig. 7's server)")
     p.add_argument("--M", type=int, default=32, help="virtual states per round")
     p.add_argument("--link-success", type=float, default=1.0,
                    help="V, the probability that a UAV's exchange (upload and download) happens in a round")

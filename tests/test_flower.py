@@ -120,11 +120,11 @@ def test_the_checked_in_app_is_one_flower_accepts_and_bundles_only_its_own_files
 
 def test_the_app_config_holds_every_setting_with_make_flowers_values():
     cfg = app_config()
-    assert set(cfg) == {*FlowerSettings().to_run_config(), "policy-rate", *NodeSpec().to_run_config(),
+    assert set(cfg) == {*FlowerSettings().to_run_config(), "G", "policy-rate", *NodeSpec().to_run_config(),
                         "node-factory"}
-    # scripts/flower_demo.py's defaults (make flower): 3 one-UAV nodes, 2 DFRL rounds, G = 2, M = 32.
+    # scripts/flower_demo.py's defaults (make flower): 3 one-UAV nodes, 2 DFRL rounds, G = U = 3, M = 32.
     assert FlowerSettings.from_run_config(cfg) == FlowerSettings(
-        n_uavs=3, n_nodes=3, rounds=2, strategy="dfrl", G=2, M=32, link_success=1.0, batch_size=16,
+        n_uavs=3, n_nodes=3, rounds=2, strategy="dfrl", G=3, M=32, link_success=1.0, batch_size=16,
         round_timeout=120.0, join_timeout=120.0)
     assert NodeSpec.from_run_config(cfg) == NodeSpec()
     assert cfg["node-factory"] == "skyfed_nodes:from_run_config"

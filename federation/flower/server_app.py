@@ -82,8 +82,9 @@ class FlowerSettings:
     """k, federation rounds."""
     strategy: str = "dfrl"
     """``dfrl``, ``fedavg`` or ``none``."""
-    G: int = 10
-    """DFRL group size (capped at the copies the server holds)."""
+    G: int | None = None
+    """DFRL group size (capped at the copies the server holds); None: the whole fleet, G = U, as Fig. 7's
+    server "aggregates all UAVs' SPN model parameters" (Table II gives no G; Fig. 8 sweeps it)."""
     M: int = DEFAULT_M
     """Virtual states per round (eq. 26)."""
     sampler: str = DEFAULT_SAMPLER
@@ -129,8 +130,8 @@ class FlowerSettings:
             key = f.name.replace("_", "-")
             if key in cfg:
                 kind, v = type(getattr(default, f.name)), cfg[key]
-                if f.name == "policy_rate":  # the one optional setting: "" or "none" is None
-                    kw[f.name] = None if str(v).strip().lower() in ("", "none") else float(v)
+                if f.name in _OPTIONAL:  # "" or "none" is None
+                    kw[f.name] = None if str(v).strip().lower() in ("", "none") else _OPTIONAL[f.name](v)
                 else:
                     kw[f.name] = str(v).lower() in ("1", "true", "yes") if kind is bool else kind(v)
         return cls(**kw)
@@ -146,11 +147,16 @@ class FlowerSettings:
 
     def make_strategy(self):
         """The run's strategy (:func:`~federation.strategy.make_strategy` with :meth:`update_config`)."""
-        return make_strategy(self.strategy, self.G, self.update_config())
+        return make_strategy(self.strategy, self.group_size, self.update_config())
+
+    @property
+    def group_size(self) -> int:
+        """G as the strategy uses it: :attr:`G`, or the whole fleet."""
+        return self.n_uavs if self.G is None else int(self.G)
 
     def node_config(self) -> dict:
         """What every message tells the nodes (they need no run config of their own)."""
-        cfg = {"n-uavs": self.n_uavs, "seed": self.seed, "strategy": self.strategy, "G": self.G,
+        cfg = {"n-uavs": self.n_uavs, "seed": self.seed, "strategy": self.strategy, "G": self.group_size,
                "epochs": self.epochs, "batches": self.batches, "batch-size": self.batch_size, "tau": self.tau,
                "episodes": self.episodes, "upload-states": self.upload_states}
         if self.policy_rate is not None:  # a ConfigRecord holds no None: absent means as printed
@@ -164,6 +170,10 @@ def node_strategy(cfg):
     update = UavUpdateConfig(tau=float(cfg["tau"]), epochs=int(cfg["epochs"]), batches=int(cfg["batches"]),
                              batch_size=int(cfg["batch-size"]), policy_rate=None if rate is None else float(rate))
     return make_strategy(str(cfg["strategy"]), int(cfg["G"]), update)
+
+
+#: The settings that may be None, and their kind otherwise.
+_OPTIONAL = {"policy_rate": float, "G": int}
 
 
 @dataclass
