@@ -53,4 +53,4 @@ clean:
 # a SuperLink and 3 SuperNodes as separate processes, 2 rounds, compared with the in-process runtime.
 .PHONY: flower
 flower: $(BIN)/.installed
-	OMP_NUM_THREADS=1 $(BIN)/python scripts/flower_demo.py --nodes 3 --rounds 2 --out $(OUT)/flower --json
+	OMP_NUM_THREADS=1 $(BIN)/python scripts/flower_demo.py --nodes 3 --rounds 2 --out $(OUT)/flower --overwrite --json

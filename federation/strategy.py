@@ -115,8 +115,15 @@ def check_states(states, obs_dim: int | None) -> str | None:
     return None
 
 
+def plain_upload(vec):
+    """An upload as the plain ndarray its memory holds: a subclass (a masked array, a matrix) is seen
+    through, so that what is checked is what would be stored (a masked NaN is still a NaN)."""
+    return vec.view(np.ndarray) if isinstance(vec, np.ndarray) and type(vec) is not np.ndarray else vec
+
+
 def check_upload(vec, n_params: int, dtype=np.float32, max_norm: float = 1e3) -> str | None:
-    """Why an upload is refused, or None when it is acceptable."""
+    """Why an upload is refused, or None when it is acceptable (``vec`` as :func:`plain_upload` gives it)."""
+    vec = plain_upload(vec)
     if not isinstance(vec, np.ndarray):
         return f"not an array ({type(vec).__name__})"
     if vec.shape != (n_params,):
@@ -300,8 +307,9 @@ class FederationRuntime:
             reason = check_uav(key, self.n_agents)
             known = reason is None
             j = int(key) if known else key
+            upload = plain_upload(uploads[key])
             if reason is None:
-                reason = check_upload(uploads[key], n_params, self.copies.dtype, self.max_norm)
+                reason = check_upload(upload, n_params, self.copies.dtype, self.max_norm)
             if reason is None:
                 mine, reason = _states_of(states, j)
                 reason = reason or check_states(mine, getattr(self.sampler, "obs_dim", None))
@@ -311,7 +319,7 @@ class FederationRuntime:
                 if known:  # a real UAV sent something bad: its stale copy goes too
                     self.has[j] = False
                 continue
-            self.copies[j], self.has[j] = uploads[key], True
+            self.copies[j], self.has[j] = upload, True
             accepted.append(j)
             if mine is not None:
                 self.sampler.observe(j, mine)

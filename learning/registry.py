@@ -19,7 +19,7 @@ import numpy as np
 from learning.sharing import DEFAULT_SHARING, OUTCOME_SHARING, SHARING, SPEED_SHARING, is_shared
 
 __all__ = ["FleetSpec", "Algorithm", "ALGORITHMS", "register", "algorithm", "build_agent", "config_from_dict",
-           "config_to_dict", "skill_file", "skill_expectation", "load_skill_dsns"]
+           "config_to_dict", "float_fields", "check_finite", "skill_file", "skill_expectation", "load_skill_dsns"]
 
 
 @dataclass(frozen=True)
@@ -172,6 +172,35 @@ def config_from_dict(name: str, data: Mapping | None):
         if want is not None:
             raise ValueError(f"{name} config field {k!r} is {v!r}, expected {want}")
     return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in (data or {}).items()})
+
+
+def float_fields(config) -> list[str]:
+    """The fields of a hyperparameter dataclass that hold a float (those whose value is one now, or whose
+    type says float): what :func:`check_finite` checks."""
+    out = []
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+        if (isinstance(value, float) or "float" in str(kind)) and not isinstance(value, bool):
+            out.append(f.name)
+    return out
+
+
+def check_finite(config, flag_prefix: str) -> None:
+    """ValueError naming the flag (``flag_prefix`` + the field, dashed) of the first float field of
+    ``config`` that is NaN or infinite; None stays allowed where a field takes it."""
+    import math
+
+    for name in float_fields(config):
+        value = getattr(config, name)
+        if value is None:
+            continue
+        try:
+            finite = math.isfinite(float(value))
+        except (TypeError, ValueError):
+            finite = False
+        if not finite:
+            raise ValueError(f"{flag_prefix}{name.replace('_', '-')} must be a finite number, got {value!r}")
 
 
 def config_to_dict(config) -> dict:

@@ -209,6 +209,19 @@ def random_table2_fleet(n: int, low: float, high: float, seed) -> list[UavSpec]:
     return [table2_spec(float(x)) for x in j]
 
 
+def largest_paper_uav(limit: int = 1000) -> int:
+    """The largest j whose Table II airframe flies (alpha_c = 5 + 0.25 j grows until the tilt it needs
+    at V_max passes the controller's limit: j = 31, Table II's last, here)."""
+    j = 0
+    while j < limit:
+        try:
+            paper_spec(j + 1)
+        except ValueError:
+            break
+        j += 1
+    return j
+
+
 def paper_fleet(n: int = 20, first: int = 1) -> list[UavSpec]:
     """The paper's heterogeneous fleet, UAVs j = first..first + n - 1 (Table II's formulas, which
     extend past j = 31)."""

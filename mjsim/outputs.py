@@ -255,6 +255,12 @@ def _plain_name(name: str) -> str:
     return name
 
 
+def earlier_files(out: Path, names: Sequence[str] = ()) -> list[str]:
+    """The entries of ``out`` an earlier run left: those its manifest lists and those of ``names`` that exist."""
+    out = Path(out)
+    return sorted(set(_manifest_files(out)) | {n for n in names if (out / n).exists()})
+
+
 def _manifest_files(out: Path) -> list[str]:
     """Files listed by ``out``'s manifest (plain names only; an unreadable manifest lists none)."""
     try:
@@ -280,17 +286,68 @@ def _probe(out: Path, flag: str) -> None:
             os.unlink(probe)
 
 
+#: Folders and lock files this process holds: resolved path -> its open descriptor (the OS releases the
+#: lock when the process ends, however it ends).
+_HELD: dict[Path, int] = {}
+
+
+def hold_folder(out: Path, flag: str = "--out") -> None:
+    """Own folder ``out`` for the rest of this process: an exclusive OS lock (``flock``) on the folder
+    itself, so that nothing is written into it (:func:`hold_lock`). OutputError, one line naming ``flag``,
+    the folder and the holder's pid, when another process holds it."""
+    hold_lock(Path(out), f"{flag} {out}")
+
+
+def hold_lock(path: Path, what: str) -> None:
+    """An exclusive OS lock (``flock``) on ``path`` (a folder, or a file created if missing), held for the
+    rest of this process. OutputError naming ``what``, the holder's pid (from /proc/locks) and ``path``
+    when another process holds it. The OS releases the lock on any end of the process, ``kill -9``
+    included, so no stale lock ever blocks a later run; taking a lock this process holds is a no-op."""
+    import fcntl
+
+    key = Path(path).resolve()
+    if key in _HELD:
+        return
+    try:
+        fd = os.open(key, os.O_RDONLY) if key.is_dir() else os.open(key, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as e:
+        raise OutputError(f"{what}: cannot open {path} to lock it: {e.strerror or e}") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        holder = _lock_holder(os.fstat(fd).st_ino)
+        os.close(fd)
+        raise OutputError(f"{what} is in use by another process (pid {holder}, lock on {path}); wait for it "
+                          "to end or choose another folder") from None
+    _HELD[key] = fd
+
+
+def _lock_holder(inode: int) -> str:
+    """The pid holding a flock on ``inode`` as /proc/locks lists it ("unknown" where it cannot be read)."""
+    try:
+        lines = Path("/proc/locks").read_text().splitlines()
+    except OSError:
+        return "unknown"
+    for line in lines:
+        parts = line.split()
+        if "FLOCK" in parts and len(parts) >= 6 and parts[5].rsplit(":", 1)[-1] == str(inode):
+            return parts[4]
+    return "unknown"
+
+
 def prepare_out(out: str | os.PathLike, overwrite: bool = False, names: Sequence[str] = (),
-                script: str = "", flag: str = "--out") -> OutputDir:
+                script: str = "", flag: str = "--out", lock: bool = True) -> OutputDir:
     """Start a run in folder ``out``: check it can be written and holds no earlier run.
 
     Call before any work. ``names`` are every file the script may write there
     (an earlier run without a manifest is recognised by them). Raises
     :class:`OutputError`, one line naming ``flag``, when ``out`` is a file or
-    cannot be created or written, or when it holds an earlier run (a manifest,
-    a partial run or one of ``names``) and ``overwrite`` is False. With
-    ``overwrite`` an earlier partial run is removed now, and the earlier
-    complete run's files when :meth:`OutputDir.finish` succeeds.
+    cannot be created or written, when another process holds it (``lock``:
+    :func:`hold_folder`, taken before anything in it is looked at), or when it
+    holds an earlier run (a manifest, a partial run or one of ``names``) and
+    ``overwrite`` is False. With ``overwrite`` an earlier partial run is
+    removed now, and the earlier complete run's files when
+    :meth:`OutputDir.finish` succeeds.
     """
     out = Path(out)
     names = [_plain_name(n) for n in names]
@@ -303,6 +360,8 @@ def prepare_out(out: str | os.PathLike, overwrite: bool = False, names: Sequence
     except OSError as e:
         raise OutputError(f"{flag} {out}: cannot create the folder: {e.strerror or e}") from None
     _probe(out, flag)
+    if lock:
+        hold_folder(out, flag)
     partials = []
     for p in sorted(out.glob(PARTIAL_PREFIX + "*")):
         if p.is_dir():

@@ -248,3 +248,20 @@ def note(message: str) -> None:
     from tqdm import tqdm
 
     tqdm.write(message, file=sys.stderr)
+
+
+def paper_fleet(n_uavs: int, first_uav: int | None):
+    """mjsim.fleet.paper_fleet(n, first): a fleet past the airframes that fly fails (exit 2) naming the
+    flags the user gave (--first-uav only when not 1) and the valid range of j."""
+    from mjsim.fleet import largest_paper_uav, paper_fleet
+
+    first = first_uav or 1
+    last = largest_paper_uav()
+    if first + n_uavs - 1 > last:
+        flags = f"--n-uavs {n_uavs}"
+        if first_uav not in (None, 1):
+            flags = f"--first-uav {first} with {flags}"
+        fail(f"{flags}: the fleet would end at j = {first + n_uavs - 1}, past Table II's airframes that fly "
+                 f"(j = 1..{last}); with --n-uavs {n_uavs} --first-uav must be in [1, {max(1, last - n_uavs + 1)}]"
+                 if n_uavs <= last else f"{flags}: at most {last} UAVs (Table II's j = 1..{last})")
+    return checked("--n-uavs", lambda n: paper_fleet(n, first), n_uavs)

@@ -148,7 +148,7 @@ def main(args: Args) -> dict:
     if args.cells is not None:
         with cli.arguments():
             wanted = chosen_cells(cells, args.cells)
-    run = prepare(ctx, (*exp.files, *COMMON_FILES), args.resume, args.overwrite)
+    run = prepare(ctx, (*exp.files, *COMMON_FILES), args.resume, args.overwrite, cells=args.cells is not None)
     torch.set_num_threads(ctx.torch_threads)
     started, t0 = time.strftime("%Y-%m-%dT%H:%M:%S%z"), time.perf_counter()
     if args.cells is not None:

@@ -35,6 +35,7 @@ import argparse
 import json
 import os
 import shlex
+import shutil
 import signal
 import socket
 import subprocess
@@ -52,7 +53,7 @@ from federation.flower.server_app import FlowerSettings
 from federation.flower.simulation import inprocess_reference
 from federation.link import DEFAULT_LINK_MODE, LINK_MODES
 from mjsim.checks import in_range, integer, positive
-from mjsim.outputs import prepare_out, write_json, write_text
+from mjsim.outputs import MANIFEST, earlier_files, prepare_out, write_json, write_text
 
 APP = Path(__file__).resolve().parent / "flower_app"
 """The checked-in Flower app (pyproject.toml's [tool.flwr.app]; the nodes in skyfed_nodes.py)."""
@@ -252,6 +253,11 @@ def _fill_from_state(final: np.ndarray, s: FlowerSettings, spec: NodeSpec, out: 
 
 
 # -------------------------------------------------------------------- CLI
+#: What a deployment writes into --out (files and folders).
+OUTPUTS = ("certs", "keys", "flwr_home", "logs", "progress", "state", "flower_params.npz", "flower_result.json",
+           "summary.json")
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse whose usage errors are scripts/cli.py's: one ``error:`` line, exit status 2 (no usage line)."""
 
@@ -310,12 +316,23 @@ def main(argv=None) -> int:
                         "subprocess: Flower's default, a fresh flwr-clientapp process per message")
     p.add_argument("--out", required=True, help="output folder (certificates, logs, state, summary.json)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier run's files in --out (refused otherwise, as every command does)")
     a = p.parse_args(argv)
     with cli.arguments():
         uavs, kill = check_args(a)
         out = Path(a.out)
-        # A file, an uncreatable or read-only folder or a full disk fail here, before any process starts.
-        prepare_out(out, True, (), script="flower_demo.py", flag="--out")
+        # A file, an uncreatable or read-only folder, a full disk, a folder in use or an earlier run's files
+        # (unless --overwrite) fail here, before any process starts.
+        prepare_out(out, a.overwrite, OUTPUTS, script="flower_demo.py", flag="--out")
+    # The deployment writes into --out as it goes (its processes need the paths): with --overwrite the
+    # earlier run's files go first, its manifest first of all, so no manifest names files no longer its.
+    for name in [MANIFEST, *earlier_files(out, OUTPUTS)]:
+        target = out / name
+        if target.is_dir() and not target.is_symlink():
+            shutil.rmtree(target)
+        else:
+            target.unlink(missing_ok=True)
     spec = NodeSpec()
     s = FlowerSettings(n_uavs=uavs, n_nodes=a.nodes, rounds=a.rounds, strategy=a.strategy, G=a.G, M=a.M,
                        link_success=a.link_success, link_mode=a.link_mode, policy_rate=a.policy_rate,
@@ -337,6 +354,8 @@ def main(argv=None) -> int:
                "killed": res["killed"], "tls": True, "node_authentication": True,
                "wall_seconds": res["wall_seconds"]}
     write_json(out / "summary.json", summary)
+    write_json(out / MANIFEST, {"script": "flower_demo.py", "files": sorted(n for n in OUTPUTS if (out / n).exists()),
+                                "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
     diff = summary["max_abs_diff_vs_inprocess"]
     print(json.dumps(summary, indent=2) if a.json else
           f"{len(rounds)} rounds on {res['nodes']} nodes, max |diff| vs in-process {diff:.3g}")

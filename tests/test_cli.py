@@ -381,3 +381,21 @@ def test_a_one_algorithm_run_records_a_command_that_parses_back():
 
     full = cli.parse(Args, ["--algo", "d3qn", "--n-uavs", "3", "--d3qn.lr", "0.002"])
     assert command_line("train.py", full).split()[2:] == words
+
+
+@pytest.mark.parametrize("script, flags, message", [
+    ("train.py", ["--first-uav=32", "--n-uavs=2"], "--first-uav 32 with --n-uavs 2: the fleet would end at j = 33, "
+     r"past Table II's airframes that fly \(j = 1..31\); with --n-uavs 2 --first-uav must be in \[1, 30\]"),
+    ("evaluate.py", ["--policy", "random", "--first-uav=30", "--n-uavs=3"], r"--first-uav must be in \[1, 29\]"),
+    ("train.py", ["--n-uavs=40"], r"^error: --n-uavs 40: at most 31 UAVs"),
+])
+def test_a_fleet_past_table_iis_airframes_names_the_flags_given_and_the_valid_range(tmp_path, script, flags,
+                                                                                   message):
+    import re
+
+    out = ["--run-dir" if script == "train.py" else "--out", str(tmp_path / "o")]
+    r = subprocess.run([sys.executable, f"scripts/{script}", *flags, *out], capture_output=True, text=True,
+                       cwd=Path(__file__).resolve().parent.parent)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert re.search(message, r.stderr.strip()), r.stderr
+    assert not (tmp_path / "o").exists()

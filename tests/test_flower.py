@@ -475,3 +475,19 @@ def test_loopback_deployment_on_flowers_own_isolation_gives_the_in_process_param
     summary = json.loads(p.stdout)
     assert summary["rounds_completed"] == 1 and summary["replies_per_round"] == [2]
     assert summary["max_abs_diff_vs_inprocess"] == 0.0 and summary["isolation"] == "subprocess"
+
+
+def test_flower_demo_refuses_another_commands_results_before_starting_anything(tmp_path):
+    # An evaluate.py folder (its manifest and a run's staging folder): refused in one line, untouched.
+    out = tmp_path / "eval"
+    out.mkdir()
+    (out / "manifest.json").write_text('{"script": "evaluate.py", "files": ["summary.json"]}')
+    (out / "summary.json").write_text("{}")
+    (out / ".partial-999999").mkdir()
+    (out / ".partial-999999" / "summary.json").write_text("{}")
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "flower_demo.py"), "--nodes", "1", "--rounds", "1",
+                        "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and p.stderr.strip().count("\n") == 0, p.stderr
+    assert "holds an earlier run's files" in p.stderr and "--overwrite" in p.stderr
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == before

@@ -80,6 +80,26 @@ def test_check_upload_reasons():
     assert "non-finite" in check_upload(np.array([0, np.inf, 0, 0], np.float32), 4)
     assert "norm" in check_upload(np.full(4, 10.0, np.float32), 4, max_norm=5.0)
     assert "not an array" in check_upload([0.0] * 4, 4)
+    # A masked array hides its NaN from np.isfinite; the check sees the memory that would be stored.
+    assert "1 non-finite" in check_upload(np.ma.masked_invalid(np.array([0, np.nan, 0, 0], np.float32)), 4)
+
+
+@pytest.mark.parametrize("name", ["fedavg", "dfrl"])
+def test_a_masked_nan_upload_is_rejected_and_the_next_round_is_clean(name):
+    good = tiny_agent()
+    vecs = good.learner.actor.vectors().numpy().copy()
+    rt = runtime(make_strategy(name, G=2))
+    bad = vecs[2].copy()
+    bad[5] = np.nan
+    uploads = {j: vecs[j].copy() for j in range(U)}
+    uploads[2] = np.ma.masked_invalid(bad)
+    stats = rt.exchange(good, uploads, np.ones(U, bool))
+    assert stats["rejected"] == 1 and rt.last_rejections[0][0] == 2 and not rt.has[2]
+    assert np.isfinite(rt.copies[rt.has]).all()
+    # The next round, with every upload clean, runs (nothing stored made it raise).
+    clean = {j: v.copy() for j, v in enumerate(good.learner.actor.vectors().numpy())}
+    assert rt.exchange(good, clean, np.ones(U, bool))["rejected"] == 0
+    assert np.isfinite(good.learner.actor.vectors().numpy()).all()
 
 
 @pytest.mark.parametrize("name", ["fedavg", "dfrl"])

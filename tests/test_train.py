@@ -193,7 +193,8 @@ def test_run_dir_rules(tmp_path, capsys):
 @pytest.mark.parametrize("change, words", [({"n_uavs": 3}, "n_agents=2, this run needs n_agents=3"),
                                            ({"seed": 6}, "--seed 5, this run has 6"),
                                            ({"horizon": 9}, "--horizon 8, this run has 9"),
-                                           ({"reward": RewardWeights(penalty=5.0)}, "--reward.*")])
+                                           ({"reward": RewardWeights(penalty=5.0)},
+                                            "--reward.penalty 1.2, this run has 5.0")])
 def test_mismatched_checkpoint_on_resume_is_the_one_line_error(tmp_path, capsys, change, words):
     train.main(_args(tmp_path / "r", episodes=1))
     capsys.readouterr()
@@ -438,4 +439,43 @@ def test_a_checkpoint_recorded_before_a_hyperparameter_existed_resumes(tmp_path,
     save_checkpoint(path, state, meta)
     with pytest.raises(SystemExit):
         train.main(args(episodes=3, resume=True))
-    assert "--sac.*" in capsys.readouterr().err
+    # The one differing field, both values, on one line (not the two whole configs).
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("error: checkpoint ") and err.endswith("was made with --sac.actor-delay 7, this run has 0")
+
+
+def test_every_float_hyperparameter_of_every_algorithm_is_refused_when_not_finite():
+    # Walks every registered algorithm's fields, so that a new float field cannot skip the check.
+    import re
+
+    from learning import registry
+
+    walked = 0
+    for algo, entry in registry.ALGORITHMS.items():
+        if entry.config_type is None:
+            continue
+        for name in registry.float_fields(entry.make_default()):
+            for bad in (float("nan"), float("inf"), float("-inf")):
+                config = entry.make_default()
+                setattr(config, name, bad)  # past the dataclass's own checks: train.py's check alone
+                flag = f"--{algo}.{name.replace('_', '-')}"
+                with pytest.raises(ValueError, match=f"^{re.escape(flag)} must be a finite number, got "):
+                    registry.check_finite(config, f"--{algo}.")
+                walked += 1
+    assert walked >= 3 * 30
+
+
+@pytest.mark.parametrize("algo, flag, bad", [("sac", "--sac.target-entropy", "nan"), ("sac", "--sac.actor-lr", "inf"),
+                                             ("shdrln", "--shdrln.target-entropy", "inf"),
+                                             ("d3qn", "--d3qn.lr", "inf"), ("ppo", "--ppo.ent-coef", "inf")])
+def test_a_non_finite_hyperparameter_exits_2_naming_its_flag_before_the_run_folder_exists(tmp_path, capsys, algo,
+                                                                                         flag, bad):
+    import cli
+
+    run_dir = tmp_path / "run"
+    with pytest.raises(SystemExit) as e:
+        train.main(cli.parse(train.args_for(algo), [f"--algo={algo}", f"--run-dir={run_dir}", "--n-uavs=2", flag, bad]))
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and flag in err, err
+    assert not run_dir.exists()

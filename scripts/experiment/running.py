@@ -42,6 +42,8 @@ from .settings import (
 from .swaps import model_factory, registered, similarity_halves, visited_kl
 
 MARKER = "cell.json"
+#: DIR/.locks: the cells' locks (:func:`hold_cell`).
+LOCKS = ".locks"
 #: The settings a cell began with, written before it works: an unfinished cell continues only with these.
 STARTED = "started.json"
 
@@ -166,6 +168,22 @@ def run_eval(ctx: Context, cell: Cell, cell_dir: Path, results: dict) -> dict:
 RUNNERS = {"train": run_train, "evaluate": run_eval}
 
 
+def hold_cell(ctx: Context, cell: Cell) -> None:
+    """Own a cell for the rest of this process (OS locks in DIR/.locks/, outside the cell's folder, so
+    that resetting the folder cannot drop them): the whole cell, or with --only-shard that shard alone,
+    so that two processes may train two shards of one cell but never the same one, nor the whole cell
+    while a shard trains."""
+    locks = ctx.out / LOCKS
+    locks.mkdir(parents=True, exist_ok=True)
+    what = f"cell {cell.id} of {ctx.out}"
+    sharded = cell.kind == "train" and shardable(ctx, cell.spec)
+    if ctx.only_shard is None:
+        outputs.hold_lock(locks / f"{cell.id}.lock", what)
+    shards = ([ctx.only_shard] if ctx.only_shard is not None else range(ctx.shards)) if sharded else []
+    for i in shards:
+        outputs.hold_lock(locks / f"{cell.id}.shard-{i}.lock", f"shard {i} of {what}")
+
+
 def run_cell(ctx: Context, cell: Cell, results: dict) -> tuple[dict, str]:
     """Run ``cell`` unless it finished with these settings; its record (as read back from cell.json) and
     whether it "ran" or was "skipped".
@@ -175,6 +193,7 @@ def run_cell(ctx: Context, cell: Cell, results: dict) -> tuple[dict, str]:
     earlier content is removed first.
     """
     cell_dir = ctx.cells_dir / cell.id
+    hold_cell(ctx, cell)
     done = read_marker(cell_dir)
     if done is not None and done.get("settings") == cell.settings:
         return done, "skipped"
@@ -227,9 +246,11 @@ def identity(ctx: Context) -> dict:
                      "evaluation": EVALUATION})
 
 
-def prepare(ctx: Context, names: Sequence[str], resume: bool, overwrite: bool) -> outputs.OutputDir:
+def prepare(ctx: Context, names: Sequence[str], resume: bool, overwrite: bool,
+            cells: bool = False) -> outputs.OutputDir:
     """Check --out before any work, as the other CLIs do; refuse an earlier run unless ``resume`` or
-    ``overwrite`` (--resume, --overwrite). Returns the output folder that ``names`` will be written through."""
+    ``overwrite`` (--resume, --overwrite). Returns the output folder that ``names`` will be written through.
+    ``cells``: a --cells run, which writes none of the experiment's files and so does not own --out."""
     out = ctx.out
     earlier = (out / IDENTITY_FILE).is_file() or (ctx.cells_dir.is_dir() and any(ctx.cells_dir.iterdir()))
     with cli.arguments():
@@ -247,7 +268,8 @@ def prepare(ctx: Context, names: Sequence[str], resume: bool, overwrite: bool) -
                                      f"this run has {want[key]!r}")
         # A resumed run replaces its own earlier files; a fresh one refuses anybody's.
         replace = overwrite or (resume and (out / IDENTITY_FILE).is_file())
-        run = outputs.prepare_out(out, replace, names, script="experiments.py", flag="--out")
+        # --cells runs write none of the experiment's own files: several may share --out, each owning its cells.
+        run = outputs.prepare_out(out, replace, names, script="experiments.py", flag="--out", lock=not cells)
     if overwrite:
         shutil.rmtree(ctx.cells_dir, ignore_errors=True)
         (out / IDENTITY_FILE).unlink(missing_ok=True)

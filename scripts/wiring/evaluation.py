@@ -37,7 +37,7 @@ from learning.loop import fly_episode
 from mjsim import outputs
 from mjsim.checks import choice, integer
 from mjsim.env import FleetEnv
-from mjsim.fleet import UavSpec, paper_spec
+from mjsim.fleet import UavSpec
 from mjsim.sim import BACKENDS
 from wiring import curves as plot_curves
 from wiring.policies import POLICIES, check_policy, make_policy, read_policy_checkpoints
@@ -186,7 +186,7 @@ def check_args(args: Args) -> tuple[list[UavSpec], dict]:
         integer("--n-uavs", args.n_uavs, minimum=1)
         integer("--first-uav", args.first_uav, minimum=1)
         cli.check_power_model(args.backend, args.power_model)
-    fleet = cli.checked("--first-uav", lambda j: [paper_spec(j + i) for i in range(args.n_uavs)], args.first_uav)
+    fleet = cli.paper_fleet(args.n_uavs, args.first_uav)
     with cli.arguments():
         loaded = read_policy_checkpoints(args.policy, len(fleet))
     return fleet, loaded

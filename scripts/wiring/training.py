@@ -106,7 +106,7 @@ from mjsim import outputs
 from mjsim.checks import choice, in_range, integer, positive
 from mjsim.city import random_cities
 from mjsim.env import FleetEnv
-from mjsim.fleet import UavSpec, paper_fleet, random_table2_fleet
+from mjsim.fleet import UavSpec, random_table2_fleet
 from mjsim.reward import RewardWeights
 from mjsim.shard import PARTS, FleetShard, shard_range
 from mjsim.sim import BACKENDS
@@ -281,12 +281,15 @@ def check_args(args) -> list[UavSpec]:
             raise ValueError("--resume and --overwrite exclude each other (continue the run, or start again)")
         check_federation(args)
         check_learning_schedule(args)
+        if algo_config(args) is not None:
+            registry.check_finite(algo_config(args), f"--{args.algo}.")
         apply_precision(args)
         check_shard(args)
         if args.algo == "shdrln" and not args.resume and not Path(args.skills_dir).is_dir():
             raise ValueError(f"--skills-dir {args.skills_dir} is not a folder (pretrain the skills with "
                              "scripts/pretrain_skills.py)")
-    return cli.checked("--n-uavs", lambda n: paper_fleet(n, args.first_uav or 1), args.n_uavs)
+    return cli.paper_fleet(args.n_uavs, args.first_uav)
+
 
 
 def check_federation(args) -> None:
@@ -515,10 +518,18 @@ def with_later_fields(args, recorded):
 
 
 def refuse_mismatch(path: Path, run: dict, want: dict, keys, algo: str) -> None:
-    """CheckpointError (one line naming the flag) at the first of ``keys`` whose recorded value differs."""
+    """CheckpointError (one line naming the flag) at the first of ``keys`` whose recorded value differs;
+    for the hyperparameters and reward weights, every differing field with both values."""
     for key in keys:
         if run.get(key) != want.get(key):
-            flag, have, value = _flag_of(key, run.get(key), want.get(key), algo)
+            have, value = run.get(key), want.get(key)
+            if key in ("config", "reward") and isinstance(have, dict) and isinstance(value, dict):
+                prefix = f"--{algo}." if key == "config" else "--reward."
+                fields = [k for k in sorted(set(have) | set(value)) if have.get(k) != value.get(k)]
+                diffs = "; ".join(f"{prefix}{k.replace('_', '-')} {have.get(k)!r}, this run has {value.get(k)!r}"
+                                  for k in fields)
+                raise CheckpointError(f"checkpoint {path}: was made with {diffs}")
+            flag, have, value = _flag_of(key, have, value, algo)
             raise CheckpointError(f"checkpoint {path}: was made with {flag} {have!r}, this run has {value!r}")
 
 
