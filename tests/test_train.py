@@ -479,3 +479,47 @@ def test_a_non_finite_hyperparameter_exits_2_naming_its_flag_before_the_run_fold
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and flag in err, err
     assert not run_dir.exists()
+
+
+def test_a_resume_whose_tensors_do_not_fit_fails_in_one_line_and_touches_nothing(tmp_path, capsys):
+    import dataclasses
+
+    from learning.sac import SacConfig
+
+    args = _args(tmp_path / "r", algo="sac", sac=SacConfig(**TINY_SAC), episodes=2)
+    train.main(args)
+    path = tmp_path / "r" / "checkpoint.pt"
+    state, meta = load_checkpoint(path, {})
+    actor = state["agent"]["learner"]["actor"]
+    key = sorted(actor)[0]
+    actor[key] = torch.zeros(actor[key].shape[0], actor[key].shape[1] + 3, *actor[key].shape[2:])
+    save_checkpoint(path, state, meta)
+    before = {p.name: p.read_bytes() for p in (tmp_path / "r").iterdir() if p.is_file()}
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        train.main(dataclasses.replace(args, episodes=3, resume=True))
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"error: --resume: checkpoint {path} does not fit this run's agent"), err
+    assert "Traceback" not in "\n".join(err)
+    assert {p.name: p.read_bytes() for p in (tmp_path / "r").iterdir() if p.is_file()} == before
+
+
+@pytest.mark.parametrize("algo, flags, message", [
+    ("ppo", ["--ppo.n-steps=7", "--horizon=10"], r"--ppo.n-steps 7 does not divide --horizon 10"),
+    ("sac", ["--sac.buffer-size=1000000000000"], r"--sac.buffer-size 1000000000000: 2 replay ring\(s\) of "
+     r"1000000000000 entries need about [0-9.e+]+ GiB, more than 80% of this machine's"),
+])
+def test_values_valid_alone_but_not_together_are_refused_before_the_run_folder_exists(tmp_path, capsys, algo,
+                                                                                     flags, message):
+    import re
+
+    import cli
+
+    run_dir = tmp_path / "run"
+    with pytest.raises(SystemExit) as e:
+        train.main(cli.parse(train.args_for(algo), [f"--algo={algo}", f"--run-dir={run_dir}", "--n-uavs=2", *flags]))
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and re.search(message, err), err
+    assert not run_dir.exists()

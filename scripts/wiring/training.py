@@ -71,6 +71,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import random
 import time
 from dataclasses import dataclass, field
@@ -345,6 +346,7 @@ def check_learning_schedule(args) -> None:
     if head != DEFAULT_OUTCOME_HEAD and args.sharing != OUTCOME_SHARING:
         raise ValueError(f"--{args.algo}.outcome-head {head}: only --sharing {OUTCOME_SHARING}'s networks score "
                          f"actions by the velocity they lead to; this run has --sharing {args.sharing}")
+    check_together(args)
     if is_shared(args.sharing) and args.federation != "none":
         raise ValueError(f"--federation {args.federation} averages per-UAV networks; --sharing {args.sharing} has "
                          "one network for the fleet (use --sharing independent)")
@@ -406,6 +408,34 @@ def _bf16_algos() -> list[str]:
 def run_precision(args) -> str:
     """What the run's matrix multiplies run in: bf16 or float32."""
     return "bf16" if getattr(algo_config(args), "bf16", False) else "float32"
+
+
+#: Bytes of one replay entry beyond its two observations (action, reward, done, duration), generously.
+_ENTRY_EXTRA_BYTES = 32
+#: The share of the machine's memory a run's replay may take.
+REPLAY_MEMORY_SHARE = 0.8
+
+
+def check_together(args) -> None:
+    """Values valid alone but not together (ValueError naming the flags): PPO's rollout must end with the
+    episode, and the replay must fit the machine's memory (the estimate in the message)."""
+    config = algo_config(args)
+    n_steps = getattr(config, "n_steps", None) if args.algo == "ppo" else None
+    if n_steps is not None and args.horizon % int(n_steps):
+        raise ValueError(f"--ppo.n-steps {n_steps} does not divide --horizon {args.horizon} (an episode must end "
+                         "with a rollout)")
+    size = getattr(config, "buffer_size", None)
+    if size is None or isinstance(size, bool):
+        return
+    from mjsim.observation import ObservationLayout
+
+    rings = 1 if is_shared(args.sharing) else args.n_uavs
+    need = rings * int(size) * (2 * 4 * (ObservationLayout().size + 8) + _ENTRY_EXTRA_BYTES)
+    have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    if need > REPLAY_MEMORY_SHARE * have:
+        raise ValueError(f"--{args.algo}.buffer-size {size}: {rings} replay ring(s) of {size} entries need about "
+                         f"{need / 2**30:.3g} GiB, more than {REPLAY_MEMORY_SHARE:.0%} of this machine's "
+                         f"{have / 2**30:.3g} GiB")
 
 
 #: What a run's learning settings were before they were flags (a checkpoint then records none).
@@ -769,10 +799,6 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
         cli.fail(f"--skills-dir: {e}")
     settings = federation_settings(args)
     fed = None if settings is None else FederatedTraining(settings, env, agent, args.seed)
-    # Start clean: no earlier checkpoint a later --resume could pick up by mistake.
-    for name in (outputs.MANIFEST,) if args.resume else (*OUTPUTS, *FEDERATION_OUTPUTS, SHARD_PARTS, outputs.MANIFEST):
-        (run_dir / name).unlink(missing_ok=True)
-
     def env_for(ep: int) -> FleetEnv:
         nonlocal env
         if args.random_airframes:
@@ -795,10 +821,22 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
     callbacks = [c for c in (fed, parts, progress, files, Estimate(title, args.episodes)) if c is not None]
     trainer = Trainer(agent, env_for, lambda ep: episode_seed(args.seed, ep), args.episodes, callbacks,
                       first_uav=1 if rows is None else rows[0] + 1)
-    if initial is not None:
-        agent.load_state_dict(initial["agent"])
-    if resumed is not None:
-        trainer.load_state_dict(resumed[0])
+    # Loaded in full before anything in the folder is touched: a checkpoint whose tensors do not fit
+    # this run's networks leaves the run as it was.
+    for flag, path, load in (("--init-from", args.init_from, lambda: agent.load_state_dict(initial["agent"]))
+                             if initial is not None else (None, None, None),
+                             ("--resume", run_dir / CHECKPOINT, lambda: trainer.load_state_dict(resumed[0]))
+                             if resumed is not None else (None, None, None)):
+        if load is None:
+            continue
+        try:
+            load()
+        except (RuntimeError, ValueError, KeyError, TypeError, IndexError) as e:
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            cli.fail(f"{flag}: checkpoint {path} does not fit this run's agent ({type(e).__name__}: {first[:300]})")
+    # Start clean: no earlier checkpoint a later --resume could pick up by mistake.
+    for name in (outputs.MANIFEST,) if args.resume else (*OUTPUTS, *FEDERATION_OUTPUTS, SHARD_PARTS, outputs.MANIFEST):
+        (run_dir / name).unlink(missing_ok=True)
     config = run_config(args, agent, trainer.resumes, fed)
     if rows is not None:  # what the merge (wiring/shards.py) needs beside the shard's files
         config["shard"] = {"shard": args.shard, "shards": args.shards, "first": rows[0], "count": rows[1],
