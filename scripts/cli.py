@@ -14,6 +14,7 @@ any work::
 from __future__ import annotations
 
 import re
+import signal
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -139,14 +140,41 @@ def parse(kind: type[T], argv: Sequence[str] | None = None, **kwargs) -> T:
         fail(str(e))
 
 
-def guard(work: Callable[[], T]) -> T:
+class Interrupted(BaseException):
+    """SIGTERM or SIGINT arrived: raised where the program is, so that every open atomic write removes its
+    temporary file on the way out (the default SIGTERM action kills the process with them on disk)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _interrupt(signum, frame):
+    # Once is enough: the clean-up on the way out must not be interrupted in turn.
+    for s in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(s, signal.SIG_IGN)
+    raise Interrupted(signum)
+
+
+def guard(work: Callable[[], T], on_interrupt: str = "") -> T:
     """``work()``; a write that fails for want of room or a working disk (:data:`mjsim.outputs.WRITE_FAILURES`)
     ends it with one ``error:`` line naming the file and exit status :data:`WRITE_ERROR`, after
-    removing the staging folders of its unfinished runs (the earlier complete run stays)."""
+    removing the staging folders of its unfinished runs (the earlier complete run stays). SIGTERM and
+    SIGINT end it the way a clean stop does: temporaries and staging folders removed, the last complete
+    files (a checkpoint) kept, one ``interrupted:`` line (``on_interrupt`` appended), exit 128 + the
+    signal's number (143, 130)."""
     from mjsim import outputs
 
+    previous = {s: signal.signal(s, _interrupt) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         return work()
+    except (Interrupted, KeyboardInterrupt) as e:
+        signum = e.signum if isinstance(e, Interrupted) else signal.SIGINT
+        outputs.discard_unfinished()
+        hint = f"; {on_interrupt}" if on_interrupt else ""
+        print(f"interrupted: stopped by {signal.Signals(signum).name}; its temporary files are removed and its "
+              f"last complete files kept{hint}", file=sys.stderr)
+        raise SystemExit(128 + int(signum)) from None
     except Exception as e:
         failed = outputs.write_failure(e)
         if failed is None:
@@ -156,12 +184,16 @@ def guard(work: Callable[[], T]) -> T:
         print(f"error: cannot write {where}: {failed.strerror}; the run stopped and its temporary files are "
               "removed", file=sys.stderr)
         raise SystemExit(WRITE_ERROR) from None
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
-def run(main: Callable[[T], object], kind: type[T], argv: Sequence[str] | None = None, **kwargs) -> None:
+def run(main: Callable[[T], object], kind: type[T], argv: Sequence[str] | None = None, on_interrupt: str = "",
+        **kwargs) -> None:
     """A CLI's entry point: ``main(parse(kind, argv))`` under :func:`guard`."""
     args = parse(kind, argv, **kwargs)
-    guard(lambda: main(args))
+    guard(lambda: main(args), on_interrupt)
 
 
 def checked(flag: str, build: Callable, value):

@@ -18,4 +18,5 @@ if __name__ == "__main__":
     # --algo first: the flags offered are that algorithm's.
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--algo", default=DEFAULT_ALGO)
-    cli.run(main, args_for(pre.parse_known_args(sys.argv[1:])[0].algo))
+    cli.run(main, args_for(pre.parse_known_args(sys.argv[1:])[0].algo),
+            on_interrupt="resume it with the same command and --resume")
