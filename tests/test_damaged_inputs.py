@@ -130,3 +130,101 @@ def test_export_refuses_a_run_whose_config_json_is_damaged(tmp_path, capsys, sac
     err = one_line(capsys, export_with(str(run), out))
     assert "config.json cannot be read" in err and str(run / "checkpoint.pt") in err
     assert not out.exists() and no_partials(tmp_path)
+
+
+# ------------------------------------------------------------ damaged experiment and curve files
+def _table3(tmp_path):
+    import experiments
+
+    out = tmp_path / "exp"
+    experiments.main(experiments.Args(name="table3", preset="smoke", out=out))
+    return out, lambda **kw: experiments.main(experiments.Args(name="table3", preset="smoke", out=out, **kw))
+
+
+@pytest.mark.parametrize("damage, words", [
+    (lambda p: p.write_text("[]"), "is not an experiment's record"),
+    (lambda p: (p.unlink(), p.mkdir()), "is not a file"),
+    (lambda p: p.write_bytes(b'{"experiment": "tab'), "cannot be read (JSONDecodeError"),
+    (lambda p: p.write_bytes(b"\xff\xfe\x00"), "cannot be read (UnicodeDecodeError"),
+])
+def test_a_damaged_experiment_json_is_one_line_naming_it(tmp_path, capsys, damage, words):
+    out, again = _table3(tmp_path)
+    damage(out / "experiment.json")
+    err = one_line(capsys, lambda: again(resume=True))
+    assert str(out / "experiment.json") in err and words in err, err
+
+
+@pytest.mark.parametrize("damage", [
+    lambda r: {**r, "result": "done"},
+    lambda r: {**r, "result": {**r["result"], "metrics": {}}},
+    lambda r: {**r, "result": {**r["result"], "metrics": {"Random": 1.0}}},
+])
+def test_a_cell_whose_results_are_missing_is_run_again_never_dropped(tmp_path, capsys, damage):
+    import json
+
+    out, again = _table3(tmp_path)
+    table = (out / "table3.csv").read_text()
+    marker = out / "cells" / "eval-random" / "cell.json"
+    marker.write_text(json.dumps(damage(json.loads(marker.read_text()))))
+    capsys.readouterr()
+    again(resume=True)
+    assert "running cell eval-random again" in capsys.readouterr().err
+    assert (out / "table3.csv").read_text() == table  # the Random row and every other came back
+    assert json.loads(marker.read_text())["result"]["metrics"]
+
+
+def _curve_run(tmp_path, text: str) -> Path:
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.csv").write_bytes(text.encode("utf-8") if isinstance(text, str) else text)
+    return run
+
+
+@pytest.mark.parametrize("text, words", [
+    ("episode,waiting_time,coverage,reward\n1,90,0.3,1\n", "has no column eta"),
+    ("episode,eta,waiting_time,coverage,reward\n1,1.5,90\n", "line 2: 5 columns expected"),
+    ("episode,eta,waiting_time,coverage,reward\n1,fast,90,0.3,1\n", "line 2: column 'eta' holds 'fast', not a number"),
+    (b"episode,eta\n1,\xff\n", "cannot be read as a CSV table (UnicodeDecodeError"),
+])
+def test_plot_curves_names_the_file_and_what_is_wrong_with_a_metrics_csv(tmp_path, capsys, text, words):
+    from wiring import curves
+
+    run = _curve_run(tmp_path, text)
+    err = one_line(capsys, lambda: curves.main(curves.Args(run=[f"A={run}"], out=tmp_path / "o")))
+    assert str(run / "metrics.csv") in err and words in err, err
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("flags, words", [
+    ({"level": ["manual=nan"]}, "eta nan is not a finite number"),
+    ({"level": ["manual=fast"]}, "'fast' is neither a number nor a summary.json"),
+    ({"level": ["manual=LEVEL.json"]}, "cannot be read as JSON"),
+    ({"run": ["A=RUN", "A=RUN"]}, "label 'A' given twice"),
+])
+def test_plot_curves_refuses_bad_levels_and_a_label_given_twice(tmp_path, capsys, flags, words):
+    from wiring import curves
+
+    run = _curve_run(tmp_path, "episode,eta,waiting_time,coverage,reward\n1,1.5,90,0.3,1\n")
+    (tmp_path / "LEVEL.json").write_text("{not json")
+    kw = {"run": [f"A={run}"], **flags}
+    kw = {k: [v.replace("RUN", str(run)).replace("LEVEL.json", str(tmp_path / "LEVEL.json")) for v in vs]
+          for k, vs in kw.items()}
+    err = one_line(capsys, lambda: curves.main(curves.Args(out=tmp_path / "o", **kw)))
+    assert words in err, err
+
+
+def test_baselines_on_run_refuses_more_episodes_than_the_run_had_and_a_config_field_of_the_wrong_kind(
+        tmp_path, capsys, sac_run):
+    import json
+
+    from wiring import run_levels
+
+    err = one_line(capsys, lambda: run_levels.main(run_levels.Args(run=sac_run, episodes=1000, out=tmp_path / "o")))
+    assert "--episodes must be an integer in [1, 1]" in err, err
+    bad = tmp_path / "bad"
+    shutil.copytree(sac_run, bad)
+    config = json.loads((bad / "config.json").read_text())
+    config["args"]["n_uavs"] = "two"
+    (bad / "config.json").write_text(json.dumps(config))
+    err = one_line(capsys, lambda: run_levels.main(run_levels.Args(run=bad, out=tmp_path / "o2")))
+    assert f"{bad / 'config.json'} field 'n_uavs' is 'two', expected int" in err, err

@@ -58,8 +58,27 @@ def read_json(path: Path) -> dict | None:
 
 
 def read_marker(cell_dir: Path) -> dict | None:
-    """A finished cell's record, or None."""
-    return read_json(cell_dir / MARKER)
+    """A finished cell's record, or None (missing, unreadable, or not a record: a dict of settings and result)."""
+    record = read_json(cell_dir / MARKER)
+    if not isinstance(record, dict) or not isinstance(record.get("settings"), dict) \
+            or not isinstance(record.get("result"), dict):
+        return None
+    return record
+
+
+def incomplete(cell: Cell, record: dict) -> str | None:
+    """What a finished cell's record lacks of what its runner returns (None: complete): a cell whose
+    results are missing is run again, never dropped from the experiment's files."""
+    result = record["result"]
+    if cell.kind == "train":
+        curve = result.get("curve")
+        if not isinstance(curve, dict) or not isinstance(curve.get("eta"), list) or not curve["eta"]:
+            return "no learning curve"
+        return None
+    metrics = result.get("metrics")
+    labels = [label for label, _ in cell.spec.policies]
+    missing = [label for label in labels if not isinstance(metrics, dict) or not isinstance(metrics.get(label), dict)]
+    return f"no metrics for {', '.join(missing)}" if missing else None
 
 
 def reset_dir(path: Path) -> None:
@@ -195,8 +214,14 @@ def run_cell(ctx: Context, cell: Cell, results: dict) -> tuple[dict, str]:
     cell_dir = ctx.cells_dir / cell.id
     hold_cell(ctx, cell)
     done = read_marker(cell_dir)
+    if (cell_dir / MARKER).exists() and done is None:
+        cli.note(f"{cell_dir / MARKER}: not a finished cell's record (damaged); running cell {cell.id} again")
     if done is not None and done.get("settings") == cell.settings:
-        return done, "skipped"
+        lack = incomplete(cell, done)
+        if lack is None:
+            return done, "skipped"
+        cli.note(f"{cell_dir / MARKER}: {lack}; running cell {cell.id} again")
+        done = {}
     # Finished or begun with other settings (or by a version that did not record them): nothing of it
     # can be reused; a checkpoint would make train.py continue, or refuse, another run.
     if done is not None or read_json(cell_dir / STARTED) != cell.settings:
@@ -246,6 +271,20 @@ def identity(ctx: Context) -> dict:
                      "evaluation": EVALUATION})
 
 
+def read_identity(path: Path) -> dict:
+    """An experiment folder's experiment.json; ValueError naming the file when it cannot be read or is not
+    an experiment's record."""
+    try:
+        have = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise ValueError(f"--resume: {path} cannot be read ({type(e).__name__}: {e}); pass --overwrite to start "
+                         "again") from None
+    if not isinstance(have, dict) or "experiment" not in have:
+        raise ValueError(f"--resume: {path} is not an experiment's record (a JSON object naming its experiment, "
+                         f"preset and backend; it holds {type(have).__name__}); pass --overwrite to start again")
+    return have
+
+
 def prepare(ctx: Context, names: Sequence[str], resume: bool, overwrite: bool,
             cells: bool = False) -> outputs.OutputDir:
     """Check --out before any work, as the other CLIs do; refuse an earlier run unless ``resume`` or
@@ -259,8 +298,12 @@ def prepare(ctx: Context, names: Sequence[str], resume: bool, overwrite: bool,
         if earlier and not (resume or overwrite):
             raise ValueError(f"--out {out} holds an earlier experiment's cells; pass --resume to continue it, "
                              "--overwrite to start again, or choose another folder")
-        if resume and (out / IDENTITY_FILE).is_file():
-            have, want = json.loads((out / IDENTITY_FILE).read_text()), identity(ctx)
+        ident = out / IDENTITY_FILE
+        if ident.exists() and not ident.is_file():
+            raise ValueError(f"--out {out}: {ident} is not a file (an experiment folder records what it was "
+                             "made for there)")
+        if resume and ident.is_file():
+            have, want = read_identity(ident), identity(ctx)
             for key in want:
                 if have.get(key) != want[key]:
                     flag = {"experiment": "NAME", "preset": "--preset", "backend": "--backend"}.get(key, key)

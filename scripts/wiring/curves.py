@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,13 +60,31 @@ def pyplot():
 def read_columns(path: Path, keys: Iterable[str]) -> dict[str, np.ndarray]:
     """The columns ``keys`` of a CSV as float arrays, an empty cell (train.py's undefined value) as NaN.
 
-    Keys the file lacks are left out; a file without rows gives {}.
+    Keys the file lacks are left out; a file without rows gives {}. ValueError naming the file (and the line
+    and column) for a file that cannot be read as UTF-8 CSV, a short row or a cell that is not a number.
     """
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(f)
+            rows = list(reader)
+            header = reader.fieldnames or []
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        raise ValueError(f"{path}: cannot be read as a CSV table ({type(e).__name__}: {e})") from None
     if not rows:
         return {}
-    return {k: np.array([float(r[k]) if r[k] != "" else np.nan for r in rows]) for k in keys if k in rows[0]}
+    wanted = [k for k in keys if k in header]
+    out = {k: np.empty(len(rows)) for k in wanted}
+    for i, r in enumerate(rows):
+        line = i + 2  # the header is line 1
+        if None in r or any(r.get(k) is None for k in header):
+            raise ValueError(f"{path}, line {line}: {len(header)} columns expected, the row has another count")
+        for k in wanted:
+            cell = r[k].strip()
+            try:
+                out[k][i] = float(cell) if cell != "" else np.nan
+            except ValueError:
+                raise ValueError(f"{path}, line {line}: column {k!r} holds {cell!r}, not a number") from None
+    return out
 
 
 def _read(run_dir: Path) -> dict[str, np.ndarray]:
@@ -73,9 +92,16 @@ def _read(run_dir: Path) -> dict[str, np.ndarray]:
     path = run_dir if run_dir.suffix == ".csv" and run_dir.is_file() else run_dir / "metrics.csv"
     if not path.is_file():
         raise ValueError(f"--run {run_dir}: no metrics.csv (not a train.py run folder)")
-    columns = read_columns(path, (*METRICS, "seconds"))
+    try:
+        columns = read_columns(path, (*METRICS, "seconds"))
+    except ValueError as e:
+        raise ValueError(f"--run {run_dir}: {e}") from None
     if not columns:
         raise ValueError(f"--run {run_dir}: {path.name} has no episodes")
+    missing = [k for k in METRICS if k not in columns]
+    if missing:
+        raise ValueError(f"--run {run_dir}: {path} has no column {', '.join(missing)} (a train.py metrics.csv "
+                         f"has {', '.join(METRICS)})")
     out = {k: columns[k] for k in METRICS}
     out["seconds"] = columns.get("seconds", np.full(len(out["eta"]), np.nan))
     return out
@@ -94,11 +120,27 @@ def _level(spec: str) -> tuple[str, dict[str, float]]:
     if not name or not value:
         raise ValueError(f"--level {spec!r}: give NAME=VALUE or NAME=summary.json")
     if value.endswith(".json"):
-        row = json.loads(Path(value).read_text()).get(name)
+        try:
+            summary = json.loads(Path(value).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError) as e:
+            raise ValueError(f"--level {spec!r}: {value} cannot be read as JSON ({type(e).__name__}: {e})") from None
+        row = summary.get(name) if isinstance(summary, dict) else None
         if row is None:
             raise ValueError(f"--level {spec!r}: {value} has no row {name!r}")
-        return name, {k: float(row[k][0]) for k in METRICS}
-    return name, {"eta": float(value)}
+        try:
+            levels = {k: float(row[k][0]) for k in METRICS}
+        except (KeyError, IndexError, TypeError, ValueError):
+            raise ValueError(f"--level {spec!r}: row {name!r} of {value} is not an evaluate.py row (each of "
+                             f"{', '.join(METRICS)} as [mean, std])") from None
+    else:
+        try:
+            levels = {"eta": float(value)}
+        except ValueError:
+            raise ValueError(f"--level {spec!r}: {value!r} is neither a number nor a summary.json") from None
+    bad = [k for k, v in levels.items() if not math.isfinite(v)]
+    if bad:
+        raise ValueError(f"--level {spec!r}: {bad[0]} {levels[bad[0]]} is not a finite number")
+    return name, levels
 
 
 def load(args: Args) -> tuple[dict, dict]:
@@ -111,10 +153,17 @@ def load(args: Args) -> tuple[dict, dict]:
         label, _, dirs = spec.partition("=")
         if not label or not dirs:
             raise ValueError(f"--run {spec!r}: give LABEL=DIR[,DIR...]")
+        if label in curves:
+            raise ValueError(f"--run {spec!r}: label {label!r} given twice (one LABEL=DIR,DIR,... per curve)")
         runs = [_read(Path(d)) for d in dirs.split(",")]
         n = min(len(r["eta"]) for r in runs)  # seeds cut to the shortest run
         curves[label] = {k: np.stack([r[k][:n] for r in runs]) for k in (*METRICS, "seconds")}
-    return curves, dict(_level(s) for s in args.level)
+    levels = [_level(s) for s in args.level]
+    names = [n for n, _ in levels]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"--level: {twice[0]!r} given twice")
+    return curves, dict(levels)
 
 
 def _legend(label: str, seeds: int) -> str:

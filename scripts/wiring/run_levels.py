@@ -67,8 +67,14 @@ def run_settings(run: Path) -> tuple[training.Args, list[UavSpec]]:
         kw = {k: recorded[k] for k in RUN_SETTINGS}
     except FileNotFoundError:
         raise ValueError(f"--run {run}: no config.json (not a train.py run folder)") from None
-    except (json.JSONDecodeError, KeyError, TypeError) as e:
-        raise ValueError(f"--run {run}: config.json is not a train.py run's ({type(e).__name__}: {e})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as e:
+        raise ValueError(f"--run {run}: {path} is not a train.py run's config ({type(e).__name__}: {e})") from None
+    defaults = training.Args()
+    for k, v in kw.items():
+        want = type(getattr(defaults, k))
+        if want in (int, float, bool, str) and (not isinstance(v, want) or (want is not bool and isinstance(v, bool))):
+            if not (want is float and isinstance(v, int) and not isinstance(v, bool)):
+                raise ValueError(f"--run {run}: {path} field {k!r} is {v!r}, expected {want.__name__}")
     args = training.Args(first_uav=recorded.get("first_uav"), reward=RewardWeights.of(recorded.get("reward")), **kw)
     if "fleet" in config:  # a fleet given to train.main (the experiments' fig10), recorded spec by spec
         return args, [UavSpec(**s) for s in config["fleet"]]
@@ -82,9 +88,11 @@ def check_args(args: Args) -> tuple[training.Args, list[UavSpec]]:
         for name in args.policy:
             if name not in POLICIES:
                 raise ValueError(f"--policy {name!r}: not a baseline; valid: {', '.join(POLICIES)}")
+        run_args, fleet = run_settings(args.run)
         if args.episodes is not None:
-            integer("--episodes", args.episodes, minimum=1)
-        return run_settings(args.run)
+            # The run's episodes are what the levels are read against: more would fly episodes it never had.
+            integer("--episodes", args.episodes, minimum=1, maximum=run_args.episodes)
+        return run_args, fleet
 
 
 def main(args: Args) -> dict[str, list[dict]]:
