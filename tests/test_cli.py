@@ -399,3 +399,21 @@ def test_a_fleet_past_table_iis_airframes_names_the_flags_given_and_the_valid_ra
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert re.search(message, r.stderr.strip()), r.stderr
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("argv", [["--nodes", "1"], ["--nodes", "1", "--rounds", "1"],
+                                  ["--nodes", "1", "--strategy", "fedavg"]])
+def test_flower_demo_with_one_node_gets_past_its_checks_with_g_following_the_fleet(tmp_path, monkeypatch, argv):
+    import flower_demo
+
+    got = {}
+
+    def deploy(s, spec, out, kill, timeout, isolation):
+        got["settings"] = s
+        raise SystemExit(0)  # the checks passed; no deployment here
+
+    monkeypatch.setattr(flower_demo, "deploy", deploy)
+    with pytest.raises(SystemExit) as e:
+        flower_demo.main([*argv, "--out", str(tmp_path / "f")])
+    assert e.value.code == 0
+    assert got["settings"].G is None and got["settings"].group_size == 1  # G = U = 1, not the old default 2
