@@ -49,6 +49,7 @@ import io
 import json
 import math
 import os
+import re
 import secrets
 import shutil
 import time
@@ -147,6 +148,22 @@ def _fsync_path(path: str | os.PathLike, directory: bool = False) -> None:
 def _temp_name(path: Path) -> Path:
     # Hidden, unique, and ending in the target's suffix (libraries choose the format by it).
     return path.with_name(f".{path.stem}.{secrets.token_hex(4)}.tmp{path.suffix}")
+
+
+#: The names :func:`_temp_name` gives.
+_TEMP = re.compile(r"^\..+\.[0-9a-f]{8}\.tmp(\.[^.]+)?$")
+
+
+def remove_stale_temporaries(folder: Path) -> list[str]:
+    """Remove the atomic writes' temporary files a killed process left in ``folder`` (call while holding the
+    folder: no live writer then has any there); returns their names."""
+    gone = []
+    for p in Path(folder).iterdir():
+        if p.is_file() and _TEMP.match(p.name):
+            with suppress(OSError):
+                p.unlink()
+                gone.append(p.name)
+    return sorted(gone)
 
 
 @contextmanager

@@ -77,3 +77,18 @@ def test_twenty_sigterms_at_random_moments_leave_no_temporaries_and_resume_exact
     for i in range(20):
         struck += _trial(tmp_path / f"t{i}", straight, rng, signal.SIGTERM)
     assert struck >= 15
+
+
+def test_a_resume_removes_the_temporaries_a_killed_writer_left(tmp_path, straight):
+    run_dir = tmp_path / "run"
+    p = _train(run_dir)
+    deadline = time.time() + 120
+    while not (run_dir / "checkpoint.pt").is_file() and time.time() < deadline:
+        time.sleep(0.05)
+    p.send_signal(signal.SIGKILL)  # no clean-up at all; then what a write cut short leaves
+    p.wait()
+    for name in (".checkpoint.0123abcd.tmp.pt", ".metrics.89abcdef.tmp.csv"):
+        (run_dir / name).write_bytes(b"partial")
+    r = _train(run_dir, "--resume")
+    assert r.wait(timeout=300) == 0, r.stderr.read()
+    assert _temporaries(run_dir) == [] and _metrics(run_dir) == straight

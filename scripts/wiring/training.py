@@ -508,6 +508,8 @@ def prepare_run_dir(args) -> Path:
     with cli.arguments():
         if args.resume:
             outputs.prepare_out(run_dir, True, (), script="train.py", flag="--run-dir")
+            # Held now: a temporary here is a killed writer's (kill -9), never a live one's.
+            outputs.remove_stale_temporaries(run_dir)
             if not (run_dir / CHECKPOINT).is_file():
                 raise ValueError(f"--resume: --run-dir {run_dir} holds no {CHECKPOINT} to continue from")
         else:
