@@ -339,6 +339,13 @@ def hold_lock(path: Path, what: str) -> None:
     _HELD[key] = fd
 
 
+def release_lock(path: Path) -> None:
+    """Give up a lock :func:`hold_lock` took (a no-op for one this process does not hold)."""
+    fd = _HELD.pop(Path(path).resolve(), None)
+    if fd is not None:
+        os.close(fd)  # closing the only descriptor releases the flock
+
+
 def _lock_holder(inode: int) -> str:
     """The pid holding a flock on ``inode`` as /proc/locks lists it ("unknown" where it cannot be read)."""
     try:

@@ -24,6 +24,7 @@ import tyro
 import cli
 from experiment.catalogue import COMMON_FILES, EXPERIMENTS, Experiment
 from experiment.cells import Context, jsonable
+from experiment.executors import EXECUTORS, run_cells_ray
 from experiment.presets import PRESETS, check_preset
 from experiment.running import check_timing_machine, chosen_cells, prepare, run_cells, run_some
 from experiment.settings import EVALUATION, OVERRIDE_SETS, SKILLS_DIR
@@ -69,6 +70,13 @@ class Args:
     """Train every cell that can be sharded (no federation; sac, or shdrln with shardable draws, as the
     paper presets have) as this many UAV shards, each a resumable train.py run in CELL/shard-I/, merged
     into the cell's run and model (wiring/shards.py); the others run whole."""
+    executor: str = "inprocess"
+    """Where the cells run: inprocess (one after another here) or ray (tasks of one CPU each on a local Ray,
+    or on the cluster --address names; shards of a cell in parallel; the optional extra skyfed[ray])."""
+    address: str | None = None
+    """--executor ray: an existing Ray cluster's address (default: start a local one of --ray-cpus)."""
+    ray_cpus: int | None = None
+    """--executor ray without --address: CPUs of the local Ray (default: this machine's)."""
     only_shard: int | None = None
     """With --shards and --cells: train only this shard of each sharded cell and leave the cells
     unfinished, so that shards can run in separate processes; a later run without it merges them."""
@@ -93,6 +101,16 @@ def check_args(args: Args) -> tuple[Experiment, Context]:
             in_range("--policy-rate", args.policy_rate, 0.0, 1.0)
         if args.resume and args.overwrite:
             raise ValueError("--resume and --overwrite exclude each other (continue the run, or start again)")
+        choice("--executor", args.executor, EXECUTORS)
+        if args.executor == "ray":
+            import importlib.util
+
+            if importlib.util.find_spec("ray") is None:
+                raise ValueError('--executor ray: Ray is not installed (pip install -e ".[ray]")')
+        elif args.address is not None or args.ray_cpus is not None:
+            raise ValueError("--address and --ray-cpus go with --executor ray")
+        if args.ray_cpus is not None:
+            integer("--ray-cpus", args.ray_cpus, minimum=1)
         integer("--shards", args.shards, minimum=1, maximum=PRESETS[args.preset].n_uavs
                 if args.preset in PRESETS else None)
         if args.only_shard is not None:
@@ -131,6 +149,12 @@ def command(args: Args, ctx: Context) -> str:
         flags.append(f"--policy-rate {args.policy_rate:g}")
     if args.shards != 1:
         flags.append(f"--shards {args.shards}")
+    if args.executor != "inprocess":
+        flags.append(f"--executor {args.executor}")
+    if args.address is not None:
+        flags.append(f"--address {args.address}")
+    if args.ray_cpus is not None:
+        flags.append(f"--ray-cpus {args.ray_cpus}")
     if args.only_shard is not None:
         flags.append(f"--only-shard {args.only_shard}")
     if args.cells is not None:
@@ -156,7 +180,10 @@ def main(args: Args) -> dict:
     if exp.timed:
         with cli.arguments():
             check_timing_machine(ctx, cells)
-    results, log = run_cells(ctx, cells, f"{ctx.name} ({ctx.preset_name}, {ctx.backend})")
+    if args.executor == "ray":
+        results, log = run_cells_ray(ctx, cells, args.address, args.ray_cpus)
+    else:
+        results, log = run_cells(ctx, cells, f"{ctx.name} ({ctx.preset_name}, {ctx.backend})")
     summary = {"experiment": ctx.name, "description": exp.description, "preset": ctx.preset_name,
                "backend": ctx.backend, "preset_values": dataclasses.asdict(ctx.preset),
                "overrides": OVERRIDE_SETS[ctx.preset.hyperparameters],

@@ -671,3 +671,21 @@ def test_shard_flags_of_experiments_are_checked(tmp_path, capsys, kw, message):
         experiments.main(_args(tmp_path / "x", name="fig4", **kw))
     assert e.value.code == 2
     assert re.search(message, capsys.readouterr().err)
+
+
+# ------------------------------------------------------------ cells on Ray
+@pytest.mark.slow  # about 4 minutes here: a local Ray's start and a worker per task importing torch and MuJoCo
+@pytest.mark.skipif(__import__("importlib").util.find_spec("ray") is None, reason="the ray extra is not installed")
+def test_a_smoke_experiment_on_a_local_two_cpu_ray_writes_the_in_process_runs_files(tmp_path):
+    # fig4 at smoke with 2 shards: SAC cells as two shard tasks and a merge, SHDRLN and D3QN cells, the
+    # baselines' evaluation after them.
+    here = experiments.main(_args(tmp_path / "here", name="fig4", shards=2))
+    on_ray = experiments.main(_args(tmp_path / "ray", name="fig4", shards=2, executor="ray", ray_cpus=2))
+    assert on_ray["results"] == here["results"]
+    for name in ("fig4.csv", "fig4_blocks.csv"):
+        assert (tmp_path / "ray" / name).read_text() == (tmp_path / "here" / name).read_text()
+    for cell in ("train-sac-s0", "train-shdrln-s0", "eval-baselines-s0"):
+        a = json.loads((tmp_path / "ray" / "cells" / cell / "cell.json").read_text())["result"]
+        b = json.loads((tmp_path / "here" / "cells" / cell / "cell.json").read_text())["result"]
+        for k in ("curve", "per_uav_eta", "metrics"):
+            assert a.get(k) == b.get(k), (cell, k)

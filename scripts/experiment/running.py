@@ -108,6 +108,11 @@ def _export(run_dir: Path, out: Path) -> None:
     export_policy.main(export_policy.Args(checkpoint=run_dir, out=out, dtype="float32", overwrite=True))
 
 
+def _shard_done(cell_dir: Path, shard: int) -> bool:
+    d = shard_dir(cell_dir, shard)
+    return (d / "run" / outputs.MANIFEST).is_file() and (d / "model" / outputs.MANIFEST).is_file()
+
+
 def shard_dir(cell_dir: Path, shard: int) -> Path:
     """CELL/shard-I: shard I's train.py run (run/) and exported model (model/)."""
     return cell_dir / f"shard-{shard}"
@@ -126,6 +131,8 @@ def run_train(ctx: Context, cell: Cell, cell_dir: Path, results: dict) -> dict |
         else:
             todo = range(ctx.shards) if ctx.only_shard is None else [ctx.only_shard]
             for i in todo:
+                if _shard_done(cell_dir, i):  # trained and exported already (by --only-shard, or a Ray task)
+                    continue
                 _train_run(ctx, cell, shard_dir(cell_dir, i) / "run", shard=i)
                 _export(shard_dir(cell_dir, i) / "run", shard_dir(cell_dir, i) / "model")
             if ctx.only_shard is not None:
@@ -187,7 +194,8 @@ def run_eval(ctx: Context, cell: Cell, cell_dir: Path, results: dict) -> dict:
 RUNNERS = {"train": run_train, "evaluate": run_eval}
 
 
-def hold_cell(ctx: Context, cell: Cell) -> None:
+@contextmanager
+def hold_cell(ctx: Context, cell: Cell) -> Iterator[None]:
     """Own a cell for the rest of this process (OS locks in DIR/.locks/, outside the cell's folder, so
     that resetting the folder cannot drop them): the whole cell, or with --only-shard that shard alone,
     so that two processes may train two shards of one cell but never the same one, nor the whole cell
@@ -196,11 +204,21 @@ def hold_cell(ctx: Context, cell: Cell) -> None:
     locks.mkdir(parents=True, exist_ok=True)
     what = f"cell {cell.id} of {ctx.out}"
     sharded = cell.kind == "train" and shardable(ctx, cell.spec)
-    if ctx.only_shard is None:
-        outputs.hold_lock(locks / f"{cell.id}.lock", what)
-    shards = ([ctx.only_shard] if ctx.only_shard is not None else range(ctx.shards)) if sharded else []
-    for i in shards:
-        outputs.hold_lock(locks / f"{cell.id}.shard-{i}.lock", f"shard {i} of {what}")
+    held = []
+    try:
+        if ctx.only_shard is None:
+            held.append(locks / f"{cell.id}.lock")
+            outputs.hold_lock(held[-1], what)
+        shards = ([ctx.only_shard] if ctx.only_shard is not None else range(ctx.shards)) if sharded else []
+        for i in shards:
+            held.append(locks / f"{cell.id}.shard-{i}.lock")
+            outputs.hold_lock(held[-1], f"shard {i} of {what}")
+        yield
+    finally:
+        # Released when the cell is done, so that a worker process that ran it (a Ray worker runs
+        # many tasks) does not keep other tasks off its folder.
+        for path in held:
+            outputs.release_lock(path)
 
 
 def run_cell(ctx: Context, cell: Cell, results: dict) -> tuple[dict, str]:
@@ -211,8 +229,12 @@ def run_cell(ctx: Context, cell: Cell, results: dict) -> tuple[dict, str]:
     files, so that a training cell continues from its checkpoint; any other
     earlier content is removed first.
     """
+    with hold_cell(ctx, cell):
+        return _run_cell(ctx, cell, results)
+
+
+def _run_cell(ctx: Context, cell: Cell, results: dict) -> tuple[dict | None, str]:
     cell_dir = ctx.cells_dir / cell.id
-    hold_cell(ctx, cell)
     done = read_marker(cell_dir)
     if (cell_dir / MARKER).exists() and done is None:
         cli.note(f"{cell_dir / MARKER}: not a finished cell's record (damaged); running cell {cell.id} again")

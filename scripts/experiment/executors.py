@@ -1,0 +1,103 @@
+"""Where an experiment's cells run: in this process one after another, or as tasks on a Ray cluster.
+
+On Ray (``experiments.py --executor ray``) every cell is a task of one CPU
+(``--torch-threads`` torch threads), started once the cells it reads have
+finished, and every shard of a sharded training cell (``--shards``) is a
+task of its own, the cell's merge a task after them. A task runs
+:func:`experiment.running.run_cell` in a worker process, so it writes
+the cell's folder exactly as the in-process engine does (markers,
+``started.json``, resume): the experiment's files come out the same, and a
+run stopped half-way resumes with either executor. The workers must see
+the same file system as this process: a local Ray, or a cluster whose
+nodes mount the output folder at the same path. Ray is an optional extra
+(``pip install -e ".[ray]"``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from . import reports
+from .cells import Cell, Context, shardable
+from .running import run_cell
+
+EXECUTORS = ("inprocess", "ray")
+
+_SCRIPTS = Path(__file__).resolve().parent.parent
+
+
+def _cell_task(ctx: Context, cell: Cell, results: dict, threads: int):
+    """One cell (or one shard of it, per ``ctx.only_shard``) in a Ray worker; its record and status."""
+    import torch
+
+    if str(_SCRIPTS) not in sys.path:
+        sys.path.insert(0, str(_SCRIPTS))
+    torch.set_num_threads(threads)
+    return run_cell(ctx, cell, results)
+
+
+def run_cells_ray(ctx: Context, cells: Sequence[Cell], address: str | None = None,
+                  cpus: int | None = None) -> tuple[dict, list[list]]:
+    """Run ``cells`` as Ray tasks in dependency order; their results by id and a cells.csv row each, as
+    :func:`experiment.running.run_cells` gives them."""
+    import ray
+
+    # Workers import the commands' packages as this process does.
+    path = os.pathsep.join(p for p in (str(_SCRIPTS), str(_SCRIPTS.parent), os.environ.get("PYTHONPATH", "")) if p)
+    kw = {"address": address} if address else {"num_cpus": cpus, "include_dashboard": False}
+    ray.init(runtime_env={"env_vars": {"PYTHONPATH": path, "OMP_NUM_THREADS": str(ctx.torch_threads)}},
+             log_to_driver=False, **kw)
+    task = ray.remote(num_cpus=1)(_cell_task)
+    try:
+        refs: dict[str, object] = {}
+        for cell in cells:
+            reads = list(cell.settings.get("reads", {}))
+            deps = {r: refs[r] for r in reads if r in refs}
+            after = []
+            if cell.kind == "train" and shardable(ctx, cell.spec) and ctx.only_shard is None:
+                after = [task.remote(dataclasses.replace(ctx, only_shard=i), cell, {}, ctx.torch_threads)
+                         for i in range(ctx.shards)]
+            refs[cell.id] = _after.remote(task, ctx, cell, deps, after, ctx.torch_threads)
+        done = dict(zip(refs, ray.get(list(refs.values()))))
+    finally:
+        ray.shutdown()
+    results, log = {}, []
+    for cell in cells:
+        record, status = done[cell.id]
+        if record is None:
+            log.append([cell.id, cell.kind, status, ""])
+            continue
+        results[cell.id] = record["result"]
+        log.append([cell.id, cell.kind, status, reports.cell(float(record["seconds"]))])
+    return results, log
+
+
+def _after_task(task, ctx: Context, cell: Cell, deps: dict, after: list, threads: int):
+    """Once ``deps`` (cell id -> its record) and ``after`` (its shards) are done, the cell's own task."""
+    import ray
+
+    ray.get(after)
+    records = {k: ray.get(ref)[0] for k, ref in deps.items()}  # refs inside a dict are not resolved for us
+    results = {k: r["result"] for k, r in records.items() if r is not None}
+    return ray.get(task.remote(ctx, cell, results, threads))
+
+
+class _Lazy:
+    """``ray.remote`` applied on first use, so that importing this module needs no Ray."""
+
+    def __init__(self, fn):
+        self.fn, self._remote = fn, None
+
+    def remote(self, *args):
+        import ray
+
+        if self._remote is None:
+            self._remote = ray.remote(num_cpus=0)(self.fn)
+        return self._remote.remote(*args)
+
+
+_after = _Lazy(_after_task)
