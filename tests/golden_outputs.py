@@ -1,7 +1,7 @@
 """Run every command of SkyFed on tiny settings and digest what it writes.
 
-    python tests/golden_outputs.py --write     # record tests/data/golden_outputs.json
-    python tests/golden_outputs.py OUT_DIR     # run into OUT_DIR, print the digests as JSON
+    python tests/golden_outputs.py --write     # record this machine's digests in tests/data/golden_outputs.json
+    python tests/golden_outputs.py OUT_DIR     # run into OUT_DIR, print the digests and shapes as JSON
 
 tests/test_golden_outputs.py runs it and compares the digests with the
 recorded ones, so a refactor that changes any output for the same seed (a
@@ -97,6 +97,47 @@ def digest(path: Path) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def shape(path: Path) -> str:
+    """What a file is, independent of the CPU's float bits: a CSV's header and row count, a JSON file's
+    key paths and value kinds, an .npz's array names, dtypes and shapes, a PNG's size, a text file's
+    line count. Compared on every machine, where the digests hold only on the one
+    that recorded them."""
+    data = path.read_bytes()
+    if path.suffix == ".csv":
+        rows = list(csv.reader(io.StringIO(data.decode())))
+        keep = [i for i, name in enumerate(rows[0] if rows else []) if not VOLATILE.search(name)]
+        return f"csv {[rows[0][i] for i in keep] if rows else []} rows={max(len(rows) - 1, 0)}"
+    if path.suffix == ".json":
+        return "json " + json.dumps(_kinds(_scrub(json.loads(data))), sort_keys=True)
+    if path.suffix == ".npz":
+        import numpy as np
+
+        with np.load(path) as z:
+            return "npz " + ";".join(f"{k}:{z[k].dtype}:{z[k].shape}" for k in sorted(z.files))
+    if path.suffix == ".png":
+        import struct
+
+        width, height = struct.unpack(">II", data[16:24])
+        return f"png {width}x{height}"
+    # A text file (a cell's log of printed tables): its line count; its numbers are the CPU's.
+    return f"text lines={len(data.splitlines())}"
+
+
+def _kinds(obj):
+    """A JSON value with every number replaced by its kind (strings and structure kept)."""
+    if isinstance(obj, dict):
+        return {k: _kinds(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_kinds(v) for v in obj]
+    if isinstance(obj, bool) or obj is None:
+        return obj
+    if isinstance(obj, int):
+        return "int"
+    if isinstance(obj, float):
+        return "float"
+    return obj
+
+
 def run_all(out: Path) -> dict[str, str]:
     """Run :func:`commands` into ``out``; the digest of every file they wrote, by path under ``out``."""
     out = Path(out).resolve()
@@ -113,8 +154,20 @@ def run_all(out: Path) -> dict[str, str]:
             if e.code not in (0, None):
                 raise RuntimeError(f"{script}.py {' '.join(argv)} exited {e.code}") from None
     (out / "assets").unlink()
-    return {str(p.relative_to(out)): digest(p) for p in sorted(out.rglob("*"))
-            if p.is_file() and p.suffix not in SKIPPED_SUFFIXES and not any(s.startswith(".") for s in p.parts)}
+    return {str(p.relative_to(out)): digest(p) for p in outputs_of(out)}
+
+
+def outputs_of(out: Path) -> list[Path]:
+    """The files :func:`run_all` wrote that count (no checkpoints, videos, recordings or hidden files)."""
+    return [p for p in sorted(Path(out).rglob("*"))
+            if p.is_file() and p.suffix not in SKIPPED_SUFFIXES and not any(s.startswith(".") for s in p.parts)]
+
+
+def record(out: Path) -> dict:
+    """Run every command into ``out``: this machine's digests and every file's shape (:func:`shape`)."""
+    digests = run_all(out)
+    return {"digests": digests, "shapes": {str(p.relative_to(Path(out).resolve())): shape(p)
+                                           for p in outputs_of(Path(out).resolve())}}
 
 
 def machine() -> dict:
@@ -148,13 +201,19 @@ def main() -> None:
         import tempfile
 
         with tempfile.TemporaryDirectory() as d:
-            digests = run_all(Path(d))
+            got = record(Path(d))
         GOLDEN.parent.mkdir(exist_ok=True)
-        GOLDEN.write_text(json.dumps({"machine": machine(), "digests": digests}, indent=1, sort_keys=True) + "\n")
-        print(f"written: {GOLDEN} ({len(digests)} files)", file=sys.stderr)
+        # One record of digests per machine class; the shapes, which every machine must give, once.
+        here = machine()
+        earlier = json.loads(GOLDEN.read_text()) if GOLDEN.is_file() else {}
+        machines = [m for m in earlier.get("machines", []) if m["machine"] != here]
+        machines.append({"machine": here, "digests": got["digests"]})
+        GOLDEN.write_text(json.dumps({"shapes": got["shapes"], "machines": machines}, indent=1, sort_keys=True)
+                          + "\n")
+        print(f"written: {GOLDEN} ({len(got['digests'])} files; digests for {len(machines)} machine(s))",
+              file=sys.stderr)
     elif len(sys.argv) == 2:
-        digests = run_all(Path(sys.argv[1]))
-        print(json.dumps(digests, sort_keys=True))
+        print(json.dumps(record(Path(sys.argv[1])), sort_keys=True))
     else:
         raise SystemExit(__doc__)
 

@@ -3,32 +3,43 @@
 tests/golden_outputs.py runs train.py (every algorithm, with and without
 federation), evaluate.py, export_policy.py, pretrain_skills.py and the fig4
 experiment at its smoke preset; tests/data/golden_outputs.json holds the
-digests of what they wrote. A change that is meant to move an output records
-new digests with ``python tests/golden_outputs.py --write`` and says why in
-its commit.
+digests of what they wrote on each machine class that recorded them, and the
+shape of every file (its columns and rows, keys, array shapes, image size),
+which every machine must reproduce. A change that is meant to move an output
+records new digests with ``python tests/golden_outputs.py --write`` and says
+why in its commit.
 """
 
 import json
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import golden_outputs
-import pytest
 
 HERE = Path(__file__).resolve().parent
 
 
-def test_outputs_match_the_recorded_digests(tmp_path):
+def test_outputs_match_the_recorded_shapes_everywhere_and_digests_where_recorded(tmp_path):
     recorded = json.loads((HERE / "data" / "golden_outputs.json").read_text())
-    if recorded["machine"] != golden_outputs.machine():
-        pytest.skip(f"digests recorded on {recorded['machine']}, not this machine's {golden_outputs.machine()}: "
-                    "record them on the base commit here (python tests/golden_outputs.py --write), then compare")
     res = subprocess.run([sys.executable, str(HERE / "golden_outputs.py"), str(tmp_path / "out")],
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
     got = json.loads(res.stdout)
-    want = recorded["digests"]
-    assert sorted(got) == sorted(want), "a command writes other files than before"
-    changed = sorted(k for k in want if got[k] != want[k])
+    # On every machine: the same files, each with the same columns and rows, keys, arrays and image sizes.
+    assert sorted(got["shapes"]) == sorted(recorded["shapes"]), "a command writes other files than before"
+    reshaped = sorted(k for k in recorded["shapes"] if got["shapes"][k] != recorded["shapes"][k])
+    assert not reshaped, f"outputs changed shape: {reshaped}"
+    # The bits, on a machine of a class that recorded them (the CPU's kernels round floats their own way).
+    here = golden_outputs.machine()
+    mine = [m["digests"] for m in recorded["machines"] if m["machine"] == here]
+    if not mine:
+        warnings.warn(f"golden digests not recorded for this machine ({here}; recorded: "
+                      f"{[m['machine']['cpu'] for m in recorded['machines']]}): the shapes were compared, not the "
+                      "bits; record them on the base commit here (python tests/golden_outputs.py --write) to compare "
+                      "bits", stacklevel=1)
+        return
+    want = mine[0]
+    changed = sorted(k for k in want if got["digests"][k] != want[k])
     assert not changed, f"outputs differ from the recorded ones: {changed}"
