@@ -305,7 +305,10 @@ def _fake_runners(monkeypatch, seen=None):
         ran.append(cell.id)
         if seen is not None:
             seen[cell.id] = sorted(str(p.relative_to(cell_dir)) for p in cell_dir.rglob("*") if p.is_file())
-        return {"machine": machine()}
+        # As complete as a real runner's record (running.incomplete reruns any other).
+        if cell.kind == "train":
+            return {"machine": machine(), "curve": {"eta": [1.0]}}
+        return {"machine": machine(), "metrics": {label: {} for label, _ in cell.spec.policies}}
 
     monkeypatch.setitem(running.RUNNERS, "train", fake)
     monkeypatch.setitem(running.RUNNERS, "evaluate", fake)
