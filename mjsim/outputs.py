@@ -400,8 +400,7 @@ def prepare_out(out: str | os.PathLike, overwrite: bool = False, names: Sequence
                           f"pass --overwrite to replace them or choose another folder")
     for p in partials:
         shutil.rmtree(p)
-    earlier = set(_manifest_files(out)) | {n for n in names if (out / n).exists()}
-    return OutputDir(out, names, sorted(earlier), script)
+    return OutputDir(out, names, earlier_files(out, names), script)
 
 
 #: This process's runs not yet finished (for :func:`discard_unfinished`).

@@ -52,16 +52,18 @@ def run_cells_ray(ctx: Context, cells: Sequence[Cell], address: str | None = Non
     ray.init(runtime_env={"env_vars": {"PYTHONPATH": path, "OMP_NUM_THREADS": str(ctx.torch_threads)}},
              log_to_driver=False, **kw)
     task = ray.remote(num_cpus=1)(_cell_task)
+    # Waits for its cell's inputs and shards, then runs the cell: no CPU of its own while it waits.
+    after = ray.remote(num_cpus=0)(_after_task)
     try:
         refs: dict[str, object] = {}
         for cell in cells:
             reads = list(cell.settings.get("reads", {}))
             deps = {r: refs[r] for r in reads if r in refs}
-            after = []
+            shard_refs = []
             if cell.kind == "train" and shardable(ctx, cell.spec) and ctx.only_shard is None:
-                after = [task.remote(dataclasses.replace(ctx, only_shard=i), cell, {}, ctx.torch_threads)
-                         for i in range(ctx.shards)]
-            refs[cell.id] = _after.remote(task, ctx, cell, deps, after, ctx.torch_threads)
+                shard_refs = [task.remote(dataclasses.replace(ctx, only_shard=i), cell, {}, ctx.torch_threads)
+                              for i in range(ctx.shards)]
+            refs[cell.id] = after.remote(task, ctx, cell, deps, shard_refs, ctx.torch_threads)
         done = dict(zip(refs, ray.get(list(refs.values()))))
     finally:
         ray.shutdown()
@@ -84,20 +86,3 @@ def _after_task(task, ctx: Context, cell: Cell, deps: dict, after: list, threads
     records = {k: ray.get(ref)[0] for k, ref in deps.items()}  # refs inside a dict are not resolved for us
     results = {k: r["result"] for k, r in records.items() if r is not None}
     return ray.get(task.remote(ctx, cell, results, threads))
-
-
-class _Lazy:
-    """``ray.remote`` applied on first use, so that importing this module needs no Ray."""
-
-    def __init__(self, fn):
-        self.fn, self._remote = fn, None
-
-    def remote(self, *args):
-        import ray
-
-        if self._remote is None:
-            self._remote = ray.remote(num_cpus=0)(self.fn)
-        return self._remote.remote(*args)
-
-
-_after = _Lazy(_after_task)

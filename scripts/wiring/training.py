@@ -825,12 +825,12 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
                       first_uav=1 if rows is None else rows[0] + 1)
     # Loaded in full before anything in the folder is touched: a checkpoint whose tensors do not fit
     # this run's networks leaves the run as it was.
-    for flag, path, load in (("--init-from", args.init_from, lambda: agent.load_state_dict(initial["agent"]))
-                             if initial is not None else (None, None, None),
-                             ("--resume", run_dir / CHECKPOINT, lambda: trainer.load_state_dict(resumed[0]))
-                             if resumed is not None else (None, None, None)):
-        if load is None:
-            continue
+    loads = []
+    if initial is not None:
+        loads.append(("--init-from", args.init_from, lambda: agent.load_state_dict(initial["agent"])))
+    if resumed is not None:
+        loads.append(("--resume", run_dir / CHECKPOINT, lambda: trainer.load_state_dict(resumed[0])))
+    for flag, path, load in loads:
         try:
             load()
         except (RuntimeError, ValueError, KeyError, TypeError, IndexError) as e:
