@@ -2,10 +2,17 @@
 
 import json
 
+import subprocess
+from pathlib import Path
+
 import pytest
 import test_train as tt
 
+from learning.checkpoint import load_checkpoint
 from skyfed.wiring import training as train
+from skyfed.wiring.provenance import recorded_path
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("algo", ["sac", "d3qn"])
@@ -21,6 +28,9 @@ def test_exported_float32_policy_evaluates_exactly_like_the_checkpoint(tmp_path,
     assert shipped.stat().st_size < (run.run_dir / "checkpoint.pt").stat().st_size / 2
     prov = json.loads((out / "provenance.json").read_text())
     assert prov["algo"] == algo and prov["training_run"]["seed"] == run.seed
+    # The run lies outside the current folder: only its folder and file name are recorded.
+    assert prov["source_checkpoint"] == "run/checkpoint.pt"
+    assert load_checkpoint(shipped)[1]["source"] == "run/checkpoint.pt"
     labels = [str(run.run_dir / "checkpoint.pt"), str(out)]
     summary = evaluate.main(evaluate.Args(policy=labels, n_uavs=2, horizon=6, episodes=2, seed=3,
                                           out=tmp_path / "ev"))
@@ -85,3 +95,24 @@ def test_sampled_evaluation_repeats_and_differs_from_greedy(tmp_path):
     sampled = [evaluate.main(evaluate.Args(out=tmp_path / f"s{k}", sample_actions=True, **base)) for k in range(2)]
     assert sampled[0] == sampled[1]
     assert sampled[0] != greedy  # a barely trained policy is far from deterministic
+
+
+def test_a_recorded_path_is_relative_or_only_its_folder_and_file(tmp_path, monkeypatch):
+    (tmp_path / "runs" / "a").mkdir(parents=True)
+    monkeypatch.chdir(tmp_path)
+    assert recorded_path("runs/a/checkpoint.pt") == "runs/a/checkpoint.pt"
+    assert recorded_path(tmp_path / "runs" / "a" / "checkpoint.pt") == "runs/a/checkpoint.pt"
+    monkeypatch.chdir(tmp_path / "runs" / "a")
+    assert recorded_path(tmp_path / "elsewhere" / "b" / "checkpoint.pt") == "b/checkpoint.pt"
+
+
+def test_no_committed_model_records_the_folders_of_the_machine_that_made_it():
+    """Shipped and cited models carry their source checkpoint's folder and name, not an absolute path."""
+    tracked = subprocess.run(["git", "ls-files", "*.pt"], cwd=ROOT, capture_output=True, text=True)
+    if tracked.returncode != 0:
+        pytest.skip("not a git checkout")
+    models = [ROOT / f for f in tracked.stdout.split() if f.endswith("model.pt")]
+    assert models
+    for f in models:
+        source = load_checkpoint(f)[1].get("source", "")
+        assert not Path(source).is_absolute(), f"{f.relative_to(ROOT)} records {source}"

@@ -27,6 +27,7 @@ from skyfed import cli, migrations
 from skyfed.wiring import policies
 from skyfed.wiring.policies import SHIPPED as MODEL
 from skyfed.wiring.policies import checkpoint_file
+from skyfed.wiring.provenance import recorded_path
 
 OUTPUTS = (MODEL, "provenance.json")
 DTYPES = {"float16": torch.float16, "float32": torch.float32}
@@ -76,10 +77,10 @@ def main(args: Args) -> Path:
     env = FleetEnv(paper_fleet(int(meta["n_agents"])), backend="kinematic", seed=0, n_ues=1, horizon=1)
     agent = policies.agent_from_checkpoint(state, meta, env)
     policy = cast_floats(agent.policy_state(), DTYPES[args.dtype])
-    out_meta = {**meta, "kind": "policy", "dtype": args.dtype, "source": str(source)}
+    out_meta = {**meta, "kind": "policy", "dtype": args.dtype, "source": recorded_path(source)}
     save_checkpoint(run.path(MODEL), {"policy": policy}, out_meta)
     command = "python scripts/export_policy.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    cli.add_provenance(run, command=command, source_checkpoint=str(source), dtype=args.dtype, algo=meta["algo"],
+    cli.add_provenance(run, command=command, source_checkpoint=recorded_path(source), dtype=args.dtype, algo=meta["algo"],
                        n_uavs=int(meta["n_agents"]), episodes=meta.get("episode"), training_run=training_run)
     run.finish()
     print(f"written: {args.out / MODEL} ({(args.out / MODEL).stat().st_size / 1e6:.1f} MB), provenance.json")

@@ -57,6 +57,16 @@ def command_line(script: str, args) -> str:
     return " ".join(["python", f"scripts/{script}", *flags(args, "")])
 
 
+def recorded_path(path) -> str:
+    """``path`` as an output records it: relative to the current folder when it lies under it, else only
+    its folder and file name, so that a shared or committed file carries no machine's folder layout."""
+    resolved = Path(path).resolve()
+    try:
+        return str(resolved.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(Path(*resolved.parts[-2:]))
+
+
 def versions() -> dict[str, str]:
     """The versions of Python and of the libraries a result depends on."""
     import gymnasium
