@@ -30,7 +30,7 @@ from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
 from mjsim.sim import BACKENDS
 from skyfed import cli
-from skyfed.wiring.episodes import fly_episodes
+from skyfed.wiring.episodes import FLEET_FIGURES, fly_episodes, mean_std
 
 LEAST_ENERGY = "least-energy"
 CLEAR_M = 10.0
@@ -103,13 +103,11 @@ def fly(env: FleetEnv, cruise: float | None, episode_seeds: list[int], config: M
     policy = ManualPolicy.from_env(env, config=config, cruise_speed=cruise)
     rows = []
     for ep in fly_episodes(policy, env, episode_seeds, before_episode=lambda _: policy.reset_stats()):
-        m = ep.metrics
-        reached = policy.waypoint_stats()["reached"].sum() / env.num_envs
-        rows.append([m["eta"], m["coverage"], m["waiting_time"], reached, ep.metres_flown.mean(),
-                     np.mean(ep.end_speeds), ep.violations.sum() / env.num_envs])
-    r = np.mean(rows, axis=0)
-    return {"eta": round(r[0], 3), "c_T": round(r[1], 3), "W_T": round(r[2], 1), "waypoints_reached": round(r[3], 1),
-            "metres_flown": round(r[4]), "mean_speed": round(r[5], 2), "violating_slots_per_uav": round(r[6], 2)}
+        rows.append({**ep.fleet_row(), "reached": policy.waypoint_stats()["reached"].sum() / env.num_envs})
+    r = {k: mean for k, (mean, _) in mean_std(rows, (*FLEET_FIGURES, "reached")).items()}
+    return {"eta": round(r["eta"], 3), "c_T": round(r["coverage"], 3), "W_T": round(r["waiting_time"], 1),
+            "waypoints_reached": round(r["reached"], 1), "metres_flown": round(r["metres_flown"]),
+            "mean_speed": round(r["end_speed"], 2), "violating_slots_per_uav": round(r["violations"], 2)}
 
 
 def main(args: Args) -> list[dict]:

@@ -1,14 +1,14 @@
 """Fly a policy over episodes and keep what every evaluation reads of them: the one evaluation loop.
 
 evaluate.py's tables, baselines_on_run.py's levels and manual_route.py's
-route figures all come from :func:`fly_episodes`; each aggregates the
-:class:`Episode` records its own way.
+route figures all come from :func:`fly_episodes`, read each episode through
+:meth:`Episode.fleet_row` and average episodes with :func:`mean_std`.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,6 +37,25 @@ class Episode:
     """Wall time of the episode."""
     causes: np.ndarray | None = None
     """(U, C) the violations by cause, a column per ``mjsim.env.VIOLATIONS`` (the first, none, stays 0)."""
+
+    def fleet_row(self) -> dict[str, float]:
+        """The episode as one number per figure (:data:`FLEET_FIGURES`): the fleet's eta, W_T and c_T, and
+        its flight averaged over the UAVs."""
+        m = self.metrics
+        return {"eta": m["eta"], "waiting_time": m["waiting_time"], "coverage": m["coverage"],
+                "violations": float(self.violations.mean()), "metres_flown": float(self.metres_flown.mean()),
+                "end_speed": float(np.mean(self.end_speeds)), "speed": float(self.mean_speed.mean()),
+                "seconds": self.seconds}
+
+
+FLEET_FIGURES = ("eta", "waiting_time", "coverage", "violations", "metres_flown", "end_speed", "speed", "seconds")
+"""What :meth:`Episode.fleet_row` gives: eta (KB/J), W_T (s), c_T, violating slots per UAV, metres flown
+per UAV, the mean end-of-slot speed and the mean ground speed (m/s), and the episode's wall time (s)."""
+
+
+def mean_std(rows: Sequence[Mapping[str, float]], keys: Iterable[str]) -> dict[str, list[float]]:
+    """``[mean, std]`` over the episodes' ``rows`` of each of ``keys``."""
+    return {k: [float(np.mean([r[k] for r in rows])), float(np.std([r[k] for r in rows]))] for k in keys}
 
 
 def fly_episodes(policy, env: FleetEnv, seeds: Iterable[int], on_slot: Callable[[], None] | None = None,

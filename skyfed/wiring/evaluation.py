@@ -40,7 +40,7 @@ from mjsim.sim import BACKENDS
 from mjsim.wind import WindConfig
 from skyfed import cli
 from skyfed.wiring import curves as plot_curves
-from skyfed.wiring.episodes import fly_episodes
+from skyfed.wiring.episodes import fly_episodes, mean_std
 from skyfed.wiring.oracle import OraclePolicy
 from skyfed.wiring.policies import POLICIES, check_policy, make_policy, read_policy_checkpoints
 
@@ -104,32 +104,21 @@ class Args:
 def run_policy(policy, env: FleetEnv, seed: int, episodes: int, on_slot=None) -> dict:
     """Episodes seed, seed + 1, ... of one policy (each reset replays its seed exactly): the mean and
     std of every metric, the share of episodes meeting each constraint, and the per-UAV means and stds."""
-    fleet = {m: [] for m in METRICS}
-    per_uav = {m: [] for m in METRICS}
-    covered_waiting, met, speed, violations, causes = [], {c: [] for c in CONSTRAINTS}, [], [], []
-    for episode in fly_episodes(policy, env, range(seed, seed + episodes), on_slot):
-        speed.append(episode.mean_speed)
-        violations.append(episode.violations.mean())
-        causes.append(episode.causes)
-        m = episode.metrics
-        for k in METRICS:
-            fleet[k].append(m[k])
-            per_uav[k].append(m["per_uav"][k])
-        covered_waiting.append(m[COVERED_WAITING])
-        for c, ok in constraints_met(m, env.mec.min_cpu_hz).items():
-            met[c].append(ok)
-    out = {k: [float(np.mean(v)), float(np.std(v))] for k, v in fleet.items()}
-    w = np.array(covered_waiting)
+    flown = list(fly_episodes(policy, env, range(seed, seed + episodes), on_slot))
+    rows = [episode.fleet_row() for episode in flown]
+    out = mean_std(rows, METRICS)
+    w = np.array([episode.metrics[COVERED_WAITING] for episode in flown])
     w = w[np.isfinite(w)]  # an episode that covered no UE has no covered waiting time
     out[COVERED_WAITING] = [float(np.mean(w)), float(np.std(w))] if len(w) else [math.nan, math.nan]
-    fleet_speed = [s.mean() for s in speed]
-    out[SPEED] = [float(np.mean(fleet_speed)), float(np.std(fleet_speed))]
-    out["constraints_met"] = {c: float(np.mean(v)) for c, v in met.items()}
+    out.update(mean_std(rows, (SPEED,)))
+    met = [constraints_met(episode.metrics, env.mec.min_cpu_hz) for episode in flown]
+    out["constraints_met"] = {c: float(np.mean([m[c] for m in met])) for c in CONSTRAINTS}
     # Violating slots per UAV and episode, and by cause (the envelope's and the wind's among them).
-    out["violations"] = [float(np.mean(violations)), float(np.std(violations))]
-    out["violations_by_cause"] = {name: float(np.mean([c[:, k].mean() for c in causes]))
+    out.update(mean_std(rows, ("violations",)))
+    out["violations_by_cause"] = {name: float(np.mean([e.causes[:, k].mean() for e in flown]))
                                   for k, name in enumerate(VIOLATIONS) if k}
-    per_uav[SPEED] = speed
+    per_uav = {k: [episode.metrics["per_uav"][k] for episode in flown] for k in METRICS}
+    per_uav[SPEED] = [episode.mean_speed for episode in flown]
     out["per_uav"] = {k: np.mean(v, axis=0).round(5).tolist() for k, v in per_uav.items()}
     out["per_uav_std"] = {k: np.std(v, axis=0).round(5).tolist() for k, v in per_uav.items()}
     if isinstance(policy, OraclePolicy):  # it read the simulator beyond the observation: said in every output
