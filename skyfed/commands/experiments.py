@@ -32,7 +32,7 @@ from skyfed.experiment.presets import PRESETS, check_preset
 from skyfed.experiment.running import check_timing_machine, chosen_cells, prepare, run_cells, run_some
 from skyfed.experiment.settings import EVALUATION, OVERRIDE_SETS, SKILLS_DIR
 from skyfed.experiment.swaps import dsn_depth, skills_digest
-from skyfed.wiring.provenance import provenance
+from skyfed.wiring.provenance import command_line
 
 
 def description() -> str:
@@ -143,29 +143,10 @@ def check_args(args: Args) -> tuple[Experiment, Context]:
 
 
 def command(args: Args, ctx: Context) -> str:
-    """The command line that repeats this invocation (provenance.json), flags at their defaults left out."""
-    flags = [f"--preset {ctx.preset_name}", f"--backend {ctx.backend}", f"--out {ctx.out}"]
-    flags += [f for f, on in (("--resume", args.resume), ("--overwrite", args.overwrite),
-                              ("--keep-checkpoints", args.keep_checkpoints)) if on]
-    if args.torch_threads != 1:
-        flags.append(f"--torch-threads {args.torch_threads}")
-    if args.device != "cpu":
-        flags.append(f"--device {args.device}")
-    if args.policy_rate is not None:
-        flags.append(f"--policy-rate {args.policy_rate:g}")
-    if args.shards != 1:
-        flags.append(f"--shards {args.shards}")
-    if args.executor != "inprocess":
-        flags.append(f"--executor {args.executor}")
-    if args.address is not None:
-        flags.append(f"--address {args.address}")
-    if args.ray_cpus is not None:
-        flags.append(f"--ray-cpus {args.ray_cpus}")
-    if args.only_shard is not None:
-        flags.append(f"--only-shard {args.only_shard}")
-    if args.cells is not None:
-        flags.append("--cells " + " ".join(args.cells))
-    return " ".join(["python scripts/experiments.py", ctx.name, *flags])
+    """The command line that repeats this invocation (provenance.json): its folder, and every other flag
+    that is not at its default."""
+    return command_line("experiments.py", dataclasses.replace(args, out=ctx.out), changed_only=True,
+                        positional=("name",))
 
 
 def main(args: Args) -> dict:
@@ -180,7 +161,8 @@ def main(args: Args) -> dict:
             wanted = chosen_cells(cells, args.cells)
     run = prepare(ctx, (*exp.files, *COMMON_FILES), args.resume, args.overwrite, cells=args.cells is not None)
     torch.set_num_threads(ctx.torch_threads)
-    started, t0 = time.strftime("%Y-%m-%dT%H:%M:%S%z"), time.perf_counter()
+    # The record every command writes (skyfed.cli.Provenance), begun now; its wall time is the whole run's.
+    record, t0 = cli.Provenance("experiments.py", args, command=command(args, ctx)), time.perf_counter()
     if args.cells is not None:
         return run_some(ctx, cells, wanted, run)
     if exp.timed:
@@ -197,10 +179,9 @@ def main(args: Args) -> dict:
                "results": exp.report(ctx, cells, results, run)}
     run.write_json("summary.json", summary)
     run.write_csv("cells.csv", ["cell", "kind", "status", "seconds"], log)
-    run.write_json("provenance.json", {
-        **provenance("experiments.py", args, command=command(args, ctx)), "started": started,
-        "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "seconds": time.perf_counter() - t0,
-        "cells_ran": sum(r[2] == "ran" for r in log), "cells_skipped": sum(r[2] == "skipped" for r in log)})
+    run.write_json(cli.PROVENANCE, {**record.record(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                                    "cells_ran": sum(r[2] == "ran" for r in log),
+                                    "cells_skipped": sum(r[2] == "skipped" for r in log)})
     run.finish()
     print(f"{ctx.name}: {len(cells)} cells ({sum(r[2] == 'skipped' for r in log)} skipped) in "
           f"{time.perf_counter() - t0:.1f} s; written: {ctx.out}/{', '.join((*exp.files, *COMMON_FILES))}, "

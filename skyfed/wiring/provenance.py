@@ -31,21 +31,30 @@ def git_commit() -> str | None:
     return head + ("-dirty" if dirty else "")
 
 
-def command_line(script: str, args) -> str:
+def command_line(script: str, args, changed_only: bool = False, positional: tuple[str, ...] = ()) -> str:
     """The command that repeats a run: every field of ``args`` as its flag (nested dataclasses dotted),
-    of the hyperparameter groups only its ``--algo``'s (train.py refuses another algorithm's)."""
+    of the hyperparameter groups only its ``--algo``'s (train.py refuses another algorithm's); with
+    ``changed_only``, only the fields that differ from their defaults. ``positional`` fields come first,
+    as bare values."""
     from learning.registry import ALGORITHMS
 
     others = set(ALGORITHMS) - {getattr(args, "algo", None)} if hasattr(args, "algo") else set()
+
+    def default(f: dataclasses.Field):
+        if f.default is not dataclasses.MISSING:
+            return f.default
+        return f.default_factory() if f.default_factory is not dataclasses.MISSING else dataclasses.MISSING
 
     def flags(obj, prefix: str) -> list[str]:
         out = []
         for f in dataclasses.fields(obj):
             value, flag = getattr(obj, f.name), f"--{prefix}{f.name.replace('_', '-')}"
-            if not prefix and f.name in others:
+            if not prefix and (f.name in others or f.name in positional):
                 continue
             if dataclasses.is_dataclass(value):
                 out += flags(value, f"{prefix}{f.name}.")
+            elif changed_only and value == default(f):
+                continue
             elif isinstance(value, bool):
                 out.append(flag if value else f"--{prefix}no-{f.name.replace('_', '-')}")
             elif isinstance(value, (list, tuple)):
@@ -54,7 +63,7 @@ def command_line(script: str, args) -> str:
                 out.append(f"{flag} {value}")
         return out
 
-    return " ".join(["python", f"scripts/{script}", *flags(args, "")])
+    return " ".join(["python", f"scripts/{script}", *(str(getattr(args, n)) for n in positional), *flags(args, "")])
 
 
 def recorded_path(path) -> str:
