@@ -1,9 +1,10 @@
-"""SkyFed above its three packages: the commands (:mod:`skyfed.commands`), their wiring
-(:mod:`skyfed.wiring`), the experiments engine (:mod:`skyfed.experiment`) and the Python API
-(:mod:`skyfed.api`, whose functions are also ``skyfed.NAME``: ``skyfed.evaluate(...)``)."""
+"""SkyFed above its three packages, in layers: the wiring of envs, agents and outputs
+(:mod:`skyfed.wiring`), the Python API over it (:mod:`skyfed.api`, whose functions are also
+``skyfed.NAME``: ``skyfed.evaluate(...)``), then what uses the API: the experiments engine
+(:mod:`skyfed.experiment`), the commands (:mod:`skyfed.commands`) and the Flower app."""
 
-API = ("make_env", "make_baseline", "load_policy", "evaluate", "Evaluation", "train_config", "train", "TrainResult",
-       "export", "shipped_models")
+API = ("make_env", "make_baseline", "make_agent", "load_policy", "evaluate", "Evaluation", "train_config", "train",
+       "TrainResult", "export", "shipped_models")
 __all__ = list(API)
 
 

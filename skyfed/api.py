@@ -68,6 +68,17 @@ def make_baseline(name: str, env: FleetEnv, seed: int = 0):
     return named.make_policy(name, env, seed)
 
 
+def make_agent(algo: str, env: FleetEnv, config=None, seed: int = 0, **options):
+    """A new, untrained fleet agent of a registered algorithm for ``env``, as train.py builds it: ``config``
+    its hyperparameters (default: the algorithm's), ``options`` those of
+    :func:`skyfed.wiring.policies.build_agent` (``sharing``, ``n_step``, ``skills_dir``, ``device``)."""
+    if algo not in named.AGENTS:
+        raise ValueError(f"unknown algorithm {algo!r}; valid: {', '.join(named.AGENTS)}")
+    if config is None:
+        config = named.AGENTS[algo].make_default()
+    return named.build_agent(algo, env, config, seed, **options)
+
+
 def load_policy(source: str | Path, env: FleetEnv, seed: int = 0, sample: bool = False):
     """A trained fleet as a policy for ``env``: a shipped model's name, a run or model folder, or a
     checkpoint file, checked against ``env``'s fleet and observation layout. It acts greedily, or

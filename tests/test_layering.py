@@ -52,14 +52,25 @@ def imported_modules(path: Path) -> set[str]:
 
 
 def test_skyfeds_layers_point_down():
-    """skyfed.wiring sees no experiment engine and no command; the engine no command; no module
-    below the commands imports one (a command module may run another's code only through the API)."""
+    """wiring, then the API over it, then the experiments engine, then the commands: skyfed.wiring sees
+    none of the others, the API neither the engine nor a command, the engine no command."""
     above = {"wiring": ("skyfed.experiment", "skyfed.commands", "skyfed.api"),
-             "experiment": ("skyfed.commands", "skyfed.api")}
+             "api.py": ("skyfed.experiment", "skyfed.commands"),
+             "experiment": ("skyfed.commands",)}
     for sub, banned in above.items():
-        for f in sorted((ROOT / "skyfed" / sub).rglob("*.py")):
+        where = ROOT / "skyfed" / sub
+        for f in sorted(where.rglob("*.py") if where.is_dir() else [where]):
             bad = {m for m in imported_modules(f) if m.startswith(banned)}
             assert not bad, f"{f.relative_to(ROOT)} imports {sorted(bad)}"
+
+
+def test_the_engine_and_the_flower_app_train_export_and_build_agents_through_the_api():
+    """One API for the commands, the engine and the Flower app: the engine trains and exports through
+    skyfed.api, the app's nodes build their agents through it, and neither reaches past it for those."""
+    engine = imported_modules(ROOT / "skyfed" / "experiment" / "running.py")
+    assert "skyfed.api" in engine and not engine & {"skyfed.wiring.training", "skyfed.wiring.export"}
+    nodes = imported_modules(ROOT / "scripts" / "flower_app" / "skyfed_nodes.py")
+    assert "skyfed.api" in nodes and "skyfed.wiring.policies" not in nodes
 
 
 def test_commands_import_no_other_command():
@@ -73,10 +84,12 @@ def test_commands_import_no_other_command():
 
 # ------------------------------------------------------------ the commands in scripts/
 SCRIPTS = ROOT / "scripts"
-#: What one script is made of besides skyfed: the Flower demo's app, bench.py's subcommands.
-OWN_PARTS = {"flower_demo": {"flower_app"},
-             "bench": {"bench_common", "bench_physics", "bench_env", "bench_render", "bench_scaling", "bench_learn",
+#: What one script is made of besides skyfed: bench.py's subcommands.
+OWN_PARTS = {"bench": {"bench_common", "bench_physics", "bench_env", "bench_render", "bench_scaling", "bench_learn",
                        "bench_federate", "bench_train", "bench_flower"}}
+#: The scripts a user runs that are no ``skyfed`` command: the benchmarks (bench_tree.py times any version
+#: of the code, so it imports nothing of this one's layout).
+NOT_COMMANDS = {"bench", "bench_tree"}
 
 
 def _local_modules() -> set[str]:
@@ -103,6 +116,15 @@ def test_a_script_imports_only_skyfed_and_its_own_parts(command):
     local = imported_roots(command) & _local_modules()
     allowed = OWN_PARTS.get(command.stem, set())
     assert local <= allowed, f"{command.name} imports {sorted(local - allowed)} (another command?)"
+
+
+def test_every_script_but_the_benchmarks_is_a_skyfed_command():
+    """A command's logic lives in its module of skyfed.commands, so that the check below holds every script
+    a user runs (flower_demo.py's included) to a thin wrapper."""
+    from skyfed.commands import COMMANDS
+
+    unregistered = {p.stem for p in _commands()} - NOT_COMMANDS - set(COMMANDS)
+    assert not unregistered, f"scripts that are no skyfed command: {sorted(unregistered)}"
 
 
 def test_every_skyfed_command_has_its_script():

@@ -1,9 +1,9 @@
 """The nodes of SkyFed's Flower app: each SuperNode's UAVs, their areas and their agent.
 
 This is the one module of the app that meets ``mjsim`` (the env) and
-``learning`` (the agent), through skyfed's composition layer as the commands
-do (``skyfed.wiring.policies.build_agent``: the agent from the env's
-plain-data description); the ClientApp (:mod:`federation.flower.client_app`)
+``learning`` (the agent), through skyfed's Python API as the commands
+do (``skyfed.make_agent``: the agent from the env's plain-data
+description); the ClientApp (:mod:`federation.flower.client_app`)
 names it in the run config (``node-factory = "skyfed_nodes:from_run_config"``)
 and builds its node through it, so ``federation`` never imports ``mjsim``.
 It travels in the app's FAB; scripts import it as ``flower_app.skyfed_nodes``.
@@ -23,7 +23,7 @@ from federation.flower.node import NodeTrainer, node_uavs
 from learning.sac import SacConfig
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
-from skyfed.wiring.policies import build_agent
+from skyfed.api import make_agent
 
 __all__ = ["NodeSpec", "make_factory", "from_run_config", "warm_up"]
 
@@ -85,7 +85,7 @@ def make_factory(spec: NodeSpec) -> NodeFactory:
         fleet = paper_fleet(max(20, n_uavs))
         env = FleetEnv([fleet[u] for u in uavs], backend=spec.backend, seed=seed * 1000 + node,
                        horizon=spec.horizon, n_ues=spec.n_ues)
-        agent = build_agent("sac", env, sac, seed * 1000 + node)
+        agent = make_agent("sac", env, sac, seed * 1000 + node)
         return NodeTrainer(env, agent, uavs, node, seed, int(cfg["episodes"]))
 
     return factory

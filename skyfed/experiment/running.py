@@ -21,12 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from mjsim import outputs
-from skyfed import cli
+from skyfed import api, cli
 from skyfed.wiring import curves as plot_curves
 from skyfed.wiring import evaluation as evaluate
-from skyfed.wiring import export as export_policy
 from skyfed.wiring import policies, shards
-from skyfed.wiring import training as train
 from skyfed.wiring.provenance import machine
 
 from . import reports
@@ -100,12 +98,12 @@ def _train_run(ctx: Context, cell: Cell, run_dir: Path, shard: int | None = None
     if not resume:
         shutil.rmtree(run_dir, ignore_errors=True)
     fleet = None if cell.spec.fleet is None else list(cell.spec.fleet)
-    train.main(train_args(ctx, cell.spec, run_dir, resume=resume, shard=shard), fleet=fleet)
+    api.train(train_args(ctx, cell.spec, run_dir, resume=resume, shard=shard), fleet=fleet)
 
 
 def _export(run_dir: Path, out: Path) -> None:
     # float32: the evaluations fly exactly the trained weights.
-    export_policy.main(export_policy.Args(checkpoint=run_dir, out=out, dtype="float32", overwrite=True))
+    api.export(run_dir, out, dtype="float32", overwrite=True)
 
 
 def _shard_done(cell_dir: Path, shard: int) -> bool:
