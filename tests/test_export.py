@@ -1,7 +1,6 @@
 """export_policy.py ships the acting part of a run; evaluate.py reads it."""
 
 import json
-
 import subprocess
 from pathlib import Path
 
@@ -30,6 +29,8 @@ def test_exported_float32_policy_evaluates_exactly_like_the_checkpoint(tmp_path,
     assert prov["algo"] == algo and prov["training_run"]["seed"] == run.seed
     # The run lies outside the current folder: only its folder and file name are recorded.
     assert prov["source_checkpoint"] == "run/checkpoint.pt"
+    # Its own command, whatever process called it (here pytest; in an experiment, experiments.py).
+    assert prov["command"].startswith(f"python scripts/export_policy.py {run.run_dir} --out {out} --dtype float32")
     assert load_checkpoint(shipped)[1]["source"] == "run/checkpoint.pt"
     labels = [str(run.run_dir / "checkpoint.pt"), str(out)]
     summary = evaluate.main(evaluate.Args(policy=labels, n_uavs=2, horizon=6, episodes=2, seed=3,

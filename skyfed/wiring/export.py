@@ -14,8 +14,6 @@ episodes and this export's command. ``scripts/evaluate.py --policy DIR`` and
 from __future__ import annotations
 
 import json
-import shlex
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +25,7 @@ from skyfed import cli, migrations
 from skyfed.wiring import policies
 from skyfed.wiring.policies import SHIPPED as MODEL
 from skyfed.wiring.policies import checkpoint_file
-from skyfed.wiring.provenance import recorded_path
+from skyfed.wiring.provenance import command_line, recorded_path
 
 OUTPUTS = (MODEL, "provenance.json")
 DTYPES = {"float16": torch.float16, "float32": torch.float32}
@@ -79,9 +77,11 @@ def main(args: Args) -> Path:
     policy = cast_floats(agent.policy_state(), DTYPES[args.dtype])
     out_meta = {**meta, "kind": "policy", "dtype": args.dtype, "source": recorded_path(source)}
     save_checkpoint(run.path(MODEL), {"policy": policy}, out_meta)
-    command = "python scripts/export_policy.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    cli.add_provenance(run, command=command, source_checkpoint=recorded_path(source), dtype=args.dtype, algo=meta["algo"],
-                       n_uavs=int(meta["n_agents"]), episodes=meta.get("episode"), training_run=training_run)
+    # From the arguments, not sys.argv: the experiments engine exports inside its own process.
+    command = command_line("export_policy.py", args, positional=("checkpoint",))
+    cli.add_provenance(run, command=command, source_checkpoint=recorded_path(source), dtype=args.dtype,
+                       algo=meta["algo"], n_uavs=int(meta["n_agents"]), episodes=meta.get("episode"),
+                       training_run=training_run)
     run.finish()
     print(f"written: {args.out / MODEL} ({(args.out / MODEL).stat().st_size / 1e6:.1f} MB), provenance.json")
     return args.out / MODEL
