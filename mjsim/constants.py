@@ -5,11 +5,13 @@ from pathlib import Path
 
 import numpy as np
 
+#: The checkout this package is installed from (``make`` installs it editable), found from this
+#: file's place in it; what the commands read from the checkout besides the assets is located from here.
+REPO_ROOT = Path(__file__).resolve().parent.parent
 #: The one setting that says where the data lives (the MJCF templates, the shipped models and
 #: skills): the folder named by the environment variable ``SKYFED_ASSETS``, else the ``assets/``
-#: folder of the checkout this package is installed from (``make`` installs it editable). Every
-#: module that reads an asset takes its path from here.
-ASSETS_DIR = Path(os.environ.get("SKYFED_ASSETS") or Path(__file__).resolve().parent.parent / "assets")
+#: folder of :data:`REPO_ROOT`. Every module that reads an asset takes its path from here.
+ASSETS_DIR = Path(os.environ.get("SKYFED_ASSETS") or REPO_ROOT / "assets")
 QUADROTOR_XML = ASSETS_DIR / "quadrotor.xml"
 #: The shipped fleets (``MODELS_DIR / NAME`` is an export_policy.py model) and skills.
 MODELS_DIR = ASSETS_DIR / "models"

@@ -4,7 +4,7 @@
     python scripts/bench.py flower --baseline subprocess --json # and Flower's own isolation, same run
     python scripts/bench.py flower --engine simulation --nodes 20 --json
 
-``deployment`` (the default) runs ``scripts/flower_demo.py`` (a SuperLink,
+``deployment`` (the default) runs ``skyfed flower_demo`` (a SuperLink,
 the SuperNodes and ``flwr run`` of the checked-in app, every process its
 own) and reports the median of its rounds' seconds, against the in-process
 runtime on the same nodes and rounds in the same run (``overhead``: Flower's
@@ -34,15 +34,17 @@ from flower_app.skyfed_nodes import NodeSpec, make_factory
 from federation.flower.server_app import FlowerSettings
 from federation.flower.simulation import inprocess_reference, simulate_run
 
-DEMO = Path(__file__).resolve().parent / "flower_demo.py"
+#: The demo as a process of its own (``python -m skyfed flower_demo``): found through the installed package,
+#: wherever this script lies.
+DEMO = [sys.executable, "-m", "skyfed", "flower_demo"]
 ENGINES = ("deployment", "simulation")
 BASELINES = ("none", "subprocess")
 
 
 def deployment(nodes: int = 3, rounds: int = 3, isolation: str = "warm", timeout: float = 900.0) -> dict:
-    """One run of scripts/flower_demo.py (one UAV per node): its summary."""
+    """One run of skyfed flower_demo (one UAV per node): its summary."""
     with tempfile.TemporaryDirectory(prefix="bench-flower-") as tmp:
-        argv = [sys.executable, str(DEMO), "--nodes", str(nodes), "--rounds", str(rounds), "--isolation", isolation,
+        argv = [*DEMO, "--nodes", str(nodes), "--rounds", str(rounds), "--isolation", isolation,
                 "--timeout", str(timeout), "--out", str(Path(tmp) / "flower"), "--json"]
         p = subprocess.run(argv, capture_output=True, text=True, timeout=timeout + 120)
         if p.returncode != 0:

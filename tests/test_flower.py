@@ -8,7 +8,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import flower_demo
 import numpy as np
 import pytest
 import tiny_fleet
@@ -34,6 +33,7 @@ from federation.strategy import FederationRuntime, FleetPolicy, fleet_policy, ma
 from federation.uav_update import UavUpdateConfig
 from federation.virtual_states import BoxSampler
 from learning.batched import FleetMLP
+from skyfed.commands import flower_demo
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -86,7 +86,7 @@ def test_each_node_gets_one_message_per_round_and_the_query_the_last_targets():
 
 
 # ------------------------------------------------------------ the checked-in app
-APP = ROOT / "scripts" / "flower_app"
+APP = flower_demo.FLOWER_APP_DIR
 
 
 def app_config() -> dict:
@@ -491,3 +491,37 @@ def test_flower_demo_refuses_another_commands_results_before_starting_anything(t
     assert p.returncode == 2 and p.stderr.strip().count("\n") == 0, p.stderr
     assert "holds an earlier run's files" in p.stderr and "--overwrite" in p.stderr
     assert sorted(p.relative_to(out) for p in out.rglob("*")) == before
+
+
+def test_the_demo_runs_as_skyfed_flower_demo_from_any_folder(tmp_path):
+    """The command finds the app's folder and nodes through the installed package, with neither scripts/ on
+    sys.path nor the checkout as the current folder: a bad flag gets its one line, exit 2, nothing made."""
+    out = tmp_path / "flower"
+    p = subprocess.run([sys.executable, "-m", "skyfed", "flower_demo", "--nodes", "0", "--out", str(out)],
+                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert p.returncode == 2 and p.stderr == "error: --nodes must be an integer in [1, inf], got 0\n", p.stderr
+    assert not out.exists()
+    assert APP == ROOT / "scripts" / "flower_app"
+
+
+def test_a_killed_nodes_last_state_is_read_through_the_migrations(tmp_path):
+    """The demo fills a node that missed the final query from its saved state as skyfed.migrations reads it:
+    one written before content versions (no warm-slot count) gives the trained parameters too."""
+    from learning.checkpoint import save_checkpoint
+
+    torch.set_num_threads(1)
+    s = tiny(n_uavs=2, G=2, rounds=1)
+    node = flower_demo.make_factory(TINY)(1, 2, s.node_config())
+    fresh = node.vectors()
+    node.train_round(0)
+    trained = node.vectors()
+    assert np.abs(trained - fresh).max() > 0  # the check is not vacuous: a fresh node differs
+    agent = {k: v for k, v in node.agent.state_dict().items() if k != "warm_slots"}
+    (tmp_path / "state").mkdir()
+    save_checkpoint(tmp_path / "state" / "node1_run3.pt", {"agent": agent},
+                    {"node": 1, "uavs": [1], "content_version": 1})
+    final = np.full((2, trained.shape[1]), np.nan, np.float32)
+    final[0] = 0.0  # node 0 answered
+    flower_demo._fill_from_state(final, s, TINY, tmp_path)
+    np.testing.assert_array_equal(final[1:], trained)
+    assert not final[0].any()

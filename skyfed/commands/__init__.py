@@ -31,6 +31,9 @@ class Command:
     flags_by_algo: bool = False
     """Its flags depend on ``--algo`` (its module's ``args_for(algo)``, default ``DEFAULT_ALGO``) instead of
     being one ``Args``."""
+    own_parser: bool = False
+    """Its module's ``main(argv, prog)`` parses the command line itself (argparse, whose wording its usage
+    errors keep) instead of taking ``Args``."""
 
 
 COMMANDS: dict[str, Command] = {
@@ -47,6 +50,8 @@ COMMANDS: dict[str, Command] = {
     "fly": Command("skyfed.commands.fly", "fly the paper fleet one episode on both backends"),
     "manual_route": Command("skyfed.commands.manual_route", "how the manual route flies at several cruise speeds"),
     "validate_power": Command("skyfed.commands.validate_power", "the rotor power model against simulated flight"),
+    "flower_demo": Command("skyfed.commands.flower_demo", "the Flower app on a loopback deployment (TLS, node "
+                           "authentication), against the in-process runtime", own_parser=True),
 }
 
 
@@ -67,6 +72,8 @@ def run_command(name: str, argv: Sequence[str] | None = None, prog: str | None =
     command = COMMANDS[name]
     argv = list(sys.argv[1:] if argv is None else argv)
     module = importlib.import_module(command.module)
+    if command.own_parser:
+        return cli.guard(lambda: module.main(argv, prog=prog), command.on_interrupt)
     extra = {"description": module.description()} if command.described else {}
     if prog is not None:
         extra["prog"] = prog
