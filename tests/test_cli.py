@@ -281,7 +281,7 @@ FLOWER_BAD = [
 
 @pytest.fixture
 def no_deployment(monkeypatch):
-    import flower_demo
+    from skyfed.commands import flower_demo
 
     def started(*a, **k):
         raise AssertionError("a deployment was started")
@@ -415,7 +415,7 @@ def test_a_fleet_past_table_iis_airframes_names_the_flags_given_and_the_valid_ra
 @pytest.mark.parametrize("argv", [["--nodes", "1"], ["--nodes", "1", "--rounds", "1"],
                                   ["--nodes", "1", "--strategy", "fedavg"]])
 def test_flower_demo_with_one_node_gets_past_its_checks_with_g_following_the_fleet(tmp_path, monkeypatch, argv):
-    import flower_demo
+    from skyfed.commands import flower_demo
 
     got = {}
 

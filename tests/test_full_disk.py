@@ -104,7 +104,7 @@ def test_render_rollout_on_a_full_disk_names_the_video(tmpfs, capsys):
 
 
 def test_flower_demo_on_a_full_disk_leaves_no_temporary_certificate(tmpfs, capsys, monkeypatch):
-    import flower_demo
+    from skyfed.commands import flower_demo
 
     def started(*a, **k):
         raise AssertionError("a process was started")

@@ -15,8 +15,7 @@ import sys
 from pathlib import Path
 
 from learning.checkpoint import versions as learning_versions
-
-ROOT = Path(__file__).resolve().parents[2]
+from mjsim.constants import REPO_ROOT as ROOT
 
 
 def git_commit() -> str | None:
