@@ -128,7 +128,12 @@ class FleetMLP(nn.Module):
                 a.copy_(b[index])
         return out
 
-    def forward(self, x: Tensor) -> Tensor:
+    def features(self, x: Tensor) -> None:
+        """None: an MLP reads its rows alone (an outcome network's ``features`` are what it reads of each
+        action's outcome; learning/outcome.py)."""
+        return None
+
+    def forward(self, x: Tensor, features: None = None) -> Tensor:
         """(U, B, in_dim) -> (U, B, out_dim): agent j's rows through agent j's net."""
         if x.dim() != 3 or x.shape[0] != self.n_agents or x.shape[2] != self.dims[0]:
             raise ValueError(f"input must be (n_agents={self.n_agents}, B, {self.dims[0]}), got {tuple(x.shape)}")

@@ -118,6 +118,19 @@ class _OutcomeNetwork(nn.Module):
         # Not saved with the weights: the env gives it exactly, and a float16 export would round it.
         self.register_buffer("table", table, persistent=False)
 
+    def features(self, x: Tensor) -> Tensor:
+        """What the network reads of each action's outcome for the rows of x (N, B, in_dim): a function of
+        the rows' velocity and step alone, so that a caller scoring the same rows with several networks
+        of one action table (an actor and its critics) computes it once and passes it to each forward."""
+        raise NotImplementedError
+
+    def _features_of(self, x: Tensor, features: Tensor | None) -> Tensor:
+        if features is None:
+            return self.features(x)
+        if features.shape[:2] != x.shape[:2]:
+            raise ValueError(f"features {tuple(features.shape)} are not those of rows {tuple(x.shape)}")
+        return features
+
     def next_velocities(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """Every action's v'_a (N, B, A, 2) and |v'_a| (N, B, A, 1) for the rows of x (N, B, in_dim)."""
         if x.dim() != 3 or x.shape[0] != self.n_agents or x.shape[2] != self.in_dim:
@@ -150,9 +163,14 @@ class FleetOutcomeMLP(_OutcomeNetwork):
             torch.empty(n_agents, OUTCOME_FEATURES, OUTCOME_WIDTH).uniform_(-bound, bound, generator=generator))
         self.head = FleetMLP(n_agents, OUTCOME_WIDTH, 1, (), generator)
 
-    def forward(self, x: Tensor) -> Tensor:
-        """(N, B, in_dim) -> (N, B, A): network n's rows through network n, one score per action."""
-        f = torch.cat(self.next_velocities(x), dim=-1)                     # f(v'_a), (N, B, A, 3)
+    def features(self, x: Tensor) -> Tensor:
+        """f(v'_a) of every action, (N, B, A, 3), for the rows of x (N, B, in_dim)."""
+        return torch.cat(self.next_velocities(x), dim=-1)
+
+    def forward(self, x: Tensor, features: Tensor | None = None) -> Tensor:
+        """(N, B, in_dim) -> (N, B, A): network n's rows through network n, one score per action
+        (``features``: :meth:`features` of x, when the caller has them)."""
+        f = self._features_of(x, features)                                 # f(v'_a), (N, B, A, 3)
         n, b = x.shape[:2]
         s = self.fuse(self.trunk(x).relu())                                  # (N, B, K): W_s h(s) + b
         v = torch.bmm(f.reshape(n, -1, OUTCOME_FEATURES).to(s.dtype), self.outcome_weight.to(s.dtype))
@@ -174,9 +192,14 @@ class FleetLegendreOutcomeMLP(_OutcomeNetwork):
         self.n_basis = (LEGENDRE_DEGREE + 1) * (LEGENDRE_DEGREE + 2) // 2
         self.trunk = FleetMLP(n_agents, in_dim, self.n_basis, self.hidden, generator)
 
-    def forward(self, x: Tensor) -> Tensor:
-        """(N, B, in_dim) -> (N, B, A): network n's rows through network n, one score per action."""
-        phi = legendre_features(self.next_velocities(x)[0])                 # (N, B, A, K)
+    def features(self, x: Tensor) -> Tensor:
+        """phi(v'_a) of every action, (N, B, A, K), for the rows of x (N, B, in_dim)."""
+        return legendre_features(self.next_velocities(x)[0])
+
+    def forward(self, x: Tensor, features: Tensor | None = None) -> Tensor:
+        """(N, B, in_dim) -> (N, B, A): network n's rows through network n, one score per action
+        (``features``: :meth:`features` of x, when the caller has them)."""
+        phi = self._features_of(x, features)                                 # (N, B, A, K)
         w = self.trunk(x)                                                    # (N, B, K)
         return torch.matmul(phi.to(w.dtype), w.unsqueeze(-1)).squeeze(-1)
 

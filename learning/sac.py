@@ -223,7 +223,8 @@ class FleetDiscreteSAC:
         config: hyperparameters.
         seed: seeds the initial weights and the action sampling.
         network: builds the actor and the critics, ``network(n_nets, obs_dim, n_actions, hidden, generator)``
-            -> a module (n_nets, B, obs_dim) -> (n_nets, B, n_actions) (default: :class:`FleetMLP`).
+            -> a module (n_nets, B, obs_dim) -> (n_nets, B, n_actions) (default: :class:`FleetMLP`), with
+            ``features(x)`` (what it reads of each action's outcome, or None) that its forward takes.
         rows: the agents are these rows of a larger fleet (:class:`FleetRows`, ``count`` = U): the
             initial weights and the action draws are the whole fleet's, the shard's rows kept
             (default: the agents are the whole fleet). Only with the default network.
@@ -278,10 +279,11 @@ class FleetDiscreteSAC:
         """(U,) current temperatures."""
         return self.log_alpha.detach().exp()
 
-    def policy(self, obs: Tensor) -> tuple[Tensor, Tensor]:
-        """(probs, log_probs), each (U, B, A), of the actor on obs (U, B, D)."""
+    def policy(self, obs: Tensor, features: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """(probs, log_probs), each (U, B, A), of the actor on obs (U, B, D) (``features``: the networks'
+        ``features(obs)``, when computed already)."""
         with self._autocast():
-            logits = self.actor(obs)
+            logits = self.actor(obs, features)
         log_probs = F.log_softmax(logits.float(), dim=-1)
         return log_probs.exp(), log_probs
 
@@ -289,11 +291,14 @@ class FleetDiscreteSAC:
         """(U, B, D) -> (U, B, A) action probabilities."""
         return self.policy(torch.as_tensor(obs, dtype=torch.float32, device=self.device))[0]
 
-    def q_values(self, obs: Tensor, target: bool = False) -> tuple[Tensor, Tensor]:
-        """Both critics' values (U, B, A) on obs (U, B, D), in one batched call."""
+    def q_values(self, obs: Tensor, target: bool = False, features: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Both critics' values (U, B, A) on obs (U, B, D), in one batched call (``features`` as in
+        :meth:`policy`)."""
         net = self.critic_target if target else self.critic
+        if features is not None:
+            features = features.repeat(2, *(1,) * (features.dim() - 1))
         with self._autocast():
-            q = net(obs.repeat(2, 1, 1))
+            q = net(obs.repeat(2, 1, 1), features)
         q = q.float().view(2, self.n_agents, *q.shape[1:])
         return q[0], q[1]
 
@@ -329,17 +334,21 @@ class FleetDiscreteSAC:
             discount = cfg.gamma ** batch["duration"].to(torch.float32)
         alpha = self.alpha
 
-        # One autocast region (when bf16) so each weight is cast to bf16 once per update.
+        # One autocast region (when bf16) so each weight is cast to bf16 once per update. What the
+        # networks read of the actions' outcomes (outcome networks; None for an MLP) depends on the
+        # states alone: computed once per batch for the actor and the critics, one factory's networks.
         with self._autocast():
             with torch.no_grad():
-                next_probs, next_log_probs = self.policy(next_obs)
-                q1_next, q2_next = self.q_values(next_obs, target=True)
+                next_features = self.actor.features(next_obs)
+                next_probs, next_log_probs = self.policy(next_obs, next_features)
+                q1_next, q2_next = self.q_values(next_obs, target=True, features=next_features)
                 y = soft_target(next_probs, next_log_probs, q1_next, q2_next, reward, done, alpha, discount)
+                features = self.actor.features(obs)
 
-            q1, q2 = self.q_values(obs)
+            q1, q2 = self.q_values(obs, features=features)
             loss_q = critic_loss(q1, q2, action, y)
 
-            probs, log_probs = self.policy(obs)
+            probs, log_probs = self.policy(obs, features)
             loss_pi = actor_loss(probs, log_probs, q1.detach(), q2.detach(), alpha)
 
         actor_updates = self.updates - cfg.actor_delay

@@ -109,6 +109,26 @@ def test_the_action_index_enters_only_through_its_next_velocity(head):
         HEADS[head](1, 3, TABLE[:, :1], slice(0, 2), 2)
 
 
+@pytest.mark.parametrize("head", HEADS)
+def test_features_computed_once_score_exactly_as_computed_inside(head):
+    """An update reads the actions' outcomes once per batch for its actor and critics: the scores, and
+    the gradients, are bit for bit those of each network computing them itself, repeated rows included."""
+    x = torch.rand(1, 5, 3, generator=torch.Generator().manual_seed(1)) * 2 - 1
+    net = _net(head=head)
+    alone, given = net(x), net(x, net.features(x))
+    assert torch.equal(alone, given)
+    alone.sum().backward()
+    grads = [p.grad.clone() for p in net.parameters()]
+    net.zero_grad()
+    given.sum().backward()
+    assert all(torch.equal(g, p.grad) for g, p in zip(grads, net.parameters()))
+    twice = HEADS[head](2, 3, TABLE, slice(0, 2), 2, (16,), torch.Generator().manual_seed(0))
+    f = net.features(x)  # the actor's rows, which a critic pair scores twice
+    assert torch.equal(twice(x.repeat(2, 1, 1)), twice(x.repeat(2, 1, 1), f.repeat(2, 1, 1, 1)))
+    with pytest.raises(ValueError, match="are not those of rows"):
+        net(x, net.features(x[:, :3]))
+
+
 def _fit_and_regret(net, step_range, table, target, n, seed, train_steps=0):
     """Fit ``net`` (when ``train_steps``) to Q(s, a) = -|v'_a - v*|^2 over velocities in the disc and
     steps in ``step_range``; returns the mean regret of its greedy action on a fresh draw of ``n`` states."""
