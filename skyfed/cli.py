@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from contextvars import ContextVar
+from dataclasses import dataclass
 from typing import NoReturn, TypeVar
 
 from mjsim.outputs import OutputDir
@@ -251,6 +252,29 @@ def checked(flag: str, build: Callable, value):
         return build(value)
     except ValueError as e:
         fail(f"{flag} {value!r}: {e}")
+
+
+@dataclass
+class FleetFlags:
+    """The flags of a command that flies the paper fleet's first UAVs over seeded cities into --out (fly,
+    validate_power); its own flags follow them."""
+
+    n_uavs: int = 20
+    """UAVs j = 1..n of the paper fleet."""
+    seed: int = 0
+    """Seeds the cities and the random actions (>= 0)."""
+    overwrite: bool = False
+    """Replace the files of an earlier run in --out (refused otherwise)."""
+
+    def checked_fleet(self) -> list:
+        """The fleet, once --seed and --n-uavs are checked (a bad one exits 2 naming its flag)."""
+        from mjsim.checks import integer
+        from mjsim.fleet import paper_fleet
+
+        with arguments():
+            integer("--seed", self.seed, minimum=0)
+            integer("--n-uavs", self.n_uavs, minimum=1)
+        return checked("--n-uavs", paper_fleet, self.n_uavs)
 
 
 def distinct(flag: str, values: Sequence, valid: Sequence) -> list:

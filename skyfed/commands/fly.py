@@ -20,7 +20,7 @@ import numpy as np
 from mjsim.actions import N_ACTIONS
 from mjsim.checks import integer
 from mjsim.city import City
-from mjsim.fleet import UavSpec, paper_fleet
+from mjsim.fleet import UavSpec
 from mjsim.sim import BACKENDS, FleetSim
 from mjsim.wind import WindConfig
 from skyfed import cli
@@ -30,17 +30,11 @@ OUTPUTS = ("summary.json",)
 
 
 @dataclass
-class Args:
+class Args(cli.FleetFlags):
     out: Path = Path("out/fly")
     """Folder for summary.json."""
-    n_uavs: int = 20
-    """UAVs j = 1..n of the paper fleet."""
     slots: int = 150
     """Slots of 1 s to fly (>= 1)."""
-    seed: int = 0
-    """Seeds the cities and the random actions (>= 0)."""
-    overwrite: bool = False
-    """Replace the files of an earlier run in --out (refused otherwise)."""
     wind: WindConfig = field(default_factory=WindConfig)
     """The wind over every area on both backends (train.py's --wind.*); default still air."""
 
@@ -49,9 +43,7 @@ def check_args(args: Args) -> list[UavSpec]:
     """Every argument, before any work: a bad one exits 2 naming its flag. Returns the fleet."""
     with cli.arguments():
         integer("--slots", args.slots, minimum=1)
-        integer("--seed", args.seed, minimum=0)
-        integer("--n-uavs", args.n_uavs, minimum=1)
-    return cli.checked("--n-uavs", paper_fleet, args.n_uavs)
+    return args.checked_fleet()
 
 
 def fly(backend: str, args: Args, specs: list[UavSpec]) -> dict:

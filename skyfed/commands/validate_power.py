@@ -41,7 +41,6 @@ from mjsim import actions as act
 from mjsim import checks, outputs, power
 from mjsim.actions import N_ACTIONS
 from mjsim.city import City, random_cities
-from mjsim.fleet import paper_fleet
 from mjsim.outputs import dumps_json
 from mjsim.sim import POWER_TERMS, FleetSim
 from mjsim.wind import WindConfig
@@ -51,11 +50,9 @@ OUTPUTS = ("summary.json", "power_validation.png", "slot_profile.png")
 
 
 @dataclass
-class Args:
+class Args(cli.FleetFlags):
     out: Path = Path("out/power")
     """Folder for summary.json, power_validation.png and slot_profile.png."""
-    n_uavs: int = 20
-    """UAVs j = 1..n of the paper fleet."""
     max_speed: float = 20.0
     """Top of the steady-speed sweep, m/s (at most the fleet's V_max, 20)."""
     speed_step: float = 2.0
@@ -66,10 +63,6 @@ class Args:
     """Slots averaged for each steady-state point."""
     transient_slots: int = 150
     """Slots of random atomic actions for the transient comparison."""
-    seed: int = 0
-    """Seeds the cities and the random actions (>= 0)."""
-    overwrite: bool = False
-    """Replace the files of an earlier run in --out (refused otherwise)."""
     wind_speeds: tuple[float, ...] = ()
     """Steady wind speeds (m/s) of the wind validation (part 4; none: skipped)."""
     wind_directions: tuple[float, ...] = (0.0, 90.0, 180.0)
@@ -287,15 +280,13 @@ def check_args(args: Args) -> list:
         checks.in_range("--speed-step", args.speed_step, 0.0, args.max_speed, low_open=True)
         for flag in ("settle_slots", "measure_slots", "transient_slots"):
             checks.integer("--" + flag.replace("_", "-"), getattr(args, flag), minimum=1)
-        checks.integer("--seed", args.seed, minimum=0)
-        checks.integer("--n-uavs", args.n_uavs, minimum=1)
         for s in args.wind_speeds:
             checks.in_range("--wind-speeds", s, 0.0, 60.0)
         for d in args.wind_directions:
             checks.in_range("--wind-directions", d, -360.0, 360.0)
         checks.in_range("--wind-ground-speed", args.wind_ground_speed, 0.0, 20.0)
         checks.in_range("--wind-turbulence", args.wind_turbulence, 0.0, 10.0)
-    return cli.checked("--n-uavs", paper_fleet, args.n_uavs)
+    return args.checked_fleet()
 
 
 def main(args: Args) -> dict:
