@@ -282,7 +282,8 @@ class FederationRuntime:
     Args:
         strategy: a :class:`Strategy`.
         link: a :class:`~federation.link.Link` (its U is the fleet's).
-        sampler: virtual-state sampler (:mod:`federation.virtual_states`).
+        sampler: virtual-state sampler (a :mod:`federation.virtual_states` BoxSampler or RecentSampler;
+            its ``obs_dim`` is the length an uploaded state must have).
         n_states: M, virtual states per round.
         max_norm: the upload norm bound of :func:`check_upload`.
         seed: seeds the virtual-state draws.
@@ -323,7 +324,7 @@ class FederationRuntime:
                 reason = check_upload(upload, n_params, self.copies.dtype, self.max_norm)
             if reason is None:
                 mine, reason = _states_of(states, j)
-                reason = reason or check_states(mine, getattr(self.sampler, "obs_dim", None))
+                reason = reason or check_states(mine, self.sampler.obs_dim)
             if reason is not None:
                 log.warning("round %d: rejected the upload of UAV %s: %s", self.rounds, j, reason)
                 rejections.append((j, reason))

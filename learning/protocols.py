@@ -3,6 +3,7 @@
 :class:`FleetAgent` is every agent's; the others are roles an agent declares by
 subclassing them (``class SacAgent(_FlatAgent, SacDecisionAgent)``), so that
 the loop and the federation ask ``isinstance`` instead of probing attributes.
+:class:`MeasuredEnv` is what an env offers besides Gymnasium's API.
 """
 
 from __future__ import annotations
@@ -43,7 +44,9 @@ class FleetAgent(Protocol):
     def load_policy_state(self, d: Mapping) -> None: ...
 
     def config(self) -> dict:
-        """JSON-able resolved hyperparameters."""
+        """JSON-able resolved hyperparameters, with what rebuilding it from a checkpoint reads: ``sharing``
+        (how its networks are shared, ``shared`` for one policy of the fleet; absent: a network set per UAV)
+        and, where it learns from n-step returns, ``n_step``."""
 
 
 # The roles an agent may take besides FleetAgent's, each declared by subclassing (so that the loop,
@@ -79,3 +82,22 @@ class SteppedAgent(FleetAgent, Protocol):
     greedy evaluation feeds it with ``training`` off, so that it stores and learns nothing."""
 
     training: bool
+
+
+@runtime_checkable
+class SkillAgent(SteppedAgent, Protocol):
+    """An agent whose decisions start skills that run for several slots (SHDRLN): its decision network
+    chooses only for the UAVs without a running skill (what the experiments' KL states keep)."""
+
+    active: np.ndarray
+    """(U,) bool: the UAVs whose skill runs on (they do not choose at the next ``act``)."""
+
+
+# What the agents need of an env besides Gymnasium's vector API.
+@runtime_checkable
+class MeasuredEnv(Protocol):
+    """A fleet env that reports its episode's figures (mjsim's FleetEnv; learning never imports mjsim to
+    name it, so it is matched by this method)."""
+
+    def metrics(self) -> dict:
+        """The episode so far: the fleet's eta, W_T and c_T and the per-UAV figures."""

@@ -94,6 +94,29 @@ class Algorithm:
     """Whether it learns from n-step returns."""
     new_airframes: bool = False
     """Whether its shared network can fly other airframes from one episode to the next (``set_airframes``)."""
+    # What its hyperparameters hold that train.py's checks read, declared rather than probed for, so that
+    # a field of the same name in another algorithm's config means nothing to them until it says so.
+    bf16: bool = False
+    """Whether its config's ``bf16`` runs its matrix multiplies in bf16 (what --precision sets)."""
+    outcome_head: bool = False
+    """Whether its config's ``outcome_head`` picks the head of --sharing shared-outcome's networks."""
+    replay_size: bool = False
+    """Whether its config's ``buffer_size`` is the entries of each replay ring (train.py checks the rings
+    fit the machine's memory)."""
+    rollout: bool = False
+    """Whether its config's ``n_steps`` is the length of an on-policy rollout (train.py: it must divide
+    the horizon)."""
+
+    def __post_init__(self):
+        declared = {"bf16": self.bf16, "outcome_head": self.outcome_head, "buffer_size": self.replay_size,
+                    "n_steps": self.rollout}
+        wanted = [k for k, on in declared.items() if on]
+        if not wanted:
+            return
+        fields = set() if self.config_type is None else {f.name for f in dataclasses.fields(self.config_type)}
+        missing = [k for k in wanted if k not in fields]
+        if missing:
+            raise ValueError(f"an algorithm declares hyperparameters its config has not: {', '.join(missing)}")
 
     def make_default(self):
         """The default hyperparameters (None when it has none)."""
@@ -217,12 +240,12 @@ def skill_file(skills_dir: str | Path, name: str) -> Path:
 
 
 def skill_expectation(skill, layout) -> dict:
-    """What a skill's DSN checkpoint must have been made for (``layout``: name -> slice, or an object with
-    ``slices``)."""
+    """What a skill's DSN checkpoint must have been made for (``layout``: as :meth:`learning.skills.Skill.local_dim`
+    takes it)."""
     from learning.shdrln import N_ATOMIC
 
     return {"kind": "skill_dsn", "skill": skill.name, "parts": list(skill.parts),
-            "local_dim": int(skill.local_dim(getattr(layout, "slices", layout))), "n_actions": N_ATOMIC}
+            "local_dim": int(skill.local_dim(layout)), "n_actions": N_ATOMIC}
 
 
 def load_skill_dsns(skills_dir: str | Path, skills, layout) -> dict:
@@ -314,18 +337,20 @@ def _register_builtin() -> None:
     from learning.sb3_fleet import DqnConfig, PpoConfig
     from learning.shdrln import DEFAULT_SPN_CONFIG
 
+    # SHDRLN's SPN is a SacConfig's SAC: its outcome_head is there to be refused (it scores skill indices).
     register("shdrln", Algorithm(_build_shdrln, SacConfig, lambda: dataclasses.replace(DEFAULT_SPN_CONFIG),
                                  federates="the SPN",
-                                 sharing=tuple(m for m in SHARING if m not in (SPEED_SHARING, OUTCOME_SHARING))))
+                                 sharing=tuple(m for m in SHARING if m not in (SPEED_SHARING, OUTCOME_SHARING)),
+                                 bf16=True, outcome_head=True, replay_size=True))
     register("sac", Algorithm(_build_flat("SacAgent"), SacConfig, federates="the SAC actor", sharing=SHARING,
-                              n_step=True, new_airframes=True))
+                              n_step=True, new_airframes=True, bf16=True, outcome_head=True, replay_size=True))
     # D3QN's dueling streams score action indices: it has no outcome-scored networks.
     register("d3qn", Algorithm(_build_flat("D3qnAgent"), D3qnConfig,
                                sharing=tuple(m for m in SHARING if m != OUTCOME_SHARING), n_step=True,
-                               new_airframes=True))
+                               new_airframes=True, replay_size=True))
     # Stable-Baselines3's PPO and DQN (learning/sb3_fleet.py): one policy for the fleet, nothing to federate.
-    register("ppo", Algorithm(_build_ppo, PpoConfig))
-    register("dqn", Algorithm(_build_dqn, DqnConfig))
+    register("ppo", Algorithm(_build_ppo, PpoConfig, rollout=True))
+    register("dqn", Algorithm(_build_dqn, DqnConfig, replay_size=True))
 
 
 _register_builtin()

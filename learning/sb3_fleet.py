@@ -29,7 +29,8 @@ data that :mod:`learning.checkpoint` saves without pickle.
 
 This module sees the environment only duck-typed (``num_envs``,
 ``single_observation_space``, ``single_action_space``, ``horizon``,
-``reset``, ``step`` and optionally ``metrics``); it never imports ``mjsim``.
+``reset``, ``step``, and ``metrics`` where it is a
+:class:`learning.protocols.MeasuredEnv`); it never imports ``mjsim``.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
 from stable_baselines3.common.vec_env import VecEnv
 
 from learning.batched import resolve_device
-from learning.protocols import SelfCollectingAgent
+from learning.protocols import MeasuredEnv, SelfCollectingAgent
 
 __all__ = ["FleetEpisode", "FleetVecEnv", "PpoConfig", "DqnConfig", "Sb3FleetAgent", "PpoFleetAgent",
            "DqnFleetAgent"]
@@ -85,7 +86,8 @@ class FleetVecEnv(VecEnv):
 
     Args:
         env: the wrapped vector env (``num_envs``, ``single_observation_space``,
-            ``single_action_space``, ``reset(seed=)``, ``step``; ``metrics()`` if it has one).
+            ``single_action_space``, ``reset(seed=)``, ``step``; ``metrics()`` if it is a
+            :class:`~learning.protocols.MeasuredEnv`).
         next_seed: ``next_seed(episode) -> seed``, the reset seed of the adapter's episode
             ``episode`` (0-based), for every episode nothing was queued for. None: episodes
             start only as the caller queues them (:meth:`queue_episode`, :meth:`seed`), and
@@ -194,7 +196,7 @@ class FleetVecEnv(VecEnv):
         infos = self._per_env(info)
         next_obs = self._obs.copy()
         if dones[0]:
-            metrics = self.env.metrics() if callable(getattr(self.env, "metrics", None)) else None
+            metrics = self.env.metrics() if isinstance(self.env, MeasuredEnv) else None
             seconds = time.perf_counter() - self._started
             for i, d in enumerate(infos):
                 d["terminal_observation"] = self._obs[i].copy()

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from learning.batched import FleetMLP, keep_freed_memory
-from learning.protocols import SacDecisionAgent, SteppedAgent
+from learning.protocols import SacDecisionAgent, SkillAgent
 from learning.replay import FleetReplay, SkillReplay
 from learning.sac import FleetDiscreteSAC, SacConfig
 from learning.schedule import UpdateSchedule
@@ -50,10 +50,9 @@ N_ATOMIC = 17
 """Atomic actions: zero, and 8 directions x {0.5, 1} alpha_c."""
 
 
-def obs_dim_of(layout) -> int:
+def obs_dim_of(layout: Mapping[str, slice]) -> int:
     """Length of the observation vector a name -> slice layout describes."""
-    sl = getattr(layout, "slices", layout)
-    return max(s.stop for s in sl.values())
+    return max(s.stop for s in layout.values())
 
 
 def _sample(logits: torch.Tensor, greedy: bool, generator: torch.Generator) -> torch.Tensor:
@@ -113,10 +112,11 @@ class SkillLearner:
         seed: seeds the networks, the replay's sampling and action sampling.
     """
 
-    def __init__(self, skill: Skill, layout, n_uavs: int, config: SacConfig | None = None, seed: int = 0):
+    def __init__(self, skill: Skill, layout: Mapping[str, slice], n_uavs: int, config: SacConfig | None = None,
+                 seed: int = 0):
         if int(n_uavs) < 1:
             raise ValueError(f"n_uavs must be >= 1, got {n_uavs!r}")
-        self.skill, self.layout, self.n_uavs = skill, getattr(layout, "slices", layout), int(n_uavs)
+        self.skill, self.layout, self.n_uavs = skill, layout, int(n_uavs)
         self.sac_config = config or SacConfig()
         self.seed = int(seed)
         dim = skill.local_dim(self.layout)
@@ -243,7 +243,7 @@ per UAV (a skill spans several slots, so the flat agents' 1,000 would wait for
 many episodes; docs/learning.md)."""
 
 
-class ShdrlnAgent(SacDecisionAgent, SteppedAgent):
+class ShdrlnAgent(SacDecisionAgent, SkillAgent):
     """SHDRLN for a fleet of U UAVs: one batched SPN, shared frozen DSNs, per-UAV S-ER.
 
     Implements the FleetAgent protocol (reset, act, observe, state_dict,
@@ -276,9 +276,10 @@ class ShdrlnAgent(SacDecisionAgent, SteppedAgent):
     #: Statistics of observe() that are sums over the UAVs (the others are means).
     SUMMED_STATS = ("skills_ended",)
 
-    def __init__(self, n_uavs: int, layout, config: SacConfig | None = None, skills: SkillSet | None = None,
-                 dsn_hidden: Sequence[int] = (256, 256, 256), context: SkillContext | None = None,
-                 seed: int = 0, dsn_greedy: bool = False, sharing: str = DEFAULT_SHARING, airframes=None,
+    def __init__(self, n_uavs: int, layout: Mapping[str, slice], config: SacConfig | None = None,
+                 skills: SkillSet | None = None, dsn_hidden: Sequence[int] = (256, 256, 256),
+                 context: SkillContext | None = None, seed: int = 0, dsn_greedy: bool = False,
+                 sharing: str = DEFAULT_SHARING, airframes=None,
                  schedule: UpdateSchedule | None = None, rows=None, device: str = "cpu"):
         if int(n_uavs) < 1:
             raise ValueError(f"n_uavs must be >= 1, got {n_uavs!r}")
@@ -287,7 +288,7 @@ class ShdrlnAgent(SacDecisionAgent, SteppedAgent):
                              f"independent networks; got shardable={(config or DEFAULT_SPN_CONFIG).shardable}, "
                              f"sharing {sharing!r}")
         self.fleet_rows = rows
-        self.n_uavs, self.layout = int(n_uavs), getattr(layout, "slices", layout)
+        self.n_uavs, self.layout = int(n_uavs), layout
         # A copy: SacConfig is mutable, and the default is shared.
         keep_freed_memory()  # the SPN's fleet update re-faults its freed blocks otherwise
         self.sac_config = dataclasses.replace(config or DEFAULT_SPN_CONFIG)

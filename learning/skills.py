@@ -53,8 +53,9 @@ DEFAULT_PENALTY = 1.2
 
 
 def _slices(layout) -> Mapping[str, slice]:
-    # A name -> slice map, or an object holding one (mjsim's ObservationLayout).
-    return getattr(layout, "slices", layout)
+    """The name -> slice map of a layout given as one, or as mjsim's ObservationLayout (its ``slices``):
+    the one place a skill's layout argument is converted (learning never imports mjsim to name the type)."""
+    return layout if isinstance(layout, Mapping) else layout.slices
 
 
 def part_indices(layout, parts: Sequence[str]) -> np.ndarray:

@@ -29,6 +29,7 @@ import torch
 from federation.strategy import FederationRuntime, FleetPolicy, Strategy, fleet_policy
 from learning.batched import FleetMLP
 from learning.loop import seed_of, slots
+from learning.protocols import SacDecisionAgent
 
 __all__ = ["node_uavs", "episode_seed", "NodeTrainer", "stitch", "run_inprocess"]
 
@@ -57,8 +58,9 @@ class NodeTrainer:
     Args:
         env: a fleet env over the node's UAVs (``num_envs`` = len(uavs),
             ``horizon``, gymnasium reset/step).
-        agent: a fleet agent of len(uavs) agents with a federated network
-            (see :func:`~federation.strategy.fleet_policy`).
+        agent: a fleet agent of len(uavs) agents deciding with one discrete SAC
+            (a :class:`~learning.protocols.SacDecisionAgent`: its actor is federated, eq. (28)'s
+            batches come from its decision replay).
         uavs: the node's UAVs, indices into the whole fleet.
         node: this node's index (seeds its episodes).
         seed: the run's seed.
@@ -78,8 +80,11 @@ class NodeTrainer:
         self.fleet = self._fleet()
 
     def _fleet(self) -> FleetPolicy:
+        if not isinstance(self.agent, SacDecisionAgent):
+            raise TypeError(f"a node trains and federates a learning.protocols.SacDecisionAgent, not "
+                            f"{type(self.agent).__name__}")
         base = fleet_policy(self.agent)
-        replay = getattr(self.agent, "replay", None)
+        replay = self.agent.decision_replay()
 
         def sample(batch_size: int):
             # Eq. (28)'s batches come from a generator of the round alone, not

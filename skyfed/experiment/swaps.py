@@ -24,8 +24,8 @@
 Only the agents' public parts are used: ``agent.spn`` (SHDRLN) or
 ``agent.learner`` (SAC), both a ``learning.sac.FleetDiscreteSAC`` whose
 ``probs`` gives every UAV's network's distribution and whose ``act`` the
-agent calls to decide, and SHDRLN's ``agent.active`` (the UAVs whose skill
-runs on).
+agent calls to decide, and a ``learning.protocols.SkillAgent``'s ``active``
+(SHDRLN's UAVs whose skill runs on).
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from federation.aggregate import kl_matrix
-from learning.protocols import SacDecisionAgent
+from learning.protocols import SacDecisionAgent, SkillAgent
 from skyfed.wiring import policies
 from skyfed.wiring.policies import GreedyAgentPolicy
 
@@ -60,7 +60,7 @@ class RecordingPolicy(GreedyAgentPolicy):
 
     When ``keep_states``, ``states`` holds every slot's observation (U, D)
     and ``decided`` the UAVs (U,) whose decision network chose at that slot:
-    an SHDRLN agent's UAVs without a running skill (``agent.active``; all at
+    an SHDRLN agent's UAVs without a running skill (``SkillAgent.active``; all at
     an episode's first slot), every UAV of an agent without skills.
     ``seconds`` is the wall time from the first episode's reset to the last
     slot's observe (evaluate.py calls ``observe`` right after each env step),
@@ -85,12 +85,11 @@ class RecordingPolicy(GreedyAgentPolicy):
     def act(self, obs):
         if self.keep_states:
             self.states.append(np.array(obs, np.float32))
-            active = getattr(self.agent, "active", None)
             # The agent's own reset (at this first act) ends every skill: all UAVs choose.
-            if active is None or self._first_slot:
+            if not isinstance(self.agent, SkillAgent) or self._first_slot:
                 self.decided.append(np.ones(len(obs), bool))
             else:
-                self.decided.append(~np.asarray(active, bool))
+                self.decided.append(~np.asarray(self.agent.active, bool))
         self._first_slot = False
         return super().act(obs)
 
@@ -242,7 +241,7 @@ def dsn_depth(skills_dir: Path = policies.SKILLS_DIR) -> int:
     from learning.skills import SkillSet
     from mjsim.observation import ObservationLayout
 
-    dsns = policies.load_skill_dsns(skills_dir, SkillSet(), ObservationLayout())
+    dsns = policies.load_skill_dsns(skills_dir, SkillSet(), ObservationLayout().slices)
     return max(len(dsn_from_state(s).dims) - 2 for s in dsns.values())
 
 

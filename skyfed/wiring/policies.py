@@ -174,15 +174,16 @@ def check_agent_config(path, meta: Mapping) -> None:
 
 
 def checkpoint_sharing(meta: Mapping) -> str:
-    """How an (upgraded: :func:`skyfed.migrations.upgrade`) checkpoint's agent shares networks; one that
-    records no sharing (a registered agent without the option) has a network set per UAV."""
+    """How an (upgraded: :func:`skyfed.migrations.upgrade`) checkpoint's agent shares networks, as its
+    ``config()`` records it; absent, in every version, for an agent without the option and with a network
+    set per UAV (Stable-Baselines3's one policy records ``shared``)."""
     return str(meta["agent"].get("sharing", DEFAULT_SHARING))
 
 
 def checkpoint_n_step(meta: Mapping) -> int:
-    """The n of an upgraded checkpoint's n-step returns; its replay's fields depend on it. SHDRLN and the SB3
-    agents have no n-step returns and record none: 1."""
-    return int(meta["agent"].get("n_step", 1))
+    """The n of an upgraded checkpoint's n-step returns; its replay's fields depend on it. An algorithm
+    without n-step returns (:attr:`learning.registry.Algorithm.n_step`: SHDRLN, the SB3 agents) has 1."""
+    return int(meta["agent"]["n_step"]) if registry.algorithm(meta["algo"]).n_step else 1
 
 
 def fleet_spec(env: FleetEnv, device: str = "cpu") -> FleetSpec:

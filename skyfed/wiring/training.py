@@ -358,7 +358,7 @@ def check_learning_schedule(args) -> None:
                          f"(--sharing shared or shared-blind with --algo "
                          f"{' or '.join(k for k, e in AGENTS.items() if e.new_airframes)}); "
                          f"this run has --algo {args.algo} --sharing {args.sharing}")
-    head = getattr(algo_config(args), "outcome_head", DEFAULT_OUTCOME_HEAD)
+    head = algo_config(args).outcome_head if entry.outcome_head else DEFAULT_OUTCOME_HEAD
     if head != DEFAULT_OUTCOME_HEAD and args.sharing != OUTCOME_SHARING:
         raise ValueError(f"--{args.algo}.outcome-head {head}: only --sharing {OUTCOME_SHARING}'s networks score "
                          f"actions by the velocity they lead to; this run has --sharing {args.sharing}")
@@ -407,23 +407,18 @@ def apply_precision(args) -> None:
         return
     choice("--precision", args.precision, PRECISIONS)
     resolved = resolve_precision(args.precision)
-    config = algo_config(args)
-    if config is None or not hasattr(config, "bf16"):
+    if not AGENTS[args.algo].bf16:
         # auto is the best this machine and algorithm have: float32 for one without a bf16 setting.
         if args.precision == "bf16":
             raise ValueError(f"--precision {args.precision}: --algo {args.algo} has no bf16 setting "
-                             f"(it runs in float32; valid with {', '.join(_bf16_algos())})")
+                             f"(it runs in float32; valid with {', '.join(k for k, e in AGENTS.items() if e.bf16)})")
         return
-    setattr(args, args.algo, dataclasses.replace(config, bf16=resolved == "bf16"))
-
-
-def _bf16_algos() -> list[str]:
-    return [k for k, e in AGENTS.items() if e.config_type is not None and hasattr(e.make_default(), "bf16")]
+    setattr(args, args.algo, dataclasses.replace(algo_config(args), bf16=resolved == "bf16"))
 
 
 def run_precision(args) -> str:
     """What the run's matrix multiplies run in: bf16 or float32."""
-    return "bf16" if getattr(algo_config(args), "bf16", False) else "float32"
+    return "bf16" if AGENTS[args.algo].bf16 and algo_config(args).bf16 else "float32"
 
 
 #: Bytes of one replay entry beyond its two observations (action, reward, done, duration), generously.
@@ -435,14 +430,14 @@ REPLAY_MEMORY_SHARE = 0.8
 def check_together(args) -> None:
     """Values valid alone but not together (ValueError naming the flags): PPO's rollout must end with the
     episode, and the replay must fit the machine's memory (the estimate in the message)."""
-    config = algo_config(args)
-    n_steps = getattr(config, "n_steps", None) if args.algo == "ppo" else None
+    entry, config = AGENTS[args.algo], algo_config(args)
+    n_steps = config.n_steps if entry.rollout else None  # None: the rollout is the episode
     if n_steps is not None and args.horizon % int(n_steps):
-        raise ValueError(f"--ppo.n-steps {n_steps} does not divide --horizon {args.horizon} (an episode must end "
-                         "with a rollout)")
-    size = getattr(config, "buffer_size", None)
-    if size is None or isinstance(size, bool):
+        raise ValueError(f"--{args.algo}.n-steps {n_steps} does not divide --horizon {args.horizon} (an episode "
+                         "must end with a rollout)")
+    if not entry.replay_size:
         return
+    size = config.buffer_size
     from mjsim.observation import ObservationLayout
 
     rings = 1 if is_shared(args.sharing) else args.n_uavs
