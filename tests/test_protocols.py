@@ -6,8 +6,10 @@ from types import SimpleNamespace
 
 import pytest
 
+from federation.flower.client_app import NodeStore
 from federation.flower.node import NodeTrainer
 from learning.agents import SacAgent
+from learning.checkpoint import CheckpointError, save_checkpoint
 from learning.protocols import MeasuredEnv, SacDecisionAgent, SkillAgent, SteppedAgent
 from learning.registry import ALGORITHMS, Algorithm
 from learning.sac import SacConfig
@@ -57,3 +59,14 @@ def test_a_node_trains_a_sac_decision_agent_only():
     with pytest.raises(TypeError, match="SacDecisionAgent"):
         NodeTrainer(env, object(), [0], 0)
 
+
+def test_a_nodes_state_file_of_another_content_version_is_refused(tmp_path):
+    """A node's file is its own state between two messages of one run: one another version wrote is refused
+    by name (federation cannot apply skyfed.migrations)."""
+    save_checkpoint(tmp_path / "node0_run3.pt", {"agent": {}, "rounds_trained": 1, "recent": None},
+                    {"node": 0, "uavs": [0], "content_version": 1})
+    store = NodeStore(lambda node, n_nodes, cfg: SimpleNamespace(agent=None))
+    context = SimpleNamespace(run_id=3, node_config={"state-dir": str(tmp_path), "partition-id": 0,
+                                                     "num-partitions": 1})
+    with pytest.raises(CheckpointError, match="content version 1.*remove it"):
+        store.get(context, {})

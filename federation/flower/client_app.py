@@ -39,7 +39,7 @@ from flwr.clientapp import ClientApp
 from federation.flower.node import NodeTrainer
 from federation.flower.records import pack, unpack
 from federation.flower.server_app import node_strategy
-from learning.checkpoint import load_checkpoint, save_checkpoint
+from learning.checkpoint import CONTENT_VERSION, CheckpointError, load_checkpoint, save_checkpoint
 
 __all__ = ["NodeStore", "load_ref", "load_factory", "make_client_app", "app"]
 
@@ -95,7 +95,13 @@ class NodeStore:
         node = self._factory(context)(*self._where(context), cfg)
         path = self._path(context)
         if path and os.path.exists(path):
-            state, _ = load_checkpoint(path)
+            state, meta = load_checkpoint(path)
+            # A node's file is its state between two messages of one run, so this code wrote it. The
+            # migrations of older checkpoints (skyfed.migrations) sit above federation: one written by
+            # another version is refused rather than read as this version's.
+            if meta.get("content_version") != CONTENT_VERSION:
+                raise CheckpointError(f"checkpoint {path}: content version {meta.get('content_version')!r}, this "
+                                      f"node reads {CONTENT_VERSION} (remove it to start the node afresh)")
             node.agent.load_state_dict(state["agent"])
             node.rounds_trained = int(state["rounds_trained"])
             node.recent = None if state["recent"] is None else np.asarray(state["recent"], np.float32)

@@ -26,7 +26,7 @@ from learning.trainer import block_averages
 from mjsim.checks import integer
 from mjsim.fleet import UavSpec, paper_fleet
 from mjsim.reward import RewardWeights
-from skyfed import cli
+from skyfed import cli, migrations
 from skyfed.wiring import training
 from skyfed.wiring.episodes import fly_episodes
 from skyfed.wiring.policies import POLICIES, make_policy
@@ -60,11 +60,13 @@ def run_settings(run: Path) -> tuple[training.Args, list[UavSpec]]:
     """The train.py arguments and fleet recorded in ``run``/config.json; ValueError naming --run."""
     path = Path(run) / "config.json"
     try:
-        config = json.loads(path.read_text())
+        config = migrations.upgrade_config(json.loads(path.read_text()), path)
         recorded = config["args"]
         kw = {k: recorded[k] for k in RUN_SETTINGS}
     except FileNotFoundError:
         raise ValueError(f"--run {run}: no config.json (not a train.py run folder)") from None
+    except migrations.ConfigError as e:
+        raise ValueError(f"--run {run}: {e}") from None
     except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as e:
         raise ValueError(f"--run {run}: {path} is not a train.py run's config ({type(e).__name__}: {e})") from None
     defaults = training.Args()
@@ -73,7 +75,7 @@ def run_settings(run: Path) -> tuple[training.Args, list[UavSpec]]:
         if want in (int, float, bool, str) and (not isinstance(v, want) or (want is not bool and isinstance(v, bool))):
             if not (want is float and isinstance(v, int) and not isinstance(v, bool)):
                 raise ValueError(f"--run {run}: {path} field {k!r} is {v!r}, expected {want.__name__}")
-    args = training.Args(first_uav=recorded.get("first_uav"), reward=RewardWeights.of(recorded.get("reward")), **kw)
+    args = training.Args(first_uav=recorded["first_uav"], reward=RewardWeights.of(recorded["reward"]), **kw)
     if "fleet" in config:  # a fleet given to train.main (the experiments' fig10), recorded spec by spec
         return args, [UavSpec(**s) for s in config["fleet"]]
     return args, paper_fleet(args.n_uavs, args.first_uav or 1)

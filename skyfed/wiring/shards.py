@@ -34,6 +34,7 @@ from learning.checkpoint import load_checkpoint, save_checkpoint
 from learning.shdrln import ShdrlnAgent
 from mjsim import outputs
 from mjsim.shard import PARTS, fleet_metrics_from_parts
+from skyfed import migrations
 from skyfed.wiring import training as train
 from skyfed.wiring.policies import SHIPPED
 
@@ -183,7 +184,7 @@ def _join(parts: Sequence, path: str):
 def merge_models(model_paths: Sequence[Path], out: Path, shards: Sequence[dict]) -> Path:
     """One model.pt for the whole fleet from its shards' exported models (``shards``: their config.json
     ``shard`` entries, in the same order)."""
-    loaded = [load_checkpoint(Path(p)) for p in model_paths]
+    loaded = [migrations.upgrade(*load_checkpoint(Path(p)), p) for p in model_paths]
     order = np.argsort([s["shard"] for s in shards])
     loaded = [loaded[i] for i in order]
     policy = {"policy": _join([state["policy"] for state, _ in loaded], "")}

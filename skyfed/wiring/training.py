@@ -135,8 +135,6 @@ VIRTUAL_STATES = ("box", "recent")
 #: The federation settings a resume must repeat, after --federation itself.
 FEDERATION_FLAGS = ("G", "M", "epochs", "tau", "policy_rate", "link_success", "link_mode", "virtual_states",
                     "upload_max_norm")
-#: What a federation setting absent from the recorded settings stands for (see :func:`federation_settings`).
-IMPLIED_SETTINGS = {"link_mode": "separate"}
 #: Least wall time between two redraws of learning_curves.png during a run (s).
 PLOT_EVERY_S = 60.0
 #: Arguments a resumed run must share with its checkpoint (the rest may change).
@@ -449,8 +447,9 @@ def check_together(args) -> None:
                          f"{have / 2**30:.3g} GiB")
 
 
-#: What a run's learning settings were before they were flags (a checkpoint then records none).
-LEARNING_DEFAULTS = {"sharing": DEFAULT_SHARING, "train_freq": 1, "gradient_steps": 1, "n_step": 1}
+#: The learning settings a run's identity records (what a checkpoint from before they were flags
+#: stands for: skyfed.migrations.LEARNING_SETTINGS_V1).
+LEARNING_SETTINGS = ("sharing", "train_freq", "gradient_steps", "n_step")
 
 
 def federation_settings(args) -> dict | None:
@@ -462,15 +461,13 @@ def federation_settings(args) -> dict | None:
     G = args.G if args.G is not None else args.n_uavs
     settings = {"federation": args.federation, "G": int(G), "M": int(args.M), "epochs": int(args.epochs),
                 "tau": float(args.tau), "link_success": float(args.link_success),
-                "virtual_states": args.virtual_states, "upload_max_norm": float(args.upload_max_norm)}
-    if args.policy_rate is not None:  # absent when as printed, so earlier runs' settings still match
-        settings["policy_rate"] = float(args.policy_rate)
-    # Recorded only where it changes the exchanges (0 < V < 1, one draw per exchange): absent, the
-    # exchanges are those of separate upload and download draws, which earlier runs made (at V = 0
-    # and 1 every mode gives the same ones), so those runs' settings still match.
-    if args.link_mode != "separate" and 0.0 < float(args.link_success) < 1.0:
+                "virtual_states": args.virtual_states, "upload_max_norm": float(args.upload_max_norm),
+                "policy_rate": None if args.policy_rate is None else float(args.policy_rate)}
+    # At V = 0 and 1 every mode gives the same exchanges: those of the mode an absent one stands for.
+    if 0.0 < float(args.link_success) < 1.0:
         settings["link_mode"] = args.link_mode
-    return settings
+    # Each left out where it has the value earlier runs had, so that their settings still match.
+    return migrations.leave_out_implied(settings, migrations.IMPLIED_FEDERATION_SETTINGS)
 
 
 def algo_config(args):
@@ -484,20 +481,17 @@ def identity(args) -> dict:
     out["config"] = config_to_dict(algo_config(args))
     out["federation"] = federation_settings(args)
     out["reward"] = args.reward.as_dict()
-    out.update({k: getattr(args, k) for k in LEARNING_DEFAULTS})
-    # Each absent at its default, so that earlier runs' identities match.
-    if args.init_from is not None:
-        out["init_from"] = str(args.init_from)
-    if args.first_uav not in (None, 1):
-        out["first_uav"] = args.first_uav
-    if args.random_airframes:
-        out["random_airframes"] = True
-    if args.shard is not None:
-        out["shard"] = [args.shard, args.shards]
-    if not args.wind.still:
-        out["wind"] = dataclasses.asdict(args.wind)
-    if args.random_wind is not None:
-        out["random_wind"] = list(args.random_wind)
+    out.update({k: getattr(args, k) for k in LEARNING_SETTINGS})
+    # Each left out where it has the value earlier runs had, so that their identities still match.
+    out.update(migrations.leave_out_implied({
+        "init_from": None if args.init_from is None else str(args.init_from),
+        "first_uav": 1 if args.first_uav is None else args.first_uav,
+        "random_airframes": bool(args.random_airframes),
+        "shard": None if args.shard is None else [args.shard, args.shards],
+        # Any still air (no speed, no shear) is the still air an absent wind stands for.
+        "wind": migrations.STILL_AIR if args.wind.still else dataclasses.asdict(args.wind),
+        "random_wind": None if args.random_wind is None else list(args.random_wind)},
+        migrations.IMPLIED_RUN_SETTINGS))
     return json.loads(json.dumps(out))
 
 
@@ -511,7 +505,7 @@ def _flag_of(key: str, have, want, algo: str) -> tuple[str, object, object]:
         have, want = have or {"federation": "none"}, want or {"federation": "none"}
         for k in ("federation", *FEDERATION_FLAGS):
             if have.get(k) != want.get(k):
-                implied = IMPLIED_SETTINGS.get(k)
+                implied = migrations.IMPLIED_FEDERATION_SETTINGS.get(k)
                 return "--" + k.replace("_", "-"), have.get(k, implied), want.get(k, implied)
     return "--" + key.replace("_", "-"), have, want
 
@@ -554,8 +548,8 @@ def refuse_mismatch(path: Path, run: dict, want: dict, keys, algo: str) -> None:
     for key in keys:
         if run.get(key) != want.get(key):
             have, value = run.get(key), want.get(key)
-            if key == "wind":  # absent: still air
-                still = dataclasses.asdict(WindConfig())
+            if key == "wind":  # its fields are compared one by one: an absent one as what it stands for
+                still = migrations.IMPLIED_RUN_SETTINGS["wind"]
                 have, value = have or still, value or still
             if key in ("config", "reward", "wind") and isinstance(have, dict) and isinstance(value, dict):
                 prefix = f"--{algo}." if key == "config" else f"--{key}."
@@ -577,7 +571,7 @@ def read_init_checkpoint(args, env: FleetEnv) -> dict:
             raise CheckpointError(f"checkpoint {path}: holds no training state (an exported model has no critics or "
                                   "optimiser; give the run folder)")
         run = dict(meta.get("run", {}))
-        refuse_mismatch(path, run, identity(args), ("config", *LEARNING_DEFAULTS), args.algo)
+        refuse_mismatch(path, run, identity(args), ("config", *LEARNING_SETTINGS), args.algo)
     except CheckpointError as e:
         cli.fail(f"--init-from: {e}")
     return state
