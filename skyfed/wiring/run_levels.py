@@ -111,10 +111,7 @@ def main(args: Args) -> dict[str, list[dict]]:
             for name in args.policy:
                 policy = make_policy(name, env, seed_of(run_args.seed, ep, 2))
                 [flown] = fly_episodes(policy, env, [training.episode_seed(run_args.seed, ep)], lambda: bar.update(1))
-                m = flown.metrics
-                results[name].append({"episode": ep + 1, "eta": m["eta"], "waiting_time": m["waiting_time"],
-                                      "coverage": m["coverage"], "violations": float(flown.violations.mean()),
-                                      "seconds": flown.seconds})
+                results[name].append({"episode": ep + 1, **flown.fleet_row()})
     averages = []
     for name, rows in results.items():
         out.write_csv(file_name(name), COLUMNS, [[training.cell(r[k]) for k in COLUMNS] for r in rows])
