@@ -5,7 +5,12 @@
 
 tests/test_golden_outputs.py runs it and compares the digests with the
 recorded ones, so a refactor that changes any output for the same seed (a
-metric, a CSV cell, a figure) fails. Timings, commits, versions, machine and
+metric, a CSV cell, a figure) fails. ``--write`` also runs every command a
+second time with the numeric libraries held to AVX2 (:func:`avx2_limits`): the
+settings files (:data:`SETTINGS_FILES`: configs, records, file lists) whose
+digests agree are *portable*, their bits fixed by the code alone, and every
+machine compares those; the others are float-dependent and compared bit for
+bit on the machine classes recorded. Timings, commits, versions, machine and
 command lines change from run to run and are left out of the digests
 (:data:`VOLATILE`), and so is where the repository lies; every other byte counts.
 
@@ -170,6 +175,37 @@ def record(out: Path) -> dict:
                                            for p in outputs_of(Path(out).resolve())}}
 
 
+def avx2_limits() -> dict[str, str]:
+    """Environment that holds torch, MKL, oneDNN, numba and numpy to AVX2 kernels on a CPU with more: a
+    second run under it tells the files whose bits depend on the instruction set from those that do not."""
+    from numpy._core._multiarray_umath import __cpu_features__
+
+    wider = [f for f in ("X86_V4", "AVX512_ICL", "AVX512_SPR") if __cpu_features__.get(f)]
+    limits = {"ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2", "ONEDNN_MAX_CPU_ISA": "AVX2",
+              "NUMBA_CPU_NAME": "haswell"}
+    return {**limits, "NPY_DISABLE_CPU_FEATURES": " ".join(wider)} if wider else limits
+
+
+#: The files that hold settings, records and file lists, not computed floats: the only candidates for portable
+#: digests. The emulated AVX2 run reproduces most metrics here too, but a real CPU of another class need not.
+SETTINGS_FILES = {"config.json", "cell.json", "manifest.json", "provenance.json", "started.json", "experiment.json",
+                  "cells.csv"}
+
+
+def portable_digests(digests: dict[str, str]) -> dict[str, str]:
+    """The digests of the settings files (:data:`SETTINGS_FILES`) that a second run of every command under
+    :func:`avx2_limits` reproduces."""
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        # By its absolute path and from the repository: the first run left the current folder elsewhere.
+        res = subprocess.run([sys.executable, str(ROOT / "tests" / "golden_outputs.py"), str(Path(d) / "out")],
+                             capture_output=True, text=True, env={**os.environ, **avx2_limits()}, cwd=ROOT, check=True)
+    limited = json.loads(res.stdout)["digests"]
+    return {k: v for k, v in digests.items() if Path(k).name in SETTINGS_FILES and limited.get(k) == v}
+
+
 def machine() -> dict:
     """What the recorded bits depend on besides the code: the CPU and the numeric libraries' builds
     (torch's kernels differ between instruction sets, matplotlib's rasteriser between versions)."""
@@ -208,10 +244,11 @@ def main() -> None:
         earlier = json.loads(GOLDEN.read_text()) if GOLDEN.is_file() else {}
         machines = [m for m in earlier.get("machines", []) if m["machine"] != here]
         machines.append({"machine": here, "digests": got["digests"]})
-        GOLDEN.write_text(json.dumps({"shapes": got["shapes"], "machines": machines}, indent=1, sort_keys=True)
-                          + "\n")
-        print(f"written: {GOLDEN} ({len(got['digests'])} files; digests for {len(machines)} machine(s))",
-              file=sys.stderr)
+        portable = portable_digests(got["digests"])
+        GOLDEN.write_text(json.dumps({"shapes": got["shapes"], "machines": machines, "portable": portable},
+                                     indent=1, sort_keys=True) + "\n")
+        print(f"written: {GOLDEN} ({len(got['digests'])} files, {len(portable)} of them portable; digests for "
+              f"{len(machines)} machine(s))", file=sys.stderr)
     elif len(sys.argv) == 2:
         print(json.dumps(record(Path(sys.argv[1])), sort_keys=True))
     else:

@@ -3,9 +3,11 @@
 tests/golden_outputs.py runs train.py (every algorithm, with and without
 federation), evaluate.py, export_policy.py, pretrain_skills.py and the fig4
 experiment at its smoke preset; tests/data/golden_outputs.json holds the
-digests of what they wrote on each machine class that recorded them, and the
-shape of every file (its columns and rows, keys, array shapes, image size),
-which every machine must reproduce. A change that is meant to move an output
+digests of what they wrote on each machine class that recorded them, the
+digests of the portable files (those whose bits the code alone fixes: a run
+with the numeric libraries held to AVX2 gave them too), and the shape of every
+file (its columns and rows, keys, array shapes, image size). Every machine
+must reproduce the shapes and the portable digests. A change that is meant to move an output
 records new digests with ``python tests/golden_outputs.py --write`` and says
 why in its commit.
 """
@@ -31,14 +33,21 @@ def test_outputs_match_the_recorded_shapes_everywhere_and_digests_where_recorded
     assert sorted(got["shapes"]) == sorted(recorded["shapes"]), "a command writes other files than before"
     reshaped = sorted(k for k in recorded["shapes"] if got["shapes"][k] != recorded["shapes"][k])
     assert not reshaped, f"outputs changed shape: {reshaped}"
-    # The bits, on a machine of a class that recorded them (the CPU's kernels round floats their own way).
+    # On every machine, the bits of the files no instruction set changes (configs, settings, file lists).
+    portable = recorded["portable"]
+    assert portable, "no portable digests recorded (python tests/golden_outputs.py --write)"
+    moved = sorted(k for k in portable if got["digests"][k] != portable[k])
+    assert not moved, f"outputs differ from the recorded ones on any CPU: {moved}"
+    # All the bits, on a machine of a class that recorded them (the CPU's kernels round floats their own way).
     here = golden_outputs.machine()
     mine = [m["digests"] for m in recorded["machines"] if m["machine"] == here]
     if not mine:
+        float_files = len(got["digests"]) - len(portable)
         warnings.warn(f"golden digests not recorded for this machine ({here}; recorded: "
-                      f"{[m['machine']['cpu'] for m in recorded['machines']]}): the shapes were compared, not the "
-                      "bits; record them on the base commit here (python tests/golden_outputs.py --write) to compare "
-                      "bits", stacklevel=1)
+                      f"{[m['machine']['cpu'] for m in recorded['machines']]}): {len(portable)} portable files were "
+                      f"compared bit for bit, the {float_files} float-dependent ones by shape only; record them on "
+                      "the base commit here (python tests/golden_outputs.py --write) to compare every bit",
+                      stacklevel=1)
         return
     want = mine[0]
     changed = sorted(k for k in want if got["digests"][k] != want[k])
