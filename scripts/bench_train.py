@@ -62,7 +62,7 @@ def train(episodes: int = 2, n_uavs: int = 20, backends=("mujoco", "kinematic"),
               "threads": int(threads), "bf16": bool(bf16), "device": str(resolve_device(device)), "clock": "wall"}
     for backend in backends:
         env = FleetEnv(paper_fleet(n_uavs), backend=backend, seed=0)
-        agent = make_agent("shdrln", env, config, seed=0, device=device)  # untrained skills: the cost is the same
+        agent = make_agent("shdrln", env, config, seed=0, skills_dir=None, device=device)  # untrained skills: same cost
         _episode(env, agent, seed=0)  # warm-up
         times = [_episode(env, agent, seed=1 + e) for e in range(int(episodes))]
         key = "" if backend == "mujoco" else f"{backend}_"
@@ -70,7 +70,8 @@ def train(episodes: int = 2, n_uavs: int = 20, backends=("mujoco", "kinematic"),
         result[f"{key}updates_per_episode"] = env.horizon
         # The same fleet and flight with a warm-up it never ends: what an overlap of flight with
         # updates could hide at best (docs/performance.md).
-        flight_only = make_agent("shdrln", env, dataclasses.replace(config, warmup=NEVER), seed=0, device=device)
+        flight_only = make_agent("shdrln", env, dataclasses.replace(config, warmup=NEVER), seed=0, skills_dir=None,
+                                 device=device)
         _episode(env, flight_only, seed=0)
         flights = [_episode(env, flight_only, seed=1 + e) for e in range(int(episodes))]
         result[f"{key}flight_seconds_per_episode"] = float(np.median(flights))

@@ -71,11 +71,13 @@ def make_baseline(name: str, env: FleetEnv, seed: int = 0):
 def make_agent(algo: str, env: FleetEnv, config=None, seed: int = 0, **options):
     """A new, untrained fleet agent of a registered algorithm for ``env``, as train.py builds it: ``config``
     its hyperparameters (default: the algorithm's), ``options`` those of
-    :func:`skyfed.wiring.policies.build_agent` (``sharing``, ``n_step``, ``skills_dir``, ``device``)."""
+    :func:`skyfed.wiring.policies.build_agent` (``sharing``, ``n_step``, ``skills_dir``, ``device``); SHDRLN's
+    skills are the shipped ones (``mjsim.constants.SKILLS_DIR``) unless ``skills_dir`` names others."""
     if algo not in named.AGENTS:
         raise ValueError(f"unknown algorithm {algo!r}; valid: {', '.join(named.AGENTS)}")
     if config is None:
         config = named.AGENTS[algo].make_default()
+    options.setdefault("skills_dir", SKILLS_DIR)
     return named.build_agent(algo, env, config, seed, **options)
 
 

@@ -38,12 +38,17 @@ T = TypeVar("T")
 _RAISING: ContextVar[bool] = ContextVar("skyfed_cli_raising", default=False)
 
 
+class UsageError(ValueError):
+    """What :func:`fail` raises inside :func:`raising`: a bad argument or input, told apart from any other
+    ValueError, so that a caller of the API inside a command can end as that command would."""
+
+
 def fail(message: str) -> NoReturn:
     """Print ``error: message`` (one line) to stderr and exit with status 2 (inside :func:`raising`:
-    raise ValueError(message))."""
+    raise :class:`UsageError` (a ValueError) with the message)."""
     line = " ".join(str(message).split())
     if _RAISING.get():
-        raise ValueError(line) from None
+        raise UsageError(line) from None
     print(f"error: {line}", file=sys.stderr)
     raise SystemExit(USAGE_ERROR)
 

@@ -296,13 +296,13 @@ def test_learn_reports_each_update_against_its_floor():
 def test_train_benchmark_times_the_same_fleet_flying_without_updates(monkeypatch):
     import bench_train
 
-    built, original = [], bench_train.build_agent
+    built, original = [], bench_train.make_agent
 
     def recording(*args, **kwargs):
         agent = original(*args, **kwargs)
         built.append(agent)
         return agent
-    monkeypatch.setattr(bench_train, "build_agent", recording)
+    monkeypatch.setattr(bench_train, "make_agent", recording)
     result = bench_train.train(episodes=1, n_uavs=1, backends=("kinematic",))
     trained, flight_only = built[0], built[1]
     # a warm-up episode and a timed one: at most one SPN update per slot, against none

@@ -428,3 +428,43 @@ def test_flower_demo_with_one_node_gets_past_its_checks_with_g_following_the_fle
         flower_demo.main([*argv, "--out", str(tmp_path / "f")])
     assert e.value.code == 0
     assert got["settings"].G is None and got["settings"].group_size == 1  # G = U = 1, not the old default 2
+
+
+def test_a_bad_input_met_through_the_api_ends_an_experiment_as_a_command_would(capsys):
+    """Inside cli.raising a usage error is a UsageError (a ValueError); the engine turns it back into
+    `error:` and exit 2, and lets any other ValueError through as the bug it is."""
+    from skyfed import cli
+    from skyfed.experiment import running
+
+    with cli.raising(), pytest.raises(cli.UsageError, match="bad flag"):
+        cli.fail("bad  flag")
+    with pytest.raises(SystemExit) as e, running._as_command():
+        raise cli.UsageError("--resume refused")
+    assert e.value.code == 2 and capsys.readouterr().err.strip() == "error: --resume refused"
+    with pytest.raises(ValueError, match="a bug"), running._as_command():
+        raise ValueError("a bug")
+
+
+def test_a_command_line_of_changed_flags_names_what_differs_from_each_default():
+    from dataclasses import dataclass, field
+
+    from skyfed.wiring.provenance import command_line
+
+    @dataclass
+    class Wind:
+        speed: float = 0.0
+        direction: float = 0.0
+
+    @dataclass
+    class Flags:
+        name: str = "fig4"
+        gusty: Wind = field(default_factory=lambda: Wind(speed=3.0))
+        calm: Wind = field(default_factory=Wind)
+        resume: bool = False
+
+    line = lambda flags: command_line("x.py", flags, changed_only=True, positional=("name",))  # noqa: E731
+    assert line(Flags()) == "python scripts/x.py fig4"
+    # Against the outer field's default, not the nested class's: calm air where the default is a 3 m/s wind.
+    assert line(Flags(gusty=Wind())) == "python scripts/x.py fig4 --gusty.speed 0.0"
+    assert line(Flags(gusty=Wind(3.0, 10.0), calm=Wind(1.0), resume=True)) == \
+        "python scripts/x.py fig4 --gusty.direction 10.0 --calm.speed 1.0 --resume"

@@ -1,12 +1,13 @@
 """The nodes of SkyFed's Flower app: each SuperNode's UAVs, their areas and their agent.
 
 This is the one module of the app that meets ``mjsim`` (the env) and
-``learning`` (the agent), through skyfed's Python API as the commands
-do (``skyfed.make_agent``: the agent from the env's plain-data
-description); the ClientApp (:mod:`federation.flower.client_app`)
+``learning`` (the agent), through skyfed's Python API (``skyfed.make_agent``:
+the agent from the env's plain-data description, as train.py builds
+it); the ClientApp (:mod:`federation.flower.client_app`)
 names it in the run config (``node-factory = "skyfed_nodes:from_run_config"``)
 and builds its node through it, so ``federation`` never imports ``mjsim``.
-It travels in the app's FAB; scripts import it as ``flower_app.skyfed_nodes``.
+It travels in the app's FAB; the flower_demo command loads it from the app's folder as ``skyfed_nodes``, the
+tests and bench_flower import it as ``flower_app.skyfed_nodes``.
 
 A node of ``n_nodes`` hosts :func:`~federation.flower.node.node_uavs`'s share
 of the ``n-uavs`` UAVs of the paper fleet, in a ``FleetEnv`` over their areas,

@@ -30,7 +30,7 @@ from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
 from mjsim.sim import BACKENDS
 from skyfed import cli
-from skyfed.wiring.episodes import FLEET_FIGURES, fly_episodes, mean_std
+from skyfed.wiring.episodes import FLEET_FIGURES, fly_episodes
 
 LEAST_ENERGY = "least-energy"
 CLEAR_M = 10.0
@@ -104,7 +104,9 @@ def fly(env: FleetEnv, cruise: float | None, episode_seeds: list[int], config: M
     rows = []
     for ep in fly_episodes(policy, env, episode_seeds, before_episode=lambda _: policy.reset_stats()):
         rows.append({**ep.fleet_row(), "reached": policy.waypoint_stats()["reached"].sum() / env.num_envs})
-    r = {k: mean for k, (mean, _) in mean_std(rows, (*FLEET_FIGURES, "reached")).items()}
+    keys = (*FLEET_FIGURES, "reached")
+    # Column means of one array, as numpy floats: the rounding below is that of the figures already published.
+    r = dict(zip(keys, np.mean([[row[k] for k in keys] for row in rows], axis=0)))
     return {"eta": round(r["eta"], 3), "c_T": round(r["coverage"], 3), "W_T": round(r["waiting_time"], 1),
             "waypoints_reached": round(r["reached"], 1), "metres_flown": round(r["metres_flown"]),
             "mean_speed": round(r["end_speed"], 2), "violating_slots_per_uav": round(r["violations"], 2)}

@@ -98,12 +98,24 @@ def _train_run(ctx: Context, cell: Cell, run_dir: Path, shard: int | None = None
     if not resume:
         shutil.rmtree(run_dir, ignore_errors=True)
     fleet = None if cell.spec.fleet is None else list(cell.spec.fleet)
-    api.train(train_args(ctx, cell.spec, run_dir, resume=resume, shard=shard), fleet=fleet)
+    with _as_command():
+        api.train(train_args(ctx, cell.spec, run_dir, resume=resume, shard=shard), fleet=fleet)
 
 
 def _export(run_dir: Path, out: Path) -> None:
     # float32: the evaluations fly exactly the trained weights.
-    api.export(run_dir, out, dtype="float32", overwrite=True)
+    with _as_command():
+        api.export(run_dir, out, dtype="float32", overwrite=True)
+
+
+@contextmanager
+def _as_command() -> Iterator[None]:
+    """A bad input met through the API (a --resume refusal, a damaged checkpoint) ends experiments.py as
+    it ends a command: one ``error:`` line and exit 2."""
+    try:
+        yield
+    except cli.UsageError as e:
+        cli.fail(str(e))
 
 
 def _shard_done(cell_dir: Path, shard: int) -> bool:

@@ -1,8 +1,9 @@
 """Fly a policy over episodes and keep what every evaluation reads of them: the one evaluation loop.
 
 evaluate.py's tables, baselines_on_run.py's levels and manual_route.py's
-route figures all come from :func:`fly_episodes`, read each episode through
-:meth:`Episode.fleet_row` and average episodes with :func:`mean_std`.
+route figures all come from :func:`fly_episodes` and read each episode through
+:meth:`Episode.fleet_row`; evaluate.py averages them with :func:`mean_std`,
+baselines_on_run.py in blocks of episodes, manual_route.py over all of them.
 """
 
 from __future__ import annotations

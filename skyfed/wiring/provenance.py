@@ -44,16 +44,20 @@ def command_line(script: str, args, changed_only: bool = False, positional: tupl
             return f.default
         return f.default_factory() if f.default_factory is not dataclasses.MISSING else dataclasses.MISSING
 
-    def flags(obj, prefix: str) -> list[str]:
+    def flags(obj, prefix: str, defaults=None) -> list[str]:
+        # defaults: the instance a nested dataclass's fields default to (its outer field's default), else
+        # the fields' own defaults.
         out = []
         for f in dataclasses.fields(obj):
             value, flag = getattr(obj, f.name), f"--{prefix}{f.name.replace('_', '-')}"
             if not prefix and (f.name in others or f.name in positional):
                 continue
-            if dataclasses.is_dataclass(value):
-                out += flags(value, f"{prefix}{f.name}.")
-            elif changed_only and value == default(f):
+            base = default(f) if defaults is None else getattr(defaults, f.name)
+            if changed_only and value == base:
                 continue
+            if dataclasses.is_dataclass(value):
+                nested = base if changed_only and dataclasses.is_dataclass(base) else None
+                out += flags(value, f"{prefix}{f.name}.", nested)
             elif isinstance(value, bool):
                 out.append(flag if value else f"--{prefix}no-{f.name.replace('_', '-')}")
             elif isinstance(value, (list, tuple)):
@@ -68,11 +72,11 @@ def command_line(script: str, args, changed_only: bool = False, positional: tupl
 def recorded_path(path) -> str:
     """``path`` as an output records it: relative to the current folder when it lies under it, else only
     its folder and file name, so that a shared or committed file carries no machine's folder layout."""
-    resolved = Path(path).resolve()
-    try:
-        return str(resolved.relative_to(Path.cwd().resolve()))
-    except ValueError:
-        return str(Path(*resolved.parts[-2:]))
+    given = Path(os.path.abspath(path))  # the path as named: a link's name, not its target's
+    for here, there in ((Path(os.path.abspath(os.getcwd())), given), (Path.cwd().resolve(), given.resolve())):
+        if there.is_relative_to(here):
+            return str(there.relative_to(here))
+    return str(Path(*given.parts[-2:]))
 
 
 def versions() -> dict[str, str]:
