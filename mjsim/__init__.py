@@ -35,3 +35,12 @@ def register_envs() -> tuple[str, ...]:
 
 
 register_envs()
+
+
+def parallel_env(**kwargs):
+    """The fleet as a PettingZoo ``ParallelEnv`` (:class:`mjsim.parallel.FleetParallelEnv`): agents ``uav_0``,
+    ``uav_1``, ...; ``kwargs`` are :class:`mjsim.env.FleetEnv`'s arguments. Imported on first use, so that
+    ``import mjsim`` does not load PettingZoo."""
+    from mjsim.parallel import parallel_env as make
+
+    return make(**kwargs)
