@@ -347,11 +347,16 @@ def prepare_out(args, names: Sequence[str], script: str) -> OutputDir:
     return run
 
 
+def provenance_of(run: OutputDir) -> Provenance:
+    """The provenance record :func:`prepare_out` began for ``run``."""
+    [record] = [h for h in run.before_finish if isinstance(h, Provenance)]
+    return record
+
+
 def add_provenance(run: OutputDir, **fields) -> None:
     """Fields the run's provenance.json records besides the common ones (a command line of its own,
     the checkpoint it read)."""
-    [record] = [h for h in run.before_finish if isinstance(h, Provenance)]
-    record.extra.update(fields)
+    provenance_of(run).extra.update(fields)
 
 
 #: Seconds between two progress lines when stderr is not a terminal (a log file, CI).

@@ -394,7 +394,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     # Its processes wrote into --out itself, not into the run's staging folder, and the manifest names their
     # folders too (the staged run's finish() moves and lists files only): the last files are written in
     # place, the record prepare_out began among them, the manifest last.
-    [record] = [hook for hook in run.before_finish if isinstance(hook, cli.Provenance)]
+    record = cli.provenance_of(run)
     write_json(out / "summary.json", summary)
     write_json(out / cli.PROVENANCE, record.record())
     write_json(out / MANIFEST, {"script": SCRIPT, "files": sorted(n for n in OUTPUTS if (out / n).exists()),
