@@ -216,6 +216,7 @@ class _Args:
     upload_max_norm: float = 1e3
     """The server rejects an upload whose parameter vector's norm exceeds this."""
     reward: RewardWeights = field(default_factory=RewardWeights)
+    """phi_1..phi_4 of eq. (20), the reward the agents learn from (default: Table II's)."""
     wind: WindConfig = field(default_factory=WindConfig)
     """The wind over every area: --wind.speed m/s at the flight altitude, --wind.direction degrees it blows
     from (counter-clockwise from +x), --wind.turbulence the Dryden intensities' scale (0: steady); default
@@ -224,7 +225,6 @@ class _Args:
     """LO HI: every episode's mean wind drawn uniformly in [LO, HI] m/s, blowing from a direction drawn
     uniformly over 360 degrees (seeded by the run's seed and the episode), with --wind.turbulence and
     --wind.shear as given; --wind.speed and --wind.direction are then unused."""
-    """phi_1..phi_4 of eq. (20), the reward the agents learn from (default: Table II's)."""
     sharing: str = DEFAULT_SHARING
     """independent: networks and a replay per UAV (the paper's); shared: one network for the fleet, reading each
     UAV's observation and airframe numbers, and one replay of every UAV's transitions (sac, d3qn, shdrln);
