@@ -19,7 +19,8 @@ import numpy as np
 from learning.sharing import DEFAULT_SHARING, OUTCOME_SHARING, SHARING, SPEED_SHARING, is_shared
 
 __all__ = ["FleetSpec", "Algorithm", "ALGORITHMS", "register", "algorithm", "build_agent", "config_from_dict",
-           "config_to_dict", "float_fields", "check_finite", "skill_file", "skill_expectation", "load_skill_dsns"]
+           "config_to_dict", "float_fields", "check_finite", "skill_file", "skill_expectation", "dsn_fleet",
+           "load_skill_dsns"]
 
 
 @dataclass(frozen=True)
@@ -248,6 +249,16 @@ def skill_expectation(skill, layout) -> dict:
             "local_dim": int(skill.local_dim(layout)), "n_actions": N_ATOMIC}
 
 
+def dsn_fleet(spec: FleetSpec):
+    """What ``fleet`` DSNs read of ``spec``'s fleet (``learning.dsn.DsnFleet``); None where the env does not say
+    what its actions do."""
+    from learning.dsn import DsnFleet
+
+    if spec.action_table is None or spec.velocity_step is None:
+        return None
+    return DsnFleet(spec.airframes, spec.velocity_step, spec.action_table)
+
+
 def load_skill_dsns(skills_dir: str | Path, skills, layout) -> dict:
     """skill name -> DSN weights from ``skills_dir``; CheckpointError (one line) for a missing or wrong file."""
     from learning.checkpoint import load_checkpoint
@@ -312,7 +323,8 @@ def _build_shdrln(spec: FleetSpec, config, seed: int, skills_dir: Path | None, s
                          "outcome head")
     skills = SkillSet()
     agent = ShdrlnAgent(spec.n_agents, spec.layout, config, skills, context=spec.skill_context, seed=seed,
-                        schedule=schedule, rows=spec.rows, device=spec.device, **_sharing(spec, sharing))
+                        schedule=schedule, rows=spec.rows, device=spec.device, dsn_fleet=dsn_fleet(spec),
+                        **_sharing(spec, sharing))
     # A checkpoint carries its DSNs: only a new run reads them from skills_dir.
     if skills_dir is not None:
         agent.load_skills(load_skill_dsns(skills_dir, skills, spec.layout))

@@ -37,6 +37,18 @@ import numpy as np
 import torch
 
 from learning.batched import FleetMLP, keep_freed_memory
+from learning.dsn import (
+    FLEET_STEP_COLUMN,
+    FLEET_VELOCITY,
+    DsnFleet,
+    DsnInput,
+    dsn_dims,
+    dsn_from_state,
+    dsn_kind,
+    dsn_state,
+    fleet_dsn_spec,
+)
+from learning.outcome import DEFAULT_OUTCOME_HEAD, outcome_network
 from learning.protocols import SacDecisionAgent, SkillAgent
 from learning.replay import FleetReplay, SkillReplay
 from learning.sac import FleetDiscreteSAC, SacConfig
@@ -62,32 +74,6 @@ def _sample(logits: torch.Tensor, greedy: bool, generator: torch.Generator) -> t
     return torch.multinomial(torch.softmax(logits, -1), 1, generator=generator).squeeze(-1)
 
 
-def dsn_from_state(state: Mapping[str, torch.Tensor]) -> FleetMLP:
-    """A one-agent FleetMLP rebuilt from a DSN's weights, its depth and widths read from them.
-
-    ``state`` is either a plain ``nn.Sequential`` map as ``FleetMLP.agent_state``
-    gives ("0.weight" (out, in), "0.bias", "2.weight", ...) or a one-agent
-    ``FleetMLP.state_dict()``.
-    """
-    if any(k.startswith("weights.") for k in state):
-        n = sum(1 for k in state if k.startswith("weights."))
-        shapes = [tuple(state[f"weights.{i}"].shape) for i in range(n)]
-        if any(s[0] != 1 for s in shapes):
-            raise ValueError(f"a DSN is one network; these weights hold {shapes[0][0]}")
-        dims = [shapes[0][1]] + [s[2] for s in shapes]
-        net = FleetMLP(1, dims[0], dims[-1], dims[1:-1])
-        net.load_state_dict(state)
-    else:
-        n = sum(1 for k in state if k.endswith(".weight"))
-        if n == 0:
-            raise ValueError("DSN weights hold no layers")
-        shapes = [tuple(state[f"{2 * i}.weight"].shape) for i in range(n)]
-        dims = [shapes[0][1]] + [s[0] for s in shapes]
-        net = FleetMLP(1, dims[0], dims[-1], dims[1:-1])
-        net.load_agent_state(0, state)
-    return net.requires_grad_(False)
-
-
 class SkillLearner:
     """Pretrains one skill's DSN by discrete SAC on atomic actions with the skill's reward.
 
@@ -108,19 +94,35 @@ class SkillLearner:
         skill: the skill to learn.
         layout: the observation layout (name -> slice).
         n_uavs: U, UAVs feeding experience.
-        config: the SAC hyperparameters.
+        config: the SAC hyperparameters (its ``outcome_head`` only for a ``fleet`` DSN).
         seed: seeds the networks, the replay's sampling and action sampling.
+        fleet: the fleet's airframes, velocity steps and action table: the DSN is then a ``fleet``
+            one (:mod:`learning.dsn`), scoring actions by their outcome; None: the paper's ``local`` DSN.
+        schedule: when updates happen once warm (default one per slot).
     """
 
     def __init__(self, skill: Skill, layout: Mapping[str, slice], n_uavs: int, config: SacConfig | None = None,
-                 seed: int = 0):
+                 seed: int = 0, fleet: DsnFleet | None = None, schedule: UpdateSchedule | None = None):
         if int(n_uavs) < 1:
             raise ValueError(f"n_uavs must be >= 1, got {n_uavs!r}")
         self.skill, self.layout, self.n_uavs = skill, layout, int(n_uavs)
         self.sac_config = config or SacConfig()
         self.seed = int(seed)
-        dim = skill.local_dim(self.layout)
-        self.sac = FleetDiscreteSAC(1, dim, N_ATOMIC, self.sac_config, seed)
+        self.schedule = schedule if schedule is not None else UpdateSchedule()
+        self.warm_slots = 0
+        kind = "local" if fleet is None else "fleet"
+        self.inputs = DsnInput(skill.indices(self.layout), self.layout, kind, fleet)
+        if fleet is not None and len(fleet.airframes) != self.n_uavs:
+            raise ValueError(f"the fleet's airframes have {len(fleet.airframes)} rows for {self.n_uavs} UAVs")
+        network = FleetMLP
+        if fleet is None and self.sac_config.outcome_head != DEFAULT_OUTCOME_HEAD:
+            raise ValueError(f"outcome head {self.sac_config.outcome_head!r} goes with a fleet DSN (one that reads "
+                             "each UAV's velocity step); the paper's local DSN scores action indices")
+        if fleet is not None:
+            network = outcome_network(fleet.action_table, FLEET_VELOCITY, FLEET_STEP_COLUMN,
+                                      head=self.sac_config.outcome_head)
+        dim = self.inputs.dim
+        self.sac = FleetDiscreteSAC(1, dim, N_ATOMIC, self.sac_config, seed, network=network)
         cap = math.ceil(self.sac_config.buffer_size / self.n_uavs)
         self.replay = FleetReplay(self.n_uavs, cap, dim, seed=seed + 1)
         self.per_uav_batch = math.ceil(self.sac_config.batch_size / self.n_uavs)
@@ -137,14 +139,19 @@ class SkillLearner:
         """The DSN being trained (the SAC actor, one agent): logits over atomic actions."""
         return self.sac.actor
 
-    def dsn_state(self) -> dict[str, torch.Tensor]:
-        """The DSN's weights as a plain ``nn.Sequential`` map (what ShdrlnAgent.load_skill takes)."""
-        return self.sac.actor.agent_state(0)
+    def dsn_state(self) -> dict:
+        """The DSN's weights (what ShdrlnAgent.load_skill takes): a plain ``nn.Sequential`` map for a
+        ``local`` DSN, the weights with their spec for a ``fleet`` one."""
+        if self.inputs.fleet is None:
+            return self.sac.actor.agent_state(0)
+        spec = fleet_dsn_spec(self.inputs.dim, self.sac_config.hidden, self.sac_config.outcome_head,
+                              self.inputs.fleet.action_table)
+        return {"fleet": spec, "weights": {k: v.detach().clone() for k, v in self.sac.actor.state_dict().items()}}
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, greedy: bool = False) -> np.ndarray:
-        """(U,) atomic actions of every UAV from its local state."""
-        local = torch.as_tensor(self.skill.local_state(obs, self.layout), dtype=torch.float32)
+        """(U,) atomic actions of every UAV from its DSN input."""
+        local = torch.as_tensor(self.inputs(obs), dtype=torch.float32)
         probs = self.sac.probs(local.unsqueeze(0))[0]
         if greedy:
             return probs.argmax(-1).numpy()
@@ -158,8 +165,7 @@ class SkillLearner:
         """
         reward = self.skill.reward(obs, next_obs, info, self.layout, context)
         done = np.zeros(self.n_uavs) if terminated is None else np.asarray(terminated, np.float64)
-        self.replay.add(self.skill.local_state(obs, self.layout), np.asarray(action, np.int64), reward,
-                        self.skill.local_state(next_obs, self.layout), done)
+        self.replay.add(self.inputs(obs), np.asarray(action, np.int64), reward, self.inputs(next_obs), done)
         self.steps += 1
         ended = self.skill.done(self.steps, next_obs, info, self.layout, context)
         self.runs += int(ended.sum())
@@ -167,11 +173,15 @@ class SkillLearner:
         self.steps[ended] = 0
         out = {"skill_reward": float(reward.mean()), "runs_ended": float(ended.sum())}
         if self.replay.sizes().sum() >= self.sac_config.warmup:
-            batch = self.replay.sample(self.per_uav_batch)
-            # U rings of b samples -> one agent's batch of U * b.
-            batch = {k: v.reshape(1, -1, *v.shape[2:]) for k, v in batch.items()}
-            out.update(self.sac.update(batch))
+            out.update(self.schedule.round(self.warm_slots, self._update))
+            self.warm_slots += 1
         return out
+
+    def _update(self) -> dict[str, float]:
+        batch = self.replay.sample(self.per_uav_batch)
+        # U rings of b samples -> one agent's batch of U * b.
+        batch = {k: v.reshape(1, -1, *v.shape[2:]) for k, v in batch.items()}
+        return self.sac.update(batch)
 
     def mean_run_slots(self) -> float:
         """Mean length of the skill's completed runs so far (slots); 0 before any."""
@@ -179,7 +189,8 @@ class SkillLearner:
 
     def state_dict(self) -> dict:
         return {"sac": self.sac.state_dict(), "replay": self.replay.state_dict(), "rng": self._gen.get_state(),
-                "steps": self.steps.copy(), "runs": self.runs, "run_slots": self.run_slots}
+                "steps": self.steps.copy(), "runs": self.runs, "run_slots": self.run_slots,
+                "warm_slots": self.warm_slots}
 
     def load_state_dict(self, d: Mapping) -> None:
         self.sac.load_state_dict(d["sac"])
@@ -187,10 +198,14 @@ class SkillLearner:
         self._gen.set_state(d["rng"])
         self.steps[:] = np.asarray(d["steps"])
         self.runs, self.run_slots = int(d["runs"]), int(d["run_slots"])
+        self.warm_slots = int(d.get("warm_slots", 0))
 
     def config(self) -> dict:
-        return {"skill": self.skill.name, "parts": list(self.skill.parts), "max_slots": self.skill.max_slots,
-                "n_uavs": self.n_uavs, "seed": self.seed, "sac": _jsonable(dataclasses.asdict(self.sac_config))}
+        out = {"skill": self.skill.name, "parts": list(self.skill.parts), "max_slots": self.skill.max_slots,
+               "n_uavs": self.n_uavs, "seed": self.seed, "sac": _jsonable(dataclasses.asdict(self.sac_config))}
+        if self.inputs.fleet is not None or not self.schedule.is_default:
+            out.update(dsn_input=self.inputs.kind, **self.schedule.as_dict())
+        return out
 
 
 class SkillTraining:
@@ -222,19 +237,40 @@ class SkillAlonePolicy:
         skill: the :class:`~learning.skills.Skill`.
         layout: the observation layout (name -> slice).
         dsn_state: the DSN's weights (as :func:`dsn_from_state` takes them).
+        fleet: what a ``fleet`` DSN reads of the fleet (:class:`~learning.dsn.DsnFleet`).
     """
 
-    def __init__(self, skill: Skill, layout, dsn_state: Mapping[str, torch.Tensor]):
+    def __init__(self, skill: Skill, layout, dsn_state: Mapping, fleet: DsnFleet | None = None):
         self.skill, self.layout = skill, layout
         self.net = dsn_from_state(dsn_state).requires_grad_(False)
+        self.inputs = _dsn_input(skill, layout, self.net, fleet)
 
     def reset(self) -> None:
         pass
 
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
-        local = torch.as_tensor(self.skill.local_state(np.asarray(obs, np.float32), self.layout))
+        local = torch.as_tensor(self.inputs(obs))
         return self.net(local.unsqueeze(0))[0].argmax(-1).numpy()
+
+
+def _dsn_input(skill: Skill, layout, net, fleet: DsnFleet | None) -> DsnInput:
+    """The input of DSN ``net`` for ``skill``, checked against the network: ValueError naming the skill."""
+    kind = dsn_kind(net)
+    if kind == "fleet":
+        if fleet is None:
+            raise ValueError(f"the DSN for skill {skill.name!r} reads the fleet's airframes and velocity steps; "
+                             "this agent was given none")
+        table = np.asarray(net.dsn_spec["action_table"], np.float32)
+        if table.shape != fleet.action_table.shape or not np.allclose(table, fleet.action_table, atol=1e-6):
+            raise ValueError(f"the DSN for skill {skill.name!r} was trained on another action table")
+    inputs = DsnInput(skill.indices(layout), layout, kind, fleet if kind == "fleet" else None)
+    dims = dsn_dims(net)
+    if dims[0] != inputs.dim or dims[-1] != N_ATOMIC:
+        what = "local state" if kind == "local" else "fleet input"
+        raise ValueError(f"DSN for skill {skill.name!r} maps {dims[0]} -> {dims[-1]}; it must map its "
+                         f"{what} ({inputs.dim}) -> {N_ATOMIC} atomic actions")
+    return inputs
 
 
 DEFAULT_SPN_CONFIG = SacConfig(warmup=128)
@@ -270,6 +306,7 @@ class ShdrlnAgent(SacDecisionAgent, SkillAgent):
             needs ``config.shardable`` and independent networks; its draws are the whole fleet's, its
             rows kept, so it learns exactly what those UAVs learn in the whole fleet.
         device: where the SPN learns (:class:`~learning.sac.FleetDiscreteSAC`'s).
+        dsn_fleet: what ``fleet`` DSNs read of the fleet (:mod:`learning.dsn`); None: only ``local`` DSNs load.
     """
 
     name = "shdrln"
@@ -280,7 +317,8 @@ class ShdrlnAgent(SacDecisionAgent, SkillAgent):
                  skills: SkillSet | None = None, dsn_hidden: Sequence[int] = (256, 256, 256),
                  context: SkillContext | None = None, seed: int = 0, dsn_greedy: bool = False,
                  sharing: str = DEFAULT_SHARING, airframes=None,
-                 schedule: UpdateSchedule | None = None, rows=None, device: str = "cpu"):
+                 schedule: UpdateSchedule | None = None, rows=None, device: str = "cpu",
+                 dsn_fleet: DsnFleet | None = None):
         if int(n_uavs) < 1:
             raise ValueError(f"n_uavs must be >= 1, got {n_uavs!r}")
         if rows is not None and not ((config or DEFAULT_SPN_CONFIG).shardable and sharing == DEFAULT_SHARING):
@@ -311,6 +349,8 @@ class ShdrlnAgent(SacDecisionAgent, SkillAgent):
         g = torch.Generator().manual_seed(seed + 3)
         self.dsns = [FleetMLP(1, dim, N_ATOMIC, tuple(dsn_hidden), generator=g).requires_grad_(False)
                      for dim in self.skills.local_dims(self.layout)]
+        self.dsn_fleet = dsn_fleet
+        self.dsn_inputs = [DsnInput(s.indices(self.layout), self.layout) for s in self.skills]
         self._gen = torch.Generator().manual_seed(seed + 2)
         self._fused: tuple[FleetMLP, torch.Tensor] | None = None
         u = self.n_uavs
@@ -326,10 +366,7 @@ class ShdrlnAgent(SacDecisionAgent, SkillAgent):
         """Install a pretrained DSN (weights as :func:`dsn_from_state` takes) for one skill."""
         d = self.skills.index(skill) if isinstance(skill, str) else int(skill)
         net = dsn_from_state(state)
-        want = self.skills[d].local_dim(self.layout)
-        if net.dims[0] != want or net.dims[-1] != N_ATOMIC:
-            raise ValueError(f"DSN for skill {self.skills[d].name!r} maps {net.dims[0]} -> {net.dims[-1]}; "
-                             f"it must map its local state ({want}) -> {N_ATOMIC} atomic actions")
+        self.dsn_inputs[d] = _dsn_input(self.skills[d], self.layout, net, self.dsn_fleet)
         self.dsns[d] = net
         self._fused = None
 
@@ -345,6 +382,8 @@ class ShdrlnAgent(SacDecisionAgent, SkillAgent):
         the DSNs' hidden widths differ. One call then runs every skill on every UAV
         (D x U rows), cheaper here than D calls on the UAVs of each skill."""
         if self._fused is None:
+            if any(dsn_kind(net) != "local" for net in self.dsns):
+                return None
             hidden = {net.dims[1:] for net in self.dsns}
             if len(hidden) != 1:
                 return None
@@ -408,12 +447,12 @@ class ShdrlnAgent(SacDecisionAgent, SkillAgent):
                 return self.fleet_rows.multinomial(torch.softmax(mine, -1), self._gen).numpy()
             return _sample(mine, greedy, self._gen).numpy()
         if self.fleet_rows is not None:
-            raise ValueError("a shard of a fleet needs DSNs of one hidden shape (its draws are made for all "
+            raise ValueError("a shard of a fleet needs local DSNs of one hidden shape (its draws are made for all "
                              "UAVs at once)")
         actions = np.empty(self.n_uavs, np.int64)
         for d in np.unique(self.skill):
             rows = np.flatnonzero(self.skill == d)
-            local = torch.as_tensor(self.skills[d].local_state(obs[rows], self.layout))
+            local = torch.as_tensor(self.dsn_inputs[d](obs[rows], rows))
             actions[rows] = _sample(self.dsns[d](local.unsqueeze(0))[0], greedy, self._gen).numpy()
         return actions
 
@@ -450,8 +489,8 @@ class ShdrlnAgent(SacDecisionAgent, SkillAgent):
     def state_dict(self) -> dict:
         """Everything for an exact resume: SPN (nets, optimisers, alpha, RNG), S-ER, DSNs, skills in flight."""
         return {"spn": self.spn.state_dict(), "replay": self.replay.state_dict(),
-                "dsns": [{k: v.clone() for k, v in net.state_dict().items()} for net in self.dsns],
-                "rng": self._gen.get_state(), "skill": self.skill.copy(), "active": self.active.copy(),
+                "dsns": [dsn_state(net) for net in self.dsns], "rng": self._gen.get_state(),
+                "skill": self.skill.copy(), "active": self.active.copy(),
                 "steps": self.steps.copy(), "ret": self.ret.copy(), "start_obs": self.start_obs.copy(),
                 "usage": self.usage.copy(), "training": self.training, "warm_slots": self.warm_slots,
                 "slots_seen": self.slots_seen}
@@ -459,9 +498,7 @@ class ShdrlnAgent(SacDecisionAgent, SkillAgent):
     def load_state_dict(self, d: Mapping) -> None:
         self.spn.load_state_dict(d["spn"])
         self.replay.load_state_dict(d["replay"])
-        for k, state in enumerate(d["dsns"]):
-            self.dsns[k] = dsn_from_state(state)
-        self._fused = None
+        self.load_skills(d["dsns"])
         self._gen.set_state(d["rng"])
         for name in ("skill", "active", "steps", "ret", "start_obs", "usage"):
             getattr(self, name)[...] = np.asarray(d[name])
@@ -472,19 +509,20 @@ class ShdrlnAgent(SacDecisionAgent, SkillAgent):
     def policy_state(self) -> dict:
         """What acting needs: the SPNs' actors and the DSNs (no S-ER, critics or optimiser)."""
         return {"spn": self.spn.policy_state(),
-                "dsns": [{k: v.clone() for k, v in net.state_dict().items()} for net in self.dsns]}
+                "dsns": [dsn_state(net) for net in self.dsns]}
 
     def load_policy_state(self, d: Mapping) -> None:
         self.spn.load_policy_state(d["spn"])
-        for k, state in enumerate(d["dsns"]):
-            self.dsns[k] = dsn_from_state(state)
-        self._fused = None
+        self.load_skills(d["dsns"])
 
     def config(self) -> dict:
         """JSON-able resolved settings."""
+        inputs = [dsn_kind(net) for net in self.dsns]
+        # Only fleet DSNs add the key, so the configs of the paper's local DSNs stay as they were.
+        kinds = {"dsn_inputs": inputs} if "fleet" in inputs else {}
         return {"algo": self.name, "n_uavs": self.n_uavs, "obs_dim": self.obs_dim, "seed": self.seed,
                 "skills": [{"name": s.name, "parts": list(s.parts), "max_slots": s.max_slots} for s in self.skills],
-                "dsn_dims": [list(net.dims) for net in self.dsns], "dsn_greedy": self.dsn_greedy,
+                "dsn_dims": [dsn_dims(net) for net in self.dsns], **kinds, "dsn_greedy": self.dsn_greedy,
                 "penalty_weight": self.context.penalty_weight, "sharing": self.inputs.sharing,
                 "airframe_features": self.inputs.extra_dim, **self.schedule.as_dict(),
                 "spn": _jsonable(dataclasses.asdict(self.sac_config))}

@@ -65,7 +65,7 @@ def _make_skill_alone(name: str):
 
         skill = next(s for s in SkillSet() if s.name == name)
         state, _ = load_checkpoint(skill_file(SKILLS_DIR, name), skill_expectation(skill, env.layout.slices))
-        return SkillAlonePolicy(skill, env.layout.slices, state["dsn"])
+        return SkillAlonePolicy(skill, env.layout.slices, state["dsn"], registry.dsn_fleet(fleet_spec(env)))
     return make
 
 

@@ -35,11 +35,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from learning import registry
 from learning.batched import keep_freed_memory
 from learning.checkpoint import layout_meta, save_checkpoint
+from learning.dsn import DSN_INPUTS
 from learning.loop import run_episode
+from learning.outcome import DEFAULT_OUTCOME_HEAD
 from learning.registry import skill_expectation
 from learning.sac import SacConfig
+from learning.schedule import UpdateSchedule
 from learning.shdrln import SkillLearner, SkillTraining
 from learning.skills import SKILL_NAMES, SkillSet
 from mjsim.checks import choice, integer
@@ -47,7 +51,7 @@ from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
 from mjsim.sim import BACKENDS
 from skyfed import cli
-from skyfed.wiring.policies import skill_context
+from skyfed.wiring.policies import fleet_spec, skill_context
 from skyfed.wiring.provenance import git_commit
 from skyfed.wiring.training import cell, episode_cities, episode_seed
 
@@ -75,7 +79,14 @@ class Args:
     new_cities_every_episode: bool = False
     """Draw new cities at every episode (train.py's streams), so the skills meet many cities."""
     sac: SacConfig = field(default_factory=SacConfig)
-    """Discrete SAC settings of every skill's learner."""
+    """Discrete SAC settings of every skill's learner (``--sac.outcome-head`` with ``--dsn-input fleet``)."""
+    dsn_input: str = "local"
+    """What the DSNs read (learning/dsn.py): local (the skill's local state, the paper's) or fleet (the UAV's
+    velocity, velocity step and airframe numbers before it, scored by an outcome network)."""
+    train_freq: int = 1
+    """Warm slots between two rounds of updates."""
+    gradient_steps: int = 1
+    """Gradient steps per round, each on a fresh batch."""
     torch_threads: int = 1
     """torch intra-op threads."""
     overwrite: bool = False
@@ -95,6 +106,12 @@ def check_args(args: Args) -> None:
         integer("--n-uavs", args.n_uavs, minimum=1)
         integer("--horizon", args.horizon, minimum=1)
         integer("--torch-threads", args.torch_threads, minimum=1)
+        choice("--dsn-input", args.dsn_input, DSN_INPUTS)
+        integer("--train-freq", args.train_freq, minimum=1)
+        integer("--gradient-steps", args.gradient_steps, minimum=1)
+        if args.dsn_input == "local" and args.sac.outcome_head != DEFAULT_OUTCOME_HEAD:
+            raise ValueError(f"--sac.outcome-head {args.sac.outcome_head} needs --dsn-input fleet: the paper's "
+                             "local DSN scores action indices")
     cli.checked("--n-uavs", paper_fleet, args.n_uavs)
 
 
@@ -107,7 +124,9 @@ def make_env(args: Args, episode: int | None) -> FleetEnv:
 
 def train_skill(skill, index: int, env: FleetEnv, args: Args, bar) -> tuple[SkillLearner, list[dict]]:
     """``args.episodes`` episodes of one skill; returns the learner and one row per episode."""
-    learner = SkillLearner(skill, env.layout.slices, env.num_envs, args.sac, seed=args.seed + 1000 * (index + 1))
+    fleet = registry.dsn_fleet(fleet_spec(env)) if args.dsn_input == "fleet" else None
+    learner = SkillLearner(skill, env.layout.slices, env.num_envs, args.sac, seed=args.seed + 1000 * (index + 1),
+                           fleet=fleet, schedule=UpdateSchedule(args.train_freq, args.gradient_steps))
     context = skill_context(env)  # the fleet's, whatever the cities
     rows = []
     for ep in range(args.episodes):
@@ -124,6 +143,17 @@ def train_skill(skill, index: int, env: FleetEnv, args: Args, bar) -> tuple[Skil
                      "mean_run_slots": learner.mean_run_slots(), "seconds": time.perf_counter() - t0, **stats})
         bar.set_postfix(skill=skill.name, reward=f"{rows[-1]['skill_reward']:.3g}", refresh=False)
     return learner, rows
+
+
+def _is_paper_recipe(args: Args) -> bool:
+    """Local DSNs with one update a slot: what the shipped skills are, whose records name neither."""
+    return args.dsn_input == "local" and args.train_freq == 1 and args.gradient_steps == 1
+
+
+def _recipe(learner: SkillLearner) -> dict:
+    """The DSN's input and update schedule where they are not the paper's (a DSN's meta then names them)."""
+    config = learner.config()
+    return {k: config[k] for k in ("dsn_input", "train_freq", "gradient_steps") if k in config}
 
 
 def main(args: Args) -> dict:
@@ -149,7 +179,7 @@ def main(args: Args) -> dict:
                     "max_slots": skills[index].max_slots, "episodes": args.episodes, "seed": args.seed,
                     "backend": args.backend, "n_uavs": args.n_uavs, "horizon": args.horizon,
                     "new_cities_every_episode": args.new_cities_every_episode, "sac": learner.config()["sac"],
-                    "commit": commit}
+                    "commit": commit, **_recipe(learner)}
             save_checkpoint(run.path(f"skill_{name}.pt"), {"dsn": learner.dsn_state()}, meta)
     extra = []
     for r in rows:
@@ -159,6 +189,8 @@ def main(args: Args) -> dict:
     cli.add_provenance(run, commit=commit, episodes=args.episodes, skills=args.skills, backend=args.backend,
                        n_uavs=args.n_uavs, horizon=args.horizon,
                        new_cities_every_episode=args.new_cities_every_episode, sac=dataclasses.asdict(args.sac),
+                       **({} if _is_paper_recipe(args) else {"dsn_input": args.dsn_input, "train_freq": args.train_freq,
+                                                             "gradient_steps": args.gradient_steps}),
                        wall_time_s={"total": time.perf_counter() - t_start, **wall})
     run.finish()
     for name in args.skills:
