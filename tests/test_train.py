@@ -353,6 +353,44 @@ def test_shdrln_kill_and_resume_gives_the_metrics_of_a_straight_run(tmp_path, sk
     assert a == b and "critic_loss" in a[-1] and a[-1]["critic_loss"] != ""
 
 
+def test_shdrln_on_fleet_skills_kill_and_resume_gives_the_metrics_of_a_straight_run(tmp_path):
+    """The testbed's SHDRLN recipe: fleet DSNs (pretrain_skills.py --dsn-input fleet, a Legendre outcome head,
+    two gradient steps a slot) under one shared SPN; its DSNs travel in the checkpoint and evaluate with it."""
+    from learning.sac import SacConfig
+    from skyfed.wiring import evaluation as evaluate
+    from skyfed.wiring import skills as pretrain_skills
+
+    skills = tmp_path / "skills"
+    pretrain_skills.main(pretrain_skills.Args(episodes=1, n_uavs=2, horizon=6, out=skills, seed=3, dsn_input="fleet",
+                                              gradient_steps=2,
+                                              sac=SacConfig(**TINY_SAC, outcome_head="legendre")))
+    _, meta = load_checkpoint(skills / "skill_cover_ues.pt", {"kind": "skill_dsn", "dsn_input": "fleet"})
+    assert meta["gradient_steps"] == 2 and meta["local_dim"] == 48
+    straight = _shdrln_args(tmp_path / "s", skills, episodes=3, sharing="shared")
+    train.main(straight)
+    train.main(_shdrln_args(tmp_path / "p", skills, episodes=2, sharing="shared"))
+    train.main(_shdrln_args(tmp_path / "p", skills, episodes=3, sharing="shared", resume=True))
+    a, b = _comparable(straight.run_dir / "metrics.csv"), _comparable(tmp_path / "p" / "metrics.csv")
+    assert a == b and a[-1]["critic_loss"] != ""
+    config = json.loads((tmp_path / "s" / "config.json").read_text())
+    assert config["agent"]["dsn_inputs"] == ["fleet"] * 6
+    # The run's DSNs are in its checkpoint: it evaluates with skills of another kind in --skills-dir.
+    out = evaluate.main(evaluate.Args(policy=[str(tmp_path / "s")], backend="kinematic", n_uavs=2, episodes=1,
+                                      seed=9, horizon=6, out=tmp_path / "ev"))
+    assert out is not None
+
+
+def test_pretrain_skills_refuses_an_outcome_head_on_local_dsns(tmp_path, capsys):
+    from learning.sac import SacConfig
+    from skyfed.wiring import skills as pretrain_skills
+
+    with pytest.raises(SystemExit) as e:
+        pretrain_skills.main(pretrain_skills.Args(episodes=1, n_uavs=2, horizon=4, out=tmp_path / "o",
+                                                  sac=SacConfig(**TINY_SAC, outcome_head="legendre")))
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "--dsn-input fleet" in err and err.count("\n") == 1
+
+
 def test_shdrln_refuses_a_wrong_skill_file(tmp_path, skills_dir, capsys):
     import shutil
 
