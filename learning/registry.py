@@ -107,6 +107,8 @@ class Algorithm:
     rollout: bool = False
     """Whether its config's ``n_steps`` is the length of an on-policy rollout (train.py: it must divide
     the horizon)."""
+    skill_set: bool = False
+    """Whether it flies skills and its builder takes their names (``skills``)."""
 
     def __post_init__(self):
         declared = {"bf16": self.bf16, "outcome_head": self.outcome_head, "buffer_size": self.replay_size,
@@ -145,12 +147,17 @@ def algorithm(name: str, flag: str = "--algo") -> Algorithm:
 
 
 def build_agent(name: str, spec: FleetSpec, config, seed: int, skills_dir: Path | None = None,
-                sharing: str = DEFAULT_SHARING, schedule=None, n_step: int = 1):
-    """Algorithm ``name``'s fleet agent; the sharing, schedule and n-step go to algorithms that have them."""
+                sharing: str = DEFAULT_SHARING, schedule=None, n_step: int = 1, skills=None):
+    """Algorithm ``name``'s fleet agent; the sharing, schedule, n-step and skill names go to algorithms that
+    have them (``skills`` None: the algorithm's own; ValueError for one that flies no skills)."""
     entry = algorithm(name)
+    if skills is not None and not entry.skill_set:
+        raise ValueError(f"{name} flies no skills; only an algorithm of skills takes a skill set")
     if not entry.sharing:
         return entry.build(spec, config, seed, skills_dir)
     extra = {"n_step": n_step} if entry.n_step else {}
+    if skills is not None:
+        extra["skills"] = skills
     return entry.build(spec, config, seed, skills_dir, sharing=sharing, schedule=schedule, **extra)
 
 
@@ -313,15 +320,15 @@ def _build_flat(class_name: str):
 
 
 def _build_shdrln(spec: FleetSpec, config, seed: int, skills_dir: Path | None, sharing: str = DEFAULT_SHARING,
-                  schedule=None):
+                  schedule=None, skills=None):
     from learning.outcome import DEFAULT_OUTCOME_HEAD
     from learning.shdrln import ShdrlnAgent
-    from learning.skills import SkillSet
+    from learning.skills import skill_set
 
     if config.outcome_head != DEFAULT_OUTCOME_HEAD:
         raise ValueError(f"outcome head {config.outcome_head!r}: SHDRLN's SPN scores skill indices and has no "
                          "outcome head")
-    skills = SkillSet()
+    skills = skill_set(skills)
     agent = ShdrlnAgent(spec.n_agents, spec.layout, config, skills, context=spec.skill_context, seed=seed,
                         schedule=schedule, rows=spec.rows, device=spec.device, dsn_fleet=dsn_fleet(spec),
                         **_sharing(spec, sharing))
@@ -353,7 +360,7 @@ def _register_builtin() -> None:
     register("shdrln", Algorithm(_build_shdrln, SacConfig, lambda: dataclasses.replace(DEFAULT_SPN_CONFIG),
                                  federates="the SPN",
                                  sharing=tuple(m for m in SHARING if m not in (SPEED_SHARING, OUTCOME_SHARING)),
-                                 bf16=True, outcome_head=True, replay_size=True))
+                                 bf16=True, outcome_head=True, replay_size=True, skill_set=True))
     register("sac", Algorithm(_build_flat("SacAgent"), SacConfig, federates="the SAC actor", sharing=SHARING,
                               n_step=True, new_airframes=True, bf16=True, outcome_head=True, replay_size=True))
     # D3QN's dueling streams score action indices: it has no outcome-scored networks.

@@ -41,8 +41,8 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-__all__ = ["SKILL_NAMES", "Skill", "SkillContext", "SkillSet", "part_indices", "uncovered_pieces",
-           "normalised_entropy", "default_skills"]
+__all__ = ["SKILL_NAMES", "EXTRA_SKILL_NAMES", "ALL_SKILL_NAMES", "Skill", "SkillContext", "SkillSet", "ServeTask",
+           "part_indices", "uncovered_pieces", "normalised_entropy", "default_skills", "skill_set"]
 
 SKILL_NAMES = ("cover_ues", "cover_backlog", "save_energy", "balance_dwell", "connect_uncovered", "cover_blocks")
 """The six skills in the paper's order (strategies 1-6 of section V-C)."""
@@ -275,6 +275,35 @@ class CoverBlocks(Skill):
     def gain(self, obs, next_obs, info, layout, context):
         before, after = _part(obs, layout, "covered"), _part(next_obs, layout, "covered")
         return ((after > 0.5).sum(-1) - (before > 0.5).sum(-1)).astype(np.float64)
+
+
+@dataclass(frozen=True)
+class ServeTask(Skill):
+    """Beyond the paper's six: the task itself, eq. (20)'s reward of the slot (its coverage, efficiency and
+    waiting terms as the env's info gives them; the violation penalty as every skill's)."""
+
+    def gain(self, obs, next_obs, info, layout, context):
+        return (np.asarray(info["reward_coverage"], np.float64) + np.asarray(info["reward_efficiency"], np.float64)
+                + np.asarray(info["reward_waiting"], np.float64))
+
+
+EXTRA_SKILL_NAMES = ("serve",)
+"""Skills beyond the paper's six that a skill set may also hold (``serve``: :class:`ServeTask`)."""
+ALL_SKILL_NAMES = SKILL_NAMES + EXTRA_SKILL_NAMES
+#: Every part of the paper's observation, in its order: what ``serve`` sees (the flat learners' state).
+_WHOLE_STATE = ("position", "velocity", "energy", "ue_info", "ue_count", "obstacles", "dwell", "covered", "processed")
+
+
+def skill_set(names: Sequence[str] | None = None, max_slots: int = 5) -> SkillSet:
+    """The skills ``names`` in the order given (default: the paper's six); ValueError listing the valid names."""
+    if names is None:
+        return SkillSet(default_skills(max_slots))
+    known = {s.name: s for s in default_skills(max_slots)}
+    known["serve"] = ServeTask("serve", _WHOLE_STATE, max_slots)
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise ValueError(f"unknown skill {unknown[0]!r}; valid: {', '.join(ALL_SKILL_NAMES)}")
+    return SkillSet([known[n] for n in names])
 
 
 def default_skills(max_slots: int = 5) -> tuple[Skill, ...]:

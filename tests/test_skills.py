@@ -206,3 +206,30 @@ def test_cover_backlog_on_the_env_reads_the_backlog_before_the_slots_uploads():
     ctx = SkillContext(hover_energy_j=np.array([171.0]))
     np.testing.assert_allclose(SKILLS[1].reward(obs, next_obs, info, LAYOUT, ctx), [410.0 / 620.0])
     assert not SKILLS[1].done(np.array([1]), next_obs, info, LAYOUT, ctx)[0]  # 66 % < 75 %
+
+
+def test_serve_skill_reward_is_the_envs_eq_20_reward_and_it_sees_the_whole_state():
+    from learning.skills import skill_set
+    from mjsim.env import FleetEnv
+    from mjsim.fleet import paper_fleet
+
+    env = FleetEnv(paper_fleet(3), seed=2)
+    obs, _ = env.reset(seed=2)
+    serve = skill_set(["serve"])[0]
+    ctx = SkillContext(penalty_weight=env.agent_spec()["penalty_weight"])
+    rng = np.random.default_rng(0)
+    for _ in range(12):
+        nxt, reward, _, _, info = env.step(rng.integers(0, 17, 3))
+        np.testing.assert_allclose(serve.reward(obs, nxt, info, env.layout.slices, ctx), reward, rtol=1e-12)
+        obs = nxt
+    assert serve.local_dim(env.layout.slices) == env.layout.size
+    assert serve.done(np.array([4, 5, 1]), obs, info, env.layout.slices, ctx).tolist() == [False, True, False]
+
+
+def test_skill_set_by_names_keeps_their_order_and_lists_the_valid_ones():
+    from learning.skills import ALL_SKILL_NAMES, skill_set
+
+    assert skill_set().names == SKILL_NAMES
+    assert skill_set(["serve", "cover_blocks"]).names == ("serve", "cover_blocks")
+    with pytest.raises(ValueError, match="unknown skill 'hover'; valid: " + ", ".join(ALL_SKILL_NAMES)):
+        skill_set(["cover_ues", "hover"])

@@ -380,6 +380,42 @@ def test_shdrln_on_fleet_skills_kill_and_resume_gives_the_metrics_of_a_straight_
     assert out is not None
 
 
+def test_shdrln_with_the_serve_skill_trains_exports_and_evaluates_with_its_seven_skills(tmp_path, skills_dir,
+                                                                                        capsys):
+    import shutil
+
+    from learning.sac import SacConfig
+    from learning.skills import SKILL_NAMES
+    from skyfed.wiring import evaluation as evaluate
+    from skyfed.wiring import export
+    from skyfed.wiring import skills as pretrain_skills
+
+    seven = tmp_path / "seven"
+    shutil.copytree(skills_dir, seven)
+    pretrain_skills.main(pretrain_skills.Args(skills=["serve"], episodes=1, n_uavs=2, horizon=6, out=tmp_path / "sv",
+                                              seed=3, sac=SacConfig(**TINY_SAC)))
+    shutil.copy(tmp_path / "sv" / "skill_serve.pt", seven)
+    names = [*SKILL_NAMES, "serve"]
+    run = _shdrln_args(tmp_path / "r", seven, episodes=2, skills=names)
+    train.main(run)
+    _, meta = load_checkpoint(tmp_path / "r" / "checkpoint.pt")
+    assert [s["name"] for s in meta["agent"]["skills"]] == names and meta["run"]["skills"] == names
+    assert len(meta["agent"]["dsn_dims"]) == 7
+    usage = json.loads((tmp_path / "r" / "config.json").read_text())
+    assert "--skills " + " ".join(names) in usage["command"]
+    # A resume with another skill set is refused; the default run records no skill set at all.
+    with pytest.raises(SystemExit):
+        train.main(_shdrln_args(tmp_path / "r", seven, episodes=3, resume=True))
+    assert "skills" in capsys.readouterr().err
+    export.main(export.Args(tmp_path / "r", out=tmp_path / "m"))
+    for policy in (tmp_path / "r", tmp_path / "m"):
+        evaluate.main(evaluate.Args(policy=[str(policy)], backend="kinematic", n_uavs=2, episodes=1, seed=9,
+                                    horizon=6, out=tmp_path / f"ev-{policy.name}"))
+    with pytest.raises(SystemExit):
+        train.main(_args(tmp_path / "sac", algo="sac", skills=names))
+    assert "--skills: sac flies no skills" in capsys.readouterr().err
+
+
 def test_pretrain_skills_refuses_an_outcome_head_on_local_dsns(tmp_path, capsys):
     from learning.sac import SacConfig
     from skyfed.wiring import skills as pretrain_skills

@@ -193,10 +193,20 @@ def fleet_spec(env: FleetEnv, device: str = "cpu") -> FleetSpec:
 
 
 def build_agent(algo: str, env: FleetEnv, config, seed: int, skills_dir: Path | None = None,
-                sharing: str = DEFAULT_SHARING, schedule=None, n_step: int = 1, device: str = "cpu"):
+                sharing: str = DEFAULT_SHARING, schedule=None, n_step: int = 1, device: str = "cpu", skills=None):
     """``algo``'s fleet agent for ``env`` (:func:`learning.registry.build_agent` on its :func:`fleet_spec`)."""
     return registry.build_agent(algo, fleet_spec(env, device), config, seed, skills_dir, sharing=sharing,
-                                schedule=schedule, n_step=n_step)
+                                schedule=schedule, n_step=n_step, skills=skills)
+
+
+def checkpoint_skills(meta: dict) -> list[str] | None:
+    """The skill names an agent of skills flew, as its checkpoint's agent config lists them; None when it is
+    the paper's six (or the agent flies none)."""
+    from learning.skills import SKILL_NAMES
+
+    agent = meta.get("agent")
+    names = [s["name"] for s in agent.get("skills", [])] if isinstance(agent, dict) else []
+    return None if not names or tuple(names) == tuple(SKILL_NAMES) else names
 
 
 def agent_from_checkpoint(state: dict, meta: dict, env: FleetEnv, skills_dir: Path | None = None,
@@ -208,7 +218,8 @@ def agent_from_checkpoint(state: dict, meta: dict, env: FleetEnv, skills_dir: Pa
     """
     algo = meta["algo"]
     agent = build_agent(algo, env, config_from_dict(algo, meta.get("config")), int(meta.get("seed", 0)),
-                        skills_dir, sharing=checkpoint_sharing(meta), n_step=checkpoint_n_step(meta), device=device)
+                        skills_dir, sharing=checkpoint_sharing(meta), n_step=checkpoint_n_step(meta), device=device,
+                        skills=checkpoint_skills(meta))
     if "policy" in state:  # a shipped model (scripts/export_policy.py): acting only, maybe float16
         agent.load_policy_state(cast_floats(state["policy"], torch.float32))
     else:

@@ -45,7 +45,7 @@ from learning.registry import skill_expectation
 from learning.sac import SacConfig
 from learning.schedule import UpdateSchedule
 from learning.shdrln import SkillLearner, SkillTraining
-from learning.skills import SKILL_NAMES, SkillSet
+from learning.skills import ALL_SKILL_NAMES, SKILL_NAMES, skill_set
 from mjsim.checks import choice, integer
 from mjsim.env import FleetEnv
 from mjsim.fleet import paper_fleet
@@ -63,7 +63,7 @@ BASE_COLUMNS = ("skill", "episode", "skill_reward", "eta", "waiting_time", "cove
 @dataclass
 class Args:
     skills: list[str] = field(default_factory=lambda: list(SKILL_NAMES))
-    """Skills to train (default: all six)."""
+    """Skills to train (default: the paper's six; ``serve``, eq. (20)'s reward itself, beyond them)."""
     episodes: int = 30
     """Episodes per skill."""
     seed: int = 0
@@ -99,7 +99,7 @@ def outputs_of(args: Args) -> list[str]:
 
 def check_args(args: Args) -> None:
     with cli.arguments():
-        cli.distinct("--skills", args.skills, SKILL_NAMES)
+        cli.distinct("--skills", args.skills, ALL_SKILL_NAMES)
         integer("--episodes", args.episodes, minimum=1)
         integer("--seed", args.seed, minimum=0)
         choice("--backend", args.backend, BACKENDS)
@@ -165,7 +165,7 @@ def main(args: Args) -> dict:
     # The code that runs is the code at the start (the tree may change during a long run).
     commit = git_commit()
     env = make_env(args, 0 if args.new_cities_every_episode else None)
-    skills = SkillSet()
+    skills = skill_set(ALL_SKILL_NAMES)  # an index per skill whatever --skills holds: each its own seed
     rows, wall = [], {}
     total = len(args.skills) * args.episodes * args.horizon
     with cli.progress(total=total, unit="slot", desc="pretrain skills") as bar:

@@ -101,6 +101,7 @@ from learning.sharing import (
     SHARING,
     is_shared,
 )
+from learning.skills import ALL_SKILL_NAMES
 from learning.trainer import BLOCK, Callback, Trainer, block_averages
 from mjsim import outputs
 from mjsim.checks import choice, in_range, integer, positive
@@ -179,6 +180,9 @@ class _Args:
     """Draw new cities at every episode (a new environment each time)."""
     skills_dir: Path = Path("assets/models/skills")
     """Pretrained skill networks (skill_<name>.pt) for shdrln."""
+    skills: list[str] | None = None
+    """SHDRLN's skills, in order (default: the paper's six; ``serve``, eq. (20)'s reward itself, beyond them),
+    each read from --skills-dir. Left out of the recorded command and identity when not given."""
     horizon: int = 150
     """Slots per episode (T)."""
     power_model: str | None = None
@@ -300,6 +304,10 @@ def check_args(args) -> list[UavSpec]:
             registry.check_finite(algo_config(args), f"--{args.algo}.")
         apply_precision(args)
         check_shard(args)
+        if args.skills is not None:
+            if args.algo != "shdrln":
+                raise ValueError(f"--skills: {args.algo} flies no skills (only shdrln does)")
+            cli.distinct("--skills", args.skills, ALL_SKILL_NAMES)
         if args.algo == "shdrln" and not args.resume and not Path(args.skills_dir).is_dir():
             raise ValueError(f"--skills-dir {args.skills_dir} is not a folder (pretrain the skills with "
                              "scripts/pretrain_skills.py)")
@@ -486,6 +494,7 @@ def identity(args) -> dict:
     out.update(migrations.leave_out_implied({
         "init_from": None if args.init_from is None else str(args.init_from),
         "first_uav": 1 if args.first_uav is None else args.first_uav,
+        "skills": None if args.skills is None else list(args.skills),
         "random_airframes": bool(args.random_airframes),
         "shard": None if args.shard is None else [args.shard, args.shards],
         # Any still air (no speed, no shear) is the still air an absent wind stands for.
@@ -802,7 +811,7 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
         # A resumed agent's skills come from its checkpoint, not from --skills-dir.
         agent = build_agent(args.algo, env, algo_config(args), args.seed, None if args.resume else args.skills_dir,
                             sharing=args.sharing, schedule=UpdateSchedule(args.train_freq, args.gradient_steps),
-                            n_step=args.n_step, device=str(resolve_device(args.device)))
+                            n_step=args.n_step, device=str(resolve_device(args.device)), skills=args.skills)
     except CheckpointError as e:
         cli.fail(f"--skills-dir: {e}")
     settings = federation_settings(args)
