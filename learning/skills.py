@@ -16,6 +16,12 @@ is computed per slot for the whole fleet at once from the observation parts
                         of 4-connected pieces of the uncovered blocks  obstacles
     cover_blocks        blocks newly covered in the slot               covered, position, velocity,
                                                                        obstacles
+    serve (beyond the   eq. (20)'s reward of the slot: its coverage,   the whole observation
+    paper's six)        efficiency and waiting terms
+
+``serve`` is not one of the paper's strategies: it is the task itself as a
+skill, so that an SPN can hand a few slots to a network trained on the
+fleet's own reward; a skill set holds it only when asked (:func:`skill_set`).
 
 Each skill ends after 5 slots; cover_ues also once the UEs covered exceed 75 %
 of those observed, cover_backlog once the covered backlog reaches 75 % of the
