@@ -75,3 +75,11 @@ def test_per_uav_figure_numbers_its_bars_by_table_ii_index(tmp_path, monkeypatch
     for ax in figures[0].axes:
         assert [round(p.get_x() + p.get_width() / 2, 6) for p in ax.patches] == [21.0, 22.0, 23.0]
         assert list(ax.get_xticks()) == [21, 23]
+
+
+def test_oracle_fractions_divide_each_mean_eta_by_the_oracles():
+    from skyfed.wiring.evaluation import oracle_fractions
+
+    summary = {"manual": {"eta": [2.0, 0.1]}, "oracle": {"eta": [4.0, 0.2]}, "model": {"eta": [3.0, 0.3]}}
+    assert oracle_fractions(summary) == {"manual": 0.5, "model": 0.75}
+    assert oracle_fractions({"manual": {"eta": [2.0, 0.1]}}) == {}

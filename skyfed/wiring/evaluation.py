@@ -247,6 +247,18 @@ def main(args: Args) -> dict:
         speed = f"{r[SPEED][0]:.3g} +- {r[SPEED][1]:.2g}"
         print(f"{shown[name]:>{w}} | {cells[0]:>18} | {cells[1]:>18} | {cells[2]:>16} | {covered:>14} | {met:>28} | "
               f"{speed:>12}")
+    fractions = oracle_fractions(summary)
+    if fractions:
+        print("eta as a fraction of the privileged oracle's: "
+              + ", ".join(f"{name} {share:.2f}" for name, share in fractions.items()))
     print(f"written: {args.out}/{', '.join(OUTPUTS)}, manifest.json")
     return summary
+
+
+def oracle_fractions(summary: dict) -> dict[str, float]:
+    """Each other policy's mean eta over the oracle's, where the summary holds the oracle (empty otherwise)."""
+    if "oracle" not in summary or summary["oracle"]["eta"][0] <= 0:
+        return {}
+    ref = summary["oracle"]["eta"][0]
+    return {name: r["eta"][0] / ref for name, r in summary.items() if name != "oracle"}
 
