@@ -20,8 +20,8 @@ EPISODES ?= 3
 DEMO_EPISODES ?= 8
 demo: $(BIN)/.installed
 	$(BIN)/python scripts/train.py --algo shdrln --backend kinematic --n-uavs 20 --episodes $(DEMO_EPISODES) --seed 1 --run-dir $(OUT)/demo/shdrln --skills-dir assets/models/skills --shdrln.target-entropy 0.896 --shdrln.init-alpha 1.0 --shdrln.alpha-lr 0.003 --new-cities-every-episode --overwrite
-	$(BIN)/python scripts/evaluate.py --policy random manual oracle $(OUT)/demo/shdrln assets/models/shdrln-fleet20 assets/models/sac-shared-fleet20 assets/models/sac-legendre-fleet20 --backend kinematic --episodes $(EPISODES) --seed 1000 --out $(OUT)/eval/kinematic --overwrite
-	$(BIN)/python scripts/evaluate.py --policy random manual oracle $(OUT)/demo/shdrln assets/models/shdrln-fleet20 assets/models/sac-shared-fleet20 assets/models/sac-legendre-fleet20 --backend mujoco --episodes $(EPISODES) --seed 1000 --out $(OUT)/eval/mujoco --overwrite
+	$(BIN)/python scripts/evaluate.py --policy random manual oracle $(OUT)/demo/shdrln assets/models/shdrln-fleet20 assets/models/shdrln-shared-fleet20 assets/models/sac-shared-fleet20 assets/models/sac-legendre-fleet20 --backend kinematic --episodes $(EPISODES) --seed 1000 --out $(OUT)/eval/kinematic --overwrite
+	$(BIN)/python scripts/evaluate.py --policy random manual oracle $(OUT)/demo/shdrln assets/models/shdrln-fleet20 assets/models/shdrln-shared-fleet20 assets/models/sac-shared-fleet20 assets/models/sac-legendre-fleet20 --backend mujoco --episodes $(EPISODES) --seed 1000 --out $(OUT)/eval/mujoco --overwrite
 
 fly: $(BIN)/.installed
 	$(BIN)/python scripts/fly.py --out $(OUT)/fly --overwrite

@@ -86,6 +86,27 @@ def test_each_shipped_skill_flies_alone_and_repeats():
         assert all((x == y).all() for x, y in zip(*runs))
 
 
+def test_the_shipped_fleet_skills_and_their_shdrln_fleet_load_and_fly_any_fleet():
+    """assets/models/skills-fleet: seven fleet DSNs made for the paper's layout and actions; the shipped shared
+    SHDRLN fleet carries them, and as a shared network flies a fleet of another size (here j = 5..7)."""
+    from learning.checkpoint import load_checkpoint
+    from learning.dsn import dsn_from_state, dsn_kind
+    from learning.skills import ALL_SKILL_NAMES
+    from mjsim.constants import MODELS_DIR
+    from skyfed import api
+
+    for name in ALL_SKILL_NAMES:
+        state, meta = load_checkpoint(MODELS_DIR / "skills-fleet" / f"skill_{name}.pt",
+                                      {"kind": "skill_dsn", "skill": name, "dsn_input": "fleet"})
+        assert dsn_kind(dsn_from_state(state["dsn"])) == "fleet"
+    env = api.make_env(3, seed=4, first_uav=5, horizon=6, n_ues=10)
+    policy = api.load_policy("shdrln-shared-fleet20", env)
+    assert policy.agent.skills.names == ALL_SKILL_NAMES
+    assert [dsn_kind(net) for net in policy.agent.dsns] == ["fleet"] * 7
+    result = api.evaluate({"model": policy}, env, episodes=1, seed=4)
+    assert result.summary["model"]["eta"][0] > 0
+
+
 def test_sampled_evaluation_repeats_and_differs_from_greedy(tmp_path):
     from skyfed.wiring import evaluation as evaluate
 
