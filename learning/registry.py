@@ -334,7 +334,12 @@ def _build_shdrln(spec: FleetSpec, config, seed: int, skills_dir: Path | None, s
                         **_sharing(spec, sharing))
     # A checkpoint carries its DSNs: only a new run reads them from skills_dir.
     if skills_dir is not None:
-        agent.load_skills(load_skill_dsns(skills_dir, skills, spec.layout))
+        from learning.checkpoint import CheckpointError
+
+        try:
+            agent.load_skills(load_skill_dsns(skills_dir, skills, spec.layout))
+        except ValueError as e:  # a DSN that does not fit this fleet: the same one line as a wrong file
+            raise CheckpointError(f"{skills_dir}: {e}") from None
     return agent
 
 

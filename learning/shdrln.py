@@ -349,6 +349,8 @@ class ShdrlnAgent(SacDecisionAgent, SkillAgent):
         g = torch.Generator().manual_seed(seed + 3)
         self.dsns = [FleetMLP(1, dim, N_ATOMIC, tuple(dsn_hidden), generator=g).requires_grad_(False)
                      for dim in self.skills.local_dims(self.layout)]
+        if dsn_fleet is not None and len(dsn_fleet.airframes) != self.n_uavs:
+            raise ValueError(f"dsn_fleet has {len(dsn_fleet.airframes)} airframes for {n_uavs} UAVs")
         self.dsn_fleet = dsn_fleet
         self.dsn_inputs = [DsnInput(s.indices(self.layout), self.layout) for s in self.skills]
         self._gen = torch.Generator().manual_seed(seed + 2)
@@ -366,6 +368,9 @@ class ShdrlnAgent(SacDecisionAgent, SkillAgent):
         """Install a pretrained DSN (weights as :func:`dsn_from_state` takes) for one skill."""
         d = self.skills.index(skill) if isinstance(skill, str) else int(skill)
         net = dsn_from_state(state)
+        if self.fleet_rows is not None and dsn_kind(net) != "local":
+            raise ValueError(f"the DSN for skill {self.skills[d].name!r} is a fleet DSN; a shard of a fleet flies "
+                             "local DSNs only (its draws are made for all UAVs at once)")
         self.dsn_inputs[d] = _dsn_input(self.skills[d], self.layout, net, self.dsn_fleet)
         self.dsns[d] = net
         self._fused = None

@@ -188,3 +188,17 @@ def test_shdrln_with_fleet_dsns_resumes_bit_identically():
     b.load_state_dict(saved)
     assert drive_agent(b, 6, 11) == rest_a
     assert any("critic_loss" in s for _, _, s in rest_a)
+
+
+def test_a_shard_refuses_fleet_dsns_and_the_fleet_must_match_the_uavs():
+    from learning.batched import FleetRows
+
+    f = fleet()
+    state = dsn_state(build_fleet_dsn(fleet_dsn_spec(3 + 5 + 37, (8,), "legendre", table())))
+    shard = ShdrlnAgent(U, LAYOUT, SacConfig(hidden=(8,), shardable=True), dsn_hidden=(8,), dsn_fleet=f,
+                        rows=FleetRows(first=0, count=U, total=2 * U))
+    with pytest.raises(ValueError, match="shard of a fleet flies local DSNs only"):
+        shard.load_skill("cover_blocks", state)
+    with pytest.raises(ValueError, match="2 airframes for 3 UAVs"):
+        ShdrlnAgent(U, LAYOUT, SacConfig(hidden=(8,)), dsn_hidden=(8,),
+                    dsn_fleet=DsnFleet(f.airframes[:2], f.velocity_step[:2], f.action_table))

@@ -414,6 +414,12 @@ def test_shdrln_with_the_serve_skill_trains_exports_and_evaluates_with_its_seven
     with pytest.raises(SystemExit):
         train.main(_args(tmp_path / "sac", algo="sac", skills=names))
     assert "--skills: sac flies no skills" in capsys.readouterr().err
+    # --init-from another skill set is refused in one line; the paper's six named in full are no skill set.
+    with pytest.raises(SystemExit) as e:
+        train.main(_shdrln_args(tmp_path / "i", seven, episodes=1, init_from=tmp_path / "r"))
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "--skills" in err and err.count("\n") == 1
+    assert "skills" not in train.identity(_shdrln_args(tmp_path / "x", seven, skills=list(SKILL_NAMES)))
 
 
 def test_pretrain_skills_refuses_an_outcome_head_on_local_dsns(tmp_path, capsys):

@@ -237,12 +237,12 @@ def registered(factories: dict[str, Callable]) -> Iterator[None]:
 @functools.lru_cache(maxsize=4)
 def dsn_depth(skills_dir: Path = policies.SKILLS_DIR) -> int:
     """Hidden layers of the skills' DSNs in ``skills_dir`` (the deepest of the six), read from their weights."""
-    from learning.shdrln import dsn_from_state
+    from learning.dsn import dsn_dims, dsn_from_state
     from learning.skills import SkillSet
     from mjsim.observation import ObservationLayout
 
     dsns = policies.load_skill_dsns(skills_dir, SkillSet(), ObservationLayout().slices)
-    return max(len(dsn_from_state(s).dims) - 2 for s in dsns.values())
+    return max(len(dsn_dims(dsn_from_state(s))) - 2 for s in dsns.values())
 
 
 def skills_digest(skills_dir: Path = policies.SKILLS_DIR) -> str:

@@ -125,6 +125,9 @@ def make_env(args: Args, episode: int | None) -> FleetEnv:
 def train_skill(skill, index: int, env: FleetEnv, args: Args, bar) -> tuple[SkillLearner, list[dict]]:
     """``args.episodes`` episodes of one skill; returns the learner and one row per episode."""
     fleet = registry.dsn_fleet(fleet_spec(env)) if args.dsn_input == "fleet" else None
+    if args.dsn_input == "fleet" and fleet is None:
+        cli.fail("--dsn-input fleet needs an env that says what its actions do (agent_spec's action_table and "
+                 "velocity_step)")
     learner = SkillLearner(skill, env.layout.slices, env.num_envs, args.sac, seed=args.seed + 1000 * (index + 1),
                            fleet=fleet, schedule=UpdateSchedule(args.train_freq, args.gradient_steps))
     context = skill_context(env)  # the fleet's, whatever the cities

@@ -101,7 +101,7 @@ from learning.sharing import (
     SHARING,
     is_shared,
 )
-from learning.skills import ALL_SKILL_NAMES
+from learning.skills import ALL_SKILL_NAMES, SKILL_NAMES
 from learning.trainer import BLOCK, Callback, Trainer, block_averages
 from mjsim import outputs
 from mjsim.checks import choice, in_range, integer, positive
@@ -305,7 +305,7 @@ def check_args(args) -> list[UavSpec]:
         apply_precision(args)
         check_shard(args)
         if args.skills is not None:
-            if args.algo != "shdrln":
+            if not registry.algorithm(args.algo).skill_set:
                 raise ValueError(f"--skills: {args.algo} flies no skills (only shdrln does)")
             cli.distinct("--skills", args.skills, ALL_SKILL_NAMES)
         if args.algo == "shdrln" and not args.resume and not Path(args.skills_dir).is_dir():
@@ -494,7 +494,8 @@ def identity(args) -> dict:
     out.update(migrations.leave_out_implied({
         "init_from": None if args.init_from is None else str(args.init_from),
         "first_uav": 1 if args.first_uav is None else args.first_uav,
-        "skills": None if args.skills is None else list(args.skills),
+        # The paper's six named in full are the skill set an absent --skills stands for.
+        "skills": None if args.skills is None or tuple(args.skills) == SKILL_NAMES else list(args.skills),
         "random_airframes": bool(args.random_airframes),
         "shard": None if args.shard is None else [args.shard, args.shards],
         # Any still air (no speed, no shear) is the still air an absent wind stands for.
@@ -580,7 +581,8 @@ def read_init_checkpoint(args, env: FleetEnv) -> dict:
             raise CheckpointError(f"checkpoint {path}: holds no training state (an exported model has no critics or "
                                   "optimiser; give the run folder)")
         run = dict(meta.get("run", {}))
-        refuse_mismatch(path, run, identity(args), ("config", *LEARNING_SETTINGS), args.algo)
+        # An absent skill set (in either) is the paper's six.
+        refuse_mismatch(path, run, identity(args), ("config", *LEARNING_SETTINGS, "skills"), args.algo)
     except CheckpointError as e:
         cli.fail(f"--init-from: {e}")
     return state
