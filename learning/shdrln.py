@@ -21,8 +21,10 @@ target then discounts by gamma^k (the SMDP target). One SPN update per slot
 once every UAV's S-ER holds ``warmup`` skill transitions.
 
 The DSNs: one network per skill, shared by the fleet (the intra-skill
-policy is common; each UAV's termination uses its own numbers), each a
-:class:`FleetMLP` with one agent applied to all UAVs' local states at once.
+policy is common; each UAV's termination uses its own numbers): the paper's
+``local`` DSN, a :class:`FleetMLP` with one agent applied to all UAVs' local
+states at once, or a ``fleet`` DSN that also reads each UAV's velocity step
+and airframe and scores actions by their outcome (:mod:`learning.dsn`).
 :class:`SkillLearner` pretrains one by discrete SAC on atomic actions with
 the skill's reward (:mod:`learning.skills`), fed every UAV's experience.
 """
