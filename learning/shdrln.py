@@ -125,6 +125,9 @@ class SkillLearner:
                                       head=self.sac_config.outcome_head)
         dim = self.inputs.dim
         self.sac = FleetDiscreteSAC(1, dim, N_ATOMIC, self.sac_config, seed, network=network)
+        if fleet is not None:  # what rebuilds it, as learning.dsn.build_fleet_dsn tags the DSNs it builds
+            self.sac.actor.dsn_spec = fleet_dsn_spec(dim, self.sac_config.hidden, self.sac_config.outcome_head,
+                                                     fleet.action_table)
         cap = math.ceil(self.sac_config.buffer_size / self.n_uavs)
         self.replay = FleetReplay(self.n_uavs, cap, dim, seed=seed + 1)
         self.per_uav_batch = math.ceil(self.sac_config.batch_size / self.n_uavs)
@@ -146,9 +149,7 @@ class SkillLearner:
         ``local`` DSN, the weights with their spec for a ``fleet`` one."""
         if self.inputs.fleet is None:
             return self.sac.actor.agent_state(0)
-        spec = fleet_dsn_spec(self.inputs.dim, self.sac_config.hidden, self.sac_config.outcome_head,
-                              self.inputs.fleet.action_table)
-        return {"fleet": spec, "weights": {k: v.detach().clone() for k, v in self.sac.actor.state_dict().items()}}
+        return dsn_state(self.sac.actor)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, greedy: bool = False) -> np.ndarray:

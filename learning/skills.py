@@ -48,7 +48,8 @@ import numba
 import numpy as np
 
 __all__ = ["SKILL_NAMES", "EXTRA_SKILL_NAMES", "ALL_SKILL_NAMES", "Skill", "SkillContext", "SkillSet", "ServeTask",
-           "part_indices", "uncovered_pieces", "normalised_entropy", "default_skills", "skill_set"]
+           "part_indices", "uncovered_pieces", "normalised_entropy", "default_skills", "chosen_skills",
+           "skill_set"]
 
 SKILL_NAMES = ("cover_ues", "cover_backlog", "save_energy", "balance_dwell", "connect_uncovered", "cover_blocks")
 """The six skills in the paper's order (strategies 1-6 of section V-C)."""
@@ -298,6 +299,11 @@ EXTRA_SKILL_NAMES = ("serve",)
 ALL_SKILL_NAMES = SKILL_NAMES + EXTRA_SKILL_NAMES
 #: Every part of the paper's observation, in its order: what ``serve`` sees (the flat learners' state).
 _WHOLE_STATE = ("position", "velocity", "energy", "ue_info", "ue_count", "obstacles", "dwell", "covered", "processed")
+
+
+def chosen_skills(names: Sequence[str] | None) -> list[str] | None:
+    """``names`` as a list, or None when they are the paper's six in order (what no choice stands for)."""
+    return None if names is None or tuple(names) == SKILL_NAMES else list(names)
 
 
 def skill_set(names: Sequence[str] | None = None, max_slots: int = 5) -> SkillSet:

@@ -202,11 +202,11 @@ def build_agent(algo: str, env: FleetEnv, config, seed: int, skills_dir: Path | 
 def checkpoint_skills(meta: dict) -> list[str] | None:
     """The skill names an agent of skills flew, as its checkpoint's agent config lists them; None when it is
     the paper's six (or the agent flies none)."""
-    from learning.skills import SKILL_NAMES
+    from learning.skills import chosen_skills
 
     agent = meta.get("agent")
     names = [s["name"] for s in agent.get("skills", [])] if isinstance(agent, dict) else []
-    return None if not names or tuple(names) == tuple(SKILL_NAMES) else names
+    return chosen_skills(names) if names else None
 
 
 def agent_from_checkpoint(state: dict, meta: dict, env: FleetEnv, skills_dir: Path | None = None,

@@ -148,15 +148,12 @@ def train_skill(skill, index: int, env: FleetEnv, args: Args, bar) -> tuple[Skil
     return learner, rows
 
 
-def _is_paper_recipe(args: Args) -> bool:
-    """Local DSNs with one update a slot: what the shipped skills are, whose records name neither."""
-    return args.dsn_input == "local" and args.train_freq == 1 and args.gradient_steps == 1
-
-
-def _recipe(learner: SkillLearner) -> dict:
-    """The DSN's input and update schedule where they are not the paper's (a DSN's meta then names them)."""
-    config = learner.config()
-    return {k: config[k] for k in ("dsn_input", "train_freq", "gradient_steps") if k in config}
+def _recipe(args: Args) -> dict:
+    """The DSNs' input and update schedule, where they are not the paper's (local DSNs, one update a slot: what
+    the shipped skills are, whose records name neither); the DSNs' meta and the provenance then name them."""
+    if args.dsn_input == "local" and args.train_freq == 1 and args.gradient_steps == 1:
+        return {}
+    return {"dsn_input": args.dsn_input, "train_freq": args.train_freq, "gradient_steps": args.gradient_steps}
 
 
 def main(args: Args) -> dict:
@@ -182,7 +179,7 @@ def main(args: Args) -> dict:
                     "max_slots": skills[index].max_slots, "episodes": args.episodes, "seed": args.seed,
                     "backend": args.backend, "n_uavs": args.n_uavs, "horizon": args.horizon,
                     "new_cities_every_episode": args.new_cities_every_episode, "sac": learner.config()["sac"],
-                    "commit": commit, **_recipe(learner)}
+                    "commit": commit, **_recipe(args)}
             save_checkpoint(run.path(f"skill_{name}.pt"), {"dsn": learner.dsn_state()}, meta)
     extra = []
     for r in rows:
@@ -192,8 +189,7 @@ def main(args: Args) -> dict:
     cli.add_provenance(run, commit=commit, episodes=args.episodes, skills=args.skills, backend=args.backend,
                        n_uavs=args.n_uavs, horizon=args.horizon,
                        new_cities_every_episode=args.new_cities_every_episode, sac=dataclasses.asdict(args.sac),
-                       **({} if _is_paper_recipe(args) else {"dsn_input": args.dsn_input, "train_freq": args.train_freq,
-                                                             "gradient_steps": args.gradient_steps}),
+                       **_recipe(args),
                        wall_time_s={"total": time.perf_counter() - t_start, **wall})
     run.finish()
     for name in args.skills:

@@ -101,7 +101,7 @@ from learning.sharing import (
     SHARING,
     is_shared,
 )
-from learning.skills import ALL_SKILL_NAMES, SKILL_NAMES
+from learning.skills import ALL_SKILL_NAMES, chosen_skills
 from learning.trainer import BLOCK, Callback, Trainer, block_averages
 from mjsim import outputs
 from mjsim.checks import choice, in_range, integer, positive
@@ -495,7 +495,7 @@ def identity(args) -> dict:
         "init_from": None if args.init_from is None else str(args.init_from),
         "first_uav": 1 if args.first_uav is None else args.first_uav,
         # The paper's six named in full are the skill set an absent --skills stands for.
-        "skills": None if args.skills is None or tuple(args.skills) == SKILL_NAMES else list(args.skills),
+        "skills": chosen_skills(args.skills),
         "random_airframes": bool(args.random_airframes),
         "shard": None if args.shard is None else [args.shard, args.shards],
         # Any still air (no speed, no shear) is the still air an absent wind stands for.
