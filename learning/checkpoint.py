@@ -358,15 +358,22 @@ def load_checkpoint(path: str | os.PathLike, expect: Mapping | None = None) -> t
     problem = meta_problem(meta)
     if problem is not None:
         fail(f"malformed ({problem})")
+    check_expected(path, meta, expect)
+    return _decode(state), meta
+
+
+def check_expected(path: str | os.PathLike, meta: Mapping, expect: Mapping | None) -> None:
+    """CheckpointError (one line naming ``path``) unless every key of ``expect`` equals the checkpoint
+    meta's: :func:`load_checkpoint`'s check, for a caller that learns what to expect from the meta."""
     for key, want in (expect or {}).items():
         if key not in meta:
-            fail(f"records no {key!r}; expected {key}={_json_value(want)!r}")
+            raise CheckpointError(_one_line(f"checkpoint {path}: records no {key!r}; expected "
+                                            f"{key}={_json_value(want)!r}"))
         have, want = meta[key], _json_value(want)
         if have != want:
-            if key == "layout":
-                fail(f"was made for another observation layout ({_layout_difference(have, want)})")
-            fail(f"was made for {key}={have!r}, this run needs {key}={want!r}")
-    return _decode(state), meta
+            what = (f"was made for another observation layout ({_layout_difference(have, want)})" if key == "layout"
+                    else f"was made for {key}={have!r}, this run needs {key}={want!r}")
+            raise CheckpointError(_one_line(f"checkpoint {path}: {what}"))
 
 
 def _layout_difference(have, want) -> str:

@@ -99,6 +99,7 @@ class FleetEnv(VectorEnv):
         weights: RewardWeights | Mapping[str, float] | None = None,
         power_model: str | None = None,
         wind: WindConfig | None = None,
+        observe_wind: bool = False,
     ):
         """
         Args:
@@ -115,6 +116,9 @@ class FleetEnv(VectorEnv):
                 "physical"; the MuJoCo backend measures its power (physical airframes).
             wind: a mean wind with Dryden turbulence over every area (:class:`mjsim.wind.WindConfig`;
                 default still air).
+            observe_wind: append the UAV's wind estimate to the observation (``wind``: the mean wind it
+                met over the last slot, as an autopilot estimates it; zero before the first slot and in
+                still air; docs/physics.md#wind); default off, the paper's state.
         """
         checks.choice("backend", backend, BACKENDS)
         seed = checks.integer("seed", seed, minimum=0)
@@ -130,7 +134,9 @@ class FleetEnv(VectorEnv):
         self.wind = wind if wind is not None else WindConfig()
         self.mec = MecModel(specs, self.cities, n_ues=n_ues, horizon=horizon, dt=SLOT)
         self.horizon = horizon
-        self.layout = ObservationLayout(n_near=n_near)
+        if not isinstance(observe_wind, (bool, np.bool_)):
+            raise ValueError(f"observe_wind must be True or False, got {observe_wind!r}")
+        self.layout = ObservationLayout(n_near=n_near, wind=bool(observe_wind))
         self.size = self.sim.size
         self.scale = ObservationScale(area_size=self.size, max_speed=self.sim.max_speed,
                                       observe_radius=self.sim.observe, n_ues=n_ues, horizon=horizon,
@@ -221,9 +227,14 @@ class FleetEnv(VectorEnv):
         s, mec = self._state, self.mec
         ue, count = nearest_ues(mec.ue_xy, mec.backlog_bytes, mec.rate, mec.observed, s.position,
                                 self.layout.n_near)
-        return {"position": s.position, "velocity": s.velocity, "energy": mec.energy_j, "ue_info": ue,
-                "ue_count": count, "obstacles": s.obstacle_ranges, "dwell": self.blocks.dwell,
-                "covered": self.blocks.covered, "processed": self.blocks.processed_kb}
+        raw = {"position": s.position, "velocity": s.velocity, "energy": mec.energy_j, "ue_info": ue,
+               "ue_count": count, "obstacles": s.obstacle_ranges, "dwell": self.blocks.dwell,
+               "covered": self.blocks.covered, "processed": self.blocks.processed_kb}
+        if self.layout.wind:
+            # A reset state has met no wind yet; still air leaves the slot's wind unset.
+            wind = getattr(s, "wind", None)
+            raw["wind"] = np.zeros((self.num_envs, 2)) if wind is None else wind
+        return raw
 
     def _raw_observation(self) -> np.ndarray:
         """The normalised observation before clipping to the Box."""

@@ -15,6 +15,9 @@ Layout (in order; every part normalised by :meth:`ObservationLayout.normalise`):
     dwell      (5, 5)      T(t): s spent in each block       horizon (s)
     covered    (5, 5)      C(t): 1 where the block's centre has been within R*_j
     processed  (5, 5)      M(t): KB processed in each block  PROCESSED_SCALE_KB (bound 10)
+    wind       (2,)        w_j: the mean horizontal wind     V_max (bound +-WIND_BOUND)
+                           met over the last slot, m/s;
+                           only with ``wind=True``
 
 UE coordinates in ``ue_info`` are relative to the UAV, *instead of* absolute:
 a sub-policy that sees only ``ue_info`` and ``obstacles`` (skills 1-2 of the
@@ -53,6 +56,8 @@ VELOCITY_BOUND = 1.25
 ENERGY_BOUND = 10.0
 """e / ENERGY_SCALE bound: an episode can outspend the scale."""
 PROCESSED_BOUND = 10.0
+WIND_BOUND = 3.0
+"""|w| / V_max bound of the optional wind estimate: 60 m/s for a 20 m/s airframe, beyond any wind flown."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,19 +99,25 @@ class ObservationLayout:
     n_near: int = 10
     """How many nearest observed UEs enter ``ue_info``."""
     blocks: int = BLOCKS
+    wind: bool = False
+    """Append ``wind``, the UAV's estimate of the wind it flies in (docs/physics.md#wind); off, the
+    layout is the paper's state and every index is what it was."""
 
     def __post_init__(self) -> None:
         for name in ("n_near", "blocks"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        if not isinstance(self.wind, (bool, np.bool_)):
+            raise ValueError(f"wind must be True or False, got {self.wind!r}")
 
     @cached_property
     def shapes(self) -> dict[str, tuple[int, ...]]:
         """Part name -> shape of one UAV's part, in layout order."""
         b = (self.blocks, self.blocks)
         return {"position": (2,), "velocity": (2,), "energy": (1,), "ue_info": (self.n_near, len(UE_FEATURES)),
-                "ue_count": (1,), "obstacles": (N_RAYS,), "dwell": b, "covered": b, "processed": b}
+                "ue_count": (1,), "obstacles": (N_RAYS,), "dwell": b, "covered": b, "processed": b,
+                **({"wind": (2,)} if self.wind else {})}
 
     @cached_property
     def parts(self) -> tuple[tuple[str, int], ...]:
@@ -166,6 +177,8 @@ class ObservationLayout:
         low[self["velocity"]], high[self["velocity"]] = -VELOCITY_BOUND, VELOCITY_BOUND
         high[self["energy"]] = ENERGY_BOUND
         high[self["processed"]] = PROCESSED_BOUND
+        if self.wind:
+            low[self["wind"]], high[self["wind"]] = -WIND_BOUND, WIND_BOUND
         ue_low = low[self["ue_info"]].reshape(self.shapes["ue_info"])  # a view
         ue_low[:, :2] = -1.0  # dx, dy over R_j
         return low, high
@@ -176,7 +189,8 @@ class ObservationLayout:
         ``raw`` holds every part, per UAV: position (U, 2) m, velocity (U, 2)
         m/s, energy (U,) J, ue_info (U, n_near, 4) as from :func:`nearest_ues`,
         ue_count (U,), obstacles (U, 8) m, dwell (U, 25) s, covered (U, 25),
-        processed (U, 25) KB. Values are not clipped (see :meth:`observe`).
+        processed (U, 25) KB, and with ``wind`` the wind estimate (U, 2) m/s. Values are not
+        clipped (see :meth:`observe`).
         """
         missing = [n for n in self.shapes if n not in raw]
         if missing:
@@ -199,6 +213,8 @@ class ObservationLayout:
         obs[:, self["dwell"]] = raw["dwell"] / scale.horizon
         obs[:, self["covered"]] = raw["covered"]
         obs[:, self["processed"]] = raw["processed"] / PROCESSED_SCALE_KB
+        if self.wind:
+            obs[:, self["wind"]] = raw["wind"] / scale.max_speed[:, None]
         return obs
 
     def observe(self, raw: Mapping[str, np.ndarray], scale: ObservationScale) -> np.ndarray:

@@ -46,7 +46,7 @@ STILL_AIR = dataclasses.asdict(WindConfig())
 #: What each of these run settings stands for when a run's identity (a checkpoint's ``run``) leaves it out:
 #: the value every run had before it was a flag (Table II's first UAV, still air, ...).
 IMPLIED_RUN_SETTINGS = {"init_from": None, "first_uav": 1, "random_airframes": False, "shard": None,
-                        "wind": STILL_AIR, "random_wind": None, "skills": None}
+                        "wind": STILL_AIR, "random_wind": None, "skills": None, "observe_wind": False}
 #: The same for the federation settings: eq. (28)'s policy rate as printed (None: --tau), and separate upload
 #: and download draws, the only exchanges before --link-mode.
 IMPLIED_FEDERATION_SETTINGS = {"policy_rate": None, "link_mode": "separate"}
@@ -128,7 +128,8 @@ class ConfigError(ValueError):
 #: for what the code did before it: what a version-1 config.json's ``args`` may lack. A new flag adds its own
 #: (tests/test_migrations.py checks that every flag has a value here or in every config.json).
 ARGS_V1 = {"first_uav": None, "init_from": None, "random_airframes": False, "shard": None, "shards": 1,
-           "wind": STILL_AIR, "random_wind": None, "precision": None, "device": "cpu", "skills": None}
+           "wind": STILL_AIR, "random_wind": None, "precision": None, "device": "cpu", "skills": None,
+           "observe_wind": False}
 
 
 def _config_v1_to_v2(config: dict) -> None:

@@ -42,7 +42,7 @@ from skyfed import cli
 from skyfed.wiring import curves as plot_curves
 from skyfed.wiring.episodes import fly_episodes, mean_std
 from skyfed.wiring.oracle import OraclePolicy
-from skyfed.wiring.policies import POLICIES, check_policy, make_policy, read_policy_checkpoints
+from skyfed.wiring.policies import POLICIES, check_policy, make_policy, observation_options, read_policy_checkpoints
 
 METRICS = ("eta", "waiting_time", "coverage")
 UNITS = {"eta": "KB/J", "waiting_time": "s", "coverage": "", "speed": "m/s"}
@@ -211,11 +211,22 @@ def main(args: Args) -> dict:
     fleet, loaded = check_args(args)
     run = cli.prepare_out(args, OUTPUTS, "evaluate.py")
     total = len(args.policy) * args.episodes * args.horizon
-    env = FleetEnv(fleet, backend=args.backend, seed=args.seed, power_model=args.power_model,
-                   horizon=args.horizon, wind=args.wind)
+    envs: dict[tuple, FleetEnv] = {}
+
+    def env_for(name: str) -> FleetEnv:
+        # One env per observation the policies read (the baselines read the paper's); each flies the same
+        # cities, users and wind, drawn from the same seeds.
+        options = observation_options(loaded[name][1]) if name in loaded else {}
+        key = tuple(sorted(options.items()))
+        if key not in envs:
+            envs[key] = FleetEnv(fleet, backend=args.backend, seed=args.seed, power_model=args.power_model,
+                                 horizon=args.horizon, wind=args.wind, **options)
+        return envs[key]
+
     summary = {}
     with cli.progress(total=total, desc=f"evaluate ({args.backend})", unit="slot") as bar:
         for name in args.policy:
+            env = env_for(name)
             policy = make_policy(name, env, args.seed, loaded, sample=args.sample_actions)
             summary[name] = run_policy(policy, env, args.seed, args.episodes, lambda: bar.update(1))
             # Rewritten after every policy, so a crash keeps what was measured (in the staging folder).

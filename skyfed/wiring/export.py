@@ -72,7 +72,8 @@ def main(args: Args) -> Path:
     from mjsim.env import FleetEnv
     from mjsim.fleet import paper_fleet
 
-    env = FleetEnv(paper_fleet(int(meta["n_agents"])), backend="kinematic", seed=0, n_ues=1, horizon=1)
+    env = FleetEnv(paper_fleet(int(meta["n_agents"])), backend="kinematic", seed=0, n_ues=1, horizon=1,
+                   **policies.observation_options(meta))
     agent = policies.agent_from_checkpoint(state, meta, env)
     policy = cast_floats(agent.policy_state(), DTYPES[args.dtype])
     out_meta = {**meta, "kind": "policy", "dtype": args.dtype, "source": recorded_path(source)}

@@ -23,7 +23,7 @@ import torch
 
 from learning import registry
 from learning.baselines import GreedyPolicy, ManualPolicy, RandomPolicy
-from learning.checkpoint import CheckpointError, cast_floats, layout_meta, load_checkpoint
+from learning.checkpoint import CheckpointError, cast_floats, check_expected, layout_meta, load_checkpoint
 from learning.loop import GreedyAgentPolicy
 from learning.registry import (  # noqa: F401  (the experiments' names for them)
     FleetSpec,
@@ -108,15 +108,23 @@ def fleet_expectation(env: FleetEnv) -> dict:
             "n_actions": int(env.single_action_space.n), "layout": layout_meta(env.layout.slices)}
 
 
-def default_expectation(n_agents: int) -> dict:
-    """:func:`fleet_expectation` of an env of ``n_agents`` UAVs with the default observation layout,
-    without building one (the CLIs check a checkpoint before any work)."""
+def default_expectation(n_agents: int, observe_wind: bool = False) -> dict:
+    """:func:`fleet_expectation` of an env of ``n_agents`` UAVs with the default observation layout (with the
+    wind estimate, ``observe_wind``), without building one (the CLIs check a checkpoint before any work)."""
     from mjsim.actions import N_ACTIONS
     from mjsim.observation import ObservationLayout
 
-    layout = ObservationLayout()
+    layout = ObservationLayout(wind=observe_wind)
     return {"n_agents": int(n_agents), "obs_dim": layout.size, "n_actions": N_ACTIONS,
             "layout": layout_meta(layout.slices)}
+
+
+def observation_options(meta: Mapping) -> dict:
+    """The :class:`mjsim.env.FleetEnv` arguments of the observation a checkpoint was made for:
+    ``{"observe_wind": True}`` when its layout holds the wind estimate, else none (the paper's state)."""
+    layout = meta.get("layout")
+    names = [part[0] for part in layout if isinstance(part, list) and part] if isinstance(layout, list) else []
+    return {"observe_wind": True} if "wind" in names else {}
 
 
 def checkpoint_file(path: str | Path) -> Path:
@@ -152,14 +160,17 @@ def read_agent_checkpoint(path: str | Path, expect: Mapping) -> tuple[dict, dict
 
 def read_policy_checkpoints(labels, n_agents: int) -> dict[str, tuple[dict, dict]]:
     """The checkpoints among ``--policy`` labels, each read once and checked against a fleet of
-    ``n_agents`` with the default layout: {label: (state, meta)}. ValueError naming ``--policy``
-    and the file for one that does not fit (the CLIs turn it into one line, exit 2)."""
-    expect = default_expectation(n_agents)
+    ``n_agents`` with the default layout, or with the wind estimate where the checkpoint reads it
+    (:func:`observation_options` says which env each needs): {label: (state, meta)}. ValueError naming
+    ``--policy`` and the file for one that does not fit (the CLIs turn it into one line, exit 2)."""
     loaded = {}
     for name in labels:
         if is_checkpoint_label(name):
             try:
-                loaded[name] = read_agent_checkpoint(name, expect)
+                state, meta = read_agent_checkpoint(name, {"n_agents": n_agents})
+                expect = default_expectation(n_agents, **observation_options(meta))
+                check_expected(checkpoint_file(name), meta, {k: v for k, v in expect.items() if k != "n_agents"})
+                loaded[name] = state, meta
             except CheckpointError as e:
                 raise ValueError(f"--policy {name}: {e}") from None
     return loaded

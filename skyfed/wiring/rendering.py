@@ -36,7 +36,7 @@ from mjsim.render import CAMERAS, MAX_FPS, FleetRenderer, RenderFrame, backlog_r
 from mjsim.sim import BACKENDS
 from mjsim.wind import WindConfig
 from skyfed import cli
-from skyfed.wiring.policies import check_policy, make_policy, read_policy_checkpoints
+from skyfed.wiring.policies import check_policy, make_policy, observation_options, read_policy_checkpoints
 
 #: Slots per episode: the episode evaluate.py flies by default.
 HORIZON = 150
@@ -162,7 +162,8 @@ def check_args(args: Args) -> tuple[list[UavSpec], dict]:
 def main(args: Args) -> dict:
     fleet, loaded = check_args(args)
     run = cli.prepare_out(args, OUTPUTS, "render_rollout.py")
-    env = FleetEnv(fleet, backend=args.backend, seed=args.seed, horizon=HORIZON, wind=args.wind)
+    options = observation_options(loaded[args.policy][1]) if args.policy in loaded else {}
+    env = FleetEnv(fleet, backend=args.backend, seed=args.seed, horizon=HORIZON, wind=args.wind, **options)
     renderer = FleetRenderer(env.specs, env.cities, args.width, args.height)
     policy = make_policy(args.policy, env, args.seed, loaded, sample=args.sample_actions)
     log = RerunLog(run.path("rollout.rrd"), env, args.uav) if args.rerun else None

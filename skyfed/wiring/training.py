@@ -229,6 +229,10 @@ class _Args:
     """LO HI: every episode's mean wind drawn uniformly in [LO, HI] m/s, blowing from a direction drawn
     uniformly over 360 degrees (seeded by the run's seed and the episode), with --wind.turbulence and
     --wind.shear as given; --wind.speed and --wind.direction are then unused."""
+    observe_wind: bool = False
+    """Append each UAV's wind estimate to its observation: the mean horizontal wind it met over the last slot,
+    which an autopilot estimates from its GPS velocity against its airspeed (docs/physics.md#wind). Left out
+    of the run's identity when off, so that earlier runs still match."""
     sharing: str = DEFAULT_SHARING
     """independent: networks and a replay per UAV (the paper's); shared: one network for the fleet, reading each
     UAV's observation and airframe numbers, and one replay of every UAV's transitions (sac, d3qn, shdrln);
@@ -500,7 +504,8 @@ def identity(args) -> dict:
         "shard": None if args.shard is None else [args.shard, args.shards],
         # Any still air (no speed, no shear) is the still air an absent wind stands for.
         "wind": migrations.STILL_AIR if args.wind.still else dataclasses.asdict(args.wind),
-        "random_wind": None if args.random_wind is None else list(args.random_wind)},
+        "random_wind": None if args.random_wind is None else list(args.random_wind),
+        "observe_wind": bool(args.observe_wind)},
         migrations.IMPLIED_RUN_SETTINGS))
     return json.loads(json.dumps(out))
 
@@ -621,7 +626,8 @@ def make_env(fleet, args, episode: int | None, wind: WindConfig | None = None) -
     episode), that episode's cities; in ``wind`` (default --wind)."""
     cities = None if episode is None else episode_cities(args.seed, episode, len(fleet))
     env = FleetEnv(fleet, backend=args.backend, seed=args.seed, cities=cities, horizon=args.horizon,
-                   power_model=args.power_model, weights=args.reward, wind=args.wind if wind is None else wind)
+                   power_model=args.power_model, weights=args.reward, wind=args.wind if wind is None else wind,
+                   observe_wind=args.observe_wind)
     rows = shard_of(args)
     return env if rows is None else FleetShard(env, *rows)
 
