@@ -22,6 +22,18 @@ def test_parts_have_shapes_and_flat_indices():
         lay.indices([])
 
 
+def test_the_wind_estimate_comes_after_every_part_of_the_papers_state():
+    paper, windy = ObservationLayout(n_near=3), ObservationLayout(n_near=3, wind=True)
+    assert list(windy.shapes) == [*paper.shapes, "wind"] and windy.size == paper.size + 2
+    assert all(windy[name] == paper[name] for name in paper.shapes)
+    low, high = windy.bounds()
+    np.testing.assert_array_equal(low[windy["wind"]], [-3.0, -3.0])
+    np.testing.assert_array_equal(high[windy["wind"]], [3.0, 3.0])
+    np.testing.assert_array_equal(low[: paper.size], paper.bounds()[0])
+    with pytest.raises(ValueError, match="wind must be True or False"):
+        ObservationLayout(wind=1)
+
+
 def test_unflatten_gives_each_part_its_shape():
     lay = ObservationLayout(n_near=2)
     obs = np.arange(2 * lay.size, dtype=float).reshape(2, lay.size)
@@ -77,6 +89,13 @@ def test_normalise_scales_each_part_by_hand():
     assert lay.observe(raw, _scale())[0, lay["velocity"]][0] == pytest.approx(1.25)
     with pytest.raises(ValueError, match="missing: dwell"):
         lay.normalise({k: v for k, v in raw.items() if k != "dwell"}, _scale())
+    # The wind estimate over each UAV's V_max (20 and 10 m/s): 8 m/s from the east, 35 m/s clipped at 3 V_max.
+    windy = ObservationLayout(n_near=2, wind=True)
+    raw["wind"] = np.array([[-8.0, 0.0], [0.0, 35.0]])
+    np.testing.assert_allclose(windy.normalise(raw, _scale())[:, windy["wind"]], [[-0.4, 0.0], [0.0, 3.5]])
+    np.testing.assert_allclose(windy.observe(raw, _scale())[:, windy["wind"]], [[-0.4, 0.0], [0.0, 3.0]])
+    with pytest.raises(ValueError, match="missing: wind"):
+        windy.normalise({k: v for k, v in raw.items() if k != "wind"}, _scale())
 
 
 def test_nearest_ues_are_relative_to_the_uav_nearest_first():

@@ -191,7 +191,7 @@ def test_run_dir_rules(tmp_path, capsys):
     assert len(_rows(args.run_dir / "metrics.csv")) == 2
 
 
-@pytest.mark.parametrize("change, words", [({"n_uavs": 3}, "n_agents=2, this run needs n_agents=3"),
+@pytest.mark.parametrize("change, words", [({"n_uavs": 3}, "--n-uavs 2, this run has 3"),
                                            ({"seed": 6}, "--seed 5, this run has 6"),
                                            ({"horizon": 9}, "--horizon 8, this run has 9"),
                                            ({"reward": RewardWeights(penalty=5.0)},
@@ -633,3 +633,26 @@ def test_random_wind_draws_each_episodes_wind_from_the_seed_and_resumes_exactly(
     still = _args(tmp_path / "still", episodes=3, horizon=6)
     train.main(still)
     assert _comparable(tmp_path / "still" / "metrics.csv") != _comparable(tmp_path / "straight" / "metrics.csv")
+
+
+def test_a_fleet_that_observes_the_wind_resumes_exports_and_evaluates_in_its_own_observation(tmp_path, capsys):
+    from skyfed.wiring import evaluation as evaluate
+    from skyfed.wiring import export
+
+    kw = dict(episodes=1, horizon=6, wind=WindConfig(speed=7.0, direction=30.0), observe_wind=True)
+    train.main(_flat_args(tmp_path / "r", "sac", **kw))
+    config = json.loads((tmp_path / "r" / "config.json").read_text())
+    assert config["args"]["observe_wind"] is True and "--observe-wind" in config["command"]
+    _, meta = load_checkpoint(tmp_path / "r" / "checkpoint.pt", {})
+    assert [part[0] for part in meta["layout"]][-1] == "wind" and meta["obs_dim"] == 131
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        train.main(_flat_args(tmp_path / "r", "sac", **{**kw, "episodes": 2, "resume": True, "observe_wind": False}))
+    assert e.value.code == 2 and "--observe-wind" in capsys.readouterr().err
+    train.main(_flat_args(tmp_path / "r", "sac", **{**kw, "episodes": 2, "resume": True}))
+    export.main(export.Args(checkpoint=tmp_path / "r", out=tmp_path / "model"))
+    # The baselines fly the paper's state, the fleet its own, over the same cities, users and wind.
+    base = dict(n_uavs=2, horizon=6, episodes=1, seed=4, wind=WindConfig(speed=7.0, direction=30.0))
+    both = evaluate.main(evaluate.Args(policy=["manual", str(tmp_path / "model")], out=tmp_path / "ev", **base))
+    alone = evaluate.main(evaluate.Args(policy=["manual"], out=tmp_path / "ev1", **base))
+    assert both["manual"] == alone["manual"] and both[str(tmp_path / "model")]["eta"][0] > 0

@@ -335,3 +335,55 @@ def test_on_mujoco_the_routes_cruise_is_bounded_over_the_ground():
                           tip_speed=1e9)
     s = power.least_energy_ground_speed(p, along=[[8.0]], across=[[0.0]], max_speed=5.0, limit="ground")
     assert s[0, 0] == pytest.approx(5.0, abs=0.011)
+
+
+# ------------------------------------------------------------ the wind estimate in the observation
+from mjsim.observation import ObservationLayout  # noqa: E402
+
+
+@pytest.mark.parametrize("backend", ["kinematic", "mujoco"])
+def test_the_wind_estimate_is_the_last_slots_mean_wind_after_the_papers_state_unchanged(backend):
+    windy = WindConfig(speed=6.0, direction=120.0, turbulence=1.0)
+
+    def fly(observe):
+        env = FleetEnv(paper_fleet(2), backend=backend, seed=3, horizon=5, wind=windy, observe_wind=observe)
+        obs, _ = env.reset(seed=2)
+        out = [(obs, np.zeros((2, 2)))]
+        for a in ([3, 5], [8, 0], [16, 2]):
+            obs, _, _, _, info = env.step(np.array(a))
+            out.append((obs, info["slot_wind"]))
+        return env, out
+
+    env, seen = fly(True)
+    _, paper = fly(False)
+    paper_size = ObservationLayout().size
+    assert env.layout.size == paper_size + 2 and env.layout["wind"] == slice(paper_size, paper_size + 2)
+    assert env.single_observation_space.shape == (paper_size + 2,)
+    for (obs, wind), (plain, _) in zip(seen, paper):
+        np.testing.assert_array_equal(obs[:, :paper_size], plain)  # every paper part as it was, to the bit
+        np.testing.assert_allclose(obs[:, env.layout["wind"]], wind / env.scale.max_speed[:, None], rtol=1e-6)
+    assert np.abs(seen[-1][1]).max() > 3.0  # it did meet the wind
+
+
+def test_on_the_kinematic_backend_the_estimate_is_the_gps_track_less_the_airspeed():
+    # What the UAV itself can compute: its displacement over the slot less the velocity through the air it flew.
+    env = FleetEnv(paper_fleet(2), backend="kinematic", seed=3, horizon=6, observe_wind=True,
+                   wind=WindConfig(speed=5.0, direction=200.0, turbulence=0.5))
+    lay, L, vmax = env.layout, env.size, env.scale.max_speed[:, None]
+    obs, _ = env.reset(seed=1)
+    for a in ([1, 2], [4, 9], [0, 16], [12, 7]):
+        new, _, _, _, info = env.step(np.array(a))
+        assert not info["slot_violated"].any()
+        track = (new[:, lay["position"]] - obs[:, lay["position"]]) * L / 1.0  # 1 s slots
+        np.testing.assert_allclose(new[:, lay["wind"]] * vmax, track - obs[:, lay["velocity"]] * vmax, atol=2e-3)
+        obs = new
+
+
+def test_in_still_air_the_estimate_is_zero_and_a_bad_flag_is_refused():
+    env = FleetEnv(paper_fleet(2), backend="kinematic", seed=0, horizon=3, observe_wind=True)
+    obs, _ = env.reset(seed=0)
+    for _ in range(3):
+        assert not obs[:, env.layout["wind"]].any()
+        obs, *_ = env.step(np.array([4, 6]))
+    with pytest.raises(ValueError, match="observe_wind must be True or False"):
+        FleetEnv(paper_fleet(1), backend="kinematic", observe_wind="yes")

@@ -89,7 +89,7 @@ from federation.uav_update import UavUpdateConfig
 from federation.virtual_states import DEFAULT_M, DEFAULT_SAMPLER
 from learning import registry
 from learning.batched import PRECISIONS, keep_freed_memory, resolve_device, resolve_precision
-from learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from learning.checkpoint import CheckpointError, check_expected, load_checkpoint, save_checkpoint
 from learning.loop import seed_of
 from learning.outcome import DEFAULT_OUTCOME_HEAD
 from learning.schedule import UpdateSchedule
@@ -546,10 +546,12 @@ def read_resume_checkpoint(args, run_dir: Path, env: FleetEnv) -> tuple[dict, di
     path = run_dir / CHECKPOINT
     want = identity(args)
     try:
-        state, meta = migrations.upgrade(*load_checkpoint(path, {"algo": args.algo, **fleet_expectation(env)}), path)
+        state, meta = migrations.upgrade(*load_checkpoint(path, {"algo": args.algo}), path)
         run = dict(meta.get("run", {}))
         # A setting only recorded where used (--init-from) must be absent from both or present in both.
         refuse_mismatch(path, run, want, [*sorted(set(run) - set(want)), *want], args.algo)
+        # After the flags, so that a run resumed with another observation hears which flag made it.
+        check_expected(path, meta, fleet_expectation(env))
     except CheckpointError as e:
         cli.fail(str(e))
     if meta["episode"] > args.episodes:
@@ -587,7 +589,8 @@ def read_init_checkpoint(args, env: FleetEnv) -> dict:
                                   "optimiser; give the run folder)")
         run = dict(meta.get("run", {}))
         # An absent skill set (in either) is the paper's six.
-        refuse_mismatch(path, run, identity(args), ("config", *LEARNING_SETTINGS, "skills"), args.algo)
+        refuse_mismatch(path, run, identity(args), ("config", *LEARNING_SETTINGS, "skills", "observe_wind"),
+                        args.algo)
     except CheckpointError as e:
         cli.fail(f"--init-from: {e}")
     return state
