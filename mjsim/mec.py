@@ -1,7 +1,12 @@
 """Mobile-edge-computing accounting: UE motion, tasks, uplink, UAV compute, metrics.
 
-Implements the paper's section III-B/III-C (eqs. 9-16) for all U areas at once;
-per-UE state is shaped ``(U, K)``, one UAV per area. The per-slot work runs
+Implements the paper's section III-B/III-C (eqs. 9-16) for all areas at once;
+per-UE state is shaped ``(U, K)``, one row per UAV. With one UAV per area (the
+paper's setting) a row is an area. With ``uavs_per_area`` = n > 1 the n
+consecutive UAVs of an area share its K UEs: every row of the area holds the
+same UE state, each UE uploads to at most one of them (the covering UAV with the
+best eq. (11) rate, the lowest index on a tie), and after each slot the rows
+take the backlog the serving UAV left. The per-slot work runs
 in two compiled kernels (numba): the UE walk, and everything from task
 generation to the metrics; rates and the random draws stay numpy calls.
 
@@ -491,13 +496,24 @@ class MecModel:
         antenna_gain: float = ANTENNA_GAIN,
         noise_power: float = NOISE_POWER,
         altitude: float = ALTITUDE,
+        uavs_per_area: int = 1,
     ) -> None:
-        # Areas may differ in size here; the physics asks for one size.
-        specs, cities = check_fleet(specs, cities, same_size=False)
-        for name, v in (("n_ues", n_ues), ("horizon", horizon)):
+        for name, v in (("n_ues", n_ues), ("horizon", horizon), ("uavs_per_area", uavs_per_area)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        self.uavs_per_area = n_per = int(uavs_per_area)
+        specs, cities = list(specs), list(cities)
+        if n_per > 1:
+            if len(specs) % n_per or len(cities) * n_per != len(specs):
+                raise ValueError(f"{len(specs)} UAVs at uavs_per_area={n_per} need {len(specs)} / {n_per} cities "
+                                 f"(one per area, a whole number), got {len(cities)}")
+            cities = [c for c in cities for _ in range(n_per)]  # one row per UAV
+        # Areas may differ in size here; the physics asks for one size.
+        specs, cities = check_fleet(specs, cities, same_size=False)
         self.n_uavs = len(specs)
+        self.n_areas = self.n_uavs // n_per
+        #: The first row (UAV) of each area.
+        self._first = np.arange(self.n_areas) * n_per
         self.n_ues = int(n_ues)
         self.horizon = int(horizon)
         self.dt = _positive("dt", dt)
@@ -548,16 +564,46 @@ class MecModel:
     def _outside(self, p: np.ndarray) -> np.ndarray:
         return outside_area(p, self._size[:, None, None])
 
+    def _rows(self, per_area: np.ndarray) -> np.ndarray:
+        """An ``(A, ...)`` array of the areas as ``(U, ...)``, one row per UAV (itself with one UAV per area)."""
+        return per_area if self.uavs_per_area == 1 else np.repeat(per_area, self.uavs_per_area, axis=0)
+
     def _sample_free(self, rng: np.random.Generator) -> np.ndarray:
-        u, k = self.n_uavs, self.n_ues
-        size = np.broadcast_to(self._size[:, None, None], (u, k, 1))
-        xy = rng.uniform(size=(u, k, 2)) * size
+        """Free UE positions, ``(A, K, 2)``: drawn once per area."""
+        a, k, rows = self.n_areas, self.n_ues, self._first
+        size = np.broadcast_to(self._size[rows, None, None], (a, k, 1))
+        xy = rng.uniform(size=(a, k, 2)) * size
+        if self.uavs_per_area == 1:
+            grid, box_c, box_half = self._grid, self._box_c, self._box_half
+        else:
+            grid, box_c, box_half = self._grid[rows], self._box_c[rows], self._box_half[rows]
         for _ in range(10_000):
-            bad = self._outside(xy) | self._blocked(xy)
+            bad = outside_area(xy, size) | _blocked_kernel(np.ascontiguousarray(xy), grid, box_c, box_half)
             if not bad.any():
                 return xy
             xy[bad] = rng.uniform(size=(int(bad.sum()), 2)) * size[bad]
         raise ValueError("could not place UEs outside buildings: an area is (almost) fully built")
+
+    def _associate(self) -> None:
+        """Who serves each UE: the UAV covering it with the best eq. (11) rate, the nearest (every link has the
+        same power and altitude), the lowest index on a tie; ``_serving`` ``(U, K)`` is True there only."""
+        if self.uavs_per_area == 1:
+            self._serving = self._in_cov
+            return
+        a, n, k = self.n_areas, self.uavs_per_area, self.n_ues
+        cov = self._in_cov.reshape(a, n, k)
+        best = np.where(cov, self._dist.reshape(a, n, k), np.inf).argmin(axis=1)  # the first of equals
+        self._server = best
+        serving = np.arange(n)[None, :, None] == best[:, None, :]
+        self._serving = (serving & cov).reshape(a * n, k)
+
+    def _share(self, per_row: np.ndarray) -> np.ndarray:
+        """The UE state a slot left in the serving UAV's row (in the first row of the area where none served:
+        every row holds the same there), copied to every row of the area."""
+        k = self.n_ues
+        src = self._first[:, None] + np.where(self._serving.reshape(self.n_areas, -1, k).any(axis=1),
+                                              self._server, 0)
+        return self._rows(per_row[src, np.arange(k)[None, :]])
 
     def _link(self, uav_xy: np.ndarray) -> None:
         # step() computes the same in _walk_kernel.
@@ -568,6 +614,7 @@ class MecModel:
         self._rate = self._bw_over_ln2 * np.log1p(self._snr0 / (self._h2 + self._dist**2))
         self._in_cov = self._dist < self._cover_r[:, None]
         self._observed = self._dist < self._observe_r[:, None]
+        self._associate()
 
     def _move_ues(self, xy: np.ndarray) -> None:
         """Eq. (9)'s walk of every UE and the new links to the UAVs at ``xy`` (checked)."""
@@ -575,13 +622,15 @@ class MecModel:
         # stream does not depend on the stride. (The kernel's libm cos, sin
         # and hypot give numpy's numbers; log1p stays numpy's, which differs
         # from libm's in the last bit on some CPUs.)
-        theta = self._rng.uniform(0.0, 2.0 * np.pi, size=(self.n_uavs, self.n_ues))
+        # One direction per UE of an area, walked in each of its rows alike.
+        theta = self._rows(self._rng.uniform(0.0, 2.0 * np.pi, size=(self.n_areas, self.n_ues)))
         self._ue_xy, self._dist, rate, self._in_cov, self._observed = _walk_kernel(
             self._ue_xy, theta, self.stride, self._size, self._grid, self._box_c, self._box_half, xy,
             self._radii, (self._snr0, self._h2))
         self._uav_xy = xy.copy()
         # The same numbers as _link(): bandwidth / ln 2 * log1p(SNR).
         self._rate = np.multiply(np.log1p(rate, out=rate), self._bw_over_ln2, out=rate)
+        self._associate()
 
     def _check_xy(self, uav_xy: np.ndarray) -> np.ndarray:
         xy = np.asarray(uav_xy, dtype=float)
@@ -603,8 +652,8 @@ class MecModel:
         u, k = self.n_uavs, self.n_ues
         self._rng = rng
         self.t = 0
-        self._ue_xy = self._sample_free(rng)
-        self._backlog = rng.uniform(*self.initial_backlog, size=(u, k))
+        self._ue_xy = self._rows(self._sample_free(rng))
+        self._backlog = self._rows(rng.uniform(*self.initial_backlog, size=(self.n_areas, k)))
         self._t_full = np.where(self._backlog >= self.backlog_cap, 0.0, np.nan)
         self._generated = self._backlog.copy()  # per UE
         self._covered_ever = np.zeros((u, k), dtype=bool)
@@ -636,11 +685,12 @@ class MecModel:
         holds. ``t_full`` defaults to "now" for UEs set to the cap.
         """
         self._require_reset()
-        shape = (self.n_uavs, self.n_ues)
+        shape = (self.n_areas, self.n_ues)
         if xy is not None:
             xy = np.asarray(xy, dtype=float)
             if xy.shape != shape + (2,) or not np.all(np.isfinite(xy)):
                 raise ValueError(f"xy must be finite with shape {shape + (2,)}, got {xy.shape}")
+            xy = self._rows(xy)
             if (self._outside(xy) | self._blocked(xy)).any():
                 raise ValueError("UE positions must lie inside the area and outside buildings")
             self._ue_xy = xy.copy()
@@ -648,6 +698,7 @@ class MecModel:
             b = np.asarray(backlog_bytes, dtype=float)
             if b.shape != shape or not np.all(np.isfinite(b)) or np.any(b < 0) or np.any(b > self.backlog_cap):
                 raise ValueError(f"backlog_bytes must have shape {shape} and lie in [0, backlog_cap]")
+            b = self._rows(b)
             self._generated += b - self._backlog
             self._backlog = b.copy()
             self._t_full = np.where(b >= self.backlog_cap, self.t * self.dt, np.nan)
@@ -655,14 +706,14 @@ class MecModel:
             tf = np.asarray(t_full, dtype=float)
             if tf.shape != shape:
                 raise ValueError(f"t_full must have shape {shape}, got {tf.shape}")
-            self._t_full = np.where(self._backlog >= self.backlog_cap, tf, np.nan)
+            self._t_full = np.where(self._backlog >= self.backlog_cap, self._rows(tf), np.nan)
         self._link(self._uav_xy)
         self._prev_obs_cov = self._observed_coverage()
 
     def _observed_coverage(self) -> np.ndarray:
         """Covered / observed UEs per UAV (0 when none is observed): the paper's c_t^j."""
         n_obs = self._observed.sum(axis=1)
-        return np.where(n_obs > 0, self._in_cov.sum(axis=1) / np.maximum(n_obs, 1), 0.0)
+        return np.where(n_obs > 0, self._serving.sum(axis=1) / np.maximum(n_obs, 1), 0.0)
 
     def _require_reset(self) -> None:
         if self._rng is None:
@@ -702,10 +753,13 @@ class MecModel:
         p = self._pool
         p.reserve(k)
         scalars = (t0, t1, self.dt, self.task_bytes, self.backlog_cap, self.cycles_per_byte, self.horizon * self.dt)
+        # The kernel sees each row's own UEs: with several UAVs per area, those it serves are its coverage.
         self._backlog, self._t_full, up, gen, slot_f, slot_i, done_f, done_i, events = _slot_kernel(
-            self._rate, self._in_cov, self._observed, self._backlog, self._t_full, self._generated,
+            self._rate, self._serving, self._observed, self._backlog, self._t_full, self._generated,
             self._covered_ever, p.f, p.ue, p.state, p.n, self._acc, self._prev_obs_cov, e, scalars,
             self._cpu_hz, self._parallel)
+        if self.uavs_per_area > 1:
+            self._backlog, self._t_full = self._share(self._backlog), self._share(self._t_full)
         uploaded = up.sum(axis=1)
         self._uploaded += uploaded
         self._n_tasks += slot_i[3]
@@ -763,6 +817,8 @@ class MecModel:
         n = self.n_uavs * self.n_ues
         horizon_s = self.horizon * self.dt
         task_time = self._task_time
+        if self.uavs_per_area > 1:
+            return self._shared_metrics(kb, e, cov, horizon_s)
         return {
             "eta": float(kb.sum()) / total_e if total_e > 0 else 0.0,
             "waiting_time": (float(task_time.sum()) + horizon_s * (n - int(cov.sum()))) / n,
@@ -785,7 +841,52 @@ class MecModel:
             },
         }
 
+    def _shared_metrics(self, kb, e, cov, horizon_s) -> dict:
+        """:meth:`metrics` with several UAVs per area: c_T and W_T count each UE once per area (covered when any
+        UAV of its area served it); ``per_uav`` holds each UAV's own, over the UEs it served, and ``per_area``
+        the area's."""
+        a, k = self.n_areas, self.n_ues
+        by_area = lambda x: x.reshape(a, -1).sum(axis=1)  # noqa: E731
+        area_cov = self._covered_ever.reshape(a, -1, k).any(axis=1).sum(axis=1)
+        area_kb, area_e, area_time = by_area(kb), by_area(e), by_area(self._task_time)
+        total_e, n, cov_all = float(e.sum()), a * k, int(area_cov.sum())
+        per_uav = {
+            "eta": np.where(e > 0, kb / np.where(e > 0, e, 1.0), 0.0),
+            "waiting_time": self._waiting_per_uav(),
+            "waiting_time_covered": np.where(cov > 0, self._task_time / np.maximum(cov, 1), np.nan),
+            "coverage": cov / k,
+            "min_task_cpu_hz": self._min_task_hz.copy(),
+            "processed_kb": kb,
+            "energy_j": e.copy(),
+            "tasks_completed": self._n_tasks.copy(),
+            "task_time_parts": self._task_parts.copy(),
+        }
+        per_area = {
+            "eta": np.where(area_e > 0, area_kb / np.where(area_e > 0, area_e, 1.0), 0.0),
+            "waiting_time": (area_time + horizon_s * (k - area_cov)) / k,
+            "coverage": area_cov / k,
+            "processed_kb": area_kb,
+            "energy_j": area_e,
+        }
+        return {
+            "eta": float(kb.sum()) / total_e if total_e > 0 else 0.0,
+            "waiting_time": (float(area_time.sum()) + horizon_s * (n - cov_all)) / n,
+            "waiting_time_covered": float(area_time.sum()) / cov_all if cov_all > 0 else math.nan,
+            "coverage": cov_all / n,
+            "min_task_cpu_hz": float(self._min_task_hz.min()),
+            "processed_kb": float(kb.sum()),
+            "energy_j": total_e,
+            "tasks_completed": int(self._n_tasks.sum()),
+            "per_uav": per_uav,
+            "per_area": per_area,
+        }
+
     # -------------------------------------------------------------- read-only
+    @property
+    def serving(self) -> np.ndarray:
+        """``(U, K)``: True where the UE uploads to this UAV in the slot (with one UAV per area: in its coverage)."""
+        return _readonly(self._serving)
+
     @property
     def min_cpu_hz(self) -> np.ndarray:
         """(U,) f_min of (17g): Table II gives none, so the share of one of W_j parallel tasks, f_max / W_j."""
@@ -832,8 +933,8 @@ class MecModel:
 
     @property
     def generated_bytes(self) -> np.ndarray:
-        """Per-area total generated data, initial backlog included, ``(U,)``."""
-        return self._generated.sum(axis=1)
+        """Per-area total generated data, initial backlog included, ``(A,)`` (``(U,)`` with one UAV per area)."""
+        return self._generated.sum(axis=1) if self.uavs_per_area == 1 else self._generated[self._first].sum(axis=1)
 
     @property
     def processed_bytes(self) -> np.ndarray:

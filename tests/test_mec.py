@@ -554,3 +554,88 @@ def test_pool_grows_past_its_capacity_and_stays_fifo():
     order = np.lexsort((d["ue"], d["t_arrive"]))
     assert np.array_equal(order, np.arange(len(order)))  # admitted in arrival order, ties by UE
     np.testing.assert_allclose(m.generated_bytes, m.backlog_bytes.sum(axis=1) + m.in_flight_bytes + m.processed_bytes)
+
+
+# ------------------------------------------------------------------ several UAVs over one area
+def shared_model(n_ues=2, horizon=10, cpu_hz=1e9, **kw) -> MecModel:
+    """Two UAVs over one empty 500 m area, the round channel, no motion and no generation unless asked."""
+    params = dict(stride=0.0, task_bytes=0.0, **ROUND)
+    params.update(kw)
+    m = MecModel([spec(cpu_hz)] * 2, [City()], n_ues=n_ues, horizon=horizon, uavs_per_area=2, **params)
+    m.reset(np.random.default_rng(0))
+    return m
+
+
+def test_a_ue_two_uavs_cover_uploads_to_the_nearer_and_both_rows_keep_its_backlog():
+    m = shared_model()
+    m.set_ue_state(xy=np.array([[[250.0, 250.0], [250.0, 60.0]]]), backlog_bytes=np.array([[300e3, 300e3]]))
+    uav = np.array([[250.0, 230.0], [250.0, 260.0]])  # UE 0: 20 and 10 m; UE 1: 170 m and 200 m (not < 200)
+    info = m.step(uav, np.ones(2))
+    far = min(300e3, float(uplink_rate(170.0, **ROUND)) / 8)  # bytes UE 1 sends UAV 0 in the 1 s slot
+    np.testing.assert_array_equal(m.serving, [[False, True], [True, False]])
+    np.testing.assert_array_equal(m.in_coverage, [[True, True], [True, False]])  # the discs overlap on UE 0
+    np.testing.assert_allclose(info["ue_uploaded_bytes"], [[0.0, far], [300e3, 0.0]])
+    np.testing.assert_allclose(m.backlog_bytes, [[0.0, 300e3 - far], [0.0, 300e3 - far]])
+    np.testing.assert_array_equal(info["n_in_coverage"], [1, 1])
+    met = m.metrics()
+    # c_T counts each UE once in its area; each UAV's own coverage is the UEs it served.
+    assert met["coverage"] == 1.0 and met["per_area"]["coverage"].tolist() == [1.0]
+    np.testing.assert_array_equal(met["per_uav"]["coverage"], [0.5, 0.5])
+    np.testing.assert_allclose(m.generated_bytes, [600e3])
+
+
+def test_a_tie_goes_to_the_lower_index():
+    m = shared_model(n_ues=1)
+    m.set_ue_state(xy=np.array([[[250.0, 250.0]]]), backlog_bytes=np.array([[100e3]]))
+    info = m.step(np.array([[240.0, 250.0], [260.0, 250.0]]), np.ones(2))  # 10 m from both
+    np.testing.assert_array_equal(m.serving, [[True], [False]])
+    np.testing.assert_allclose(info["ue_uploaded_bytes"], [[100e3], [0.0]])
+
+
+def test_a_ue_that_moves_from_one_disc_to_the_other_uploads_to_each_in_turn():
+    half = {**ROUND, "bandwidth": 1e6}  # 0.5 MB/s at 10 m: two slots do not empty a full UE
+    m = shared_model(n_ues=1, cpu_hz=1e12, **half)
+    m.set_ue_state(xy=np.array([[[250.0, 250.0]]]), backlog_bytes=np.array([[1e6]]))
+    uav = np.array([[250.0, 240.0], [250.0, 450.0]])
+    rate = float(uplink_rate(10.0, **half)) / 8
+    first = m.step(uav, np.ones(2))
+    m.set_ue_state(xy=np.array([[[250.0, 440.0]]]))  # it walked into UAV 1's disc, out of UAV 0's
+    second = m.step(uav, np.ones(2))
+    np.testing.assert_allclose(first["ue_uploaded_bytes"][:, 0], [rate, 0.0])
+    np.testing.assert_allclose(second["ue_uploaded_bytes"][:, 0], [0.0, rate])
+    np.testing.assert_allclose(m.backlog_bytes[:, 0], [1e6 - 2 * rate] * 2)
+    m.step(np.array([[-1e4, -1e4], [-1e4, -1e4]]), np.ones(2))  # nobody covers it; the chunks finish
+    met = m.metrics()
+    np.testing.assert_allclose(met["per_uav"]["processed_kb"], [rate / KB, rate / KB])
+    assert met["per_area"]["coverage"].tolist() == [1.0]
+
+
+def test_a_teammate_that_serves_nobody_leaves_the_other_uavs_episode_as_it_flies_alone():
+    rng = np.random.default_rng(5)
+    city = City.random(rng)
+    kw = dict(n_ues=40, horizon=30, stride=2.0)
+    alone = MecModel(paper_fleet(1), [city], **kw)
+    pair = MecModel(paper_fleet(2), [city], uavs_per_area=2, **kw)
+    alone.reset(np.random.default_rng(9))
+    pair.reset(np.random.default_rng(9))
+    path = np.random.default_rng(1).uniform(100.0, 400.0, size=(30, 2))
+    for t in range(30):
+        e = np.array([150.0])
+        a = alone.step(path[t][None], e)
+        p = pair.step(np.stack([path[t], [-1e4, -1e4]]), np.array([150.0, 150.0]))  # UAV 1 far off the map
+        np.testing.assert_array_equal(p["ue_uploaded_bytes"][0], a["ue_uploaded_bytes"][0])
+        assert not p["ue_uploaded_bytes"][1].any()
+        # What was generated is in the backlog, done, or in flight, counted once per area.
+        held = pair.backlog_bytes[0].sum() + pair.processed_bytes.sum() + pair.in_flight_bytes.sum()
+        assert pair.generated_bytes[0] == pytest.approx(held, rel=1e-12)
+    ma, mp = alone.metrics(), pair.metrics()
+    for key in ("eta", "waiting_time", "coverage", "processed_kb"):
+        assert mp["per_uav"][key][0] == ma["per_uav"][key][0], key
+    assert mp["coverage"] == ma["coverage"] and mp["waiting_time"] == ma["waiting_time"]
+
+
+def test_a_shared_layout_needs_one_city_per_area():
+    with pytest.raises(ValueError, match="need 4 / 2 cities"):
+        MecModel(paper_fleet(4), [City()] * 4, uavs_per_area=2)
+    with pytest.raises(ValueError, match="uavs_per_area must be an integer >= 1"):
+        MecModel(paper_fleet(2), [City()], uavs_per_area=0)
