@@ -78,9 +78,11 @@ class City:
     ) -> City:
         """Draw a city as in the paper: 10-20 boxes with 30-50 m sides.
 
-        Boxes lie fully inside the area and never cover the start cell;
-        overlapping boxes are allowed (they merge into larger blocks).
+        Boxes lie fully inside the area and never cover the start cell, the
+        area's centre ((250, 250) in the paper's 500 m area); overlapping boxes
+        are allowed (they merge into larger blocks).
         """
+        start = (size / 2, size / 2)
         n = int(rng.integers(n_range[0], n_range[1] + 1))
         boxes = np.zeros((n, 4))
         k = 0
@@ -88,14 +90,14 @@ class City:
             w, h = rng.uniform(*side_range, size=2)
             cx = rng.uniform(w / 2, size - w / 2)
             cy = rng.uniform(h / 2, size - h / 2)
-            gap_x = abs(cx - START_XY[0]) - w / 2
-            gap_y = abs(cy - START_XY[1]) - h / 2
+            gap_x = abs(cx - start[0]) - w / 2
+            gap_y = abs(cy - start[1]) - h / 2
             if gap_x < START_CLEARANCE and gap_y < START_CLEARANCE:
                 continue  # would cover the start cell: redraw
             boxes[k] = (cx, cy, w, h)
             k += 1
         heights = rng.uniform(*height_range, size=n)
-        return cls(size=size, boxes=boxes, heights=heights)
+        return cls(size=size, boxes=boxes, heights=heights, start=start)
 
     @property
     def n_boxes(self) -> int:

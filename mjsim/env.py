@@ -28,7 +28,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from mjsim import actions as act
-from mjsim import checks, power
+from mjsim import areas, checks, power
 from mjsim import sim as _sim
 from mjsim.city import City, random_cities
 from mjsim.constants import RAY_DIRECTIONS
@@ -56,7 +56,7 @@ INFO_KEYS: dict[str, str] = {
     "slot_processed_kb": "tasks completed in the slot (KB)",
     "slot_violated": "the UAV violated a constraint in the slot and was rolled back (bool)",
     "slot_violation": "cause of the violation, a code into VIOLATIONS (0 = none) (int8)",
-    "slot_ues_covered": "UEs strictly within R*_j at the slot end (count)",
+    "slot_ues_covered": "UEs strictly within R*_j at the slot end (count); in a shared area, those it serves",
     "slot_ues_observed": "UEs strictly within R_j at the slot end (count)",
     "slot_covered_over_observed": "slot_ues_covered / slot_ues_observed, 0 when none observed (1)",
     "slot_backlog_covered_bytes": "backlog of the UEs covered at the slot end, before the slot's uploads (bytes)",
@@ -100,13 +100,16 @@ class FleetEnv(VectorEnv):
         power_model: str | None = None,
         wind: WindConfig | None = None,
         observe_wind: bool = False,
+        uavs_per_area: int = 1,
+        area_size: float | None = None,
     ):
         """
         Args:
             specs: the UAVs (default: the paper's 20-UAV fleet).
             backend: "mujoco" (rigid-body quadrotors) or "kinematic" (eqs. 4-6).
             seed: draws the cities (when ``cities`` is None) and the first episode; >= 0.
-            cities: one City per UAV (default: ``random_cities(seed, U)``).
+            cities: one City per area (default: ``random_cities(seed, A)``); an area per UAV unless
+                ``uavs_per_area`` says otherwise.
             n_ues: UEs per area (K >= 1).
             horizon: slots per episode (T >= 1).
             n_near: nearest observed UEs in the observation (>= 1).
@@ -119,6 +122,11 @@ class FleetEnv(VectorEnv):
             observe_wind: append the UAV's wind estimate to the observation (``wind``: the mean wind it
                 met over the last slot, as an autopilot estimates it; zero before the first slot and in
                 still air; docs/physics.md#wind); default off, the paper's state.
+            uavs_per_area: UAVs flying each area (>= 1, dividing the fleet; :mod:`mjsim.areas`): UAV j
+                flies area j // uavs_per_area, the UAVs of an area share its users (docs/mec.md). 1, the
+                paper's setting, is every output as it was.
+            area_size: the side of the drawn cities' areas, m (default 500, the paper's); only without
+                ``cities``.
         """
         checks.choice("backend", backend, BACKENDS)
         seed = checks.integer("seed", seed, minimum=0)
@@ -127,12 +135,22 @@ class FleetEnv(VectorEnv):
         n_near = checks.integer("n_near", n_near, minimum=1)
         self.weights = RewardWeights.of(weights)
         specs = list(paper_fleet(20) if specs is None else specs)
+        self.uavs_per_area = areas.check_uavs_per_area(len(specs), uavs_per_area)
         if cities is None:
-            cities = random_cities(seed, len(specs))
-        self.specs, self.cities, self.backend = specs, list(cities), backend
-        self.sim = FleetSim(specs, self.cities, backend=backend, power_model=power_model, wind=wind)
+            size = {} if area_size is None else {"size": checks.positive("area_size", area_size)}
+            cities = random_cities(seed, len(specs) // self.uavs_per_area, **size)
+        elif area_size is not None:
+            raise ValueError("area_size sizes the drawn cities; give it or cities, not both")
+        self.specs, self.backend = specs, backend
+        self.sim = FleetSim(specs, list(cities), backend=backend, power_model=power_model, wind=wind,
+                            uavs_per_area=self.uavs_per_area)
+        #: One City per UAV (its area's) and one per area.
+        self.cities, self.area_cities = self.sim.cities, self.sim.area_cities
+        #: (U,) the area each UAV flies.
+        self.area_of = areas.area_of(len(specs), self.uavs_per_area)
         self.wind = wind if wind is not None else WindConfig()
-        self.mec = MecModel(specs, self.cities, n_ues=n_ues, horizon=horizon, dt=SLOT)
+        self.mec = MecModel(specs, self.area_cities, n_ues=n_ues, horizon=horizon, dt=SLOT,
+                            uavs_per_area=self.uavs_per_area)
         self.horizon = horizon
         if not isinstance(observe_wind, (bool, np.bool_)):
             raise ValueError(f"observe_wind must be True or False, got {observe_wind!r}")
@@ -191,8 +209,13 @@ class FleetEnv(VectorEnv):
         m = self.mec
         # Before the slot's uploads: a covered UE uploads its whole backlog in its first slot
         # (about 1.5 MB/s against the 1 MB cap), so after them the covered backlog is almost always 0.
-        backlog = m.backlog_bytes + mec["ue_uploaded_bytes"]
-        covered_backlog = (backlog * m.in_coverage).sum(axis=1)
+        uploaded = mec["ue_uploaded_bytes"]
+        if self.uavs_per_area > 1:  # a UE of a shared area sent its bytes to one of the area's UAVs
+            k = self.uavs_per_area
+            uploaded = np.repeat(uploaded.reshape(-1, k, uploaded.shape[1]).sum(axis=1), k, axis=0)
+        backlog = m.backlog_bytes + uploaded
+        # Covered: the UEs the UAV serves (in a shared area, those of its disc it has the best link to).
+        covered_backlog = (backlog * m.serving).sum(axis=1)
         observed_backlog = (backlog * m.observed).sum(axis=1)
         # The per-UAV metrics of MecModel.metrics(), from what the slot already computed.
         episode_kb = m.processed_bytes / KB
@@ -304,7 +327,8 @@ class FleetEnv(VectorEnv):
 
     def agent_spec(self) -> dict[str, Any]:
         """What a learner is built from, as plain data (``learning.registry.FleetSpec.from_env`` reads it):
-        the sizes, the observation layout, the airframe numbers, what the skills' rewards need of the
+        the sizes, the observation layout, the airframe numbers, the area each UAV flies (``area``, (U,)),
+        what the skills' rewards need of the
         simulator (each UAV's energy of one slot of hovering, J; phi_4), each UAV's least-energy speed
         with the speed the observed velocity is divided by (both m/s), and what an action does to the
         velocity: the action table (A, 2) per unit alpha_c and each UAV's alpha_c x slot in units of that
@@ -315,7 +339,8 @@ class FleetEnv(VectorEnv):
                 "airframes": self.airframe_features(), "hover_energy_j": np.asarray(hover_w, float) * SLOT,
                 "penalty_weight": float(self.weights.penalty), "velocity_unit": np.array(self.scale.max_speed),
                 "least_energy_speed": self.least_energy_speed(), "action_table": np.array(self.action_table),
-                "velocity_step": np.asarray(self.sim.max_accel, float) * SLOT / np.asarray(self.scale.max_speed)}
+                "velocity_step": np.asarray(self.sim.max_accel, float) * SLOT / np.asarray(self.scale.max_speed),
+                "area": self.area_of.copy()}
 
 
 class UavMecEnv(gym.Env):

@@ -31,18 +31,19 @@ class KinematicSim(FleetSim):
     backend = "kinematic"
 
     def __init__(self, specs: Sequence[UavSpec], cities: Sequence[City], backend: str = "kinematic",
-                 power_model: str | None = None, wind: WindConfig | None = None):
+                 power_model: str | None = None, wind: WindConfig | None = None, uavs_per_area: int = 1):
         """
         Args:
-            specs, cities: one UavSpec and one City per UAV.
+            specs, cities: one UavSpec per UAV and one City per area (per UAV with one UAV per area).
             backend: "kinematic" (for the ``FleetSim`` factory).
             power_model: eq. (7)'s constants, "paper" (Table II, default) or "physical"
                 (derived from each airframe, as the MuJoCo backend measures).
             wind: the wind over every area (default: still air), sampled once a slot.
+            uavs_per_area: UAVs flying each area (:mod:`mjsim.areas`).
         """
         if backend != "kinematic":
             raise ValueError(f"KinematicSim is the kinematic backend, got backend={backend!r}")
-        self._init_common(specs, cities, power_model or "paper", wind)
+        self._init_common(specs, cities, power_model or "paper", wind, uavs_per_area)
 
     def _advance(self, target: np.ndarray) -> FleetState:
         # The point mass reaches any velocity in one slot; the slot's move uses V(t).

@@ -17,11 +17,14 @@ import mujoco
 import numpy as np
 from dm_control import mjcf
 
+from mjsim import areas
 from mjsim import constants as C
 from mjsim import power
 from mjsim.city import City
 from mjsim.fleet import ALTITUDE, DEFAULT_MASS, FleetParams, UavSpec, check_fleet
 
+#: The contact bit the hulls of a shared area add, so that they collide with each other.
+UAV_CONTACT_BIT = 2
 #: Physics time step, s (100 Hz).
 TIMESTEP = 0.01
 HEAD_OFFSET, ARM_RATIO = C.HEAD_OFFSET, C.ARM_RATIO
@@ -64,9 +67,9 @@ class Airframe:
         return cls(r, arm, xy, np.array([1.0, -1.0, 1.0, -1.0]), q_per_t, drag_r, t_max)
 
 
-def tile_layout(specs: Sequence[UavSpec], size: float) -> np.ndarray:
-    """World-frame origin (corner) of every area, ``(U, 2)``."""
-    u = len(specs)
+def tile_layout(specs: Sequence[UavSpec], size: float, n_areas: int | None = None) -> np.ndarray:
+    """World-frame origin (corner) of every area, ``(A, 2)`` (``A = U`` by default: one area per UAV)."""
+    u = len(specs) if n_areas is None else int(n_areas)
     gap = 10.0 * math.ceil((FleetParams.from_specs(specs).observe_radius.max() + 10.0) / 10.0)
     pitch = size + gap
     cols = math.ceil(math.sqrt(u))
@@ -103,7 +106,7 @@ def _quadrotor(spec: UavSpec, name: str, actuation: str) -> tuple[mjcf.RootEleme
 
 
 def build_fleet_mjcf(
-    specs: Sequence[UavSpec], cities: Sequence[City], actuation: str = "wrench"
+    specs: Sequence[UavSpec], cities: Sequence[City], actuation: str = "wrench", uavs_per_area: int = 1
 ) -> tuple[mjcf.RootElement, list[Airframe], np.ndarray]:
     """The fleet's MJCF: areas, buildings, UAVs with free joints, sensor heads.
 
@@ -116,7 +119,11 @@ def build_fleet_mjcf(
         raise ValueError(f"unknown actuation {actuation!r}; valid: {', '.join(C.ACTUATIONS)}")
     specs, cities = check_fleet(specs, cities)
     size = cities[0].size
-    origins = tile_layout(specs, size)
+    per_area = areas.check_uavs_per_area(len(specs), uavs_per_area)
+    area_cities = cities[::per_area]
+    tiles = tile_layout(specs, size, len(area_cities))
+    origins = tiles[areas.area_of(len(specs), per_area)]  # each UAV's area's corner
+    starts = areas.start_points(area_cities, per_area)
 
     root = mjcf.RootElement(model="skyfed_fleet")
     root.option.timestep = TIMESTEP
@@ -139,22 +146,28 @@ def build_fleet_mjcf(
     frames = []
     for j, (spec, city) in enumerate(zip(specs, cities)):
         ox, oy = origins[j]
-        too_low = city.heights <= ALTITUDE + HEAD_OFFSET + 1.0
-        if np.any(too_low):
-            raise ValueError(
-                f"area {j}: buildings must be taller than the flight altitude "
-                f"({ALTITUDE} m); heights {city.heights[too_low].tolist()} are not"
-            )
-        # Each area's buildings in a static body of their own: its bounding box
-        # stays in its tile, so the broadphase pairs a UAV with its area only
-        # (in the world body, every UAV would meet every area's buildings).
-        area = root.worldbody.add("body", name=C.area_name(j), pos=[ox, oy, 0.0])
-        for b, ((cx, cy, w, h), z) in enumerate(zip(city.boxes, city.heights)):
-            area.add("geom", name=C.building_name(j, b), type="box", material="building",
-                     pos=[cx, cy, z / 2], size=[w / 2, h / 2, z / 2], contype=0, conaffinity=1)
+        if j % per_area == 0:  # the area's first UAV brings its buildings
+            a = j // per_area
+            too_low = city.heights <= ALTITUDE + HEAD_OFFSET + 1.0
+            if np.any(too_low):
+                raise ValueError(
+                    f"area {a}: buildings must be taller than the flight altitude "
+                    f"({ALTITUDE} m); heights {city.heights[too_low].tolist()} are not"
+                )
+            # Each area's buildings in a static body of their own: its bounding box
+            # stays in its tile, so the broadphase pairs a UAV with its area only
+            # (in the world body, every UAV would meet every area's buildings).
+            area = root.worldbody.add("body", name=C.area_name(a), pos=[ox, oy, 0.0])
+            for b, ((cx, cy, w, h), z) in enumerate(zip(city.boxes, city.heights)):
+                area.add("geom", name=C.building_name(a, b), type="box", material="building",
+                         pos=[cx, cy, z / 2], size=[w / 2, h / 2, z / 2], contype=0, conaffinity=1)
         quad, frame = _quadrotor(spec, C.uav_name(j), actuation)
+        if per_area > 1:
+            # Hulls of one tile meet each other too; tiles lie apart, so UAVs of two areas never do.
+            hull = quad.find("geom", C.HULL_GEOM)
+            hull.contype, hull.conaffinity = 1 | UAV_CONTACT_BIT, UAV_CONTACT_BIT
         frames.append(frame)
-        sx, sy = city.start
+        sx, sy = starts[j]
         att = root.worldbody.attach(quad)
         att.pos = [ox + sx, oy + sy, ALTITUDE]
         free = att.add("freejoint")
@@ -211,8 +224,9 @@ class FleetLayout:
         return cls(origins, body, model.jnt_qposadr[jnt], model.jnt_dofadr[jnt], acts, mocap, sens, geom_uav)
 
 
-def compile_fleet(specs: Sequence[UavSpec], cities: Sequence[City], actuation: str = "wrench"):
-    """Build and compile the fleet: returns ``(model, layout, airframes, mjcf_root)``."""
-    root, frames, origins = build_fleet_mjcf(specs, cities, actuation)
+def compile_fleet(specs: Sequence[UavSpec], cities: Sequence[City], actuation: str = "wrench",
+                  uavs_per_area: int = 1):
+    """Build and compile the fleet (one City per UAV): returns ``(model, layout, airframes, mjcf_root)``."""
+    root, frames, origins = build_fleet_mjcf(specs, cities, actuation, uavs_per_area)
     model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
     return model, FleetLayout.from_model(model, origins, actuation), frames, root

@@ -44,10 +44,11 @@ class MujocoSim(FleetSim):
         actuation: str = "wrench",
         envelope: FlightEnvelope = FlightEnvelope(),
         wind: WindConfig | None = None,
+        uavs_per_area: int = 1,
     ):
         """
         Args:
-            specs, cities: one UavSpec and one City per UAV.
+            specs, cities: one UavSpec per UAV and one City per area (per UAV with one UAV per area).
             backend: "mujoco" (for the ``FleetSim`` factory).
             power_model: None or "physical": this backend measures its power from the
                 simulated airframes ("paper" constants apply to the kinematic backend).
@@ -59,6 +60,8 @@ class MujocoSim(FleetSim):
             wind: the wind over every area (default: still air), sampled every physics step; each
                 airframe then feels the drag of its drag sphere at its velocity through the air,
                 applied by this backend in place of MuJoCo's fluid model (docs/physics.md#wind).
+            uavs_per_area: UAVs flying each area (:mod:`mjsim.areas`), in one tile of the world, where
+                they collide with each other.
         """
         if backend != "mujoco":
             raise ValueError(f"MujocoSim is the MuJoCo backend, got backend={backend!r}")
@@ -74,8 +77,8 @@ class MujocoSim(FleetSim):
                                   ("envelope", envelope, FlightEnvelope)):
             if not isinstance(value, kind):
                 raise ValueError(f"{name} must be a {kind.__name__}, got {type(value).__name__}")
-        self._init_common(specs, cities, "physical", wind)
-        model, layout, frames, root = compile_fleet(self.specs, self.cities, actuation)
+        self._init_common(specs, cities, "physical", wind, uavs_per_area)
+        model, layout, frames, root = compile_fleet(self.specs, self.cities, actuation, self.uavs_per_area)
         if self.wind is not None:
             # MuJoCo's fluid model has one wind for the whole model; each UAV meets its own gusts, so the
             # backend applies the same blunt drag itself, at each UAV's velocity through the air.

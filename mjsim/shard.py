@@ -120,4 +120,4 @@ class FleetShard(VectorEnv):
 
 
 #: agent_spec's entries with one row per UAV.
-_PER_UAV_SPEC = ("airframes", "hover_energy_j", "velocity_unit", "least_energy_speed", "velocity_step")
+_PER_UAV_SPEC = ("airframes", "hover_energy_j", "velocity_unit", "least_energy_speed", "velocity_step", "area")

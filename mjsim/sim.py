@@ -19,7 +19,7 @@ from typing import Protocol
 import numpy as np
 
 from mjsim import actions as act
-from mjsim import checks, power
+from mjsim import areas, checks, power
 from mjsim.city import City, in_boxes, outside_area, pad_boxes
 from mjsim.constants import RAY_DIRECTIONS
 from mjsim.energy import POWER_TERMS
@@ -85,7 +85,7 @@ class PhysicsBackend(Protocol):
 
 
 class FleetSim:
-    """U UAVs, each in its own area, stepped together one slot at a time.
+    """U UAVs, each in its own area or several in one (``uavs_per_area``), stepped together one slot at a time.
 
     ``FleetSim(specs, cities, backend="mujoco" | "kinematic", ...)`` returns
     the backend's class (a subclass); the parameters are documented there.
@@ -105,19 +105,28 @@ class FleetSim:
         return super().__new__(cls)
 
     def _init_common(self, specs: Sequence[UavSpec], cities: Sequence[City], power_model: str,
-                     wind: WindConfig | None = None) -> None:
+                     wind: WindConfig | None = None, uavs_per_area: int = 1) -> None:
         checks.choice("power_model", power_model, POWER_MODELS)
         if wind is not None and not isinstance(wind, WindConfig):
             raise ValueError(f"wind must be a mjsim.wind.WindConfig, got {type(wind).__name__}")
+        specs, area_cities = list(specs), list(cities)
+        self.uavs_per_area = k = areas.check_uavs_per_area(len(specs), uavs_per_area)
+        if k > 1:
+            if len(area_cities) * k != len(specs):
+                raise ValueError(f"{len(specs)} UAVs at uavs_per_area={k} need {len(specs) // k} cities (one per "
+                                 f"area), got {len(area_cities)}")
+            cities = areas.uav_cities(area_cities, k)
         specs, cities = check_fleet(specs, cities)
         self.specs, self.cities = specs, cities
+        #: One City per area (``cities`` holds one per UAV).
+        self.area_cities = area_cities if k > 1 else cities
         self.params = p = FleetParams.from_specs(specs)
         self.n = p.n
         self.size = cities[0].size
         self.power_model = power_model
         self.max_accel, self.max_speed, self.observe = p.max_accel, p.max_speed, p.observe_radius
         self.comm_power, self.disc_area, self.weight = p.comm_power, p.disc_area, p.weight
-        self.start = np.array([c.start for c in cities])
+        self.start = areas.start_points(self.area_cities, k)
         self.boxes, self.box_valid = pad_boxes(cities)
         if power_model == "paper":
             self.power_params = power.PowerParams.paper(self.disc_area)

@@ -1,0 +1,83 @@
+"""Several UAVs over one area: the layout, the starts, the shared tile and the shared users."""
+
+import numpy as np
+import pytest
+
+from mjsim import areas
+from mjsim.city import START_CLEARANCE, City, random_cities
+from mjsim.env import FleetEnv
+from mjsim.fleet import paper_fleet
+
+
+def test_a_lone_uav_starts_at_its_areas_start_and_a_shared_area_spreads_its_uavs_on_a_circle():
+    cities = random_cities(3, 2)
+    np.testing.assert_array_equal(areas.start_points(cities, 1), [c.start for c in cities])
+    starts = areas.start_points(cities, 4).reshape(2, 4, 2)
+    centre = np.array([c.start for c in cities])
+    offsets = starts - centre[:, None, :]
+    np.testing.assert_allclose(np.linalg.norm(offsets, axis=-1), areas.START_SPREAD)
+    np.testing.assert_allclose(offsets[0], [[6.0, 0.0], [0.0, 6.0], [-6.0, 0.0], [0.0, -6.0]], atol=1e-12)
+    # Inside the square every city keeps free of buildings, so no start is blocked.
+    assert np.abs(offsets).max() < START_CLEARANCE
+    for a, city in enumerate(cities):
+        assert not city.blocked(starts[a]).any()
+    np.testing.assert_array_equal(areas.area_of(6, 3), [0, 0, 0, 1, 1, 1])
+
+
+def test_a_layout_that_splits_an_area_or_lacks_a_city_is_refused():
+    with pytest.raises(ValueError, match="must divide the fleet's 5 UAVs"):
+        FleetEnv(paper_fleet(5), backend="kinematic", uavs_per_area=2)
+    with pytest.raises(ValueError, match="need 2 cities"):
+        FleetEnv(paper_fleet(4), backend="kinematic", uavs_per_area=2, cities=[City()] * 4)
+    with pytest.raises(ValueError, match="give it or cities"):
+        FleetEnv(paper_fleet(2), backend="kinematic", cities=[City()] * 2, area_size=800.0)
+    with pytest.raises(ValueError, match="uavs_per_area must be"):
+        FleetEnv(paper_fleet(2), backend="kinematic", uavs_per_area=0)
+
+
+@pytest.mark.parametrize("backend", ["kinematic", "mujoco"])
+def test_the_uavs_of_an_area_fly_its_city_from_distinct_starts(backend):
+    env = FleetEnv(paper_fleet(4), backend=backend, seed=2, uavs_per_area=2, n_ues=20, horizon=3)
+    assert len(env.area_cities) == 2 and env.cities == [env.area_cities[0]] * 2 + [env.area_cities[1]] * 2
+    np.testing.assert_array_equal(env.area_of, [0, 0, 1, 1])
+    np.testing.assert_array_equal(env.agent_spec()["area"], [0, 0, 1, 1])
+    env.reset(seed=0)
+    np.testing.assert_allclose(env.state.position, areas.start_points(env.area_cities, 2))
+    if backend == "mujoco":
+        # One tile per area, its buildings once, both UAVs in it.
+        origins = env.sim.layout.origins
+        np.testing.assert_array_equal(origins[0], origins[1])
+        assert not np.array_equal(origins[1], origins[2])
+        buildings = sum(env.sim.model.geom(g).name.startswith("area") for g in range(env.sim.model.ngeom))
+        assert buildings == sum(c.n_boxes for c in env.area_cities)
+    # The users are the area's: both UAVs of an area see one set of UEs.
+    np.testing.assert_array_equal(env.mec.ue_xy[0], env.mec.ue_xy[1])
+    assert not np.array_equal(env.mec.ue_xy[1], env.mec.ue_xy[2])
+
+
+def test_a_ue_one_uav_served_shows_its_teammate_the_backlog_it_left():
+    env = FleetEnv(paper_fleet(2), backend="kinematic", seed=0, uavs_per_area=2, n_ues=1, horizon=4,
+                   cities=[City()])
+    env.reset(seed=0)
+    start = env.sim.start
+    # One UE 20 m south of UAV 0's start, 21 m and more from UAV 1's: both observe it, UAV 0 serves it.
+    env.mec.set_ue_state(xy=(start[0] + [0.0, -20.0])[None, None], backlog_bytes=np.array([[900e3]]))
+    obs, _, _, _, info = env.step(np.array([0, 0]))
+    assert info["slot_ues_observed"].tolist() == [1, 1] and info["slot_ues_covered"].tolist() == [1, 0]
+    # At about 1.5 MB/s the UE sends its whole 910 KB (with the slot's 10 KB task) to UAV 0 alone.
+    assert info["slot_backlog_covered_bytes"].tolist() == [910e3, 0.0]
+    assert info["slot_backlog_observed_bytes"].tolist() == [910e3, 910e3]
+    np.testing.assert_array_equal(env.mec.backlog_bytes, [[0.0], [0.0]])
+    ue = obs[:, env.layout["ue_info"]].reshape(2, -1, 4)
+    assert ue[1, 0, 3] > 0 and ue[1, 0, 2] == 0.0  # UAV 1 sees the UE, emptied by its teammate
+
+
+def test_a_larger_area_draws_larger_cities_around_its_centre():
+    env = FleetEnv(paper_fleet(4), backend="kinematic", seed=1, uavs_per_area=4, area_size=1000.0, n_ues=400)
+    city = env.area_cities[0]
+    assert city.size == 1000.0 and city.start == (500.0, 500.0)
+    env.reset(seed=0)
+    xy = env.mec.ue_xy[0]
+    assert xy.max() > 750.0 and xy.min() < 250.0 and env.mec.ue_xy.shape == (4, 400, 2)
+    # The paper's 500 m cities are drawn as before: their start is (250, 250).
+    assert random_cities(1, 1)[0].start == (250.0, 250.0)
