@@ -17,9 +17,8 @@ import mujoco
 import numpy as np
 from dm_control import mjcf
 
-from mjsim import areas
+from mjsim import areas, power
 from mjsim import constants as C
-from mjsim import power
 from mjsim.city import City
 from mjsim.fleet import ALTITUDE, DEFAULT_MASS, FleetParams, UavSpec, check_fleet
 
