@@ -40,6 +40,12 @@ def uav_cities(cities: Sequence[City], uavs_per_area: int = 1) -> list[City]:
     return [c for c in cities for _ in range(int(uavs_per_area))]
 
 
+def start_spacing(uavs_per_area: int) -> float:
+    """m: the distance between neighbouring starts on an area's circle (inf for a lone UAV)."""
+    k = int(uavs_per_area)
+    return float("inf") if k == 1 else 2.0 * START_SPREAD * float(np.sin(np.pi / k))
+
+
 def start_points(cities: Sequence[City], uavs_per_area: int = 1) -> np.ndarray:
     """(U, 2) area-local start of every UAV, from one City per area: the area's start cell itself for a lone
     UAV, else evenly on a circle of ``START_SPREAD`` around it."""

@@ -17,9 +17,10 @@ import numpy as np
 from mjsim import checks
 
 #: Violation causes, indexed by the codes in ``FleetState.violation``. "wind": the slot's mean wind was
-#: beyond what the airframe can hold against at the controller's tilt limit (MuJoCo backend).
-VIOLATIONS = ("none", "area", "building", "envelope", "wind")
-NONE, AREA, BUILDING, ENVELOPE, WIND = range(len(VIOLATIONS))
+#: beyond what the airframe can hold against at the controller's tilt limit (MuJoCo backend). "uav": two
+#: UAVs of one area came closer than their hulls allow (both are rolled back; only with several UAVs per area).
+VIOLATIONS = ("none", "area", "building", "envelope", "wind", "uav")
+NONE, AREA, BUILDING, ENVELOPE, WIND, UAV = range(len(VIOLATIONS))
 
 
 @dataclass(frozen=True)

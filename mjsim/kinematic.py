@@ -19,8 +19,9 @@ import numpy as np
 from mjsim import power
 from mjsim.actions import clip_speed
 from mjsim.city import City
-from mjsim.envelope import AREA, BUILDING, NONE
+from mjsim.envelope import AREA, BUILDING, NONE, UAV
 from mjsim.fleet import ALTITUDE, UavSpec
+from mjsim.separation import separation_violations
 from mjsim.sim import SLOT, FleetSim, FleetState
 from mjsim.wind import WindConfig
 
@@ -58,6 +59,16 @@ class KinematicSim(FleetSim):
         code = np.where(self._outside(x_new), AREA, np.where(self._blocked(x_new), BUILDING, NONE)).astype(np.int8)
         bad = code != NONE
         x_new[bad] = self._pos[bad]
+        if self.uavs_per_area > 1:
+            # A UAV rolled back holds its place, which a teammate may now fly into: until no pair is too close.
+            # The slot-start positions are apart, so this ends with every UAV held at worst.
+            for _ in range(self.n):
+                near = separation_violations(self._pos, x_new - self._pos, self.hull_radius, self.uavs_per_area)
+                near &= ~bad
+                if not near.any():
+                    break
+                code[near], bad = UAV, bad | near
+                x_new[near] = self._pos[near]
         v_new[bad] = 0.0 if wind is None else clip_speed(-wind[bad], self.max_speed[bad])
         speed = np.linalg.norm(v_old, axis=1)
         flight = power.propulsion_power(speed, params=self.power_params)

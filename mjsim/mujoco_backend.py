@@ -19,7 +19,7 @@ from mjsim.city import City
 from mjsim.constants import ACTUATIONS, GRAVITY, HEAD_OFFSET, N_ROTORS
 from mjsim.control import ControlGains, FleetController, SlotProfile
 from mjsim.energy import POWER_TERMS, accumulate_work, mechanical_energy, slot_power
-from mjsim.envelope import AREA, BUILDING, ENVELOPE, NONE, WIND, FlightEnvelope, check_envelope
+from mjsim.envelope import AREA, BUILDING, ENVELOPE, NONE, UAV, WIND, FlightEnvelope, check_envelope
 from mjsim.fleet import ALTITUDE, UavSpec
 from mjsim.model import TIMESTEP, compile_fleet
 from mjsim.physics_step import air_drag, fleet_step
@@ -296,15 +296,23 @@ class MujocoSim(FleetSim):
         return terms
 
     def _mark_contacts(self, start_xy, restore: bool = True) -> bool:
-        """Mark UAVs newly in contact with a building (and restore them); True if any."""
+        """Mark UAVs newly in contact with a building or, in a shared area, with each other (and restore
+        them); True if any."""
         owner = self.layout.geom_uav[self.data.contact.geom]
+        mates = (owner >= 0).all(axis=1)  # two hulls of one tile (only with several UAVs per area)
         hit = np.zeros(self.n, bool)
-        hit[owner.max(axis=1)[(owner >= 0).any(axis=1)]] = True
+        hit[owner.max(axis=1)[(owner >= 0).any(axis=1) & ~mates]] = True
+        met = np.zeros(self.n, bool)
+        met[owner[mates].ravel()] = True
         code = self._slot_state[0]
-        hit &= code == NONE
-        if not hit.any():
+        free = code == NONE
+        hit &= free
+        met &= free & ~hit
+        if not (hit.any() or met.any()):
             return False
         code[hit] = BUILDING
+        code[met] = UAV
+        hit |= met
         if restore:
             self._restore(hit, start_xy)
         return True

@@ -127,6 +127,13 @@ class FleetSim:
         self.max_accel, self.max_speed, self.observe = p.max_accel, p.max_speed, p.observe_radius
         self.comm_power, self.disc_area, self.weight = p.comm_power, p.disc_area, p.weight
         self.start = areas.start_points(self.area_cities, k)
+        #: (U,) m: each UAV's hull sphere, what two UAVs of one area keep apart (:mod:`mjsim.separation`).
+        self.hull_radius = np.array([s.airframe_radius for s in specs])
+        if k > 1:
+            gap = areas.start_spacing(k)
+            if gap <= 2 * self.hull_radius.max():
+                raise ValueError(f"uavs_per_area={k} starts UAVs {gap:.2f} m apart on their {areas.START_SPREAD:g} m "
+                                 f"circle, within two {self.hull_radius.max():.2f} m hulls")
         self.boxes, self.box_valid = pad_boxes(cities)
         if power_model == "paper":
             self.power_params = power.PowerParams.paper(self.disc_area)

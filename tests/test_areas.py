@@ -81,3 +81,69 @@ def test_a_larger_area_draws_larger_cities_around_its_centre():
     assert xy.max() > 750.0 and xy.min() < 250.0 and env.mec.ue_xy.shape == (4, 400, 2)
     # The paper's 500 m cities are drawn as before: their start is (250, 250).
     assert random_cities(1, 1)[0].start == (250.0, 250.0)
+
+
+# ------------------------------------------------------------ UAV-UAV separation
+from mjsim.envelope import UAV, VIOLATIONS  # noqa: E402
+from mjsim.separation import closest_approach, separation_violations  # noqa: E402
+from mjsim.sim import FleetSim  # noqa: E402
+
+
+def test_the_closest_approach_over_a_slot_by_hand():
+    start = np.array([[0.0, 0.0], [10.0, 1.0], [0.0, 0.0], [5.0, 0.0]])
+    move = np.array([[10.0, 0.0], [-10.0, 0.0], [1.0, 0.0], [1.0, 0.0]])
+    d = closest_approach(start, move, 2)
+    # Area 0: head-on 1 m apart sideways, they pass at 1 m mid-slot (at the ends they are 10.05 m apart).
+    assert d[0, 0, 1] == pytest.approx(1.0) and d[0, 1, 0] == pytest.approx(1.0)
+    # Area 1: side by side at the same velocity, 5 m all slot.
+    assert d[1, 0, 1] == pytest.approx(5.0)
+    r = np.full(4, 0.6)
+    np.testing.assert_array_equal(separation_violations(start, move, r, 2), [True, True, False, False])
+    np.testing.assert_array_equal(separation_violations(start, move, np.full(4, 0.4), 2), [False] * 4)
+
+
+def test_two_kinematic_uavs_that_would_pass_through_each_other_are_both_held():
+    sim = FleetSim(paper_fleet(2), [City()], backend="kinematic", uavs_per_area=2)
+    state = sim.reset(0)
+    a, b = state.position
+    sim.step_velocity(np.array([[-12.0, 0.0], [12.0, 0.0]]))  # the move of a slot uses V(t): none yet
+    state = sim.step_velocity(np.array([[-12.0, 0.0], [12.0, 0.0]]))
+    # 12 m apart, 12 m/s each way: they would cross mid-slot and end 12 m apart on the other side.
+    assert state.violation.tolist() == [UAV, UAV] and VIOLATIONS[UAV] == "uav"
+    np.testing.assert_array_equal(state.position, [a, b])
+    np.testing.assert_array_equal(state.velocity, np.zeros((2, 2)))
+    # Apart again they fly on; one UAV per area never meets another.
+    assert not sim.step_velocity(np.array([[0.0, 5.0], [0.0, -5.0]])).violated.any()
+
+
+def test_a_uav_flying_into_a_held_teammate_is_held_too():
+    # UAV 1 hits a building and holds its place; UAV 0, heading into that place, is held for the teammate.
+    city = City(boxes=np.array([[232.0, 250.0, 10.0, 10.0]]))
+    sim = FleetSim(paper_fleet(2), [city], backend="kinematic", uavs_per_area=2)
+    sim.reset(0)  # UAV 0 at (256, 250), UAV 1 at (244, 250)
+    target = np.array([[-12.0, 0.0], [-12.0, 0.0]])
+    sim.step_velocity(target)
+    state = sim.step_velocity(target)
+    assert state.violation.tolist() == [UAV, 2]  # 2: building
+    np.testing.assert_array_equal(state.position, sim.start)
+
+
+def test_two_mujoco_hulls_of_one_area_meet_and_are_rolled_back():
+    sim = FleetSim(paper_fleet(2), [City()], backend="mujoco", uavs_per_area=2)
+    sim.reset(0)
+    codes = []
+    for _ in range(4):
+        state = sim.step_velocity(np.array([[-8.0, 0.0], [8.0, 0.0]]))
+        codes.append(state.violation.tolist())
+        assert np.linalg.norm(state.position[0] - state.position[1]) > sum(s.airframe_radius for s in sim.specs)
+    assert [UAV, UAV] in codes and all(c in ([0, 0], [UAV, UAV]) for c in codes)
+    # In the paper's layout the same flight meets nobody: each UAV has its own tile.
+    alone = FleetSim(paper_fleet(2), [City(), City()], backend="mujoco")
+    alone.reset(0)
+    for _ in range(4):
+        assert not alone.step_velocity(np.array([[-8.0, 0.0], [8.0, 0.0]])).violated.any()
+
+
+def test_too_many_uavs_to_start_apart_are_refused():
+    with pytest.raises(ValueError, match="within two"):
+        FleetSim(paper_fleet(1) * 40, [City()], backend="kinematic", uavs_per_area=40)

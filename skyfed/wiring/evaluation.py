@@ -115,8 +115,9 @@ def run_policy(policy, env: FleetEnv, seed: int, episodes: int, on_slot=None) ->
     out["constraints_met"] = {c: float(np.mean([m[c] for m in met])) for c in CONSTRAINTS}
     # Violating slots per UAV and episode, and by cause (the envelope's and the wind's among them).
     out.update(mean_std(rows, ("violations",)))
-    out["violations_by_cause"] = {name: float(np.mean([e.causes[:, k].mean() for e in flown]))
-                                  for k, name in enumerate(VIOLATIONS) if k}
+    # A cause the layout cannot meet (UAV-UAV with one UAV per area) is left out, as before there was one.
+    causes = [(k, name) for k, name in enumerate(VIOLATIONS) if k and (name != "uav" or env.uavs_per_area > 1)]
+    out["violations_by_cause"] = {name: float(np.mean([e.causes[:, k].mean() for e in flown])) for k, name in causes}
     per_uav = {k: [episode.metrics["per_uav"][k] for episode in flown] for k in METRICS}
     per_uav[SPEED] = [episode.mean_speed for episode in flown]
     out["per_uav"] = {k: np.mean(v, axis=0).round(5).tolist() for k, v in per_uav.items()}
