@@ -34,7 +34,7 @@ from mjsim.city import City, random_cities
 from mjsim.constants import RAY_DIRECTIONS
 from mjsim.fleet import UavSpec, airframe_features, paper_fleet
 from mjsim.mec import KB, MecModel, uplink_rate
-from mjsim.observation import BlockTracker, ObservationLayout, ObservationScale, nearest_ues
+from mjsim.observation import BlockTracker, ObservationLayout, ObservationScale, nearest_teammates, nearest_ues
 from mjsim.reward import REWARD_TERMS, RewardWeights, eq20_reward, slot_efficiency
 from mjsim.sim import BACKENDS, SLOT, FleetSim
 from mjsim.wind import WindConfig
@@ -102,6 +102,7 @@ class FleetEnv(VectorEnv):
         observe_wind: bool = False,
         uavs_per_area: int = 1,
         area_size: float | None = None,
+        teammates: int | None = None,
     ):
         """
         Args:
@@ -127,6 +128,8 @@ class FleetEnv(VectorEnv):
                 paper's setting, is every output as it was.
             area_size: the side of the drawn cities' areas, m (default 500, the paper's); only without
                 ``cities``.
+            teammates: M, how many nearest UAVs of its area each UAV observes (``teammates`` part of the
+                observation; default every other UAV of its area, so none with one UAV per area).
         """
         checks.choice("backend", backend, BACKENDS)
         seed = checks.integer("seed", seed, minimum=0)
@@ -154,7 +157,10 @@ class FleetEnv(VectorEnv):
         self.horizon = horizon
         if not isinstance(observe_wind, (bool, np.bool_)):
             raise ValueError(f"observe_wind must be True or False, got {observe_wind!r}")
-        self.layout = ObservationLayout(n_near=n_near, wind=bool(observe_wind))
+        if teammates is None:
+            teammates = self.uavs_per_area - 1
+        teammates = checks.integer("teammates", teammates, minimum=0)
+        self.layout = ObservationLayout(n_near=n_near, teammates=teammates, wind=bool(observe_wind))
         self.size = self.sim.size
         self.scale = ObservationScale(area_size=self.size, max_speed=self.sim.max_speed,
                                       observe_radius=self.sim.observe, n_ues=n_ues, horizon=horizon,
@@ -253,6 +259,8 @@ class FleetEnv(VectorEnv):
         raw = {"position": s.position, "velocity": s.velocity, "energy": mec.energy_j, "ue_info": ue,
                "ue_count": count, "obstacles": s.obstacle_ranges, "dwell": self.blocks.dwell,
                "covered": self.blocks.covered, "processed": self.blocks.processed_kb}
+        if self.layout.teammates:
+            raw["teammates"] = nearest_teammates(s.position, s.velocity, self.uavs_per_area, self.layout.teammates)
         if self.layout.wind:
             # A reset state has met no wind yet; still air leaves the slot's wind unset.
             wind = getattr(s, "wind", None)

@@ -15,6 +15,11 @@ Layout (in order; every part normalised by :meth:`ObservationLayout.normalise`):
     dwell      (5, 5)      T(t): s spent in each block       horizon (s)
     covered    (5, 5)      C(t): 1 where the block's centre has been within R*_j
     processed  (5, 5)      M(t): KB processed in each block  PROCESSED_SCALE_KB (bound 10)
+    teammates  (M, 5)      the M nearest UAVs of its area,   only with ``teammates=M`` > 0:
+                           nearest first, zero-padded:
+                           dx, dy (teammate - UAV), m        L (so in [-1, 1])
+                           dvx, dvy (teammate - UAV), m/s    V_max (bound +-2.5)
+                           present, 1 (0 for padding)
     wind       (2,)        w_j: the mean horizontal wind     V_max (bound +-WIND_BOUND)
                            met over the last slot, m/s;
                            only with ``wind=True``
@@ -48,6 +53,8 @@ ENERGY_SCALE = 150 * 300.0
 """J: a 150-slot episode at 300 W."""
 PROCESSED_SCALE_KB = 10_000.0
 """KB: scale of the per-block processed-task counter."""
+TEAMMATE_FEATURES = ("dx", "dy", "dvx", "dvy", "present")
+"""Columns of ``teammates``: offset from the UAV (x, y), velocity relative to it (x, y), 1 for a teammate."""
 UE_FEATURES = ("dx", "dy", "backlog", "rate")
 """Columns of ``ue_info``: offset from the UAV (x, y), backlog, uplink rate."""
 N_RAYS = 8
@@ -99,6 +106,8 @@ class ObservationLayout:
     n_near: int = 10
     """How many nearest observed UEs enter ``ue_info``."""
     blocks: int = BLOCKS
+    teammates: int = 0
+    """M: how many nearest UAVs of the same area enter ``teammates`` (0: no such part, the paper's state)."""
     wind: bool = False
     """Append ``wind``, the UAV's estimate of the wind it flies in (docs/physics.md#wind); off, the
     layout is the paper's state and every index is what it was."""
@@ -108,6 +117,9 @@ class ObservationLayout:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        v = self.teammates
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise ValueError(f"teammates must be an integer >= 0, got {v!r}")
         if not isinstance(self.wind, (bool, np.bool_)):
             raise ValueError(f"wind must be True or False, got {self.wind!r}")
 
@@ -117,6 +129,7 @@ class ObservationLayout:
         b = (self.blocks, self.blocks)
         return {"position": (2,), "velocity": (2,), "energy": (1,), "ue_info": (self.n_near, len(UE_FEATURES)),
                 "ue_count": (1,), "obstacles": (N_RAYS,), "dwell": b, "covered": b, "processed": b,
+                **({"teammates": (self.teammates, len(TEAMMATE_FEATURES))} if self.teammates else {}),
                 **({"wind": (2,)} if self.wind else {})}
 
     @cached_property
@@ -177,6 +190,11 @@ class ObservationLayout:
         low[self["velocity"]], high[self["velocity"]] = -VELOCITY_BOUND, VELOCITY_BOUND
         high[self["energy"]] = ENERGY_BOUND
         high[self["processed"]] = PROCESSED_BOUND
+        if self.teammates:
+            mate_low = low[self["teammates"]].reshape(self.shapes["teammates"])  # a view
+            mate_high = high[self["teammates"]].reshape(self.shapes["teammates"])
+            mate_low[:, :2] = -1.0
+            mate_low[:, 2:4], mate_high[:, 2:4] = -2 * VELOCITY_BOUND, 2 * VELOCITY_BOUND
         if self.wind:
             low[self["wind"]], high[self["wind"]] = -WIND_BOUND, WIND_BOUND
         ue_low = low[self["ue_info"]].reshape(self.shapes["ue_info"])  # a view
@@ -189,8 +207,8 @@ class ObservationLayout:
         ``raw`` holds every part, per UAV: position (U, 2) m, velocity (U, 2)
         m/s, energy (U,) J, ue_info (U, n_near, 4) as from :func:`nearest_ues`,
         ue_count (U,), obstacles (U, 8) m, dwell (U, 25) s, covered (U, 25),
-        processed (U, 25) KB, and with ``wind`` the wind estimate (U, 2) m/s. Values are not
-        clipped (see :meth:`observe`).
+        processed (U, 25) KB; with ``teammates`` the teammates (U, M, 5) as from :func:`nearest_teammates`,
+        with ``wind`` the wind estimate (U, 2) m/s. Values are not clipped (see :meth:`observe`).
         """
         missing = [n for n in self.shapes if n not in raw]
         if missing:
@@ -213,6 +231,14 @@ class ObservationLayout:
         obs[:, self["dwell"]] = raw["dwell"] / scale.horizon
         obs[:, self["covered"]] = raw["covered"]
         obs[:, self["processed"]] = raw["processed"] / PROCESSED_SCALE_KB
+        if self.teammates:
+            mates = np.asarray(raw["teammates"], float)
+            if mates.shape != (u,) + self.shapes["teammates"]:
+                raise ValueError(f"teammates must have shape {(u,) + self.shapes['teammates']}, got {mates.shape}")
+            mates_n = mates.copy()
+            mates_n[..., :2] /= scale.area_size
+            mates_n[..., 2:4] /= scale.max_speed[:, None, None]
+            obs[:, self["teammates"]] = mates_n.reshape(u, -1)
         if self.wind:
             obs[:, self["wind"]] = raw["wind"] / scale.max_speed[:, None]
         return obs
@@ -253,6 +279,26 @@ class BlockTracker:
         self.processed_kb[rows, b] += processed_kb
         d2 = ((self.centres[None] - xy[:, None]) ** 2).sum(-1)
         self.covered[d2 < self.cover[:, None] ** 2] = 1.0
+
+
+def nearest_teammates(xy: np.ndarray, velocity: np.ndarray, uavs_per_area: int, m: int) -> np.ndarray:
+    """(U, m, 5) each UAV's ``m`` nearest teammates (the other UAVs of its area, UAV j flying area
+    j // uavs_per_area), nearest first (the lower index on a tie): offset and velocity relative to the UAV
+    (m, m/s) and 1; rows past the area's other UAVs are zeros."""
+    n = int(uavs_per_area)
+    u = len(xy)
+    out = np.zeros((u, m, len(TEAMMATE_FEATURES)))
+    if n == 1 or m == 0:
+        return out
+    p, v = xy.reshape(-1, n, 1, 2), velocity.reshape(-1, n, 1, 2)
+    rel, rel_v = p.swapaxes(1, 2) - p, v.swapaxes(1, 2) - v  # [a, i, j]: UAV j less UAV i
+    dist = np.linalg.norm(rel, axis=-1)
+    dist[:, np.arange(n), np.arange(n)] = np.inf  # not its own teammate
+    order = np.argsort(dist, axis=2, kind="stable")[:, :, : min(m, n - 1)]  # (A, n, k)
+    k = order.shape[2]
+    pick = lambda x: np.take_along_axis(x, order[..., None], axis=2).reshape(u, k, 2)  # noqa: E731
+    out[:, :k, 0:2], out[:, :k, 2:4], out[:, :k, 4] = pick(rel), pick(rel_v), 1.0
+    return out
 
 
 def nearest_ues(ue_xy, backlog, rate, observed, uav_xy, n_near):

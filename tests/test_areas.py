@@ -147,3 +147,44 @@ def test_two_mujoco_hulls_of_one_area_meet_and_are_rolled_back():
 def test_too_many_uavs_to_start_apart_are_refused():
     with pytest.raises(ValueError, match="within two"):
         FleetSim(paper_fleet(1) * 40, [City()], backend="kinematic", uavs_per_area=40)
+
+
+# ------------------------------------------------------------ the teammates slice
+from mjsim.observation import ObservationLayout, ObservationScale, nearest_teammates  # noqa: E402
+
+
+def test_three_uavs_see_each_other_nearest_first_by_hand():
+    xy = np.array([[100.0, 100.0], [130.0, 140.0], [100.0, 300.0]])
+    v = np.array([[1.0, 0.0], [0.0, 2.0], [-3.0, 0.0]])
+    mates = nearest_teammates(xy, v, 3, 3)
+    np.testing.assert_allclose(mates[0], [[30, 40, -1, 2, 1], [0, 200, -4, 0, 1], [0, 0, 0, 0, 0]])
+    np.testing.assert_allclose(mates[1], [[-30, -40, 1, -2, 1], [-30, 160, -3, -2, 1], [0, 0, 0, 0, 0]])
+    np.testing.assert_allclose(mates[2], [[30, -160, 3, 2, 1], [0, -200, 4, 0, 1], [0, 0, 0, 0, 0]])
+    # Two areas of three: nobody sees the other area's UAVs.
+    both = nearest_teammates(np.concatenate([xy, xy + 1.0]), np.concatenate([v, v]), 3, 2)
+    np.testing.assert_allclose(both[3:], mates[:, :2])
+    # Normalised: offsets over L, velocities over V_max.
+    lay = ObservationLayout(n_near=1, teammates=2)
+    scale = ObservationScale(area_size=500.0, max_speed=np.full(3, 20.0), observe_radius=np.full(3, 75.0), n_ues=4,
+                             horizon=10, backlog_cap=1e6, best_rate=1e7)
+    raw = {"position": xy, "velocity": v, "energy": np.zeros(3), "ue_info": np.zeros((3, 1, 4)),
+           "ue_count": np.zeros(3), "obstacles": np.full((3, 8), 75.0), "dwell": np.zeros((3, 25)),
+           "covered": np.zeros((3, 25)), "processed": np.zeros((3, 25)), "teammates": mates[:, :2]}
+    seen = lay.unflatten(lay.normalise(raw, scale))["teammates"]
+    np.testing.assert_allclose(seen[0, 0], [0.06, 0.08, -0.05, 0.1, 1.0])
+    assert list(lay.shapes)[-1] == "teammates" and lay.size == ObservationLayout(n_near=1).size + 10
+
+
+def test_one_uav_per_area_adds_no_teammate_columns_and_a_shared_area_adds_every_teammate():
+    paper = FleetEnv(paper_fleet(4), backend="kinematic", seed=0)
+    assert "teammates" not in paper.layout.shapes and paper.layout.size == ObservationLayout().size
+    shared = FleetEnv(paper_fleet(4), backend="kinematic", seed=0, uavs_per_area=4)
+    assert shared.layout.shapes["teammates"] == (3, 5)
+    obs, _ = shared.reset(seed=0)
+    mates = shared.layout.unflatten(obs)["teammates"]
+    assert (mates[..., 4] == 1.0).all()
+    # UAV 0 starts 6 m east of the centre: its nearest teammates are 8.49 m off (UAVs 1 and 3), then UAV 2.
+    np.testing.assert_allclose(np.linalg.norm(mates[0, :, :2] * 500.0, axis=1), [6 * 2**0.5] * 2 + [12.0],
+                               rtol=1e-6)
+    few = FleetEnv(paper_fleet(4), backend="kinematic", seed=0, uavs_per_area=4, teammates=1)
+    assert few.layout.shapes["teammates"] == (1, 5)

@@ -108,23 +108,33 @@ def fleet_expectation(env: FleetEnv) -> dict:
             "n_actions": int(env.single_action_space.n), "layout": layout_meta(env.layout.slices)}
 
 
-def default_expectation(n_agents: int, observe_wind: bool = False) -> dict:
-    """:func:`fleet_expectation` of an env of ``n_agents`` UAVs with the default observation layout (with the
-    wind estimate, ``observe_wind``), without building one (the CLIs check a checkpoint before any work)."""
+def default_expectation(n_agents: int, observe_wind: bool = False, teammates: int = 0) -> dict:
+    """:func:`fleet_expectation` of an env of ``n_agents`` UAVs with the default observation layout (with
+    ``teammates`` nearest teammates, with the wind estimate by ``observe_wind``), without building one (the
+    CLIs check a checkpoint before any work)."""
     from mjsim.actions import N_ACTIONS
     from mjsim.observation import ObservationLayout
 
-    layout = ObservationLayout(wind=observe_wind)
+    layout = ObservationLayout(teammates=teammates, wind=observe_wind)
     return {"n_agents": int(n_agents), "obs_dim": layout.size, "n_actions": N_ACTIONS,
             "layout": layout_meta(layout.slices)}
 
 
 def observation_options(meta: Mapping) -> dict:
     """The :class:`mjsim.env.FleetEnv` arguments of the observation a checkpoint was made for:
-    ``{"observe_wind": True}`` when its layout holds the wind estimate, else none (the paper's state)."""
+    ``observe_wind`` when its layout holds the wind estimate, ``teammates`` (how many) when it holds
+    teammates; none for the paper's state."""
+    from mjsim.observation import TEAMMATE_FEATURES
+
     layout = meta.get("layout")
-    names = [part[0] for part in layout if isinstance(part, list) and part] if isinstance(layout, list) else []
-    return {"observe_wind": True} if "wind" in names else {}
+    parts = {p[0]: p[1:] for p in layout if isinstance(p, list) and len(p) == 3} if isinstance(layout, list) else {}
+    out = {}
+    if "teammates" in parts:
+        start, stop = parts["teammates"]
+        out["teammates"] = (int(stop) - int(start)) // len(TEAMMATE_FEATURES)
+    if "wind" in parts:
+        out["observe_wind"] = True
+    return out
 
 
 def checkpoint_file(path: str | Path) -> Path:
