@@ -163,16 +163,18 @@ class FleetRenderer:
         shadows: bool = False,
         msaa: int = 0,
         backlog_cap: float = BACKLOG_CAP,
+        uavs_per_area: int = 1,
     ):
         """``shadows`` and ``msaa`` (samples) default off: on llvmpipe they make a
-        frame several times dearer (docs/rendering.md)."""
+        frame several times dearer (docs/rendering.md). ``cities`` has one City per UAV; with
+        ``uavs_per_area`` > 1 the UAVs of an area share its tile, as in the MuJoCo backend."""
         self.width, self.height = _check_side("width", width), _check_side("height", height)
         if isinstance(msaa, bool) or not isinstance(msaa, (int, np.integer)) or msaa < 0:
             raise ValueError(f"msaa must be a non-negative integer, got {msaa!r}")
         if not backlog_cap > 0:
             raise ValueError(f"backlog_cap must be positive, got {backlog_cap!r}")
         self.specs, self.cities = list(specs), list(cities)
-        self.model, self.layout, _, _ = compile_fleet(self.specs, self.cities)
+        self.model, self.layout, _, _ = compile_fleet(self.specs, self.cities, uavs_per_area=uavs_per_area)
         self.data = mujoco.MjData(self.model)
         self.n = len(self.specs)
         self.size = self.cities[0].size

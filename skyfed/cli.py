@@ -282,6 +282,24 @@ class FleetFlags:
         return checked("--n-uavs", paper_fleet, self.n_uavs)
 
 
+def check_areas(args, n_uavs: int) -> None:
+    """--uavs-per-area, --ues-per-area and --area-size (ValueError naming the flag; inside :func:`arguments`)."""
+    from mjsim.checks import integer, positive
+
+    k = integer("--uavs-per-area", args.uavs_per_area, minimum=1)
+    if n_uavs % k:
+        raise ValueError(f"--uavs-per-area {k} must divide --n-uavs {n_uavs} (every area gets {k} UAVs)")
+    integer("--ues-per-area", args.ues_per_area, minimum=1)
+    positive("--area-size", args.area_size)
+
+
+def area_kwargs(args) -> dict:
+    """The :class:`mjsim.env.FleetEnv` arguments of --uavs-per-area, --ues-per-area and --area-size (drawn
+    cities only; with given cities their size is theirs)."""
+    return {"uavs_per_area": int(args.uavs_per_area), "n_ues": int(args.ues_per_area),
+            "area_size": float(args.area_size)}
+
+
 def distinct(flag: str, values: Sequence, valid: Sequence) -> list:
     """A non-empty list of distinct members of ``valid``."""
     values = list(values)

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from mjsim.actions import N_ACTIONS
-from mjsim.checks import integer
+from mjsim.checks import integer, positive
 from mjsim.city import City
 from mjsim.fleet import UavSpec
 from mjsim.sim import BACKENDS, FleetSim
@@ -37,19 +37,28 @@ class Args(cli.FleetFlags):
     """Slots of 1 s to fly (>= 1)."""
     wind: WindConfig = field(default_factory=WindConfig)
     """The wind over every area on both backends (train.py's --wind.*); default still air."""
+    uavs_per_area: int = 1
+    """UAVs flying each area (UAV j flies area j // K; 1: the paper's, one each); on MuJoCo they can collide."""
+    area_size: float = 500.0
+    """Side of each area, m (the paper: 500)."""
 
 
 def check_args(args: Args) -> list[UavSpec]:
     """Every argument, before any work: a bad one exits 2 naming its flag. Returns the fleet."""
+    specs = args.checked_fleet()
     with cli.arguments():
         integer("--slots", args.slots, minimum=1)
-    return args.checked_fleet()
+        k = integer("--uavs-per-area", args.uavs_per_area, minimum=1)
+        if len(specs) % k:
+            raise ValueError(f"--uavs-per-area {k} must divide --n-uavs {len(specs)} (every area gets {k} UAVs)")
+        positive("--area-size", args.area_size)
+    return specs
 
 
 def fly(backend: str, args: Args, specs: list[UavSpec]) -> dict:
     rng = np.random.default_rng(args.seed)
-    cities = [City.random(rng) for _ in specs]
-    sim = FleetSim(specs, cities, backend=backend, wind=args.wind)
+    cities = [City.random(rng, size=args.area_size) for _ in range(len(specs) // args.uavs_per_area)]
+    sim = FleetSim(specs, cities, backend=backend, wind=args.wind, uavs_per_area=args.uavs_per_area)
     state = sim.reset(args.seed)
     actions = rng.integers(0, N_ACTIONS, size=(args.slots, sim.n))
     energy = np.zeros(sim.n)

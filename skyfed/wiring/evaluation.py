@@ -99,6 +99,12 @@ class Args:
     most likely one; SHDRLN's skills are trained to be executed that way."""
     wind: WindConfig = field(default_factory=WindConfig)
     """The wind over every area (train.py's --wind.*); default still air."""
+    uavs_per_area: int = 1
+    """UAVs flying each area, sharing its users (UAV j flies area j // K; 1: the paper's, one each)."""
+    ues_per_area: int = 100
+    """UEs in each area (the paper: 100)."""
+    area_size: float = 500.0
+    """Side of each area, m (the paper: 500)."""
 
 
 def run_policy(policy, env: FleetEnv, seed: int, episodes: int, on_slot=None) -> dict:
@@ -202,6 +208,7 @@ def check_args(args: Args) -> tuple[list[UavSpec], dict]:
         integer("--n-uavs", args.n_uavs, minimum=1)
         integer("--first-uav", args.first_uav, minimum=1)
         cli.check_power_model(args.backend, args.power_model)
+        cli.check_areas(args, args.n_uavs)
     fleet = cli.paper_fleet(args.n_uavs, args.first_uav)
     with cli.arguments():
         loaded = read_policy_checkpoints(args.policy, len(fleet))
@@ -221,7 +228,7 @@ def main(args: Args) -> dict:
         key = tuple(sorted(options.items()))
         if key not in envs:
             envs[key] = FleetEnv(fleet, backend=args.backend, seed=args.seed, power_model=args.power_model,
-                                 horizon=args.horizon, wind=args.wind, **options)
+                                 horizon=args.horizon, wind=args.wind, **cli.area_kwargs(args), **options)
         return envs[key]
 
     summary = {}

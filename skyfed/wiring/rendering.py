@@ -78,6 +78,12 @@ class Args:
     """Trained agents draw their actions from their policies (seeded), as evaluate.py --sample-actions."""
     wind: WindConfig = field(default_factory=WindConfig)
     """The wind over every area (train.py's --wind.*); default still air."""
+    uavs_per_area: int = 1
+    """UAVs flying each area, sharing its users (UAV j flies area j // K; 1: the paper's, one each)."""
+    ues_per_area: int = 100
+    """UEs in each area (the paper: 100)."""
+    area_size: float = 500.0
+    """Side of each area, m (the paper: 500)."""
 
 
 def action_label(a: int) -> str:
@@ -147,6 +153,7 @@ def check_args(args: Args) -> tuple[list[UavSpec], dict]:
         integer("--seed", args.seed, minimum=0)
         n = integer("--n-uavs", args.n_uavs, minimum=1)
         integer("--uav", args.uav, minimum=0, maximum=n - 1)
+        cli.check_areas(args, n)
         integer("--slots", args.slots, minimum=1, maximum=HORIZON)
         check_video_side("--width", args.width)
         check_video_side("--height", args.height)
@@ -163,8 +170,9 @@ def main(args: Args) -> dict:
     fleet, loaded = check_args(args)
     run = cli.prepare_out(args, OUTPUTS, "render_rollout.py")
     options = observation_options(loaded[args.policy][1]) if args.policy in loaded else {}
-    env = FleetEnv(fleet, backend=args.backend, seed=args.seed, horizon=HORIZON, wind=args.wind, **options)
-    renderer = FleetRenderer(env.specs, env.cities, args.width, args.height)
+    env = FleetEnv(fleet, backend=args.backend, seed=args.seed, horizon=HORIZON, wind=args.wind,
+                   **cli.area_kwargs(args), **options)
+    renderer = FleetRenderer(env.specs, env.cities, args.width, args.height, uavs_per_area=env.uavs_per_area)
     policy = make_policy(args.policy, env, args.seed, loaded, sample=args.sample_actions)
     log = RerunLog(run.path("rollout.rrd"), env, args.uav) if args.rerun else None
     frames = []

@@ -258,6 +258,13 @@ class _Args:
     --shdrln.shardable; no federation."""
     shards: int = 1
     """The parts --shard counts in (1: the whole fleet)."""
+    uavs_per_area: int = 1
+    """UAVs flying each area, sharing its users (UAV j flies area j // K; 1: the paper's, one each); the
+    observation then holds each UAV's teammates. Left out of the run's identity at 1."""
+    ues_per_area: int = 100
+    """UEs in each area (the paper: 100)."""
+    area_size: float = 500.0
+    """Side of each area, m (the paper: 500)."""
     random_airframes: bool = False
     """Each episode, every UAV gets an airframe of Table II's formulas at its own index drawn uniformly between the
     fleet's first and last j (real-valued, so between Table II's rows), instead of the same j every episode (a shared
@@ -296,6 +303,10 @@ def check_args(args) -> list[UavSpec]:
         integer("--torch-threads", args.torch_threads, minimum=1)
         resolve_device(args.device, "--device")
         cli.check_power_model(args.backend, args.power_model)
+        cli.check_areas(args, args.n_uavs)
+        if args.uavs_per_area > 1 and args.shard is not None:
+            raise ValueError("--shard: the UAVs of a shared area (--uavs-per-area > 1) act on each other's users, "
+                             "so a shard cannot learn apart from its fleet")
         if args.random_wind is not None:
             lo, hi = args.random_wind
             in_range("--random-wind", lo, 0.0, 60.0)
@@ -505,7 +516,9 @@ def identity(args) -> dict:
         # Any still air (no speed, no shear) is the still air an absent wind stands for.
         "wind": migrations.STILL_AIR if args.wind.still else dataclasses.asdict(args.wind),
         "random_wind": None if args.random_wind is None else list(args.random_wind),
-        "observe_wind": bool(args.observe_wind)},
+        "observe_wind": bool(args.observe_wind),
+        "uavs_per_area": int(args.uavs_per_area), "ues_per_area": int(args.ues_per_area),
+        "area_size": float(args.area_size)},
         migrations.IMPLIED_RUN_SETTINGS))
     return json.loads(json.dumps(out))
 
@@ -602,9 +615,10 @@ def episode_seed(seed: int, episode: int) -> int:
     return seed_of(seed, episode)
 
 
-def episode_cities(seed: int, episode: int, n: int):
-    """The cities of ``episode`` under --new-cities-every-episode (never those of a plain --seed)."""
-    return random_cities(np.random.SeedSequence([seed, episode, 1]), n)
+def episode_cities(seed: int, episode: int, n: int, size: float = 500.0):
+    """The ``n`` cities (one per area) of ``episode`` under --new-cities-every-episode (never those of a
+    plain --seed), of side ``size``."""
+    return random_cities(np.random.SeedSequence([seed, episode, 1]), n, size=size)
 
 
 def episode_airframes(args, episode: int) -> list[UavSpec]:
@@ -627,10 +641,12 @@ def episode_wind(args, episode: int) -> WindConfig:
 def make_env(fleet, args, episode: int | None, wind: WindConfig | None = None) -> FleetEnv | FleetShard:
     """The run's env (a shard's rows of it under --shard); with ``episode`` given (new cities per
     episode), that episode's cities; in ``wind`` (default --wind)."""
-    cities = None if episode is None else episode_cities(args.seed, episode, len(fleet))
+    areas = cli.area_kwargs(args)
+    size = areas.pop("area_size")
+    cities = None if episode is None else episode_cities(args.seed, episode, len(fleet) // args.uavs_per_area, size)
     env = FleetEnv(fleet, backend=args.backend, seed=args.seed, cities=cities, horizon=args.horizon,
                    power_model=args.power_model, weights=args.reward, wind=args.wind if wind is None else wind,
-                   observe_wind=args.observe_wind)
+                   observe_wind=args.observe_wind, area_size=size if cities is None else None, **areas)
     rows = shard_of(args)
     return env if rows is None else FleetShard(env, *rows)
 
