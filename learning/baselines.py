@@ -34,6 +34,19 @@ class RandomPolicy:
         return self.rng.integers(0, self.n_actions, size=self.n_uavs)
 
 
+def route_parts(n_waypoints: int, uavs_per_area: int, n_uavs: int) -> np.ndarray:
+    """(U, 2) the [first, end) waypoints of each UAV's part of its area's route: the n UAVs of an area (UAV j
+    is its j % n-th) split the route into n consecutive parts of near-equal length, part i holding waypoints
+    floor(i W / n) to floor((i + 1) W / n); the lawnmower's rows stay whole strips as far as they can. One UAV
+    per area flies the whole route."""
+    n = int(uavs_per_area)
+    if n < 1 or n > n_waypoints or n_uavs % n:
+        raise ValueError(f"uavs_per_area={uavs_per_area!r} must divide the {n_uavs} UAVs and be 1..{n_waypoints} "
+                         f"(one waypoint at least each)")
+    i = np.arange(n_uavs) % n
+    return np.stack([i * n_waypoints // n, (i + 1) * n_waypoints // n], axis=1)
+
+
 def lawnmower_route(area_size: float, blocks: int = 5) -> np.ndarray:
     """Block centres of a 5 x 5 grid in boustrophedon order, (blocks^2, 2):
     along +x on the first row, back along -x on the next, and so on."""
@@ -330,9 +343,12 @@ class ManualConfig:
     """Slots without getting 1 m closer before a waypoint is skipped."""
     stuck_slots: int = 5
     """Slots within 2 m of one spot after which the UAV replans and relaxes its margins."""
+    teammate_gap: float = 6.0
+    """With several UAVs per area: an action whose next slot comes closer than this to a teammate's is not
+    taken (about five times the hulls' 1.1-1.2 m contact distance)."""
 
     def __post_init__(self) -> None:
-        for name in ("arrive_radius", "cell", "block_radius", "soft_radius", "lookahead", "horizon"):
+        for name in ("arrive_radius", "cell", "block_radius", "soft_radius", "lookahead", "horizon", "teammate_gap"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
         if not 0 < self.turn_speed_ratio <= 1:
@@ -380,6 +396,7 @@ class ManualPolicy:
         cruise_speed: np.ndarray | float,
         cruise_by_heading: np.ndarray | None = None,
         command_wind: np.ndarray | None = None,
+        uavs_per_area: int = 1,
     ):
         """
         Args:
@@ -401,6 +418,9 @@ class ManualPolicy:
             command_wind: (U, 2) m/s what the wind adds to a commanded velocity over the ground (where the
                 actions set the velocity through the air): the route commands its ground velocity less it
                 and predicts its flight with it. None: the commands are ground velocities.
+            uavs_per_area: UAVs flying each area (UAV j is the j % n-th of area j // n): each flies its part of
+                the route (:func:`route_parts`) and keeps ``teammate_gap`` from its teammates, which tell it
+                where they are and what they chose (the ones before it in the area choose first).
         """
         for name in ("position", "velocity", "obstacles"):
             if name not in layout:
@@ -437,6 +457,8 @@ class ManualPolicy:
         if self.route.ndim != 2 or self.route.shape[1] != 2 or len(self.route) == 0 or \
                 np.any((self.route < 0) | (self.route > self.size)):
             raise ValueError("route must be (W, 2) waypoints inside the area")
+        self.parts = route_parts(len(self.route), uavs_per_area, n)
+        self.uavs_per_area = int(uavs_per_area)
         # The speed in the open is capped at the sensed clearance less min_clearance, and clearance
         # reads at most the grid's reach: a reach short of the cruise speed would cap it below cruise.
         fastest = float(self.cruise.max() if self.by_heading is None else self.by_heading.max())
@@ -467,7 +489,7 @@ class ManualPolicy:
         speed = d["least_energy_speed"] if cruise_speed is None else cruise_speed
         return args, {"cruise_speed": speed,
                       "cruise_by_heading": d.get("cruise_by_heading") if cruise_speed is None else None,
-                      "command_wind": d.get("command_wind")}
+                      "command_wind": d.get("command_wind"), "uavs_per_area": int(d.get("uavs_per_area", 1))}
 
     # ------------------------------------------------------------- bookkeeping
     def reset(self) -> None:
@@ -476,7 +498,7 @@ class ManualPolicy:
         u = len(self.alpha)
         self.grid.reset()
         self.view.reset()
-        self.index = np.zeros(u, int)
+        self.index = self.parts[:, 0].copy()
         self.best = np.full(u, np.inf)
         self.stall = np.zeros(u, int)
         self.anchor = np.full((u, 2), np.nan)
@@ -517,7 +539,8 @@ class ManualPolicy:
         rows = np.arange(len(done))
         self._reached[rows[done & reached], self.index[done & reached]] += 1
         self._skipped[rows[done & ~reached], self.index[done & ~reached]] += 1
-        self.index = np.where(done, (self.index + 1) % len(self.route), self.index)
+        first, end = self.parts[:, 0], self.parts[:, 1]
+        self.index = np.where(done, first + (self.index + 1 - first) % (end - first), self.index)
         self.best = np.where(done, np.inf, self.best)
         self.stall = np.where(done, 0, self.stall)
         self.need_plan |= done
@@ -525,7 +548,7 @@ class ManualPolicy:
     def _advance(self, pos: np.ndarray, on_route: np.ndarray | None = None) -> None:
         """Reach or skip the waypoints of the UAVs ``on_route`` (default: all)."""
         on = np.ones(len(pos), bool) if on_route is None else on_route
-        for _ in range(len(self.route)):
+        for _ in range(int((self.parts[:, 1] - self.parts[:, 0]).max())):
             dist = np.linalg.norm(self.route[self.index] - pos, axis=1)
             self.stall = np.where(on & (dist < self.best - 1.0), 0, self.stall)
             self.best = np.where(on, np.minimum(self.best, dist), self.best)
@@ -654,8 +677,33 @@ class ManualPolicy:
         reach = np.linalg.norm(way, axis=-1)
         short = reach + relax[:, None, None] * cfg.margin - self.view.free(way)
         deficit += np.where(reach > 1e-6, np.maximum(short, 0.0), 0.0).max(axis=-1)
-        cost = ((v_next - v_des[:, None]) ** 2).sum(-1) + np.where(deficit > 0, 1e6 + 1e3 * deficit, 0.0)
+        error = ((v_next - v_des[:, None]) ** 2).sum(-1)
+        if self.uavs_per_area > 1:
+            return self._choose_in_turn(error, deficit, p1[:, 0, 0], p2[:, :, 0], vel)
+        cost = error + np.where(deficit > 0, 1e6 + 1e3 * deficit, 0.0)
         return np.argmin(cost, axis=1)
+
+    def _choose_in_turn(self, error, deficit, p1, p2, vel) -> np.ndarray:
+        """The UAVs of each area choose in index order (all areas at once): each keeps ``teammate_gap`` from
+        its teammates' next slot, the ones before it as they chose it, the ones after it flying on at their
+        velocity, at the slot's start, middle and end. ``p1`` (U, 2) is where this slot ends, ``p2`` (U, A, 2)
+        where each action's next slot ends."""
+        k, u = self.uavs_per_area, len(p1)
+        team = (np.arange(u) // k)[:, None] * k + np.arange(k)
+        mates = team[~np.eye(k, dtype=bool)[np.arange(u) % k]].reshape(u, k - 1)  # (U, k - 1) the others
+        plan = p1 + vel if self.command_wind is None else p1 + vel + self.command_wind  # kept velocity
+        f = np.array([0.0, 0.5, 1.0])[:, None]
+        choice = np.zeros(u, int)
+        for rank in range(k):
+            rows = np.arange(rank, u, k)
+            m = mates[rows]  # (R, k - 1)
+            mine = p1[rows, None, None] + f * (p2[rows][:, :, None] - p1[rows, None, None])  # (R, A, 3, 2)
+            theirs = p1[m][:, :, None] + f * (plan[m] - p1[m])[:, :, None]  # (R, k - 1, 3, 2)
+            gap = np.linalg.norm(mine[:, :, None] - theirs[:, None], axis=-1).min(axis=-1)  # (R, A, k - 1)
+            short = deficit[rows] + np.maximum(self.cfg.teammate_gap - gap, 0.0).max(axis=-1)
+            choice[rows] = np.argmin(error[rows] + np.where(short > 0, 1e6 + 1e3 * short, 0.0), axis=1)
+            plan[rows] = p2[rows, choice[rows]]
+        return choice
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Atomic actions (U,) for observations (U, D)."""

@@ -299,7 +299,7 @@ class FleetEnv(VectorEnv):
         unit directions (K, 2), the area's side (m), and each UAV's V_max, alpha_c, R_j and speed of least
         energy per metre (:meth:`least_energy_speed`), each (U,); and what a route that weighs energy
         needs: each UAV's R*_j (m), its power hovering (W) and its energy per metre at that speed (J/m),
-        both by eq. (7) with the backend's constants and P_c. In wind, also the mean wind as a forecast
+        both by eq. (7) with the backend's constants and P_c; how many UAVs fly each area. In wind, also the mean wind as a forecast
         gives it (``wind``, (U, 2) m/s), what it adds to a commanded velocity over the ground
         (``command_wind``: the wind on the kinematic backend, whose actions set the velocity through the
         air; zero on MuJoCo, whose controller holds the ground velocity) and the ground speed of least
@@ -316,7 +316,8 @@ class FleetEnv(VectorEnv):
                 "observe_radius": np.asarray(self.sim.observe, float),
                 "coverage_radius": np.asarray(self.sim.params.coverage_radius, float),
                 "least_energy_speed": speed, "hover_power_w": power_at(np.zeros(self.num_envs)),
-                "energy_per_metre": power_at(speed) / speed, **self._wind_route_spec()}
+                "energy_per_metre": power_at(speed) / speed, "uavs_per_area": self.uavs_per_area,
+                **self._wind_route_spec()}
 
     def _wind_route_spec(self) -> dict[str, Any]:
         if self.wind.still:

@@ -188,3 +188,37 @@ def test_one_uav_per_area_adds_no_teammate_columns_and_a_shared_area_adds_every_
                                rtol=1e-6)
     few = FleetEnv(paper_fleet(4), backend="kinematic", seed=0, uavs_per_area=4, teammates=1)
     assert few.layout.shapes["teammates"] == (1, 5)
+
+
+# ------------------------------------------------------------ the split lawnmower
+from learning.baselines import ManualPolicy, route_parts  # noqa: E402
+
+
+def test_the_route_splits_into_consecutive_near_equal_parts():
+    np.testing.assert_array_equal(route_parts(25, 4, 8), [[0, 6], [6, 12], [12, 18], [18, 25]] * 2)
+    np.testing.assert_array_equal(route_parts(25, 2, 2), [[0, 12], [12, 25]])
+    np.testing.assert_array_equal(route_parts(25, 1, 3), [[0, 25]] * 3)
+    with pytest.raises(ValueError, match="must divide"):
+        route_parts(25, 3, 4)
+
+
+@pytest.mark.parametrize("backend", ["kinematic", "mujoco"])
+def test_each_uav_of_a_shared_area_flies_its_part_and_none_meets_a_teammate(backend):
+    env = FleetEnv(paper_fleet(2), backend=backend, seed=0, uavs_per_area=2, cities=[City()], n_ues=20)
+    policy = ManualPolicy.from_env(env)
+    obs, _ = env.reset(seed=0)
+    causes = np.zeros(len(VIOLATIONS), int)
+    for _ in range(env.horizon):
+        obs, _, _, _, info = env.step(policy.act(obs))
+        np.add.at(causes, info["slot_violation"], 1)
+    assert causes[UAV] == 0
+    reached = policy.waypoint_stats()["reached_per_uav"]
+    assert reached[0, :12].sum() >= 6 and not reached[0, 12:].any()  # UAV 0: the first 12 waypoints only
+    assert reached[1, 12:].sum() >= 6 and not reached[1, :12].any()
+    # Together they cover more of the area's users than one UAV flying the whole route.
+    alone = FleetEnv(paper_fleet(1), backend=backend, seed=0, cities=[City()], n_ues=20)
+    lone = ManualPolicy.from_env(alone)
+    obs, _ = alone.reset(seed=0)
+    for _ in range(alone.horizon):
+        obs, *_ = alone.step(lone.act(obs))
+    assert env.metrics()["coverage"] > alone.metrics()["coverage"]
