@@ -299,9 +299,9 @@ class FleetEnv(VectorEnv):
         unit directions (K, 2), the area's side (m), and each UAV's V_max, alpha_c, R_j and speed of least
         energy per metre (:meth:`least_energy_speed`), each (U,); and what a route that weighs energy
         needs: each UAV's R*_j (m), its power hovering (W) and its energy per metre at that speed (J/m),
-        both by eq. (7) with the backend's constants and P_c; how many UAVs fly each area. In wind, also the mean wind as a forecast
-        gives it (``wind``, (U, 2) m/s), what it adds to a commanded velocity over the ground
-        (``command_wind``: the wind on the kinematic backend, whose actions set the velocity through the
+        both by eq. (7) with the backend's constants and P_c; how many UAVs fly each area. In wind, also
+        the mean wind as a forecast gives it (``wind``, (U, 2) m/s), what it adds to a commanded velocity over
+        the ground (``command_wind``: the wind on the kinematic backend, whose actions set the velocity through the
         air; zero on MuJoCo, whose controller holds the ground velocity) and the ground speed of least
         energy per metre for each of :data:`HEADINGS` track directions (``cruise_by_heading``, (U, H))."""
         speed = self.least_energy_speed()
