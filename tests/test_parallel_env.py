@@ -20,6 +20,18 @@ def test_it_passes_pettingzoos_api_and_seed_tests():
     parallel_seed_test(_env, num_cycles=20)
 
 
+def test_several_uavs_over_one_area_pass_them_too_on_both_backends():
+    for backend in ("kinematic", "mujoco"):
+        def make(backend=backend):
+            return mjsim.parallel_env(specs=paper_fleet(4), seed=2, uavs_per_area=2,
+                                      **{**TINY, "backend": backend})
+        env = make()
+        parallel_api_test(env, num_cycles=10)
+        parallel_seed_test(make, num_cycles=10)
+        # Each agent's space holds its teammate: one more row of five numbers.
+        assert env.observation_space("uav_0").shape == (FleetEnv(paper_fleet(1), **TINY).layout.size + 5,)
+
+
 def test_agent_j_is_sub_env_j_with_its_reward_terms_and_ends_with_the_horizon():
     env, fleet = _env(), FleetEnv(paper_fleet(3), seed=2, **TINY)
     obs, infos = env.reset(seed=5)

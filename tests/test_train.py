@@ -656,3 +656,24 @@ def test_a_fleet_that_observes_the_wind_resumes_exports_and_evaluates_in_its_own
     both = evaluate.main(evaluate.Args(policy=["manual", str(tmp_path / "model")], out=tmp_path / "ev", **base))
     alone = evaluate.main(evaluate.Args(policy=["manual"], out=tmp_path / "ev1", **base))
     assert both["manual"] == alone["manual"] and both[str(tmp_path / "model")]["eta"][0] > 0
+
+
+def test_a_fleet_of_four_uavs_over_one_area_resumes_exactly_and_evaluates_at_other_layouts(tmp_path, capsys):
+    from skyfed.wiring import evaluation as evaluate
+
+    kw = dict(n_uavs=4, uavs_per_area=4, ues_per_area=30, horizon=6, sharing="shared-outcome")
+    train.main(_flat_args(tmp_path / "straight", "sac", episodes=3, **kw))
+    train.main(_flat_args(tmp_path / "cut", "sac", episodes=1, **kw))
+    train.main(_flat_args(tmp_path / "cut", "sac", episodes=3, resume=True, **kw))
+    assert _comparable(tmp_path / "cut" / "metrics.csv") == _comparable(tmp_path / "straight" / "metrics.csv")
+    config = json.loads((tmp_path / "straight" / "config.json").read_text())
+    assert config["args"]["uavs_per_area"] == 4 and config["args"]["ues_per_area"] == 30
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        train.main(_flat_args(tmp_path / "cut", "sac", episodes=4, resume=True, **{**kw, "uavs_per_area": 2}))
+    assert e.value.code == 2 and "--uavs-per-area 4, this run has 2" in capsys.readouterr().err
+    # It read three teammates: at two UAVs per area it flies with the third row padded.
+    for k in (1, 2, 4):
+        out = evaluate.main(evaluate.Args(policy=["manual", str(tmp_path / "straight")], n_uavs=4, uavs_per_area=k,
+                                          ues_per_area=30, horizon=6, episodes=1, out=tmp_path / f"ev{k}"))
+        assert ("uav" in out["manual"]["violations_by_cause"]) == (k > 1)
