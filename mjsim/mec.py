@@ -435,6 +435,34 @@ def _slot_kernel(rate, in_cov, observed, backlog, t_full, generated, covered_eve
     return new_backlog, new_t_full, up, gen, slot_f, slot_i, done_f, done_i, events
 
 
+@numba.njit(cache=True)
+def _associate_kernel(in_cov, dist, n, serving, server):
+    """``MecModel._associate`` with ``n`` UAVs per area: ``server`` (A, K) the serving UAV's place in its area
+    (-1: none covers the UE), ``serving`` (U, K) True at the server's row."""
+    u_n, k_n = in_cov.shape
+    for a0 in range(0, u_n, n):
+        for i in range(k_n):
+            best, d_best = -1, np.inf
+            for r in range(n):
+                # Strictly nearer: a tie stays with the lower index.
+                if in_cov[a0 + r, i] and dist[a0 + r, i] < d_best:
+                    best, d_best = r, dist[a0 + r, i]
+            server[a0 // n, i] = best
+            for r in range(n):
+                serving[a0 + r, i] = r == best
+
+
+@numba.njit(cache=True)
+def _share_kernel(x, server, n):
+    """Copy every UE's entry of its server's row (the area's first row where none served) to the area's rows."""
+    u_n, k_n = x.shape
+    for a0 in range(0, u_n, n):
+        for i in range(k_n):
+            v = x[a0 + max(server[a0 // n, i], 0), i]
+            for r in range(n):
+                x[a0 + r, i] = v
+
+
 class _Pool:
     """UAV task pools: row u of each array holds UAV u's tasks, the first
     ``n[u]`` live and sorted by arrival (FIFO), padding after them.
@@ -590,20 +618,15 @@ class MecModel:
         if self.uavs_per_area == 1:
             self._serving = self._in_cov
             return
-        a, n, k = self.n_areas, self.uavs_per_area, self.n_ues
-        cov = self._in_cov.reshape(a, n, k)
-        best = np.where(cov, self._dist.reshape(a, n, k), np.inf).argmin(axis=1)  # the first of equals
-        self._server = best
-        serving = np.arange(n)[None, :, None] == best[:, None, :]
-        self._serving = (serving & cov).reshape(a * n, k)
+        self._serving = np.empty_like(self._in_cov)
+        self._server = np.empty((self.n_areas, self.n_ues), np.int64)
+        _associate_kernel(self._in_cov, self._dist, self.uavs_per_area, self._serving, self._server)
 
     def _share(self, per_row: np.ndarray) -> np.ndarray:
         """The UE state a slot left in the serving UAV's row (in the first row of the area where none served:
-        every row holds the same there), copied to every row of the area."""
-        k = self.n_ues
-        src = self._first[:, None] + np.where(self._serving.reshape(self.n_areas, -1, k).any(axis=1),
-                                              self._server, 0)
-        return self._rows(per_row[src, np.arange(k)[None, :]])
+        every row holds the same there), copied to every row of the area (in place)."""
+        _share_kernel(per_row, self._server, self.uavs_per_area)
+        return per_row
 
     def _link(self, uav_xy: np.ndarray) -> None:
         # step() computes the same in _walk_kernel.

@@ -285,20 +285,34 @@ def nearest_teammates(xy: np.ndarray, velocity: np.ndarray, uavs_per_area: int, 
     """(U, m, 5) each UAV's ``m`` nearest teammates (the other UAVs of its area, UAV j flying area
     j // uavs_per_area), nearest first (the lower index on a tie): offset and velocity relative to the UAV
     (m, m/s) and 1; rows past the area's other UAVs are zeros."""
-    n = int(uavs_per_area)
-    u = len(xy)
-    out = np.zeros((u, m, len(TEAMMATE_FEATURES)))
-    if n == 1 or m == 0:
-        return out
-    p, v = xy.reshape(-1, n, 1, 2), velocity.reshape(-1, n, 1, 2)
-    rel, rel_v = p.swapaxes(1, 2) - p, v.swapaxes(1, 2) - v  # [a, i, j]: UAV j less UAV i
-    dist = np.linalg.norm(rel, axis=-1)
-    dist[:, np.arange(n), np.arange(n)] = np.inf  # not its own teammate
-    order = np.argsort(dist, axis=2, kind="stable")[:, :, : min(m, n - 1)]  # (A, n, k)
-    k = order.shape[2]
-    pick = lambda x: np.take_along_axis(x, order[..., None], axis=2).reshape(u, k, 2)  # noqa: E731
-    out[:, :k, 0:2], out[:, :k, 2:4], out[:, :k, 4] = pick(rel), pick(rel_v), 1.0
+    out = np.zeros((len(xy), m, len(TEAMMATE_FEATURES)))
+    if int(uavs_per_area) > 1 and m > 0:
+        _teammates_kernel(np.ascontiguousarray(xy, float), np.ascontiguousarray(velocity, float),
+                          int(uavs_per_area), out)
     return out
+
+
+@numba.njit(cache=True)
+def _teammates_kernel(xy, vel, n, out):
+    m = out.shape[1]
+    taken = np.zeros(n, np.bool_)
+    for i in range(xy.shape[0]):
+        a0 = (i // n) * n
+        taken[:] = False
+        taken[i - a0] = True
+        for slot in range(min(m, n - 1)):
+            best, d_best = -1, np.inf
+            for r in range(n):  # the nearest not yet listed; strictly nearer, so a tie keeps the lower index
+                if not taken[r]:
+                    dx, dy = xy[a0 + r, 0] - xy[i, 0], xy[a0 + r, 1] - xy[i, 1]
+                    d = dx * dx + dy * dy
+                    if d < d_best:
+                        best, d_best = r, d
+            taken[best] = True
+            j = a0 + best
+            out[i, slot, 0], out[i, slot, 1] = xy[j, 0] - xy[i, 0], xy[j, 1] - xy[i, 1]
+            out[i, slot, 2], out[i, slot, 3] = vel[j, 0] - vel[i, 0], vel[j, 1] - vel[i, 1]
+            out[i, slot, 4] = 1.0
 
 
 def nearest_ues(ue_xy, backlog, rate, observed, uav_xy, n_near):

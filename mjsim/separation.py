@@ -10,6 +10,9 @@ cannot pass through each other in one second.
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
 
@@ -25,9 +28,23 @@ def closest_approach(start: np.ndarray, move: np.ndarray, uavs_per_area: int) ->
 
 
 def separation_violations(start: np.ndarray, move: np.ndarray, radius: np.ndarray, uavs_per_area: int) -> np.ndarray:
-    """(U,) True for each UAV that comes closer to a teammate than their two hull radii ``radius`` (U,) allow."""
-    n = int(uavs_per_area)
-    r = radius.reshape(-1, n)
-    too_close = closest_approach(start, move, n) < r[:, :, None] + r[:, None, :]
-    too_close &= ~np.eye(n, dtype=bool)
-    return too_close.any(axis=2).reshape(-1)
+    """(U,) True for each UAV that comes closer to a teammate than their two hull radii ``radius`` (U,) allow
+    (:func:`closest_approach`'s least distances, one compiled pass over the pairs of each area)."""
+    out = np.zeros(len(start), np.bool_)
+    _violations_kernel(np.ascontiguousarray(start, float), np.ascontiguousarray(move, float),
+                       np.ascontiguousarray(radius, float), int(uavs_per_area), out)
+    return out
+
+
+@numba.njit(cache=True)
+def _violations_kernel(start, move, radius, n, out):
+    for a0 in range(0, start.shape[0], n):
+        for i in range(a0, a0 + n):
+            for j in range(i + 1, a0 + n):
+                rx, ry = start[i, 0] - start[j, 0], start[i, 1] - start[j, 1]
+                mx, my = move[i, 0] - move[j, 0], move[i, 1] - move[j, 1]
+                m2 = mx * mx + my * my
+                tau = 0.0 if m2 == 0.0 else min(max(-(rx * mx + ry * my) / m2, 0.0), 1.0)
+                dx, dy = rx + tau * mx, ry + tau * my
+                if math.sqrt(dx * dx + dy * dy) < radius[i] + radius[j]:
+                    out[i] = out[j] = True

@@ -1,6 +1,7 @@
 """Environment speed (``bench.py env``): the full ``FleetEnv`` step (physics, MEC, observation)
 against the physics alone over the same slots of one episode, on each backend, and on the
-kinematic backend the floors under the MEC overhead (the UE walk, the whole MEC step)."""
+kinematic backend the floors under the MEC overhead (the UE walk, the whole MEC step); and the
+same fleet flying five UAVs to an area against one (``shared_area_cost``, per UAV-slot)."""
 
 from __future__ import annotations
 
@@ -22,6 +23,9 @@ from bench_common import (
 
 from mjsim.actions import N_ACTIONS
 from mjsim.sim import BACKENDS, FleetSim
+
+#: UAVs to an area in the shared-area comparison.
+SHARED_UAVS_PER_AREA = 5
 
 
 def _time_ue_walk(fleet_env, clock: Callable[[], float]) -> float:
@@ -75,6 +79,18 @@ def env(*, quick: bool = False, clock: str = "cpu", seed: int = 0, rounds: int |
         t_env, t_phys = round_sums(t_env, rounds), round_sums(t_phys, rounds)
         key = "" if backend == "mujoco" else "kinematic_"
         result[f"{key}uav_slots_per_s"] = median(n * m / t_env)
+        if n % SHARED_UAVS_PER_AREA == 0:
+            # The same UAVs, SHARED_UAVS_PER_AREA to an area (issue #38's 4 x 5 against 20 x 1), in rounds
+            # against the paper's layout: the cost of a UAV-slot with shared users, separation and teammates.
+            shared = FleetEnv(specs, backend=backend, seed=seed, cities=cities[: n // SHARED_UAVS_PER_AREA],
+                              horizon=total, uavs_per_area=SHARED_UAVS_PER_AREA)
+            shared.reset(seed=seed)
+            fleet_env.reset(seed=seed)  # a fresh episode: both fly the same slots of one
+            for i in range(-WARMUP_SLOTS, 0):
+                run_env(i, fleet_env=shared)
+                run_env(i)
+            t_shared, t_paper = interleave(rounds * m, lambda i: run_env(i, fleet_env=shared), run_env)
+            put_ratio(result, f"{key}shared_area_cost", round_sums(t_shared, rounds) / round_sums(t_paper, rounds))
         put_ratio(result, f"{key}mec_overhead", (t_env - t_phys) / t_phys)
         result[f"{key}mec_ms_per_slot"] = median(1e3 * (t_env - t_phys) / m)
         if backend == "kinematic":

@@ -222,3 +222,16 @@ def test_each_uav_of_a_shared_area_flies_its_part_and_none_meets_a_teammate(back
     for _ in range(alone.horizon):
         obs, *_ = alone.step(lone.act(obs))
     assert env.metrics()["coverage"] > alone.metrics()["coverage"]
+
+
+def test_the_compiled_separation_check_is_the_closest_approach_on_random_flights():
+    rng = np.random.default_rng(7)
+    for n in (2, 3, 5):
+        start = rng.uniform(0.0, 12.0, size=(4 * n, 2))
+        move = rng.uniform(-15.0, 15.0, size=(4 * n, 2))
+        r = rng.uniform(0.5, 2.5, size=4 * n)
+        d = closest_approach(start, move, n)
+        rr = r.reshape(-1, n)
+        want = ((d < rr[:, :, None] + rr[:, None, :]) & ~np.eye(n, dtype=bool)).any(axis=2).reshape(-1)
+        np.testing.assert_array_equal(separation_violations(start, move, r, n), want)
+        assert want.any() and not want.all()
