@@ -89,7 +89,7 @@ def env(*, quick: bool = False, clock: str = "cpu", seed: int = 0, rounds: int |
             for i in range(-WARMUP_SLOTS, 0):
                 run_env(i, fleet_env=shared)
                 run_env(i)
-            t_shared, t_paper = interleave(rounds * m, lambda i: run_env(i, fleet_env=shared), run_env)
+            t_shared, t_paper = interleave(rounds * m, lambda i, e=shared: run_env(i, fleet_env=e), run_env)
             put_ratio(result, f"{key}shared_area_cost", round_sums(t_shared, rounds) / round_sums(t_paper, rounds))
         put_ratio(result, f"{key}mec_overhead", (t_env - t_phys) / t_phys)
         result[f"{key}mec_ms_per_slot"] = median(1e3 * (t_env - t_phys) / m)
