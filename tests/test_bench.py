@@ -231,11 +231,12 @@ def test_simulator_benchmarks_get_every_option_but_json_and_print_their_result(c
                  "rotors_mj_step_us"]),
     ("env", ["uav_slots_per_s", "mec_overhead", "mec_overhead_iqr", "mec_ms_per_slot",
              "kinematic_mec_overhead", "kinematic_uav_slots_per_s", "kinematic_ue_walk_floor",
-             "kinematic_mec_step_floor"]),
+             "kinematic_mec_step_floor", "shared_area_cost", "kinematic_shared_area_cost"]),
     ("scaling", ["uav_slots_per_s_1", "uav_slots_per_s_3", "per_uav_slot_ratio_3", "per_uav_slot_ratio_3_max"]),
 ])
 def test_tiny_run_reports_every_key(command, keys):
-    extra = ["--sizes", "1", "3"] if command == "scaling" else ["--n-uavs", "3"]
+    # Five UAVs for env: one shared area of five beside five areas of one.
+    extra = ["--sizes", "1", "3"] if command == "scaling" else ["--n-uavs", "5" if command == "env" else "3"]
     out = _run(command, "--json", "--rounds", "2", "--slots", "2", *extra)
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout)
