@@ -248,15 +248,18 @@ def main(args: Args) -> dict:
     wind = args.wind
     if not wind.still:
         constants += f", wind {wind.speed:g} m/s from {wind.direction:g} deg (turbulence x{wind.turbulence:g})"
+    shared = args.uavs_per_area > 1  # the paper's Table III is of one UAV per area
+    if shared:
+        constants += f", {args.uavs_per_area} UAVs per area"
     print(f"\n{args.backend} backend{constants}, {args.n_uavs} UAVs (j = {args.first_uav}.."
-          f"{args.first_uav + args.n_uavs - 1}), {args.episodes} episodes "
-          "(paper's Table III in brackets)")
+          f"{args.first_uav + args.n_uavs - 1}), {args.episodes} episodes"
+          + ("" if shared else " (paper's Table III in brackets)"))
     shown = {name: name + (" (privileged)" if r.get("privileged") else "") for name, r in summary.items()}
     w = max(8, *map(len, shown.values()))
     print(f"{'policy':>{w}} | {'eta (KB/J)':>18} | {'W_T (s)':>18} | {'c_T':>16} | {'W_T covered':>14} | "
           f"{'met f_min, W_T<=50, c_T>=0.6':>28} | {'speed (m/s)':>12}")
     for name, r in summary.items():
-        paper = PAPER_TABLE_III.get(name)
+        paper = None if shared else PAPER_TABLE_III.get(name)
         cells = []
         for i, m in enumerate(METRICS):
             ref = f" [{paper[i]:g}]" if paper else ""
