@@ -200,3 +200,9 @@ def test_kinematic_rollout_renders():
             state = sim.step(np.zeros(2, int))
             img = r.render(1, RenderFrame.from_sim(state, hud={"slot": state.slot}), "top")
             assert img.shape == (H, W, 3) and img.std() > 10
+
+
+def test_a_shared_area_is_one_tile_in_the_renderer():
+    r = FleetRenderer(paper_fleet(4), [City(), City(), City(), City()], 64, 48, uavs_per_area=2)
+    np.testing.assert_array_equal(r.origins[0], r.origins[1])
+    assert not np.array_equal(r.origins[1], r.origins[2])

@@ -70,3 +70,15 @@ def test_rollout_rejects_bad_arguments(tmp_path, capsys, change, message):
     assert e.value.code == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_a_rollout_over_a_shared_area_renders(tmp_path):
+    args = render_rollout.Args(policy="manual", uav=1, backend="mujoco", slots=3, width=96, height=72, fps=5.0,
+                               out=tmp_path, n_uavs=2, uavs_per_area=2, camera="top")
+    summary = render_rollout.main(args)
+    cap = cv2.VideoCapture(summary["video"])
+    frames = 0
+    while cap.read()[0]:
+        frames += 1
+    cap.release()
+    assert frames == 3
