@@ -677,3 +677,14 @@ def test_a_fleet_of_four_uavs_over_one_area_resumes_exactly_and_evaluates_at_oth
         out = evaluate.main(evaluate.Args(policy=["manual", str(tmp_path / "straight")], n_uavs=4, uavs_per_area=k,
                                           ues_per_area=30, horizon=6, episodes=1, out=tmp_path / f"ev{k}"))
         assert ("uav" in out["manual"]["violations_by_cause"]) == (k > 1)
+
+
+def test_a_fleet_trained_one_uav_per_area_flies_a_shared_area_blind_to_its_teammates(tmp_path):
+    from skyfed.wiring import evaluation as evaluate
+
+    run = _args(tmp_path / "run", episodes=1, n_uavs=4)
+    train.main(run)
+    args = evaluate.Args(policy=["manual", str(run.run_dir)], n_uavs=4, uavs_per_area=2, horizon=6, episodes=1,
+                         out=tmp_path / "ev")
+    out = evaluate.main(args)
+    assert set(out[str(run.run_dir)]["violations_by_cause"]) == {"area", "building", "envelope", "wind", "uav"}

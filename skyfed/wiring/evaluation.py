@@ -224,8 +224,9 @@ def main(args: Args) -> dict:
     def env_for(name: str) -> FleetEnv:
         # One env per observation the policies read (the baselines read the paper's); each flies the same
         # cities, users and wind, drawn from the same seeds.
-        options = observation_options(loaded[name][1]) if name in loaded else {}
-        key = tuple(sorted(options.items()))
+        # The baselines read the env's default observation: every teammate, no wind estimate.
+        options = observation_options(loaded[name][1]) if name in loaded else {"teammates": args.uavs_per_area - 1}
+        key = (options["teammates"], options.get("observe_wind", False))
         if key not in envs:
             envs[key] = FleetEnv(fleet, backend=args.backend, seed=args.seed, power_model=args.power_model,
                                  horizon=args.horizon, wind=args.wind, **cli.area_kwargs(args), **options)

@@ -121,17 +121,15 @@ def default_expectation(n_agents: int, observe_wind: bool = False, teammates: in
 
 
 def observation_options(meta: Mapping) -> dict:
-    """The :class:`mjsim.env.FleetEnv` arguments of the observation a checkpoint was made for:
-    ``observe_wind`` when its layout holds the wind estimate, ``teammates`` (how many) when it holds
-    teammates; none for the paper's state."""
+    """The :class:`mjsim.env.FleetEnv` arguments of the observation a checkpoint was made for: how many
+    ``teammates`` its layout holds (0 for a fleet that flew one UAV per area, which then flies a shared
+    area without seeing its teammates), and ``observe_wind`` when it holds the wind estimate."""
     from mjsim.observation import TEAMMATE_FEATURES
 
     layout = meta.get("layout")
     parts = {p[0]: p[1:] for p in layout if isinstance(p, list) and len(p) == 3} if isinstance(layout, list) else {}
-    out = {}
-    if "teammates" in parts:
-        start, stop = parts["teammates"]
-        out["teammates"] = (int(stop) - int(start)) // len(TEAMMATE_FEATURES)
+    start, stop = parts.get("teammates", (0, 0))
+    out = {"teammates": (int(stop) - int(start)) // len(TEAMMATE_FEATURES)}
     if "wind" in parts:
         out["observe_wind"] = True
     return out
