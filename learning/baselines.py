@@ -687,11 +687,11 @@ class ManualPolicy:
         """The UAVs of each area choose in index order (all areas at once): each keeps ``teammate_gap`` from
         its teammates' next slot, the ones before it as they chose it, the ones after it flying on at their
         velocity, at the slot's start, middle and end. ``p1`` (U, 2) is where this slot ends, ``p2`` (U, A, 2)
-        where each action's next slot ends."""
+        where each action's next slot ends, ``vel`` (U, 2) each UAV's velocity over the ground."""
         k, u = self.uavs_per_area, len(p1)
         team = (np.arange(u) // k)[:, None] * k + np.arange(k)
         mates = team[~np.eye(k, dtype=bool)[np.arange(u) % k]].reshape(u, k - 1)  # (U, k - 1) the others
-        plan = p1 + vel if self.command_wind is None else p1 + vel + self.command_wind  # kept velocity
+        plan = p1 + vel  # kept velocity (over the ground: ``vel`` has the wind in it already)
         f = np.array([0.0, 0.5, 1.0])[:, None]
         choice = np.zeros(u, int)
         for rank in range(k):

@@ -792,6 +792,10 @@ class MecModel:
         np.minimum.at(self._min_task_hz, done_i[0][ran],
                       done_f[_TASK_FIELDS.index("bytes")][ran] * self.cycles_per_byte / t_c[ran])
         info = dict(zip(_SLOT_FIELDS, slot_f))
+        if self.uavs_per_area > 1:
+            # The kernel counted each row's full UEs before the rows took their server's backlog: a UE a teammate
+            # emptied this slot is not waiting. Every UAV of an area counts the area's unserved full UEs.
+            info["full_waiting"] = self.dt * (~np.isnan(self._t_full)).sum(axis=1)
         done = {"uav": done_i[0], "ue": done_i[1], **dict(zip(_TASK_FIELDS, done_f))}
         info.update(
             t=self.t,

@@ -639,3 +639,13 @@ def test_a_shared_layout_needs_one_city_per_area():
         MecModel(paper_fleet(4), [City()] * 4, uavs_per_area=2)
     with pytest.raises(ValueError, match="uavs_per_area must be an integer >= 1"):
         MecModel(paper_fleet(2), [City()], uavs_per_area=0)
+
+
+def test_a_full_ue_a_teammate_emptied_is_not_waiting_for_the_other_uav():
+    m = shared_model(n_ues=4)
+    m.set_ue_state(xy=np.array([[[250.0, 250.0], [260.0, 250.0], [240.0, 250.0], [250.0, 10.0]]]),
+                   backlog_bytes=np.full((1, 4), 1e6))
+    info = m.step(np.array([[250.0, 250.0], [250.0, 250.0]]), np.ones(2))  # UAV 0 serves the three it covers
+    assert m.serving[0].tolist() == [True, True, True, False] and not m.serving[1].any()
+    # Only UE 3, out of both discs, is still at the cap: each UAV of the area counts it, and it alone.
+    np.testing.assert_array_equal(info["full_waiting"], [1.0, 1.0])
