@@ -82,6 +82,10 @@ class City:
         area's centre ((250, 250) in the paper's 500 m area); overlapping boxes
         are allowed (they merge into larger blocks).
         """
+        least = min_random_size(side_range)
+        if not size >= least:
+            raise ValueError(f"a {size:g} m area cannot hold {side_range[1]:g} m buildings beside its start's "
+                             f"+-{START_CLEARANCE:g} m clearance; it needs at least {least:g} m")
         start = (size / 2, size / 2)
         n = int(rng.integers(n_range[0], n_range[1] + 1))
         boxes = np.zeros((n, 4))
@@ -115,6 +119,12 @@ class City:
     def outside(self, points: np.ndarray) -> np.ndarray:
         """True where a point ``(..., 2)`` is outside the ``[0, size]^2`` area."""
         return outside_area(np.asarray(points, dtype=float), self.size)
+
+
+def min_random_size(side_range: tuple[float, float] = (30.0, 50.0)) -> float:
+    """m: the least area :meth:`City.random` draws in: its largest building fits on one side of the centred start's
+    clearance (without it, no draw would ever leave the start free)."""
+    return 2.0 * (float(side_range[1]) + START_CLEARANCE)
 
 
 def outside_area(points: np.ndarray, size) -> np.ndarray:

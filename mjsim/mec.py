@@ -51,6 +51,7 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
+from . import areas
 from .city import City, outside_area, pad_boxes
 from .fleet import ALTITUDE, FleetParams, UavSpec, check_fleet
 
@@ -691,7 +692,7 @@ class MecModel:
         self._n_tasks = np.zeros(u, dtype=np.int64)
         self._min_task_hz = np.full(u, np.inf)
         if uav_xy is None:
-            uav_xy = np.array([c.start for c in self.cities], dtype=float)
+            uav_xy = areas.start_points(self.cities[:: self.uavs_per_area], self.uavs_per_area)
         self._link(self._check_xy(uav_xy))
         # The first slot's change of observed coverage is against the start.
         self._prev_obs_cov = self._observed_coverage()

@@ -66,6 +66,9 @@ class FleetShard(VectorEnv):
         if not (count >= 1 and first >= 0 and first + count <= env.num_envs):
             raise ValueError(f"a shard of a {env.num_envs}-UAV fleet needs 0 <= first and first + count <= "
                              f"{env.num_envs}, count >= 1; got first={first!r}, count={count!r}")
+        if getattr(env, "uavs_per_area", 1) > 1:
+            raise ValueError("a shard cannot learn apart from its fleet when UAVs share areas (their users are "
+                             f"shared): uavs_per_area={env.uavs_per_area}")
         self.fleet, self.first, self.count = env, int(first), int(count)
         self.rows = slice(self.first, self.first + self.count)
         self.num_envs = self.count

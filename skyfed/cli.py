@@ -284,13 +284,36 @@ class FleetFlags:
 
 def check_areas(args, n_uavs: int) -> None:
     """--uavs-per-area, --ues-per-area and --area-size (ValueError naming the flag; inside :func:`arguments`)."""
-    from mjsim.checks import integer, positive
+    from mjsim.checks import integer
 
-    k = integer("--uavs-per-area", args.uavs_per_area, minimum=1)
+    # The split manual route gives each UAV of an area one of the lawnmower's 25 waypoints at least.
+    k = integer("--uavs-per-area", args.uavs_per_area, minimum=1, maximum=25)
     if n_uavs % k:
         raise ValueError(f"--uavs-per-area {k} must divide --n-uavs {n_uavs} (every area gets {k} UAVs)")
     integer("--ues-per-area", args.ues_per_area, minimum=1)
-    positive("--area-size", args.area_size)
+    check_area_size(args.area_size)
+
+
+def check_area_size(size: float) -> None:
+    """--area-size: room for the drawn cities' buildings beside the start (ValueError naming the flag)."""
+    from mjsim.checks import positive
+    from mjsim.city import min_random_size
+
+    positive("--area-size", size)
+    if size < min_random_size():
+        raise ValueError(f"--area-size {size:g}: the drawn cities' 30-50 m buildings need at least "
+                         f"{min_random_size():g} m beside the start's clearance")
+
+
+def check_area_starts(fleet, uavs_per_area: int) -> None:
+    """--uavs-per-area against the fleet's hulls: its UAVs must start apart (ValueError naming the flag)."""
+    from mjsim import areas
+
+    k = int(uavs_per_area)
+    widest = 2 * max(s.airframe_radius for s in fleet)
+    if k > 1 and areas.start_spacing(k) <= widest:
+        raise ValueError(f"--uavs-per-area {k}: the UAVs of an area would start {areas.start_spacing(k):.2f} m apart "
+                         f"on their {areas.START_SPREAD:g} m circle, within two {widest / 2:.2f} m hulls")
 
 
 def area_kwargs(args) -> dict:

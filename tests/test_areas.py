@@ -235,3 +235,31 @@ def test_the_compiled_separation_check_is_the_closest_approach_on_random_flights
         want = ((d < rr[:, :, None] + rr[:, None, :]) & ~np.eye(n, dtype=bool)).any(axis=2).reshape(-1)
         np.testing.assert_array_equal(separation_violations(start, move, r, n), want)
         assert want.any() and not want.all()
+
+
+def test_bad_layouts_exit_2_naming_the_flag_before_any_work(tmp_path, capsys):
+    from skyfed.wiring import evaluation as evaluate
+    from skyfed.wiring import training as train
+
+    cases = [(dict(area_size=60.0), "--area-size 60: the drawn cities"),
+             (dict(n_uavs=5, uavs_per_area=2), "--uavs-per-area 2 must divide --n-uavs 5"),
+             (dict(n_uavs=26, uavs_per_area=26), "--uavs-per-area"),
+             (dict(n_uavs=24, uavs_per_area=24), "within two")]
+    for change, words in cases:
+        for main, kind in ((evaluate.main, evaluate.Args), (train.main, train.Args)):
+            out = tmp_path / "out"
+            kw = dict(out=out) if kind is evaluate.Args else dict(run_dir=out, algo="sac")
+            with pytest.raises(SystemExit) as e:
+                main(kind(**kw, **change))
+            err = capsys.readouterr().err
+            assert e.value.code == 2 and words in err and err.count("\n") == 1, err
+            assert not out.exists()
+    with pytest.raises(ValueError, match="needs at least 120 m"):
+        City.random(np.random.default_rng(0), size=100.0)
+
+
+def test_a_shard_of_a_shared_area_is_refused():
+    from mjsim.shard import FleetShard
+
+    with pytest.raises(ValueError, match="share areas"):
+        FleetShard(FleetEnv(paper_fleet(4), backend="kinematic", uavs_per_area=2), 0, 2)

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from mjsim.actions import N_ACTIONS
-from mjsim.checks import integer, positive
+from mjsim.checks import integer
 from mjsim.city import City
 from mjsim.fleet import UavSpec
 from mjsim.sim import BACKENDS, FleetSim
@@ -51,7 +51,8 @@ def check_args(args: Args) -> list[UavSpec]:
         k = integer("--uavs-per-area", args.uavs_per_area, minimum=1)
         if len(specs) % k:
             raise ValueError(f"--uavs-per-area {k} must divide --n-uavs {len(specs)} (every area gets {k} UAVs)")
-        positive("--area-size", args.area_size)
+        cli.check_area_size(args.area_size)
+        cli.check_area_starts(specs, k)
     return specs
 
 

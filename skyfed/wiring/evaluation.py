@@ -211,6 +211,7 @@ def check_args(args: Args) -> tuple[list[UavSpec], dict]:
         cli.check_areas(args, args.n_uavs)
     fleet = cli.paper_fleet(args.n_uavs, args.first_uav)
     with cli.arguments():
+        cli.check_area_starts(fleet, args.uavs_per_area)
         loaded = read_policy_checkpoints(args.policy, len(fleet))
     return fleet, loaded
 

@@ -162,6 +162,7 @@ def check_args(args: Args) -> tuple[list[UavSpec], dict]:
             integer("--still", args.still, minimum=1, maximum=args.slots)
     fleet = cli.checked("--n-uavs", paper_fleet, args.n_uavs)
     with cli.arguments():
+        cli.check_area_starts(fleet, args.uavs_per_area)
         loaded = read_policy_checkpoints([args.policy], len(fleet))
     return fleet, loaded
 

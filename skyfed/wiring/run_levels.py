@@ -34,7 +34,8 @@ from skyfed.wiring.policies import POLICIES, make_policy
 COLUMNS = ("episode", "eta", "waiting_time", "coverage", "violations", "seconds")
 AVERAGED = ("eta", "waiting_time", "coverage", "violations")
 #: The train.py arguments an episode's env and seed depend on.
-RUN_SETTINGS = ("n_uavs", "seed", "backend", "horizon", "power_model", "new_cities_every_episode", "episodes")
+RUN_SETTINGS = ("n_uavs", "seed", "backend", "horizon", "power_model", "new_cities_every_episode", "episodes",
+                "uavs_per_area", "ues_per_area", "area_size")
 
 
 @dataclass

@@ -326,7 +326,10 @@ def check_args(args) -> list[UavSpec]:
         if args.algo == "shdrln" and not args.resume and not Path(args.skills_dir).is_dir():
             raise ValueError(f"--skills-dir {args.skills_dir} is not a folder (pretrain the skills with "
                              "scripts/pretrain_skills.py)")
-    return cli.paper_fleet(args.n_uavs, args.first_uav)
+    fleet = cli.paper_fleet(args.n_uavs, args.first_uav)
+    with cli.arguments():
+        cli.check_area_starts(fleet, args.uavs_per_area)
+    return fleet
 
 
 
