@@ -35,9 +35,23 @@ def area_of(n_uavs: int, uavs_per_area: int = 1) -> np.ndarray:
     return np.arange(n_uavs) // check_uavs_per_area(n_uavs, uavs_per_area)
 
 
-def uav_cities(cities: Sequence[City], uavs_per_area: int = 1) -> list[City]:
-    """One City per UAV from one per area (each area's repeated for its UAVs)."""
-    return [c for c in cities for _ in range(int(uavs_per_area))]
+def uav_cities(cities: Sequence[City], uavs_per_area: int, n_uavs: int) -> list[City]:
+    """One City per UAV from one per area (each area's repeated for its UAVs); ValueError unless there is one
+    City per area of ``n_uavs`` UAVs."""
+    k = int(uavs_per_area)
+    if len(cities) * k != n_uavs:
+        raise ValueError(f"{n_uavs} UAVs at uavs_per_area={k} need {n_uavs} / {k} cities (one per area, a whole "
+                         f"number), got {len(cities)}")
+    return [c for c in cities for _ in range(k)]
+
+
+def check_start_spacing(specs: Sequence, uavs_per_area: int, name: str = "uavs_per_area") -> None:
+    """ValueError (naming ``name``) when the UAVs of an area would start within two of the fleet's hulls."""
+    k = int(uavs_per_area)
+    widest = max(s.airframe_radius for s in specs)
+    if k > 1 and start_spacing(k) <= 2 * widest:
+        raise ValueError(f"{name} {k}: the UAVs of an area would start {start_spacing(k):.2f} m apart on their "
+                         f"{START_SPREAD:g} m circle, within two {widest:.2f} m hulls")
 
 
 def start_spacing(uavs_per_area: int) -> float:

@@ -533,10 +533,7 @@ class MecModel:
         self.uavs_per_area = n_per = int(uavs_per_area)
         specs, cities = list(specs), list(cities)
         if n_per > 1:
-            if len(specs) % n_per or len(cities) * n_per != len(specs):
-                raise ValueError(f"{len(specs)} UAVs at uavs_per_area={n_per} need {len(specs)} / {n_per} cities "
-                                 f"(one per area, a whole number), got {len(cities)}")
-            cities = [c for c in cities for _ in range(n_per)]  # one row per UAV
+            cities = areas.uav_cities(cities, n_per, len(specs))  # one row per UAV
         # Areas may differ in size here; the physics asks for one size.
         specs, cities = check_fleet(specs, cities, same_size=False)
         self.n_uavs = len(specs)

@@ -112,10 +112,7 @@ class FleetSim:
         specs, area_cities = list(specs), list(cities)
         self.uavs_per_area = k = areas.check_uavs_per_area(len(specs), uavs_per_area)
         if k > 1:
-            if len(area_cities) * k != len(specs):
-                raise ValueError(f"{len(specs)} UAVs at uavs_per_area={k} need {len(specs) // k} cities (one per "
-                                 f"area), got {len(area_cities)}")
-            cities = areas.uav_cities(area_cities, k)
+            cities = areas.uav_cities(area_cities, k, len(specs))
         specs, cities = check_fleet(specs, cities)
         self.specs, self.cities = specs, cities
         #: One City per area (``cities`` holds one per UAV).
@@ -129,11 +126,7 @@ class FleetSim:
         self.start = areas.start_points(self.area_cities, k)
         #: (U,) m: each UAV's hull sphere, what two UAVs of one area keep apart (:mod:`mjsim.separation`).
         self.hull_radius = np.array([s.airframe_radius for s in specs])
-        if k > 1:
-            gap = areas.start_spacing(k)
-            if gap <= 2 * self.hull_radius.max():
-                raise ValueError(f"uavs_per_area={k} starts UAVs {gap:.2f} m apart on their {areas.START_SPREAD:g} m "
-                                 f"circle, within two {self.hull_radius.max():.2f} m hulls")
+        areas.check_start_spacing(specs, k)
         self.boxes, self.box_valid = pad_boxes(cities)
         if power_model == "paper":
             self.power_params = power.PowerParams.paper(self.disc_area)

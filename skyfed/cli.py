@@ -286,12 +286,20 @@ def check_areas(args, n_uavs: int) -> None:
     """--uavs-per-area, --ues-per-area and --area-size (ValueError naming the flag; inside :func:`arguments`)."""
     from mjsim.checks import integer
 
-    # The split manual route gives each UAV of an area one of the lawnmower's 25 waypoints at least.
-    k = integer("--uavs-per-area", args.uavs_per_area, minimum=1, maximum=25)
-    if n_uavs % k:
-        raise ValueError(f"--uavs-per-area {k} must divide --n-uavs {n_uavs} (every area gets {k} UAVs)")
+    check_uavs_per_area(args.uavs_per_area, n_uavs)
     integer("--ues-per-area", args.ues_per_area, minimum=1)
     check_area_size(args.area_size)
+
+
+def check_uavs_per_area(k, n_uavs: int) -> int:
+    """--uavs-per-area: 1..25, dividing --n-uavs (ValueError naming the flag)."""
+    from mjsim.checks import integer
+
+    # The split manual route gives each UAV of an area one of the lawnmower's 25 waypoints at least.
+    k = integer("--uavs-per-area", k, minimum=1, maximum=25)
+    if n_uavs % k:
+        raise ValueError(f"--uavs-per-area {k} must divide --n-uavs {n_uavs} (every area gets {k} UAVs)")
+    return k
 
 
 def check_area_size(size: float) -> None:
@@ -309,11 +317,7 @@ def check_area_starts(fleet, uavs_per_area: int) -> None:
     """--uavs-per-area against the fleet's hulls: its UAVs must start apart (ValueError naming the flag)."""
     from mjsim import areas
 
-    k = int(uavs_per_area)
-    widest = 2 * max(s.airframe_radius for s in fleet)
-    if k > 1 and areas.start_spacing(k) <= widest:
-        raise ValueError(f"--uavs-per-area {k}: the UAVs of an area would start {areas.start_spacing(k):.2f} m apart "
-                         f"on their {areas.START_SPREAD:g} m circle, within two {widest / 2:.2f} m hulls")
+    areas.check_start_spacing(fleet, uavs_per_area, name="--uavs-per-area")
 
 
 def area_kwargs(args) -> dict:

@@ -27,7 +27,7 @@ def test_a_lone_uav_starts_at_its_areas_start_and_a_shared_area_spreads_its_uavs
 def test_a_layout_that_splits_an_area_or_lacks_a_city_is_refused():
     with pytest.raises(ValueError, match="must divide the fleet's 5 UAVs"):
         FleetEnv(paper_fleet(5), backend="kinematic", uavs_per_area=2)
-    with pytest.raises(ValueError, match="need 2 cities"):
+    with pytest.raises(ValueError, match="need 4 / 2 cities"):
         FleetEnv(paper_fleet(4), backend="kinematic", uavs_per_area=2, cities=[City()] * 4)
     with pytest.raises(ValueError, match="give it or cities"):
         FleetEnv(paper_fleet(2), backend="kinematic", cities=[City()] * 2, area_size=800.0)

@@ -48,9 +48,7 @@ def check_args(args: Args) -> list[UavSpec]:
     specs = args.checked_fleet()
     with cli.arguments():
         integer("--slots", args.slots, minimum=1)
-        k = integer("--uavs-per-area", args.uavs_per_area, minimum=1)
-        if len(specs) % k:
-            raise ValueError(f"--uavs-per-area {k} must divide --n-uavs {len(specs)} (every area gets {k} UAVs)")
+        k = cli.check_uavs_per_area(args.uavs_per_area, len(specs))
         cli.check_area_size(args.area_size)
         cli.check_area_starts(specs, k)
     return specs
