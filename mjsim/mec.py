@@ -832,68 +832,25 @@ class MecModel:
         waiting_time_covered: eq. (14)'s task time over the covered UEs only
         (NaN while none was covered), since eq. (14) alone is at least
         (1 - c_T) T. min_task_cpu_hz: the least mean CPU rate F / T_c of a
-        completed task, for (17g) (inf while none completed).
+        completed task, for (17g) (inf while none completed). With several UAVs per area, ``per_area``
+        holds each area's eta, W_T, c_T, KB and J too.
         """
         self._require_reset()
         kb = self._processed / KB
         e = self._energy
         total_e = float(e.sum())
         cov = self._covered_ever.sum(axis=1)
-        n = self.n_uavs * self.n_ues
+        a, k = self.n_areas, self.n_ues
+        n = a * k
         horizon_s = self.horizon * self.dt
         task_time = self._task_time
-        if self.uavs_per_area > 1:
-            return self._shared_metrics(kb, e, cov, horizon_s)
-        return {
-            "eta": float(kb.sum()) / total_e if total_e > 0 else 0.0,
-            "waiting_time": (float(task_time.sum()) + horizon_s * (n - int(cov.sum()))) / n,
-            "waiting_time_covered": float(task_time.sum()) / int(cov.sum()) if cov.sum() > 0 else math.nan,
-            "coverage": float(cov.sum()) / n,
-            "min_task_cpu_hz": float(self._min_task_hz.min()),
-            "processed_kb": float(kb.sum()),
-            "energy_j": total_e,
-            "tasks_completed": int(self._n_tasks.sum()),
-            "per_uav": {
-                "eta": np.where(e > 0, kb / np.where(e > 0, e, 1.0), 0.0),
-                "waiting_time": self._waiting_per_uav(),
-                "waiting_time_covered": np.where(cov > 0, task_time / np.maximum(cov, 1), np.nan),
-                "coverage": cov / self.n_ues,
-                "min_task_cpu_hz": self._min_task_hz.copy(),
-                "processed_kb": kb,
-                "energy_j": e.copy(),
-                "tasks_completed": self._n_tasks.copy(),
-                "task_time_parts": self._task_parts.copy(),  # sums of T_w, T_r, T_q, T_c
-            },
-        }
-
-    def _shared_metrics(self, kb, e, cov, horizon_s) -> dict:
-        """:meth:`metrics` with several UAVs per area: c_T and W_T count each UE once per area (covered when any
-        UAV of its area served it); ``per_uav`` holds each UAV's own, over the UEs it served, and ``per_area``
-        the area's."""
-        a, k = self.n_areas, self.n_ues
+        # c_T and W_T count each UE once per area (covered when any UAV of its area served it); with one UAV per
+        # area these are the UAVs' own numbers.
         by_area = lambda x: x.reshape(a, -1).sum(axis=1)  # noqa: E731
         area_cov = self._covered_ever.reshape(a, -1, k).any(axis=1).sum(axis=1)
-        area_kb, area_e, area_time = by_area(kb), by_area(e), by_area(self._task_time)
-        total_e, n, cov_all = float(e.sum()), a * k, int(area_cov.sum())
-        per_uav = {
-            "eta": np.where(e > 0, kb / np.where(e > 0, e, 1.0), 0.0),
-            "waiting_time": self._waiting_per_uav(),
-            "waiting_time_covered": np.where(cov > 0, self._task_time / np.maximum(cov, 1), np.nan),
-            "coverage": cov / k,
-            "min_task_cpu_hz": self._min_task_hz.copy(),
-            "processed_kb": kb,
-            "energy_j": e.copy(),
-            "tasks_completed": self._n_tasks.copy(),
-            "task_time_parts": self._task_parts.copy(),
-        }
-        per_area = {
-            "eta": np.where(area_e > 0, area_kb / np.where(area_e > 0, area_e, 1.0), 0.0),
-            "waiting_time": (area_time + horizon_s * (k - area_cov)) / k,
-            "coverage": area_cov / k,
-            "processed_kb": area_kb,
-            "energy_j": area_e,
-        }
-        return {
+        area_time = by_area(task_time)
+        cov_all = int(area_cov.sum())
+        out = {
             "eta": float(kb.sum()) / total_e if total_e > 0 else 0.0,
             "waiting_time": (float(area_time.sum()) + horizon_s * (n - cov_all)) / n,
             "waiting_time_covered": float(area_time.sum()) / cov_all if cov_all > 0 else math.nan,
@@ -902,9 +859,28 @@ class MecModel:
             "processed_kb": float(kb.sum()),
             "energy_j": total_e,
             "tasks_completed": int(self._n_tasks.sum()),
-            "per_uav": per_uav,
-            "per_area": per_area,
+            "per_uav": {
+                "eta": np.where(e > 0, kb / np.where(e > 0, e, 1.0), 0.0),
+                "waiting_time": self._waiting_per_uav(),
+                "waiting_time_covered": np.where(cov > 0, task_time / np.maximum(cov, 1), np.nan),
+                "coverage": cov / k,
+                "min_task_cpu_hz": self._min_task_hz.copy(),
+                "processed_kb": kb,
+                "energy_j": e.copy(),
+                "tasks_completed": self._n_tasks.copy(),
+                "task_time_parts": self._task_parts.copy(),  # sums of T_w, T_r, T_q, T_c
+            },
         }
+        if self.uavs_per_area > 1:
+            area_kb, area_e = by_area(kb), by_area(e)
+            out["per_area"] = {
+                "eta": np.where(area_e > 0, area_kb / np.where(area_e > 0, area_e, 1.0), 0.0),
+                "waiting_time": (area_time + horizon_s * (k - area_cov)) / k,
+                "coverage": area_cov / k,
+                "processed_kb": area_kb,
+                "energy_j": area_e,
+            }
+        return out
 
     # -------------------------------------------------------------- read-only
     @property
