@@ -60,7 +60,8 @@ observation and airframe (sac, d3qn, shdrln; docs/learning.md);
 ``--train-freq``/``--gradient-steps`` set the update schedule and
 ``--n-step`` the return length (sac, d3qn). ``--init-from RUN`` starts from
 another run's agent (same algorithm, settings and fleet), e.g. to go on
-training a kinematic fleet on the mujoco backend.
+training a kinematic fleet on the mujoco backend, or a still-air fleet in
+wind with ``--observe-wind`` (learning/widen.py).
 
 Arguments and --run-dir are checked before any work (a bad one exits 2 with
 one line naming the flag); a --run-dir holding an earlier run is refused
@@ -103,6 +104,7 @@ from learning.sharing import (
 )
 from learning.skills import ALL_SKILL_NAMES, chosen_skills
 from learning.trainer import BLOCK, Callback, Trainer, block_averages
+from learning.widen import appended_parts, widen_inputs
 from mjsim import outputs
 from mjsim.checks import choice, in_range, integer, positive
 from mjsim.city import random_cities
@@ -245,8 +247,9 @@ class _Args:
     """Gradient steps per update round (the paper: 1)."""
     init_from: Path | None = None
     """Start from the agent of another train.py run (its checkpoint or folder: networks, optimiser, replay), e.g. to
-    go on training a kinematic fleet on the mujoco backend; the same algorithm, settings and fleet size. Episodes,
-    metrics and seeds start afresh."""
+    go on training a kinematic fleet on the mujoco backend; the same algorithm, settings and fleet size. A fleet
+    that did not observe the wind may start an --observe-wind run: its networks take the wind columns at zero
+    weight, so that it starts as it flew. Episodes, metrics and seeds start afresh."""
     n_step: int = 1
     """Slots per stored return: n-step targets r_t + ... + gamma^(n-1) r_(t+n-1) + gamma^n V(s_(t+n)) (sac, d3qn;
     the paper: 1)."""
@@ -594,22 +597,37 @@ def refuse_mismatch(path: Path, run: dict, want: dict, keys, algo: str) -> None:
             raise CheckpointError(f"checkpoint {path}: was made with {flag} {have!r}, this run has {value!r}")
 
 
-def read_init_checkpoint(args, env: FleetEnv) -> dict:
+#: Observation parts that --init-from may add to a fleet trained without them (learning/widen.py): the
+#: wind estimate, zero in the still air such a fleet was trained in.
+WIDENABLE_PARTS = ("wind",)
+
+
+def read_init_checkpoint(args, env: FleetEnv) -> tuple[dict, tuple[int, int] | None]:
     """--init-from's checkpoint state, refused (exit 2, one line) unless it holds a full agent of this algorithm,
-    sharing, schedule, n-step, hyperparameters and fleet."""
+    sharing, schedule, n-step, hyperparameters and fleet; and where this run's observation appends
+    :data:`WIDENABLE_PARTS` to the checkpoint's, ``(at, width)`` of the columns to widen it by."""
     path = checkpoint_file(args.init_from)
+    expect = fleet_expectation(env)
+    layout = expect.pop("layout")
+    del expect["obs_dim"]  # the layout below says it
+    widen = None
     try:
-        state, meta = migrations.upgrade(*load_checkpoint(path, {"algo": args.algo, **fleet_expectation(env)}), path)
+        state, meta = migrations.upgrade(*load_checkpoint(path, {"algo": args.algo, **expect}), path)
+        added = appended_parts(meta.get("layout"), layout)
+        if added is not None and set(added[2]) <= set(WIDENABLE_PARTS):
+            widen = added[:2]
+        else:
+            check_expected(path, meta, {"layout": layout})
         if "agent" not in state:
             raise CheckpointError(f"checkpoint {path}: holds no training state (an exported model has no critics or "
                                   "optimiser; give the run folder)")
         run = dict(meta.get("run", {}))
-        # An absent skill set (in either) is the paper's six.
-        refuse_mismatch(path, run, identity(args), ("config", *LEARNING_SETTINGS, "skills", "observe_wind"),
-                        args.algo)
+        # An absent skill set (in either) is the paper's six; a fleet that did not observe the wind may.
+        keys = ("config", *LEARNING_SETTINGS, "skills", *(() if widen else ("observe_wind",)))
+        refuse_mismatch(path, run, identity(args), keys, args.algo)
     except CheckpointError as e:
         cli.fail(f"--init-from: {e}")
-    return state
+    return state, widen
 
 
 # ------------------------------------------------------------------ the run
@@ -836,7 +854,7 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
     env = make_env(fleet, args, 0 if args.new_cities_every_episode else None)
     resumed = read_resume_checkpoint(args, run_dir, env) if args.resume else None
     # Read before any file is removed; a resume continues from its own checkpoint instead.
-    initial = read_init_checkpoint(args, env) if args.init_from is not None and resumed is None else None
+    initial, widen = read_init_checkpoint(args, env) if args.init_from is not None and resumed is None else (None, None)
     try:
         # A resumed agent's skills come from its checkpoint, not from --skills-dir.
         agent = build_agent(args.algo, env, algo_config(args), args.seed, None if args.resume else args.skills_dir,
@@ -873,7 +891,11 @@ def main(args, fleet: list[UavSpec] | None = None) -> dict:
     # this run's networks leaves the run as it was.
     loads = []
     if initial is not None:
-        loads.append(("--init-from", args.init_from, lambda: agent.load_state_dict(initial["agent"])))
+        def init() -> None:
+            if widen is not None:  # the new columns start at zero weight: the old fleet wherever they read zero
+                initial["agent"] = widen_inputs(initial["agent"], agent.state_dict(), *widen)
+            agent.load_state_dict(initial["agent"])
+        loads.append(("--init-from", args.init_from, init))
     if resumed is not None:
         loads.append(("--resume", run_dir / CHECKPOINT, lambda: trainer.load_state_dict(resumed[0])))
     for flag, path, load in loads:
