@@ -35,11 +35,11 @@ from mjsim.constants import RAY_DIRECTIONS
 from mjsim.fleet import UavSpec, airframe_features, paper_fleet
 from mjsim.mec import KB, MecModel, uplink_rate
 from mjsim.observation import BlockTracker, ObservationLayout, ObservationScale, nearest_teammates, nearest_ues
-from mjsim.reward import REWARD_TERMS, RewardWeights, eq20_reward, slot_efficiency
+from mjsim.reward import REWARD_TERMS, RewardWeights, eq20_reward, slot_efficiency, team_share
 from mjsim.sim import BACKENDS, SLOT, FleetSim
 from mjsim.wind import WindConfig
 
-__all__ = ["FleetEnv", "UavMecEnv", "INFO_KEYS", "REWARD_TERMS", "VIOLATIONS", "RewardWeights"]
+__all__ = ["FleetEnv", "UavMecEnv", "INFO_KEYS", "OPTIONAL_INFO_KEYS", "REWARD_TERMS", "VIOLATIONS", "RewardWeights"]
 
 VIOLATIONS: tuple[str, ...] = getattr(_sim, "VIOLATIONS", ("none", "violated"))
 """Names of the ``slot_violation`` codes (0 = none), as the physics reports them."""
@@ -71,6 +71,12 @@ INFO_KEYS: dict[str, str] = {
     "episode_block_dwell_s": "time spent in each of the 25 blocks, row-major (s), shape (U, 25)",
 }
 """Every key of the ``info`` returned by :meth:`FleetEnv.step`, with its meaning and unit."""
+OPTIONAL_INFO_KEYS: dict[str, str] = {
+    "slot_wind": "mean horizontal wind met over the slot, (U, 2) (m/s); only in wind",
+    "reward_team": "what the team reward moved to the UAV's reward, share x (area mean - own); only with "
+                   "team_reward > 0",
+}
+"""The keys :meth:`FleetEnv.step` adds to :data:`INFO_KEYS` only where they apply."""
 
 
 def _violation_codes(state) -> np.ndarray:
@@ -103,6 +109,7 @@ class FleetEnv(VectorEnv):
         uavs_per_area: int = 1,
         area_size: float | None = None,
         teammates: int | None = None,
+        team_reward: float = 0.0,
     ):
         """
         Args:
@@ -130,6 +137,9 @@ class FleetEnv(VectorEnv):
                 ``cities``.
             teammates: M, how many nearest UAVs of its area each UAV observes (``teammates`` part of the
                 observation; default every other UAV of its area, so none with one UAV per area).
+            team_reward: the share (0..1) of each UAV's reward moved to its area's mean
+                (:func:`mjsim.reward.team_share`; ``info["reward_team"]`` holds the move); default 0, each UAV
+                its own eq. (20) reward, the paper's. Only with several UAVs per area.
         """
         checks.choice("backend", backend, BACKENDS)
         seed = checks.integer("seed", seed, minimum=0)
@@ -139,6 +149,9 @@ class FleetEnv(VectorEnv):
         self.weights = RewardWeights.of(weights)
         specs = list(paper_fleet(20) if specs is None else specs)
         self.uavs_per_area = areas.check_uavs_per_area(len(specs), uavs_per_area)
+        self.team_reward = checks.in_range("team_reward", team_reward, 0.0, 1.0)
+        if self.team_reward and self.uavs_per_area == 1:
+            raise ValueError(f"team_reward {team_reward!r}: an area of one UAV has no team (give uavs_per_area > 1)")
         if cities is None:
             size = {} if area_size is None else {"size": checks.positive("area_size", area_size)}
             cities = random_cities(seed, len(specs) // self.uavs_per_area, **size)
@@ -206,9 +219,13 @@ class FleetEnv(VectorEnv):
         truncated = np.full(self.num_envs, self.mec.t >= self.horizon)
         terminated = np.zeros(self.num_envs, bool)
         info = self._info(state, mec, processed_kb, reward)
+        total = reward.total.astype(np.float64)
+        if self.team_reward:  # the terms above stay each UAV's own; this one moves reward within the area
+            info["reward_team"] = team_share(total, self.uavs_per_area, self.team_reward)
+            total = total + info["reward_team"]
         if truncated[0]:
             self._needs_reset = True
-        return self._observe(), reward.total.astype(np.float64), terminated, truncated, info
+        return self._observe(), total, terminated, truncated, info
 
     # -------------------------------------------------------------- internals
     def _info(self, state, mec: dict, processed_kb: np.ndarray, reward) -> dict[str, Any]:

@@ -14,6 +14,9 @@ with, per UAV and slot (arrays ``(U,)``):
 
 The raw terms are the unweighted quantities above (all >= 0 except dc); the
 weighted terms carry the weight and the sign, and the reward is their sum.
+
+Where several UAVs fly one area, :func:`team_share` can move a share of each
+UAV's reward to its area's mean (a team reward; not the paper's).
 """
 
 from __future__ import annotations
@@ -110,3 +113,19 @@ def eq20_reward(
     }
     weighted = {k: SIGNS[k] * getattr(weights, k) * raw[k] for k in REWARD_TERMS}
     return RewardTerms(raw, weighted, sum(weighted[k] for k in REWARD_TERMS))
+
+
+def team_share(total, uavs_per_area: int, share: float) -> np.ndarray:
+    """What moves each UAV's reward ``total`` (U,) a ``share`` (0..1) of the way to its area's mean, the areas
+    being consecutive groups of ``uavs_per_area`` UAVs: ``share * (area mean - own)``, (U,). Added to the
+    reward it gives every UAV ``(1 - share) r_j + share * mean_area(r)``; it sums to zero over an area, and is
+    exactly zero with one UAV per area."""
+    r = np.asarray(total, float)
+    k = checks.integer("uavs_per_area", uavs_per_area, minimum=1)
+    share = checks.in_range("share", share, 0.0, 1.0)
+    if r.ndim != 1 or len(r) % k:
+        raise ValueError(f"total must be (U,) with U a multiple of uavs_per_area={k}, got shape {r.shape}")
+    if k == 1:
+        return np.zeros_like(r)
+    mean = np.repeat(r.reshape(-1, k).mean(axis=1), k)
+    return share * (mean - r)

@@ -263,3 +263,47 @@ def test_a_shard_of_a_shared_area_is_refused():
 
     with pytest.raises(ValueError, match="share areas"):
         FleetShard(FleetEnv(paper_fleet(4), backend="kinematic", uavs_per_area=2), 0, 2)
+
+
+# ------------------------------------------------------------------ the team reward
+from mjsim.reward import team_share  # noqa: E402
+
+
+def test_the_team_share_moves_each_reward_toward_its_areas_mean_by_hand():
+    r = np.array([1.0, 3.0, -2.0, 6.0])                 # areas {0, 1} (mean 2) and {2, 3} (mean 2)
+    np.testing.assert_allclose(team_share(r, 2, 1.0), [1.0, -1.0, 4.0, -4.0])
+    np.testing.assert_allclose(r + team_share(r, 2, 0.25), [1.25, 2.75, -1.0, 5.0])
+    assert not team_share(r, 1, 1.0).any() and not team_share(r, 2, 0.0).any()
+    np.testing.assert_allclose(team_share(r, 4, 0.5).sum(), 0.0, atol=1e-12)  # reward moves, none is made
+    with pytest.raises(ValueError, match="share"):
+        team_share(r, 2, 1.5)
+    with pytest.raises(ValueError, match="multiple"):
+        team_share(r, 3, 0.5)
+
+
+def test_a_team_reward_gives_an_areas_uavs_their_mean_and_logs_the_move():
+    def rewards(team):
+        env = FleetEnv(paper_fleet(4), backend="kinematic", seed=3, horizon=6, uavs_per_area=2, team_reward=team)
+        env.reset(seed=3)
+        rng = np.random.default_rng(0)
+        return [env.step(rng.integers(0, 17, 4)) for _ in range(6)]
+
+    own, team = rewards(0.0), rewards(1.0)
+    for (_, r0, *_, i0), (_, r1, *_, i1) in zip(own, team):
+        assert "reward_team" not in i0
+        np.testing.assert_allclose(r1, np.repeat(r0.reshape(2, 2).mean(axis=1), 2), rtol=1e-12)
+        np.testing.assert_allclose(r0 + i1["reward_team"], r1, rtol=1e-12)
+        for k in ("coverage", "efficiency", "waiting", "penalty"):     # the terms stay each UAV's own
+            np.testing.assert_array_equal(i0[f"reward_{k}"], i1[f"reward_{k}"])
+    with pytest.raises(ValueError, match="no team"):
+        FleetEnv(paper_fleet(2), backend="kinematic", team_reward=0.5)
+
+
+def test_a_team_reward_without_a_team_exits_2_naming_the_flag(tmp_path, capsys):
+    from skyfed.wiring import training as train
+
+    with pytest.raises(SystemExit) as e:
+        train.main(train.Args(run_dir=tmp_path / "r", algo="sac", n_uavs=4, team_reward=0.5))
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "--team-reward 0.5" in err and "no team" in err
+    assert not (tmp_path / "r").exists()

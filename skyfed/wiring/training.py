@@ -268,6 +268,10 @@ class _Args:
     """UEs in each area (the paper: 100)."""
     area_size: float = 500.0
     """Side of each area, m (the paper: 500)."""
+    team_reward: float = 0.0
+    """With several UAVs per area, the share (0..1) of each UAV's reward moved to its area's mean, so that the
+    UAVs of an area learn from what the team earns (1: the area's mean for all; 0: each UAV its own eq. (20)
+    reward, the paper's). Left out of the run's identity at 0."""
     random_airframes: bool = False
     """Each episode, every UAV gets an airframe of Table II's formulas at its own index drawn uniformly between the
     fleet's first and last j (real-valued, so between Table II's rows), instead of the same j every episode (a shared
@@ -307,6 +311,10 @@ def check_args(args) -> list[UavSpec]:
         resolve_device(args.device, "--device")
         cli.check_power_model(args.backend, args.power_model)
         cli.check_areas(args, args.n_uavs)
+        in_range("--team-reward", args.team_reward, 0.0, 1.0)
+        if args.team_reward and args.uavs_per_area == 1:
+            raise ValueError(f"--team-reward {args.team_reward}: an area of one UAV has no team (give "
+                             "--uavs-per-area > 1)")
         if args.uavs_per_area > 1 and args.shard is not None:
             raise ValueError("--shard: the UAVs of a shared area (--uavs-per-area > 1) act on each other's users, "
                              "so a shard cannot learn apart from its fleet")
@@ -524,7 +532,7 @@ def identity(args) -> dict:
         "random_wind": None if args.random_wind is None else list(args.random_wind),
         "observe_wind": bool(args.observe_wind),
         "uavs_per_area": int(args.uavs_per_area), "ues_per_area": int(args.ues_per_area),
-        "area_size": float(args.area_size)},
+        "area_size": float(args.area_size), "team_reward": float(args.team_reward)},
         migrations.IMPLIED_RUN_SETTINGS))
     return json.loads(json.dumps(out))
 
@@ -667,7 +675,8 @@ def make_env(fleet, args, episode: int | None, wind: WindConfig | None = None) -
     cities = None if episode is None else episode_cities(args.seed, episode, len(fleet) // args.uavs_per_area, size)
     env = FleetEnv(fleet, backend=args.backend, seed=args.seed, cities=cities, horizon=args.horizon,
                    power_model=args.power_model, weights=args.reward, wind=args.wind if wind is None else wind,
-                   observe_wind=args.observe_wind, area_size=size if cities is None else None, **areas)
+                   observe_wind=args.observe_wind, area_size=size if cities is None else None,
+                   team_reward=args.team_reward, **areas)
     rows = shard_of(args)
     return env if rows is None else FleetShard(env, *rows)
 
