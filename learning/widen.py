@@ -17,7 +17,7 @@ import torch
 
 __all__ = ["appended_parts", "widen_inputs"]
 
-#: The one integer in a learner's state that names the observation's width (the replay's).
+#: The integers in a learner's state that name the observation's width (the replay's).
 WIDTH_KEYS = ("obs_dim",)
 
 
@@ -45,54 +45,70 @@ def widen_inputs(state, template, at: int, width: int):
     Arrays and tensors whose shapes equal the template's are kept as they are; one that differs from it
     in one axis by exactly ``width`` is widened on that axis, an axis the fresh template holds empty (its
     unfilled replay) being free to hold any length; any other difference is a ValueError naming its place,
-    as are sequences of other lengths. An entry the fresh template does not hold yet (an optimiser's
-    moments before its first step) is widened like the entries of its shape that it does hold, or kept
-    where none of them changed. ``obs_dim`` integers grow by ``width``. Returns a new tree; ``state`` is not
-    changed.
+    as are sequences of other lengths. An entry the template does not hold in that form (an optimiser's
+    moments before its first step, skills a load replaces) is widened like the template's entries of its
+    shape, kept where none of them changed, and a ValueError where entries of its shape were both widened
+    and kept (an optimiser's moment could belong to either). ``obs_dim`` integers grow by ``width``.
+    Returns a new tree; ``state`` is not changed.
     """
     if isinstance(at, bool) or int(at) != at or at < 0 or isinstance(width, bool) or int(width) != width \
             or width < 1:
         raise ValueError(f"at must be an index >= 0 and width a count >= 1, got at={at!r}, width={width!r}")
-    axes: dict[tuple[int, ...], int] = {}
-    _widen(state, template, int(at), int(width), "state", axes)      # learns each widened shape's axis
-    return _widen(state, template, int(at), int(width), "state", axes)
+    shapes = _Shapes()
+    _widen(state, template, int(at), int(width), "state", shapes, build=False)  # learns each shape's fate
+    return _widen(state, template, int(at), int(width), "state", shapes, build=True)
 
 
 _MISSING = object()
 
 
-def _widen(value, template, at: int, width: int, where: str, axes: dict):
+class _Shapes:
+    """What the template-matched entries of each shape became: the axes they widened on (None: kept)."""
+
+    def __init__(self):
+        self.fates: dict[tuple[int, ...], set] = {}
+
+    def saw(self, shape: tuple[int, ...], axis: int | None) -> None:
+        self.fates.setdefault(shape, set()).add(axis)
+
+    def axis_of(self, shape: tuple[int, ...], where: str) -> int | None:
+        fates = self.fates.get(shape, {None})
+        if len(fates) > 1:
+            raise ValueError(f"{where}: entries of shape {shape} were widened on axes {sorted(map(str, fates))}; "
+                             "one the fresh agent does not hold cannot be told apart")
+        return next(iter(fates))
+
+
+def _widen(value, template, at: int, width: int, where: str, shapes: _Shapes, build: bool):
     if isinstance(value, Mapping):
-        if template is not _MISSING and not isinstance(template, Mapping):
-            raise ValueError(f"{where}: a mapping where the wider agent has {type(template).__name__}")
-        if template is not _MISSING and template and set(value) != set(template):
-            raise ValueError(f"{where}: keys {sorted(map(str, value))} where the wider agent has "
-                             f"{sorted(map(str, template))}")
+        if not isinstance(template, Mapping) or set(value) != set(template):
+            template = _MISSING  # another form than the fresh agent's: by shape alone
         out = {}
         for k, v in value.items():
             if k in WIDTH_KEYS and isinstance(v, int) and not isinstance(v, bool):
                 out[k] = v + width
             else:
-                t = _MISSING if template is _MISSING else template.get(k, _MISSING)
-                out[k] = _widen(v, t, at, width, f"{where}[{k!r}]", axes)
+                t = _MISSING if template is _MISSING else template[k]
+                out[k] = _widen(v, t, at, width, f"{where}[{k!r}]", shapes, build)
         return out
     if isinstance(value, (torch.Tensor, np.ndarray)):
-        return _widen_array(value, template, at, width, where, axes)
+        return _widen_array(value, template, at, width, where, shapes, build)
     if isinstance(value, Sequence) and not isinstance(value, (str, bytes)):
-        if template is _MISSING:
-            return type(value)(_widen(v, _MISSING, at, width, f"{where}[{i}]", axes) for i, v in enumerate(value))
-        if not isinstance(template, Sequence) or len(value) != len(template):
+        if template is not _MISSING and not (isinstance(template, Sequence) and len(value) == len(template)):
             raise ValueError(f"{where}: {len(value)} entries where the wider agent has "
-                             f"{len(template) if isinstance(template, Sequence) else type(template)}")
-        return type(value)(_widen(v, t, at, width, f"{where}[{i}]", axes)
-                           for i, (v, t) in enumerate(zip(value, template)))
+                             f"{len(template) if isinstance(template, Sequence) else type(template).__name__}")
+        items = [_widen(v, _MISSING if template is _MISSING else t, at, width, f"{where}[{i}]", shapes, build)
+                 for i, (v, t) in enumerate(zip(value, template if template is not _MISSING else value))]
+        return type(value)(items)
     return value
 
 
-def _widen_array(value, template, at: int, width: int, where: str, axes: dict):
+def _widen_array(value, template, at: int, width: int, where: str, shapes: _Shapes, build: bool):
     have = tuple(value.shape)
     if template is _MISSING:
-        axis = axes.get(have)
+        if not build:
+            return None
+        axis = shapes.axis_of(have, where)
     else:
         want = tuple(getattr(template, "shape", ()))
         grew = [i for i, (h, w) in enumerate(zip(have, want)) if h != w and w != 0]
@@ -103,8 +119,9 @@ def _widen_array(value, template, at: int, width: int, where: str, axes: dict):
                     or at > have[grew[0]]:
                 raise ValueError(f"{where}: shape {have} cannot become {want} by {width} columns inserted at {at}")
             axis = grew[0]
-            if axes.setdefault(have, axis) != axis:
-                raise ValueError(f"{where}: entries of shape {have} widen on axes {axes[have]} and {axis}")
+        if not build:
+            shapes.saw(have, axis)
+            return None
     if axis is None:
         return value.clone() if isinstance(value, torch.Tensor) else value.copy()
     shape = list(have)

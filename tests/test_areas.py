@@ -266,6 +266,7 @@ def test_a_shard_of_a_shared_area_is_refused():
 
 
 # ------------------------------------------------------------------ the team reward
+from mjsim.env import INFO_KEYS, OPTIONAL_INFO_KEYS  # noqa: E402
 from mjsim.reward import team_share  # noqa: E402
 
 
@@ -295,6 +296,7 @@ def test_a_team_reward_gives_an_areas_uavs_their_mean_and_logs_the_move():
         np.testing.assert_allclose(r0 + i1["reward_team"], r1, rtol=1e-12)
         for k in ("coverage", "efficiency", "waiting", "penalty"):     # the terms stay each UAV's own
             np.testing.assert_array_equal(i0[f"reward_{k}"], i1[f"reward_{k}"])
+        assert set(i1) == set(INFO_KEYS) | {"reward_team"} and set(i1) - set(INFO_KEYS) <= set(OPTIONAL_INFO_KEYS)
     with pytest.raises(ValueError, match="no team"):
         FleetEnv(paper_fleet(2), backend="kinematic", team_reward=0.5)
 

@@ -39,7 +39,7 @@ def test_widen_inputs_inserts_zeros_on_the_one_axis_that_grew_and_keeps_the_rest
     assert state["w"].shape == (2, 3, 4) and state["obs_dim"] == 3                # the input is left alone
 
 
-def test_entries_the_fresh_agent_lacks_widen_like_those_of_their_shape():
+def test_entries_the_fresh_agent_holds_in_another_form_widen_like_those_of_their_shape():
     # A fresh optimiser holds no moments; the trained one's follow the parameters they belong to.
     w, step = torch.ones(2, 3), torch.tensor(4.0)
     state = {"net": {"w": w, "b": torch.ones(3)},
@@ -49,6 +49,10 @@ def test_entries_the_fresh_agent_lacks_widen_like_those_of_their_shape():
     moment = out["opt"]["state"][0]["exp_avg"]
     assert torch.equal(moment, torch.tensor([[2.0] * 3, [0.0] * 3, [0.0] * 3, [2.0] * 3]))
     assert torch.equal(out["opt"]["state"][0]["step"], step) and out["opt"]["state"][1]["exp_avg"].shape == (3,)
+    # Skills the load replaces whole, stored in another form than the fresh agent's, by shape too.
+    out = widen_inputs({"net": state["net"], "dsns": [{"fleet": 1, "weights": [torch.ones(2, 2)]}]},
+                       {"net": template["net"], "dsns": [{"biases.0": torch.empty(2)}]}, at=1, width=2)
+    assert torch.equal(out["dsns"][0]["weights"][0], torch.ones(2, 2)) and out["dsns"][0]["fleet"] == 1
 
 
 def test_widen_inputs_names_the_place_of_a_difference_it_cannot_explain():
@@ -56,11 +60,10 @@ def test_widen_inputs_names_the_place_of_a_difference_it_cannot_explain():
         widen_inputs({"w": torch.zeros(2, 3)}, {"w": torch.zeros(2, 6)}, at=3, width=2)
     with pytest.raises(ValueError, match=r"state\['w'\]"):                     # two axes grew
         widen_inputs({"w": torch.zeros(2, 3)}, {"w": torch.zeros(4, 5)}, at=3, width=2)
-    with pytest.raises(ValueError, match="keys"):
-        widen_inputs({"a": 1}, {"b": 1}, at=0, width=1)
-    with pytest.raises(ValueError, match="axes"):                            # one shape, two ways to widen
-        widen_inputs({"w": torch.zeros(3, 3), "v": torch.zeros(3, 3)},
-                     {"w": torch.zeros(5, 3), "v": torch.zeros(3, 5)}, at=1, width=2)
+    # An optimiser moment of a shape that one parameter widened on and another kept could be either's.
+    w = torch.zeros(3, 3)
+    with pytest.raises(ValueError, match=r"state\['opt'\]\[0\]: entries of shape \(3, 3\)"):
+        widen_inputs({"w": w, "h": w, "opt": {0: w}}, {"w": torch.zeros(5, 3), "h": w, "opt": {}}, at=1, width=2)
     with pytest.raises(ValueError, match="entries"):
         widen_inputs({"a": [torch.zeros(1)]}, {"a": []}, at=0, width=1)
     with pytest.raises(ValueError, match="at must be"):
@@ -102,8 +105,21 @@ def test_init_from_a_still_air_fleet_into_an_observe_wind_run_starts_and_learns_
     assert "init_from" in (tmp_path / "seeing" / "config.json").read_text()
 
     # An observing fleet cannot start a blind run (its wind columns would be dropped): one line naming it.
+    capsys.readouterr()
     with pytest.raises(SystemExit):
         back = _flat_args(tmp_path / "back", "sac", init_from=tmp_path / "seeing", **kw)
         back.sac = src.sac
         train.main(back)
     assert "--init-from" in capsys.readouterr().err
+    # A blind fleet that flew in wind has no still-air replay to fill the columns with zeros: refused.
+    windy = _flat_args(tmp_path / "windy", "sac", random_wind=(0.0, 5.0), **kw)
+    windy.sac = src.sac
+    train.main(windy)
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        seeing = _flat_args(tmp_path / "seeing2", "sac", init_from=tmp_path / "windy", observe_wind=True,
+                            random_wind=(0.0, 5.0), **kw)
+        seeing.sac = src.sac
+        train.main(seeing)
+    err = capsys.readouterr().err
+    assert "flew in wind without observing it" in err and err.count("\n") == 1, err

@@ -549,7 +549,8 @@ def _flag_of(key: str, have, want, algo: str) -> tuple[str, object, object]:
             if have.get(k) != want.get(k):
                 implied = migrations.IMPLIED_FEDERATION_SETTINGS.get(k)
                 return "--" + k.replace("_", "-"), have.get(k, implied), want.get(k, implied)
-    return "--" + key.replace("_", "-"), have, want
+    implied = migrations.IMPLIED_RUN_SETTINGS.get(key)  # an identity leaves out a setting at its implied value
+    return ("--" + key.replace("_", "-"), implied if have is None else have, implied if want is None else want)
 
 
 def prepare_run_dir(args) -> Path:
@@ -630,6 +631,10 @@ def read_init_checkpoint(args, env: FleetEnv) -> tuple[dict, tuple[int, int] | N
             raise CheckpointError(f"checkpoint {path}: holds no training state (an exported model has no critics or "
                                   "optimiser; give the run folder)")
         run = dict(meta.get("run", {}))
+        if widen is not None and (run.get("wind", migrations.STILL_AIR) != migrations.STILL_AIR
+                                  or run.get("random_wind") is not None):
+            raise CheckpointError(f"checkpoint {path}: flew in wind without observing it; its replay's wind columns "
+                                  "cannot be filled in (widening to --observe-wind takes a still-air run)")
         # An absent skill set (in either) is the paper's six; a fleet that did not observe the wind may.
         keys = ("config", *LEARNING_SETTINGS, "skills", *(() if widen else ("observe_wind",)))
         refuse_mismatch(path, run, identity(args), keys, args.algo)
