@@ -8,9 +8,10 @@ One slot of :class:`~mjsim.env.FleetEnv` is one step of every agent: the
 actions of all live agents are needed together (the fleet is one MuJoCo
 model). Agent ``uav_j`` is sub-env j, the paper's UAV j + 1 of the fleet
 given; its observation and action spaces are the fleet's per-UAV ones, its
-reward eq. (20)'s (moved toward its area's mean under ``team_reward``), and its info the fleet info's row j: every reward term
-by name (``reward_*`` weighted, ``raw_*`` as measured), the slot's and the
-episode's figures. Every agent is truncated at the horizon, after which
+reward eq. (20)'s (moved toward its area's mean under ``team_reward``), and
+its info the fleet info's row j: every reward term by name (``reward_*``
+weighted, ``raw_*`` as measured), the slot's and the episode's figures.
+Every agent is truncated at the horizon, after which
 ``agents`` is empty until the next reset. ``FleetEnv`` stays the vector env
 the project's own learners use; this wrapper changes nothing in it.
 """
