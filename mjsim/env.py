@@ -35,7 +35,7 @@ from mjsim.constants import RAY_DIRECTIONS
 from mjsim.fleet import UavSpec, airframe_features, paper_fleet
 from mjsim.mec import KB, MecModel, uplink_rate
 from mjsim.observation import BlockTracker, ObservationLayout, ObservationScale, nearest_teammates, nearest_ues
-from mjsim.reward import REWARD_TERMS, RewardWeights, eq20_reward, slot_efficiency, team_share
+from mjsim.reward import REWARD_TERMS, TEAM_TERMS, RewardWeights, eq20_reward, slot_efficiency, team_share
 from mjsim.sim import BACKENDS, SLOT, FleetSim
 from mjsim.wind import WindConfig
 
@@ -73,8 +73,8 @@ INFO_KEYS: dict[str, str] = {
 """Every key of the ``info`` returned by :meth:`FleetEnv.step`, with its meaning and unit."""
 OPTIONAL_INFO_KEYS: dict[str, str] = {
     "slot_wind": "mean horizontal wind met over the slot, (U, 2) (m/s); only in wind",
-    "reward_team": "what the team reward moved to the UAV's reward, share x (area mean - own); only with "
-                   "team_reward > 0",
+    "reward_team": "what the team reward moved to the UAV's reward, share x (area mean - own) of its coverage, "
+                   "efficiency and waiting terms; only with team_reward > 0",
 }
 """The keys :meth:`FleetEnv.step` adds to :data:`INFO_KEYS` only where they apply."""
 
@@ -137,7 +137,8 @@ class FleetEnv(VectorEnv):
                 ``cities``.
             teammates: M, how many nearest UAVs of its area each UAV observes (``teammates`` part of the
                 observation; default every other UAV of its area, so none with one UAV per area).
-            team_reward: the share (0..1) of each UAV's reward moved to its area's mean
+            team_reward: the share (0..1) of each UAV's coverage, efficiency and waiting terms moved to its area's
+                mean, the penalty staying its own
                 (:func:`mjsim.reward.team_share`; ``info["reward_team"]`` holds the move); default 0, each UAV
                 its own eq. (20) reward, the paper's. Only with several UAVs per area.
         """
@@ -221,7 +222,8 @@ class FleetEnv(VectorEnv):
         info = self._info(state, mec, processed_kb, reward)
         total = reward.total.astype(np.float64)
         if self.team_reward:  # the terms above stay each UAV's own; this one moves reward within the area
-            info["reward_team"] = team_share(total, self.uavs_per_area, self.team_reward)
+            shared = sum(reward.weighted[k] for k in TEAM_TERMS)
+            info["reward_team"] = team_share(shared, self.uavs_per_area, self.team_reward)
             total = total + info["reward_team"]
         if truncated[0]:
             self._needs_reset = True

@@ -16,7 +16,7 @@ The raw terms are the unweighted quantities above (all >= 0 except dc); the
 weighted terms carry the weight and the sign, and the reward is their sum.
 
 Where several UAVs fly one area, :func:`team_share` can move a share of each
-UAV's reward to its area's mean (a team reward; not the paper's).
+UAV's :data:`TEAM_TERMS` to its area's mean (a team reward; not the paper's).
 """
 
 from __future__ import annotations
@@ -32,6 +32,10 @@ REWARD_TERMS = ("coverage", "efficiency", "waiting", "penalty")
 """Names of the eq. (20) terms, in summation order."""
 SIGNS = {"coverage": 1.0, "efficiency": 1.0, "waiting": -1.0, "penalty": -1.0}
 """Sign of each term in eq. (20): waiting and violations are costs."""
+TEAM_TERMS = ("coverage", "efficiency", "waiting")
+"""The terms a team reward shares within an area: what its UAVs do for its users together. The penalty stays
+each UAV's own, since a violation is the doing of the UAV that made it (shared, it told a UAV a quarter of
+its own violations and its teammates' besides, and a four-UAV fleet learnt slower: docs/mec.md)."""
 
 
 @dataclass(frozen=True)

@@ -282,7 +282,7 @@ def test_the_team_share_moves_each_reward_toward_its_areas_mean_by_hand():
         team_share(r, 3, 0.5)
 
 
-def test_a_team_reward_gives_an_areas_uavs_their_mean_and_logs_the_move():
+def test_a_team_reward_gives_an_areas_uavs_their_mean_but_each_its_own_penalty_and_logs_the_move():
     def rewards(team):
         env = FleetEnv(paper_fleet(4), backend="kinematic", seed=3, horizon=6, uavs_per_area=2, team_reward=team)
         env.reset(seed=3)
@@ -292,7 +292,9 @@ def test_a_team_reward_gives_an_areas_uavs_their_mean_and_logs_the_move():
     own, team = rewards(0.0), rewards(1.0)
     for (_, r0, *_, i0), (_, r1, *_, i1) in zip(own, team):
         assert "reward_team" not in i0
-        np.testing.assert_allclose(r1, np.repeat(r0.reshape(2, 2).mean(axis=1), 2), rtol=1e-12)
+        own_penalty = i0["reward_penalty"]
+        shared = r0 - own_penalty
+        np.testing.assert_allclose(r1, np.repeat(shared.reshape(2, 2).mean(axis=1), 2) + own_penalty, rtol=1e-12)
         np.testing.assert_allclose(r0 + i1["reward_team"], r1, rtol=1e-12)
         for k in ("coverage", "efficiency", "waiting", "penalty"):     # the terms stay each UAV's own
             np.testing.assert_array_equal(i0[f"reward_{k}"], i1[f"reward_{k}"])
