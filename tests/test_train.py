@@ -246,7 +246,7 @@ def test_first_uav_picks_table_ii_airframes_and_is_part_of_the_identity(tmp_path
     assert json.loads((args.run_dir / "config.json").read_text())["args"]["first_uav"] == 12
     with pytest.raises(SystemExit):
         train.main(_args(tmp_path / "r", episodes=2, resume=True))
-    assert "was made with --first-uav 12, this run has None" in capsys.readouterr().err
+    assert "was made with --first-uav 12, this run has 1" in capsys.readouterr().err  # absent: j = 1
     with pytest.raises(SystemExit):
         train.main(_args(tmp_path / "bad", first_uav=0))
     assert "--first-uav" in capsys.readouterr().err
