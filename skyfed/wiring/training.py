@@ -269,9 +269,10 @@ class _Args:
     area_size: float = 500.0
     """Side of each area, m (the paper: 500)."""
     team_reward: float = 0.0
-    """With several UAVs per area, the share (0..1) of each UAV's reward moved to its area's mean, so that the
-    UAVs of an area learn from what the team earns (1: the area's mean for all; 0: each UAV its own eq. (20)
-    reward, the paper's). Left out of the run's identity at 0."""
+    """With several UAVs per area, the share (0..1) of each UAV's coverage, efficiency and waiting terms moved to
+    its area's mean, so that the UAVs of an area learn from what the team does for its users; each keeps its own
+    penalty (1: the area's mean of those terms for all; 0: each UAV its own eq. (20) reward, the paper's). Left
+    out of the run's identity at 0."""
     random_airframes: bool = False
     """Each episode, every UAV gets an airframe of Table II's formulas at its own index drawn uniformly between the
     fleet's first and last j (real-valued, so between Table II's rows), instead of the same j every episode (a shared
