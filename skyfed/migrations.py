@@ -46,7 +46,8 @@ STILL_AIR = dataclasses.asdict(WindConfig())
 #: What each of these run settings stands for when a run's identity (a checkpoint's ``run``) leaves it out:
 #: the value every run had before it was a flag (Table II's first UAV, still air, ...).
 IMPLIED_RUN_SETTINGS = {"init_from": None, "first_uav": 1, "random_airframes": False, "shard": None,
-                        "wind": STILL_AIR, "random_wind": None, "skills": None, "observe_wind": False,
+                        "wind": STILL_AIR, "random_wind": None, "still_air_share": 0.0, "skills": None,
+                        "observe_wind": False,
                         "uavs_per_area": 1, "ues_per_area": 100, "area_size": 500.0, "team_reward": 0.0}
 #: The same for the federation settings: eq. (28)'s policy rate as printed (None: --tau), and separate upload
 #: and download draws, the only exchanges before --link-mode.
@@ -131,7 +132,7 @@ class ConfigError(ValueError):
 ARGS_V1 = {"first_uav": None, "init_from": None, "random_airframes": False, "shard": None, "shards": 1,
            "wind": STILL_AIR, "random_wind": None, "precision": None, "device": "cpu", "skills": None,
            "observe_wind": False, "uavs_per_area": 1, "ues_per_area": 100, "area_size": 500.0,
-           "team_reward": 0.0}
+           "team_reward": 0.0, "still_air_share": 0.0}
 
 
 def _config_v1_to_v2(config: dict) -> None:

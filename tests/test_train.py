@@ -635,6 +635,23 @@ def test_random_wind_draws_each_episodes_wind_from_the_seed_and_resumes_exactly(
     assert _comparable(tmp_path / "still" / "metrics.csv") != _comparable(tmp_path / "straight" / "metrics.csv")
 
 
+def test_still_air_share_calms_some_episodes_and_leaves_the_others_winds_as_drawn(tmp_path, capsys):
+    kw = dict(random_wind=(2.0, 10.0), wind=WindConfig(turbulence=0.5, shear=0.01), horizon=6)
+    windy = [train.episode_wind(_args(tmp_path / "x", **kw), ep) for ep in range(40)]
+    mixed = [train.episode_wind(_args(tmp_path / "y", still_air_share=0.5, **kw), ep) for ep in range(40)]
+    calm = [ep for ep, w in enumerate(mixed) if w.still]
+    # A binomial(40, 0.5) draw outside 8..32 has odds below 1e-4; the draw is seeded, so this never flickers.
+    assert 8 <= len(calm) <= 32
+    assert all(mixed[ep] == windy[ep] for ep in range(40) if ep not in calm)
+    assert all(windy[ep].speed >= 2.0 for ep in calm)
+    assert all(w == windy[0] for w in [train.episode_wind(_args(tmp_path / "z", still_air_share=0.0, **kw), 0)])
+    with pytest.raises(SystemExit) as e:
+        train.main(_args(tmp_path / "r", episodes=1, horizon=6, still_air_share=0.3))
+    assert e.value.code == 2 and "--still-air-share 0.3" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train.main(_args(tmp_path / "r", episodes=1, still_air_share=1.5, **kw))
+
+
 def test_a_fleet_that_observes_the_wind_resumes_exports_and_evaluates_in_its_own_observation(tmp_path, capsys):
     from skyfed.wiring import evaluation as evaluate
     from skyfed.wiring import export

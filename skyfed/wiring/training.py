@@ -231,6 +231,9 @@ class _Args:
     """LO HI: every episode's mean wind drawn uniformly in [LO, HI] m/s, blowing from a direction drawn
     uniformly over 360 degrees (seeded by the run's seed and the episode), with --wind.turbulence and
     --wind.shear as given; --wind.speed and --wind.direction are then unused."""
+    still_air_share: float = 0.0
+    """Under --random-wind, the chance that an episode flies in still air instead (no mean wind, no shear, so no
+    turbulence): keeps a fleet that learns the wind from forgetting the calm it will also meet."""
     observe_wind: bool = False
     """Append each UAV's wind estimate to its observation: the mean horizontal wind it met over the last slot,
     which an autopilot estimates from its GPS velocity against its airspeed (docs/physics.md#wind). Left out
@@ -323,6 +326,10 @@ def check_args(args) -> list[UavSpec]:
             lo, hi = args.random_wind
             in_range("--random-wind", lo, 0.0, 60.0)
             in_range("--random-wind", hi, lo, 60.0)
+        in_range("--still-air-share", args.still_air_share, 0.0, 1.0)
+        if args.still_air_share and args.random_wind is None:
+            raise ValueError(f"--still-air-share {args.still_air_share}: a share of still-air episodes is drawn "
+                             "among random winds (give --random-wind LO HI)")
         if args.resume and args.overwrite:
             raise ValueError("--resume and --overwrite exclude each other (continue the run, or start again)")
         check_federation(args)
@@ -531,6 +538,7 @@ def identity(args) -> dict:
         # Any still air (no speed, no shear) is the still air an absent wind stands for.
         "wind": migrations.STILL_AIR if args.wind.still else dataclasses.asdict(args.wind),
         "random_wind": None if args.random_wind is None else list(args.random_wind),
+        "still_air_share": float(args.still_air_share),
         "observe_wind": bool(args.observe_wind),
         "uavs_per_area": int(args.uavs_per_area), "ues_per_area": int(args.ues_per_area),
         "area_size": float(args.area_size), "team_reward": float(args.team_reward)},
@@ -664,12 +672,16 @@ def episode_airframes(args, episode: int) -> list[UavSpec]:
 
 
 def episode_wind(args, episode: int) -> WindConfig:
-    """The wind of ``episode`` (0-based): --wind, or under --random-wind its own mean speed and direction."""
+    """The wind of ``episode`` (0-based): --wind, or under --random-wind its own mean speed and direction (or
+    still air, at --still-air-share)."""
     if args.random_wind is None:
         return args.wind
     lo, hi = args.random_wind
     rng = np.random.default_rng(np.random.SeedSequence([args.seed, episode, 3]))
     speed, direction = rng.uniform(lo, hi), rng.uniform(0.0, 360.0)
+    # Drawn after the wind, so that a share of 0 leaves every earlier run's winds as they were.
+    if args.still_air_share and rng.uniform() < args.still_air_share:
+        return dataclasses.replace(args.wind, speed=0.0, direction=0.0, shear=0.0)
     return dataclasses.replace(args.wind, speed=float(speed), direction=float(direction))
 
 
