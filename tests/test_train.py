@@ -650,6 +650,11 @@ def test_still_air_share_calms_some_episodes_and_leaves_the_others_winds_as_draw
     assert e.value.code == 2 and "--still-air-share 0.3" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         train.main(_args(tmp_path / "r", episodes=1, still_air_share=1.5, **kw))
+    capsys.readouterr()
+    train.main(_args(tmp_path / "calm", episodes=1, still_air_share=0.5, **kw))
+    with pytest.raises(SystemExit) as e:
+        train.main(_args(tmp_path / "calm", episodes=2, resume=True, **kw))
+    assert e.value.code == 2 and "--still-air-share" in capsys.readouterr().err
 
 
 def test_a_fleet_that_observes_the_wind_resumes_exports_and_evaluates_in_its_own_observation(tmp_path, capsys):
