@@ -1,12 +1,15 @@
 """Carry a trained agent's state over to an observation with parts appended.
 
 A fleet trained on one observation layout can start a run whose layout appends parts to it (the wind
-estimate, ``--observe-wind``): every observation column it knew keeps its index, and the new columns
-sit at the old observation's end, before any column a shared network appends (the airframe numbers).
+estimate, ``--observe-wind``; the teammates of shared areas, ``--uavs-per-area``): every observation
+column it knew keeps its index, and the new columns sit at the old observation's end, before any column
+a shared network appends (the airframe numbers).
 :func:`widen_inputs` gives each new column zero weight in every network's input layer, zero optimiser
 moments and zeros in the stored transitions. Where the new parts read zero (the wind estimate in still
-air), the widened agent therefore acts and learns exactly as the old one did, and its stored
-transitions say what was true when they were collected: no wind.
+air), the widened agent therefore acts and learns exactly as the old one did; where they do not (the
+teammates of a shared area) it starts acting as the old one did and learns from there. Its stored
+transitions say what was true when they were collected: no wind, no teammate (all zeros is the
+teammates part's "none").
 """
 from __future__ import annotations
 

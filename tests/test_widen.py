@@ -123,3 +123,45 @@ def test_init_from_a_still_air_fleet_into_an_observe_wind_run_starts_and_learns_
         train.main(seeing)
     err = capsys.readouterr().err
     assert "flew in wind without observing it" in err and err.count("\n") == 1, err
+
+
+def test_init_from_a_fleet_flown_alone_into_shared_areas_starts_acting_as_it_flew(tmp_path):
+    from learning.checkpoint import load_checkpoint
+    from learning.schedule import UpdateSchedule
+    from mjsim.fleet import paper_fleet
+    from skyfed.wiring import training as train
+    from tests.test_train import _flat_args
+
+    kw = dict(sharing="shared-outcome", episodes=1)
+    src = _flat_args(tmp_path / "alone", "sac", **kw)
+    src.sac.outcome_head = "legendre"
+    train.main(src)
+    pair = _flat_args(tmp_path / "pair", "sac", init_from=tmp_path / "alone", uavs_per_area=2, **kw)
+    pair.sac = src.sac
+    fleet = paper_fleet(2)
+
+    def agent_of(args):
+        env = train.make_env(fleet, args, None)
+        return env, train.build_agent("sac", env, train.algo_config(args), args.seed, None, sharing=args.sharing,
+                                      schedule=UpdateSchedule(), n_step=args.n_step, device="cpu")
+
+    env1, alone = agent_of(src)
+    alone.load_state_dict(load_checkpoint(tmp_path / "alone" / "checkpoint.pt")[0]["agent"])
+    env2, widened = agent_of(pair)
+    state, widen = train.read_init_checkpoint(pair, env2)
+    at, width = widen
+    assert (at, width) == (env1.single_observation_space.shape[0], 5)       # one teammate: dx, dy, dvx, dvy, 1
+    widened.load_state_dict(widen_inputs(state["agent"], widened.state_dict(), at, width))
+    # The teammate's columns read real values, but their zero weights leave every score as the lone fleet's.
+    obs2 = env2.reset(seed=4)[0]
+    assert obs2[:, at + width - 1].tolist() == [1.0, 1.0] and np.abs(obs2[:, at:at + 4]).sum() > 0
+    obs1 = np.delete(obs2, np.s_[at:at + width], axis=1)
+    p1 = alone.learner.probs(torch.as_tensor(alone.inputs(obs1), dtype=torch.float32)[None])
+    p2 = widened.learner.probs(torch.as_tensor(widened.inputs(obs2), dtype=torch.float32)[None])
+    torch.testing.assert_close(p2, p1, rtol=0, atol=1e-6)
+    # Its stored transitions, collected alone, say so: no teammate.
+    replay = widened.state_dict()["replay"]["data"]["obs"]
+    assert replay.shape[-1] == alone.state_dict()["replay"]["data"]["obs"].shape[-1] + width
+    assert not np.asarray(replay)[..., at:at + width].any()
+    train.main(pair)                                                          # and the run trains from there
+    assert "init_from" in (tmp_path / "pair" / "config.json").read_text()

@@ -60,8 +60,9 @@ observation and airframe (sac, d3qn, shdrln; docs/learning.md);
 ``--train-freq``/``--gradient-steps`` set the update schedule and
 ``--n-step`` the return length (sac, d3qn). ``--init-from RUN`` starts from
 another run's agent (same algorithm, settings and fleet), e.g. to go on
-training a kinematic fleet on the mujoco backend, or a still-air fleet in
-wind with ``--observe-wind`` (learning/widen.py).
+training a kinematic fleet on the mujoco backend, a still-air fleet in
+wind with ``--observe-wind``, or a fleet that flew one UAV per area over
+shared areas (learning/widen.py).
 
 Arguments and --run-dir are checked before any work (a bad one exits 2 with
 one line naming the flag); a --run-dir holding an earlier run is refused
@@ -251,8 +252,9 @@ class _Args:
     init_from: Path | None = None
     """Start from the agent of another train.py run (its checkpoint or folder: networks, optimiser, replay), e.g. to
     go on training a kinematic fleet on the mujoco backend; the same algorithm, settings and fleet size. A fleet
-    that did not observe the wind may start an --observe-wind run: its networks take the wind columns at zero
-    weight, so that it starts as it flew. Episodes, metrics and seeds start afresh."""
+    that did not observe the wind may start an --observe-wind run, and one that flew one UAV per area an
+    --uavs-per-area run: its networks take the new columns (wind, teammates) at zero weight, so that it starts as
+    it flew. Episodes, metrics and seeds start afresh."""
     n_step: int = 1
     """Slots per stored return: n-step targets r_t + ... + gamma^(n-1) r_(t+n-1) + gamma^n V(s_(t+n)) (sac, d3qn;
     the paper: 1)."""
@@ -615,9 +617,10 @@ def refuse_mismatch(path: Path, run: dict, want: dict, keys, algo: str) -> None:
             raise CheckpointError(f"checkpoint {path}: was made with {flag} {have!r}, this run has {value!r}")
 
 
-#: Observation parts that --init-from may add to a fleet trained without them (learning/widen.py): the
-#: wind estimate, zero in the still air such a fleet was trained in.
-WIDENABLE_PARTS = ("wind",)
+#: Observation parts that --init-from may add to a fleet trained without them (learning/widen.py), each zero
+#: in what such a fleet met: the teammates of a fleet that flew one UAV per area (all zeros is "no teammate"),
+#: the wind estimate of a fleet trained in still air.
+WIDENABLE_PARTS = ("teammates", "wind")
 
 
 def read_init_checkpoint(args, env: FleetEnv) -> tuple[dict, tuple[int, int] | None]:
@@ -640,12 +643,13 @@ def read_init_checkpoint(args, env: FleetEnv) -> tuple[dict, tuple[int, int] | N
             raise CheckpointError(f"checkpoint {path}: holds no training state (an exported model has no critics or "
                                   "optimiser; give the run folder)")
         run = dict(meta.get("run", {}))
-        if widen is not None and (run.get("wind", migrations.STILL_AIR) != migrations.STILL_AIR
-                                  or run.get("random_wind") is not None):
+        adds_wind = widen is not None and "wind" in added[2]
+        if adds_wind and (run.get("wind", migrations.STILL_AIR) != migrations.STILL_AIR
+                          or run.get("random_wind") is not None):
             raise CheckpointError(f"checkpoint {path}: flew in wind without observing it; its replay's wind columns "
                                   "cannot be filled in (widening to --observe-wind takes a still-air run)")
         # An absent skill set (in either) is the paper's six; a fleet that did not observe the wind may.
-        keys = ("config", *LEARNING_SETTINGS, "skills", *(() if widen else ("observe_wind",)))
+        keys = ("config", *LEARNING_SETTINGS, "skills", *(() if adds_wind else ("observe_wind",)))
         refuse_mismatch(path, run, identity(args), keys, args.algo)
     except CheckpointError as e:
         cli.fail(f"--init-from: {e}")
