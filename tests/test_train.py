@@ -643,14 +643,19 @@ def test_still_air_share_calms_some_episodes_and_leaves_the_others_winds_as_draw
     # A binomial(40, 0.5) draw outside 8..32 has odds below 1e-4; the draw is seeded, so this never flickers.
     assert 8 <= len(calm) <= 32
     assert all(mixed[ep] == windy[ep] for ep in range(40) if ep not in calm)
-    assert all(windy[ep].speed >= 2.0 for ep in calm)
-    assert all(w == windy[0] for w in [train.episode_wind(_args(tmp_path / "z", still_air_share=0.0, **kw), 0)])
+    assert all(mixed[ep] == WindConfig(turbulence=0.5) for ep in calm)      # no mean wind, no shear
+    # Without a share every episode's wind is the first two draws of its stream, as before the flag: the
+    # winds of the runs made then.
+    for ep, w in enumerate(windy):
+        rng = np.random.default_rng(np.random.SeedSequence([5, ep, 3]))
+        speed, direction = rng.uniform(2.0, 10.0), rng.uniform(0.0, 360.0)
+        assert (w.speed, w.direction, w.turbulence, w.shear) == (speed, direction, 0.5, 0.01)
     with pytest.raises(SystemExit) as e:
         train.main(_args(tmp_path / "r", episodes=1, horizon=6, still_air_share=0.3))
     assert e.value.code == 2 and "--still-air-share 0.3" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as e:
         train.main(_args(tmp_path / "r", episodes=1, still_air_share=1.5, **kw))
-    capsys.readouterr()
+    assert e.value.code == 2 and "--still-air-share" in capsys.readouterr().err
     train.main(_args(tmp_path / "calm", episodes=1, still_air_share=0.5, **kw))
     with pytest.raises(SystemExit) as e:
         train.main(_args(tmp_path / "calm", episodes=2, resume=True, **kw))

@@ -165,3 +165,26 @@ def test_init_from_a_fleet_flown_alone_into_shared_areas_starts_acting_as_it_fle
     assert not np.asarray(replay)[..., at:at + width].any()
     train.main(pair)                                                          # and the run trains from there
     assert "init_from" in (tmp_path / "pair" / "config.json").read_text()
+
+
+def test_widening_to_teammates_takes_a_source_that_flew_in_wind_and_widening_to_wind_does_not(tmp_path, capsys):
+    from skyfed.wiring import training as train
+    from tests.test_train import _flat_args
+
+    kw = dict(sharing="shared-outcome", episodes=1, random_wind=(0.0, 5.0))
+    windy = _flat_args(tmp_path / "windy", "sac", **kw)
+    train.main(windy)
+    # Its replay met wind and no teammate: the teammates columns can be filled with the truth ...
+    pair = _flat_args(tmp_path / "pair", "sac", init_from=tmp_path / "windy", uavs_per_area=2, **kw)
+    pair.sac = windy.sac
+    train.main(pair)
+    assert "init_from" in (tmp_path / "pair" / "config.json").read_text()
+    # ... the wind columns cannot, with the teammates or without them.
+    capsys.readouterr()
+    both = _flat_args(tmp_path / "both", "sac", init_from=tmp_path / "windy", uavs_per_area=2, observe_wind=True,
+                      **kw)
+    both.sac = windy.sac
+    with pytest.raises(SystemExit) as e:
+        train.main(both)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "flew in wind without observing it" in err and err.count("\n") == 1, err

@@ -252,9 +252,9 @@ class _Args:
     init_from: Path | None = None
     """Start from the agent of another train.py run (its checkpoint or folder: networks, optimiser, replay), e.g. to
     go on training a kinematic fleet on the mujoco backend; the same algorithm, settings and fleet size. A fleet
-    that did not observe the wind may start an --observe-wind run, and one that flew one UAV per area an
-    --uavs-per-area run: its networks take the new columns (wind, teammates) at zero weight, so that it starts as
-    it flew. Episodes, metrics and seeds start afresh."""
+    that did not observe the wind may start an --observe-wind run, and one that flew one UAV per area (blind to
+    the wind) an --uavs-per-area run: its networks take the new columns (wind, teammates) at zero weight, so
+    that it starts as it flew. Episodes, metrics and seeds start afresh."""
     n_step: int = 1
     """Slots per stored return: n-step targets r_t + ... + gamma^(n-1) r_(t+n-1) + gamma^n V(s_(t+n)) (sac, d3qn;
     the paper: 1)."""
