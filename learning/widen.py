@@ -100,9 +100,9 @@ def _widen(value, template, at: int, width: int, where: str, shapes: _Shapes, bu
         if template is not _MISSING and not (isinstance(template, Sequence) and len(value) == len(template)):
             raise ValueError(f"{where}: {len(value)} entries where the wider agent has "
                              f"{len(template) if isinstance(template, Sequence) else type(template).__name__}")
-        items = [_widen(v, _MISSING if template is _MISSING else t, at, width, f"{where}[{i}]", shapes, build)
-                 for i, (v, t) in enumerate(zip(value, template if template is not _MISSING else value))]
-        return type(value)(items)
+        templates = [_MISSING] * len(value) if template is _MISSING else template
+        return type(value)(_widen(v, t, at, width, f"{where}[{i}]", shapes, build)
+                           for i, (v, t) in enumerate(zip(value, templates)))
     return value
 
 

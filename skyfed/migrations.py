@@ -47,8 +47,8 @@ STILL_AIR = dataclasses.asdict(WindConfig())
 #: the value every run had before it was a flag (Table II's first UAV, still air, ...).
 IMPLIED_RUN_SETTINGS = {"init_from": None, "first_uav": 1, "random_airframes": False, "shard": None,
                         "wind": STILL_AIR, "random_wind": None, "still_air_share": 0.0, "skills": None,
-                        "observe_wind": False,
-                        "uavs_per_area": 1, "ues_per_area": 100, "area_size": 500.0, "team_reward": 0.0}
+                        "observe_wind": False, "uavs_per_area": 1, "ues_per_area": 100, "area_size": 500.0,
+                        "team_reward": 0.0}
 #: The same for the federation settings: eq. (28)'s policy rate as printed (None: --tau), and separate upload
 #: and download draws, the only exchanges before --link-mode.
 IMPLIED_FEDERATION_SETTINGS = {"policy_rate": None, "link_mode": "separate"}
